@@ -1,0 +1,26 @@
+# Two entry points that do all set-up on a fresh machine (Python 3.10+ with venv and pip):
+#   make demo   - install into .venv and run the main job (`airdet demo`) on the embedded default
+#   make test   - install into .venv (with test extras) and run the test suite
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+
+$(VENV)/.installed: $(BIN)/python pyproject.toml
+	$(BIN)/pip install -q --upgrade pip
+	# torch/torchvision pinned to the versions served locally on the project's machines; any >=2.1 works.
+	$(BIN)/pip install -q torch==2.14.1 torchvision==0.29.1
+	$(BIN)/pip install -q -e '.[test]'
+	touch $@
+
+install: $(VENV)/.installed
+
+demo: install
+	$(BIN)/airdet demo
+
+test: install
+	$(BIN)/python -m pytest
+
+.PHONY: install demo test

@@ -1,0 +1,66 @@
+"""Builds an AirDet model from a config: the only place that reads the config and maps it to module arguments."""
+from __future__ import annotations
+
+from .config import AirDetConfig, ModelConfig, load_config, preset_names
+from .model.airdet import AirDet
+from .model.backbones.base import STRIDES, Backbone
+from .model.backbones.efficientnet_lite import VARIANTS, EfficientNetLiteC4
+from .model.backbones.resnet_c4 import ResNetC4
+from .model.glr import MeanAggregator, ShotsAggregator
+from .model.pre import BoxBranch
+from .model.relation_head import MultiRelationClassifier
+from .model.roi_heads import RelationROIHeads
+from .model.rpn import SupportGuidedRPN
+from .model.scs import CrossScaleFusion, SingleScaleAttention
+from .model.transform import ImageTransform
+
+BACKBONES = ("resnet50_c4", "resnet101_c4", *VARIANTS)
+
+
+def build_backbone(name: str, weights: str | None, frozen_stages: int) -> Backbone:
+    if name.startswith("resnet"):
+        if name not in ("resnet50_c4", "resnet101_c4"):
+            raise ValueError(f"unknown backbone {name!r}; choose from {', '.join(BACKBONES)}")
+        return ResNetC4(name, weights, frozen_stages)
+    if name in VARIANTS:
+        return EfficientNetLiteC4(name, weights, frozen_stages)
+    raise ValueError(f"unknown backbone {name!r}; choose from {', '.join(BACKBONES)}")
+
+
+def build_airdet(m: ModelConfig) -> AirDet:
+    """Map a ModelConfig to the modules' plain arguments."""
+    b = build_backbone(m.backbone.name, m.backbone.weights, m.backbone.frozen_stages)
+    ch = b.channels
+    if m.scs:
+        fused = m.scs_fused_channels or 2 * ch["res2"]
+        fusion = CrossScaleFusion((ch["res2"], ch["res3"], ch["res4"]), fused)
+    else:
+        fusion = SingleScaleAttention()
+    r, h = m.rpn, m.head
+    rpn = SupportGuidedRPN(
+        ch["res4"], r.anchor_sizes, r.aspect_ratios, STRIDES["res4"], r.fg_iou, r.bg_iou, r.batch_size_per_image,
+        r.positive_fraction, {"train": r.pre_nms_top_n_train, "test": r.pre_nms_top_n_test},
+        {"train": r.post_nms_top_n_train, "test": r.post_nms_top_n_test}, r.nms_thresh,
+    )
+    c5 = ch["res5"]
+    aggregator = (ShotsAggregator(c5, h.glr_conv_channels, h.glr_relation_channels, h.glr_mlp_channels)
+                  if m.glr else MeanAggregator())
+    heads = RelationROIHeads(
+        MultiRelationClassifier(c5, h.global_hidden, h.patch_channels, h.patch_out_channels),
+        BoxBranch(c5, h.pooler_size, h.box_hidden, h.pre_hidden if m.pre else None),
+        h.fg_iou, h.batch_size_per_image, h.positive_fraction, h.bbox_reg_weights, h.score_thresh, h.nms_thresh,
+        h.detections_per_image, h.max_background,
+    )
+    transform = ImageTransform(b.pixel_mean, b.pixel_std, m.input.min_size_train, m.input.min_size_test,
+                               m.input.max_size)
+    return AirDet(b, fusion, rpn, aggregator, heads, transform, h.roi_pooling, h.pooler_size, h.support_pooler_size)
+
+
+def build_model(cfg: AirDetConfig | str) -> AirDet:
+    """An AirDet model from a config or a preset name (see ``PRESETS``)."""
+    if isinstance(cfg, str):
+        cfg = load_config(cfg)
+    return build_airdet(cfg.model)
+
+
+PRESETS = preset_names()

@@ -1,0 +1,124 @@
+"""Checkpoints: tensors in safetensors, the resolved config as JSON beside them. Loading never unpickles."""
+from __future__ import annotations
+
+import hashlib
+import json
+import warnings
+from pathlib import Path
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load as load_safetensors
+from safetensors.torch import save as save_safetensors
+from torch import nn
+
+from .build import build_airdet
+from .config import AirDetConfig, ConfigError, config_to_dict, load_config
+from .io import atomic_write_bytes
+from .model.airdet import AirDet
+
+FORMAT = "airdet-checkpoint/1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is corrupt, not ours, or of another architecture."""
+
+
+def config_path(path: str | Path) -> Path:
+    """The JSON config that sits beside a checkpoint: ``model.safetensors`` -> ``model.json``."""
+    return Path(path).with_suffix(".json")
+
+
+def model_fingerprint(model: nn.Module) -> str:
+    """A short hash of the architecture and weights (names, shapes, dtypes, sums and a sample of each tensor).
+
+    Class banks store it so that prototypes are never used with a model that did not make them.
+    """
+    h = hashlib.sha256()
+    for name, t in sorted(model.state_dict().items()):
+        flat = t.detach().flatten().float().cpu()
+        sample = flat[:: max(1, len(flat) // 16)][:16]
+        h.update(f"{name}:{tuple(t.shape)}:{t.dtype}:{flat.sum().item():.6e}:".encode())
+        h.update(sample.numpy().round(6).tobytes())
+    return h.hexdigest()[:16]
+
+
+def save_checkpoint(path: str | Path, model: AirDet, cfg: AirDetConfig, half: bool = False,
+                    extra: dict | None = None) -> Path:
+    """Write ``path`` (safetensors) and its JSON config atomically.
+
+    Args:
+        path: destination, conventionally ``*.safetensors``.
+        model: the model whose state dict is saved.
+        cfg: its resolved config.
+        half: store floating tensors as fp16 (halves the file; loading casts back to fp32).
+        extra: JSON-serialisable facts to keep in the sidecar (training summary, ...).
+    """
+    path = Path(path)
+    state = {}
+    for k, v in model.state_dict().items():
+        v = v.detach().cpu().contiguous()
+        state[k] = v.half() if half and v.is_floating_point() else v
+    meta = {"format": FORMAT, "config": json.dumps(config_to_dict(cfg))}
+    blob = save_safetensors(state, metadata=meta)
+    sidecar = {"format": FORMAT, "config": config_to_dict(cfg), "sha256": hashlib.sha256(blob).hexdigest(),
+               **(extra or {})}
+    atomic_write_bytes(path, blob)
+    atomic_write_bytes(config_path(path), json.dumps(sidecar, indent=2).encode())
+    return path
+
+
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tuple[AirDet, AirDetConfig]:
+    """Build the model its config describes and load its weights.
+
+    Raises:
+        FileNotFoundError: no such checkpoint.
+        CheckpointError: a corrupt file, an unknown format, or weights that do not fit the configured architecture.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    try:
+        state = load_safetensors(path.read_bytes())
+    except (SafetensorError, ValueError, OSError) as e:
+        raise CheckpointError(f"{path} is not a readable safetensors checkpoint ({e})") from e
+    cfg_dict = None
+    if config_path(path).is_file():
+        try:
+            cfg_dict = json.loads(config_path(path).read_text())["config"]
+        except (json.JSONDecodeError, KeyError) as e:
+            raise CheckpointError(f"{config_path(path)} is not an airdet checkpoint config ({e})") from e
+    else:
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+        if meta.get("format") != FORMAT:
+            raise CheckpointError(f"{path} has no {config_path(path).name} beside it and no embedded airdet config")
+        cfg_dict = json.loads(meta["config"])
+    try:
+        cfg = load_config(cfg_dict)
+    except ConfigError as e:
+        raise CheckpointError(f"the config of {path} does not fit this version of airdet: {e}") from e
+    cfg.model.backbone.weights = None  # the checkpoint carries the backbone's weights
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        model = build_airdet(cfg.model)
+    check_state_dict(model, state, str(path))
+    model.load_state_dict({k: v.to(model.state_dict()[k].dtype) for k, v in state.items()})
+    return model.to(device), cfg
+
+
+def check_state_dict(model: nn.Module, state: dict[str, torch.Tensor], source: str) -> None:
+    """Raise CheckpointError naming the missing, unexpected and mis-shaped tensors, if any."""
+    expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+    got = {k: tuple(v.shape) for k, v in state.items()}
+    missing = sorted(set(expected) - set(got))
+    unexpected = sorted(set(got) - set(expected))
+    shapes = sorted(k for k in set(expected) & set(got) if expected[k] != got[k])
+    if missing or unexpected or shapes:
+        parts = []
+        for label, keys in (("missing", missing), ("unexpected", unexpected), ("wrong shape", shapes)):
+            if keys:
+                parts.append(f"{len(keys)} {label} (e.g. {', '.join(keys[:3])})")
+        raise CheckpointError(f"{source} is a checkpoint of another architecture: " + "; ".join(parts))

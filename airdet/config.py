@@ -1,0 +1,192 @@
+"""One config schema (nested dataclasses); YAML files and dotted ``key=value`` overrides only change its values.
+
+    cfg = load_config("airdet_lite0", ["model.rpn.nms_thresh=0.6"])   # a preset name or a YAML path
+
+An unknown key is an error that names the nearest valid key.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, get_args, get_origin, get_type_hints
+
+import yaml
+
+PRESET_DIR = Path(__file__).parent / "presets"
+
+
+@dataclass
+class BackboneConfig:
+    name: str = "efficientnet_lite0"  # resnet50_c4 | resnet101_c4 | efficientnet_lite0 | _lite1 | _lite2
+    weights: str | None = "imagenet"  # "imagenet", a local state-dict path, or null for random init
+    frozen_stages: int = 1  # 0 none, 1 stem, 2 stem + res2, 3 stem + res2 + res3
+
+
+@dataclass
+class InputConfig:
+    min_size_train: tuple[int, ...] = (440, 472, 504, 536, 568, 600)
+    min_size_test: int = 600
+    max_size: int = 1000
+    support_size: int = 320  # supports are zero-padded squares of this side
+    support_context: int = 16  # pixels of context around the support box, on its long side
+
+
+@dataclass
+class RPNConfig:
+    anchor_sizes: tuple[int, ...] = (32, 64, 128, 256, 512)
+    aspect_ratios: tuple[float, ...] = (0.5, 1.0, 2.0)
+    fg_iou: float = 0.7
+    bg_iou: float = 0.3
+    batch_size_per_image: int = 256
+    positive_fraction: float = 0.5
+    pre_nms_top_n_train: int = 12000
+    post_nms_top_n_train: int = 2000
+    pre_nms_top_n_test: int = 6000
+    post_nms_top_n_test: int = 100  # proposals per class at test time
+    nms_thresh: float = 0.7
+
+
+@dataclass
+class HeadConfig:
+    roi_pooling: str = "per_roi"  # per_roi (C4: res5 on each ROI) | shared (res5 once per image)
+    pooler_size: int = 7
+    support_pooler_size: int = 14
+    fg_iou: float = 0.5
+    batch_size_per_image: int = 128
+    positive_fraction: float = 0.5
+    max_background: int = 64
+    bbox_reg_weights: tuple[float, ...] = (10.0, 10.0, 5.0, 5.0)
+    score_thresh: float = 0.05
+    nms_thresh: float = 0.5
+    detections_per_image: int = 100
+    global_hidden: int = 2048
+    patch_channels: int = 512
+    patch_out_channels: int = 2048
+    box_hidden: int = 1024
+    pre_hidden: int = 2048
+    glr_conv_channels: int = 2048
+    glr_relation_channels: int = 1024
+    glr_mlp_channels: int = 1024
+
+
+@dataclass
+class ModelConfig:
+    scs: bool = True  # support-guided cross-scale fusion; off = A-RPN's res4-only attention
+    glr: bool = True  # global-local relation over shots; off = mean of shots
+    pre: bool = True  # prototype relation embedding in the box branch; off = plain regression
+    scs_fused_channels: int = 0  # 0: 2 x res2 channels, as released
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    input: InputConfig = field(default_factory=InputConfig)
+    rpn: RPNConfig = field(default_factory=RPNConfig)
+    head: HeadConfig = field(default_factory=HeadConfig)
+
+
+@dataclass
+class AirDetConfig:
+    name: str = "airdet_r101"
+    model: ModelConfig = field(default_factory=ModelConfig)
+
+
+class ConfigError(ValueError):
+    """A config key or value that the schema does not accept."""
+
+
+def _coerce(value: Any, hint: Any, key: str) -> Any:
+    origin = get_origin(hint)
+    args = get_args(hint)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key}: expected a list, got {value!r}")
+        return tuple(_coerce(v, args[0], key) for v in value)
+    if args and type(None) in args:  # X | None
+        if value is None:
+            return None
+        return _coerce(value, next(a for a in args if a is not type(None)), key)
+    if hint is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"{key}: expected true/false, got {value!r}")
+    if hint is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        raise ConfigError(f"{key}: expected an integer, got {value!r}")
+    if hint is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        raise ConfigError(f"{key}: expected a number, got {value!r}")
+    if hint is str:
+        if isinstance(value, str):
+            return value
+        raise ConfigError(f"{key}: expected a string, got {value!r}")
+    return value
+
+
+def _apply(obj: Any, updates: dict, prefix: str = "") -> None:
+    hints = get_type_hints(type(obj))
+    names = [f.name for f in dataclasses.fields(obj)]
+    for key, value in updates.items():
+        full = f"{prefix}{key}"
+        if key not in names:
+            close = difflib.get_close_matches(key, names, n=1)
+            hint = f"; did you mean '{prefix}{close[0]}'?" if close else f"; valid keys: {', '.join(names)}"
+            raise ConfigError(f"unknown config key '{full}'{hint}")
+        current = getattr(obj, key)
+        if dataclasses.is_dataclass(current):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{full}: expected a mapping, got {value!r}")
+            _apply(current, value, prefix=f"{full}.")
+        else:
+            setattr(obj, key, _coerce(value, hints[key], full))
+
+
+def _dotted_to_nested(overrides: list[str]) -> dict:
+    nested: dict = {}
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} is not of the form key=value")
+        key, raw = item.split("=", 1)
+        node = nested
+        parts = key.strip().split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = yaml.safe_load(raw) if raw.strip() else None
+    return nested
+
+
+def preset_names() -> list[str]:
+    return sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))
+
+
+def load_config(source: str | Path | dict | None = None, overrides: list[str] | None = None) -> AirDetConfig:
+    """Build a config from the schema's defaults, then a preset name, YAML path or dict, then dotted overrides.
+
+    Raises:
+        ConfigError: an unknown key (with the nearest valid one) or a value of the wrong type.
+        FileNotFoundError: a path or preset that does not exist.
+    """
+    cfg = AirDetConfig()
+    data: dict = {}
+    if isinstance(source, dict):
+        data = source
+    elif source is not None:
+        path = Path(source)
+        if not path.suffix and (PRESET_DIR / f"{source}.yaml").is_file():
+            path = PRESET_DIR / f"{source}.yaml"
+        if not path.is_file():
+            raise FileNotFoundError(f"no config file or preset {str(source)!r}; presets: {', '.join(preset_names())}")
+        data = yaml.safe_load(path.read_text()) or {}
+        base = data.pop("base", None)  # a YAML may build on a preset or another file
+        if base:
+            cfg = load_config(base if Path(base).is_absolute() or base in preset_names() else path.parent / base)
+    _apply(cfg, data)
+    if overrides:
+        _apply(cfg, _dotted_to_nested(overrides))
+    return cfg
+
+
+def config_to_dict(cfg: AirDetConfig) -> dict:
+    """Plain nested dict (tuples as lists), for JSON."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))

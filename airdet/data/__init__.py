@@ -1,0 +1,1 @@
+"""Data handling: support crops (more in the data and evaluation issue)."""

@@ -1,0 +1,105 @@
+"""Turning user images (paths, PIL images, arrays of any common depth and channel count) into HWC uint8 RGB."""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Union
+
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+
+ImageLike = Union[str, os.PathLike, Image.Image, np.ndarray]
+
+
+def _to_uint8(arr: np.ndarray, what: str) -> np.ndarray:
+    if arr.dtype == np.uint8:
+        return arr
+    if arr.dtype == np.uint16:
+        return ((arr.astype(np.uint32) * 255 + 32767) // 65535).astype(np.uint8)
+    if arr.dtype == np.bool_:
+        return arr.astype(np.uint8) * 255
+    if np.issubdtype(arr.dtype, np.floating):
+        if not np.isfinite(arr).all() or arr.min() < 0 or arr.max() > 1:
+            raise ValueError(f"{what}: a float image must hold finite values in [0, 1]")
+        return np.round(arr * 255).astype(np.uint8)
+    if np.issubdtype(arr.dtype, np.integer):
+        if arr.min() < 0 or arr.max() > 255:
+            raise ValueError(f"{what}: integer image values must lie in [0, 255] (or use uint16)")
+        return arr.astype(np.uint8)
+    raise ValueError(f"{what}: unsupported image dtype {arr.dtype}")
+
+
+def _from_array(arr: np.ndarray, what: str) -> np.ndarray:
+    if arr.ndim == 3 and arr.shape[2] in (1, 2, 3, 4):
+        channels = arr.shape[2]
+    elif arr.ndim == 2:
+        channels = 0
+    else:
+        raise ValueError(f"{what}: expected an HxW or HxWxC (C in 1-4) image array, got shape {arr.shape}")
+    if arr.shape[0] == 0 or arr.shape[1] == 0:
+        raise ValueError(f"{what}: empty image of shape {arr.shape}")
+    arr = _to_uint8(arr, what)
+    if channels == 0:
+        arr = np.repeat(arr[:, :, None], 3, axis=2)
+    elif channels in (1, 2):  # gray (+ alpha): drop alpha, replicate gray
+        arr = np.repeat(arr[:, :, :1], 3, axis=2)
+    elif channels == 4:  # RGBA: drop alpha
+        arr = arr[:, :, :3]
+    arr = np.ascontiguousarray(arr)
+    return arr if arr.flags.writeable else arr.copy()
+
+
+def _from_pil(img: Image.Image, what: str) -> np.ndarray:
+    if img.mode in ("I;16", "I;16B", "I;16L", "I"):
+        arr = np.asarray(img)
+        if img.mode == "I" and arr.max() > 65535:
+            raise ValueError(f"{what}: 32-bit integer images are not supported")
+        return _from_array(arr.astype(np.uint16), what)
+    if img.mode == "F":
+        return _from_array(np.asarray(img), what)
+    return _from_array(np.asarray(img.convert("RGB")), what)
+
+
+def load_image(image: ImageLike, what: str = "image") -> np.ndarray:
+    """Any supported image input -> [H, W, 3] uint8 RGB.
+
+    Accepts a path, a PIL image, or an array (HxW, HxWx1/2/3/4; uint8, uint16, bool, or float in [0, 1]).
+    Grayscale is replicated, alpha is dropped, 16-bit is rescaled.
+
+    Raises:
+        FileNotFoundError: a path that does not exist.
+        ValueError: a file that is not a decodable image, or an array that is not an image.
+    """
+    if isinstance(image, (str, os.PathLike)):
+        path = Path(image)
+        if not path.is_file():
+            raise FileNotFoundError(f"{what}: no such file: {path}")
+        try:
+            with Image.open(path) as img:
+                img.load()
+                return _from_pil(img, f"{what} {path}")
+        except (UnidentifiedImageError, OSError) as e:
+            raise ValueError(f"{what}: cannot decode {path} as an image ({e})") from e
+    if isinstance(image, Image.Image):
+        return _from_pil(image, what)
+    if isinstance(image, np.ndarray):
+        return _from_array(image, what)
+    raise TypeError(f"{what}: expected a path, PIL image or numpy array, got {type(image).__name__}")
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write to a temporary file in the same folder, fsync, then rename: readers see the old or the new file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

@@ -1,0 +1,143 @@
+"""AirDet: backbone -> support-guided fusion (SCS) -> RPN -> relation head (multi-relation classifier + PRE),
+with prototypes aggregated over shots by GLR. With SCS, GLR and PRE switched off it is the A-RPN baseline.
+
+The model works on *branches*: a branch pairs one query image with one class prototype. Inference on N classes
+is N branches of the same image, run as batched tensor ops; a 2-way training episode is two branches per query
+(its class, and a class absent from it).
+"""
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+from torchvision.ops import roi_align
+
+from ..structures import ClassPrototypes
+from .backbones.base import STRIDES, Backbone
+from .glr import MeanAggregator, ShotsAggregator
+from .roi_heads import RelationROIHeads
+from .rpn import SupportGuidedRPN
+from .scs import CrossScaleFusion, SingleScaleAttention
+from .transform import ImageTransform
+
+
+class AirDet(nn.Module):
+    """The few-shot detector, assembled from injected parts.
+
+    Args:
+        backbone: shared by queries and supports.
+        fusion: CrossScaleFusion (SCS) or SingleScaleAttention (A-RPN).
+        rpn: the support-guided RPN.
+        aggregator: ShotsAggregator (GLR) or MeanAggregator.
+        roi_heads: the relation-based head.
+        transform: query resizing and normalisation.
+        roi_pooling: "per_roi" (the C4 design: ROIAlign 2a x 2a on res4, then res5 on every ROI) or "shared"
+            (res5 once over the whole map, then ROIAlign a x a on it: per-ROI cost is only the pooling, which is
+            what makes the light presets fast on a CPU).
+        pooler_size: a, the side of the ROI features given to the head (7).
+        support_pooler_size: side of the support ROIAlign on res2-res4 for the RPN kernels (14 as released).
+    """
+
+    def __init__(self, backbone: Backbone, fusion: CrossScaleFusion | SingleScaleAttention, rpn: SupportGuidedRPN,
+                 aggregator: ShotsAggregator | MeanAggregator, roi_heads: RelationROIHeads,
+                 transform: ImageTransform, roi_pooling: str = "per_roi", pooler_size: int = 7,
+                 support_pooler_size: int = 14) -> None:
+        super().__init__()
+        if roi_pooling not in ("per_roi", "shared"):
+            raise ValueError(f"roi_pooling must be 'per_roi' or 'shared', got {roi_pooling!r}")
+        self.backbone = backbone
+        self.fusion = fusion
+        self.rpn = rpn
+        self.aggregator = aggregator
+        self.roi_heads = roi_heads
+        self.transform = transform
+        self.roi_pooling = roi_pooling
+        self.pooler_size = pooler_size
+        self.support_pooler_size = support_pooler_size
+
+    def roi_source(self, res4: Tensor) -> Tensor:
+        """What ROIs are pooled from: res4 itself (per_roi) or the res5 map computed once (shared)."""
+        return res4 if self.roi_pooling == "per_roi" else self.backbone.roi_head(res4)
+
+    def pool(self, source: Tensor, rois: Tensor) -> Tensor:
+        """rois: [R, 5] (image index, XYXY in resized pixels) -> ROI features [R, C5, a, a]."""
+        a = self.pooler_size
+        if self.roi_pooling == "per_roi":
+            x = roi_align(source, rois, (2 * a, 2 * a), 1.0 / STRIDES["res4"], sampling_ratio=0, aligned=True)
+            return self.backbone.roi_head(x)
+        return roi_align(source, rois, (a, a), 1.0 / STRIDES["res5"], sampling_ratio=0, aligned=True)
+
+    def encode_supports(self, crops: Tensor, boxes: Tensor) -> ClassPrototypes:
+        """Encode K shots of each of N classes into their prototypes.
+
+        Args:
+            crops: [N, K, 3, S, S] support crops, RGB in [0, 1].
+            boxes: [N, K, 4] the object box in each crop, XYXY in crop pixels.
+
+        Returns:
+            ClassPrototypes with N entries.
+        """
+        n, k = crops.shape[:2]
+        feats = self.backbone(self.transform.normalize(crops.flatten(0, 1)))
+        idx = torch.arange(n * k, device=crops.device, dtype=boxes.dtype)[:, None]
+        rois = torch.cat([idx, boxes.reshape(-1, 4)], dim=1)
+        s = self.support_pooler_size
+        kernels = {}
+        for level in self.fusion.levels:
+            pooled = roi_align(feats[level], rois, (s, s), 1.0 / STRIDES[level], sampling_ratio=0, aligned=True)
+            # R_s with Conv and MLP fixed to 1 (spatial mean), then the mean over shots (reference notes).
+            kernels[level] = pooled.mean(dim=(2, 3)).unflatten(0, (n, k)).mean(dim=1)
+        shots = self.pool(self.roi_source(feats["res4"]), rois).unflatten(0, (n, k))  # [N, K, C5, a, a]
+        return ClassPrototypes(kernels, self.aggregator(shots))
+
+    def forward(self, images: list[Tensor], prototypes: ClassPrototypes, query_index: Tensor, labels: Tensor,
+                gt_boxes: list[Tensor] | None = None) -> tuple[list[dict[str, Tensor]], dict[str, Tensor]]:
+        """Detect the branches' classes in their query images; with gt_boxes, also return the losses.
+
+        Args:
+            images: B query images, each [3, H_i, W_i] RGB in [0, 1].
+            prototypes: N prototypes, one per branch.
+            query_index: [N] the image of each branch.
+            labels: [N] the class label each branch reports in its detections.
+            gt_boxes: per branch [n_i, 4] XYXY boxes of the branch's class in its image, in input pixels; an
+                empty tensor makes it a negative branch. Required in training mode.
+
+        Returns:
+            (detections, losses): per image a dict of "boxes" [D, 4] XYXY in input pixels, "scores" [D],
+            "labels" [D] (empty list in training); losses keyed ``loss_*`` (empty without gt_boxes).
+        """
+        if self.training and gt_boxes is None:
+            raise ValueError("training mode needs gt_boxes (one tensor per branch)")
+        batch, image_sizes, box_scales = self.transform(images)
+        feats = self.backbone(batch)
+        fused = self.fusion({lv: feats[lv][query_index] for lv in self.fusion.levels}, prototypes.rpn_kernels)
+        gt = None if gt_boxes is None else [g * box_scales[q] for g, q in zip(gt_boxes, query_index.tolist())]
+        proposals, rpn_losses = self.rpn(fused, image_sizes[query_index], gt)
+        source = self.roi_source(feats["res4"])
+        detections, head_losses = self.roi_heads(
+            lambda rois: self.pool(source, rois), proposals, prototypes.roi, query_index, labels, image_sizes, gt
+        )
+        for det, scale in zip(detections, box_scales):
+            det["boxes"] = det["boxes"] / scale
+        return detections, {**rpn_losses, **head_losses}
+
+    @torch.no_grad()
+    def detect(self, images: list[Tensor], prototypes: ClassPrototypes, batched: bool = True) -> list[dict]:
+        """Detect all N classes of ``prototypes`` in every image (labels are indices into prototypes).
+
+        ``batched=False`` runs one class at a time and merges, the reference path that tests compare against.
+        """
+        b, n = len(images), len(prototypes)
+        dev = prototypes.roi.device
+        if batched:
+            query_index = torch.arange(b, device=dev).repeat_interleave(n)
+            labels = torch.arange(n, device=dev).repeat(b)
+            return self(images, prototypes.index(labels), query_index, labels)[0]
+        per_class = [self(images, prototypes.index([c]), torch.arange(b, device=dev),
+                          torch.full((b,), c, device=dev))[0] for c in range(n)]
+        merged = []
+        for i in range(b):
+            dets = [pc[i] for pc in per_class]
+            scores = torch.cat([d["scores"] for d in dets])
+            top = scores.argsort(descending=True)[: self.roi_heads.detections_per_image]
+            merged.append({key: torch.cat([d[key] for d in dets])[top] for key in ("boxes", "scores", "labels")})
+        return merged

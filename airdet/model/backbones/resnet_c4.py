@@ -1,0 +1,66 @@
+"""ResNet-50/101 in the C4 design: res2-res4 as the backbone, res5 as the ROI head (torchvision definitions)."""
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+from torchvision.models import ResNet101_Weights, ResNet50_Weights, resnet50, resnet101
+from torchvision.ops.misc import FrozenBatchNorm2d
+
+from .base import Backbone
+
+_BUILDERS = {"resnet50_c4": (resnet50, ResNet50_Weights.IMAGENET1K_V1),
+             "resnet101_c4": (resnet101, ResNet101_Weights.IMAGENET1K_V1)}
+
+
+class ResNetC4(Backbone):
+    """ResNet with frozen BN; weights from torchvision's enum, a local state-dict file, or random init.
+
+    Args:
+        name: "resnet50_c4" or "resnet101_c4".
+        weights: "imagenet" (torchvision's download; needs internet the first time), a path to a torchvision
+            ResNet state dict (safetensors or a plain tensor file, loaded without unpickling objects), or None for
+            random init (with a warning).
+        frozen_stages: how many stages get no gradient: 0 none, 1 the stem, 2 stem + res2, 3 also res3.
+    """
+
+    pixel_mean = (0.485, 0.456, 0.406)
+    pixel_std = (0.229, 0.224, 0.225)
+
+    def __init__(self, name: str, weights: str | None = "imagenet", frozen_stages: int = 1) -> None:
+        super().__init__()
+        builder, enum = _BUILDERS[name]
+        net = builder(weights=None, norm_layer=FrozenBatchNorm2d)
+        if weights == "imagenet":
+            net.load_state_dict(enum.get_state_dict(progress=True))
+        elif weights:
+            net.load_state_dict(load_state_dict_file(weights))
+        else:
+            warnings.warn(f"{name}: no weights given, the backbone is randomly initialised", stacklevel=2)
+        self.stem = nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool)
+        self.res2, self.res3, self.res4, self.res5 = net.layer1, net.layer2, net.layer3, net.layer4
+        self.channels = {"res2": 256, "res3": 512, "res4": 1024, "res5": 2048}
+        self.freeze([self.stem, self.res2, self.res3, self.res4][:frozen_stages])
+
+    def forward(self, images: Tensor) -> dict[str, Tensor]:
+        r2 = self.res2(self.stem(images))
+        r3 = self.res3(r2)
+        return {"res2": r2, "res3": r3, "res4": self.res4(r3)}
+
+    def roi_head(self, x: Tensor) -> Tensor:
+        return self.res5(x)
+
+
+def load_state_dict_file(path: str | Path) -> dict[str, Tensor]:
+    """Read a state dict from safetensors, or from a torch file with ``weights_only=True`` (no arbitrary objects)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"backbone weights file not found: {path}")
+    if path.suffix == ".safetensors":
+        from safetensors.torch import load_file
+
+        return load_file(str(path))
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    return state.get("state_dict", state) if isinstance(state, dict) else state

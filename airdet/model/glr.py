@@ -1,0 +1,57 @@
+"""Shots aggregation: GLR, the global-local relation (paper Sec. 4.3, eq. 3-5), and A-RPN's mean of shots."""
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from .relations import ChannelRelation, conv_bn_relu, init_linear
+
+
+class MeanAggregator(nn.Module):
+    """A-RPN's prototype: the plain mean of the shots."""
+
+    def forward(self, shots: Tensor) -> Tensor:
+        """shots: [N, K, C, h, w] -> [N, C, h, w]."""
+        return shots.mean(dim=1)
+
+    def shot_weights(self, shots: Tensor) -> Tensor:
+        """[N, K, C, h, w] -> uniform weights [N, K, 1, h, w]."""
+        n, k, _, h, w = shots.shape
+        return shots.new_full((n, k, 1, h, w), 1.0 / k)
+
+
+class ShotsAggregator(nn.Module):
+    """GLR: e = sum_i phi(s_i) * M_i, with M_i = SoftMax_i(MLP(f_i)) and f_i = R_c(Conv(phi(s_i)), mean_j Conv(phi(s_j))).
+
+    The softmax runs over the shots at each spatial position, so with one shot the weight is 1 and GLR returns
+    that shot unchanged.
+
+    Args:
+        channels: C of the support ROI features phi(s).
+        conv_channels: output of the 1x1 Conv applied to each shot (2048 in the release).
+        relation_channels: output of R_c (1024 in the release).
+        mlp_channels: hidden width of the per-location MLP (1024 in the release).
+    """
+
+    def __init__(self, channels: int, conv_channels: int, relation_channels: int, mlp_channels: int) -> None:
+        super().__init__()
+        self.conv = conv_bn_relu(channels, conv_channels)
+        self.relation = ChannelRelation(conv_channels, relation_channels)
+        self.mlp = nn.Sequential(
+            nn.Conv2d(relation_channels, mlp_channels, 1), nn.ReLU(inplace=True), nn.Conv2d(mlp_channels, 1, 1)
+        )
+        init_linear(self.mlp[0], std=0.01)
+        init_linear(self.mlp[2], std=0.01)
+
+    def shot_weights(self, shots: Tensor) -> Tensor:
+        """Confidence maps M: [N, K, C, h, w] -> [N, K, 1, h, w], summing to 1 over K."""
+        n, k, c, h, w = shots.shape
+        x = self.conv(shots.flatten(0, 1)).unflatten(0, (n, k))  # [N, K, C', h, w]
+        mean = x.mean(dim=1, keepdim=True).expand_as(x)
+        f = self.relation(x.flatten(0, 1), mean.flatten(0, 1))  # [N*K, C_r, h, w]
+        logits = self.mlp(f).unflatten(0, (n, k))  # [N, K, 1, h, w]
+        return torch.softmax(logits, dim=1)
+
+    def forward(self, shots: Tensor) -> Tensor:
+        """shots: [N, K, C, h, w] support ROI features -> prototypes [N, C, h, w]."""
+        return (self.shot_weights(shots) * shots).sum(dim=1)

@@ -1,0 +1,97 @@
+"""Loss functions of the 2-way contrastive episodes, pure functions of tensors (no model state).
+
+The trainer sums every ``loss_*`` entry; all weights are 1 as released.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+
+def rpn_objectness_loss(logits: Tensor, labels: Tensor) -> Tensor:
+    """Binary cross-entropy over the anchors sampled in all branches (positive and negative ones).
+
+    Args:
+        logits: [M] objectness logits of the sampled anchors.
+        labels: [M] 1 for foreground, 0 for background (negative-branch anchors are all 0).
+
+    Returns:
+        Scalar, the mean over the M sampled anchors (the release sums and divides by 2 x 256).
+    """
+    if logits.numel() == 0:
+        return logits.sum()
+    return F.binary_cross_entropy_with_logits(logits, labels.to(logits.dtype))
+
+
+def rpn_box_loss(deltas: Tensor, targets: Tensor, normalizer: int) -> Tensor:
+    """L1 loss on positive-branch foreground anchors, divided by the number of sampled anchors.
+
+    Args:
+        deltas: [P, 4] predicted anchor deltas of the sampled positives.
+        targets: [P, 4] encoded targets.
+        normalizer: number of sampled anchors over all branches.
+    """
+    return F.l1_loss(deltas, targets, reduction="sum") / max(normalizer, 1)
+
+
+def select_hard_examples(
+    fg_scores: Tensor,
+    labels: Tensor,
+    query_index: Tensor,
+    negative_branch: Tensor,
+    max_background: int = 64,
+) -> Tensor:
+    """ROIs that enter the classification loss, fg : bg : negative of about 1 : 2 : 1 per query.
+
+    Per query image: every foreground ROI; the top-scoring background ROIs of its positive branch, up to
+    min(2 x #fg, max_background); and the top-scoring ROIs of its negative branch, up to min(#fg, that number).
+    "Top-scoring" means the highest foreground score, i.e. the hardest negatives. A query with no foreground
+    ROI counts as having one, so that it still teaches background suppression instead of contributing nothing.
+
+    Args:
+        fg_scores: [R] foreground probability of each ROI (detached; only the ranking matters).
+        labels: [R] 1 for foreground, 0 for background.
+        query_index: [R] the query image each ROI belongs to.
+        negative_branch: [R] True for ROIs of a negative (absent-class) branch.
+        max_background: cap on positive-branch background ROIs per query.
+
+    Returns:
+        [S] indices into the R ROIs.
+    """
+    selected = []
+    for q in torch.unique(query_index).tolist():
+        in_q = query_index == q
+        fg = torch.nonzero(in_q & (labels == 1) & ~negative_branch).squeeze(1)
+        bg = torch.nonzero(in_q & (labels == 0) & ~negative_branch).squeeze(1)
+        neg = torch.nonzero(in_q & negative_branch).squeeze(1)
+        n_fg = max(len(fg), 1)
+        n_bg = min(2 * n_fg, max_background, len(bg))
+        n_neg = min(n_fg, max(n_bg, 1), len(neg))
+        selected.append(fg)
+        selected.append(bg[fg_scores[bg].topk(n_bg).indices])
+        selected.append(neg[fg_scores[neg].topk(n_neg).indices])
+    return torch.cat(selected) if selected else query_index.new_zeros(0)
+
+
+def relation_classification_loss(logits: Tensor, labels: Tensor) -> Tensor:
+    """2-way cross-entropy of the multi-relation classifier.
+
+    Args:
+        logits: [S, 2] (background, foreground) logits of the selected ROIs.
+        labels: [S] 1 for foreground, 0 otherwise.
+    """
+    if logits.numel() == 0:
+        return logits.sum()
+    return F.cross_entropy(logits, labels.long())
+
+
+def box_regression_loss(deltas: Tensor, targets: Tensor, normalizer: int) -> Tensor:
+    """L1 loss on foreground ROIs of positive branches (targets encoded with weights 10, 10, 5, 5).
+
+    Args:
+        deltas: [F, 4] class-agnostic predicted deltas of the foreground ROIs.
+        targets: [F, 4] encoded targets.
+        normalizer: number of sampled ROIs in the positive branches.
+    """
+    return F.l1_loss(deltas, targets, reduction="sum") / max(normalizer, 1)

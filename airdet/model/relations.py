@@ -1,0 +1,106 @@
+"""Class-agnostic relations (paper Sec. 4.1): spatial relation R_s (eq. 1) and channel relation R_c (eq. 2).
+
+Both are the building blocks of SCS, GLR and PRE. Shapes use N for a batch of feature maps and C for channels.
+"""
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+
+def conv_bn_relu(in_channels: int, out_channels: int, kernel_size: int = 1, groups: int = 1) -> nn.Sequential:
+    """Conv + BatchNorm + ReLU, initialised explicitly (Kaiming conv, unit BN)."""
+    conv = nn.Conv2d(in_channels, out_channels, kernel_size, padding=kernel_size // 2, groups=groups, bias=False)
+    nn.init.kaiming_normal_(conv.weight, mode="fan_out", nonlinearity="relu")
+    bn = nn.BatchNorm2d(out_channels)
+    nn.init.ones_(bn.weight)
+    nn.init.zeros_(bn.bias)
+    return nn.Sequential(conv, bn, nn.ReLU(inplace=True))
+
+
+def init_linear(layer: nn.Linear | nn.Conv2d, std: float = 0.01) -> None:
+    """Normal(0, std) weights and zero bias, the Fast R-CNN head convention."""
+    nn.init.normal_(layer.weight, std=std)
+    if layer.bias is not None:
+        nn.init.zeros_(layer.bias)
+
+
+def depthwise_correlate(query: Tensor, kernel: Tensor) -> Tensor:
+    """The depth-wise 1x1 correlation ``A (.) k`` of eq. 1.
+
+    Args:
+        query: features A, [N, C, H, W].
+        kernel: one C-vector per map, [N, C] (or [1, C] to broadcast).
+
+    Returns:
+        [N, C, H, W], each channel of A scaled by its kernel entry.
+    """
+    return query * kernel[:, :, None, None]
+
+
+def spatial_mean_kernel(support: Tensor) -> Tensor:
+    """R_s's kernel with its Conv and MLP weights fixed to 1: the spatial mean (paper appendix, SCS).
+
+    Args:
+        support: [N, C, h, w] support features.
+
+    Returns:
+        [N, C] kernels.
+    """
+    return support.mean(dim=(2, 3))
+
+
+class SpatialRelation(nn.Module):
+    """Learned spatial relation R_s(A, B) = A (.) MLP(Flatten(Conv(B))) (eq. 1).
+
+    Conv is a ``kernel_size`` conv + BN + ReLU on B, Flatten keeps channels and flattens space, and the MLP maps
+    the h*w spatial values of each channel to one scalar, giving a C x 1 x 1 depth-wise kernel. As released, the
+    MLP's two linear layers have no nonlinearity between them.
+
+    Args:
+        channels: C of A and B.
+        spatial_size: h = w of B (7 for the ROI prototype).
+        hidden: width of the MLP's hidden layer.
+        kernel_size: the Conv's kernel (3 in PRE).
+    """
+
+    def __init__(self, channels: int, spatial_size: int, hidden: int, kernel_size: int = 3) -> None:
+        super().__init__()
+        self.conv = conv_bn_relu(channels, channels, kernel_size)
+        self.mlp = nn.Sequential(nn.Linear(spatial_size * spatial_size, hidden), nn.Linear(hidden, 1))
+        # Small weights: the kernel starts near 0, so PRE's residual l = p + R_s(p, e) starts near the identity.
+        for layer in self.mlp:
+            init_linear(layer, std=0.01)
+
+    def kernel(self, support: Tensor) -> Tensor:
+        """[N, C, h, w] support features -> [N, C] depth-wise kernels."""
+        x = self.conv(support).flatten(2)  # [N, C, h*w]
+        return self.mlp(x).squeeze(-1)
+
+    def forward(self, query: Tensor, support: Tensor) -> Tensor:
+        """R_s(A=query [N, C, H, W], B=support [N, C, h, w]) -> [N, C, H, W]."""
+        return depthwise_correlate(query, self.kernel(support))
+
+
+class ChannelRelation(nn.Module):
+    """Channel relation R_c(A, B) = Conv(Cat(A, B)) + Cat(Conv(A), Conv(B)) (eq. 2).
+
+    The second term is a grouped (groups=2) conv over Cat(A, B): its first half of output channels sees only A, its
+    second half only B. Each term is a 1x1 conv + BN + ReLU, as released.
+
+    Args:
+        in_channels: channels of A and of B (each).
+        out_channels: output channels (even, split between the two halves of the grouped term).
+    """
+
+    def __init__(self, in_channels: int, out_channels: int) -> None:
+        super().__init__()
+        if out_channels % 2:
+            raise ValueError(f"ChannelRelation needs an even out_channels, got {out_channels}")
+        self.joint = conv_bn_relu(2 * in_channels, out_channels)
+        self.separate = conv_bn_relu(2 * in_channels, out_channels, groups=2)
+
+    def forward(self, a: Tensor, b: Tensor) -> Tensor:
+        """A, B: [N, C_in, H, W] -> [N, C_out, H, W]."""
+        ab = torch.cat([a, b], dim=1)
+        return self.joint(ab) + self.separate(ab)

@@ -1,0 +1,119 @@
+"""Relation-based detection head: ROI sampling, the multi-relation classifier, the box branch, post-processing."""
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+from torchvision.models.detection._utils import BalancedPositiveNegativeSampler, BoxCoder, Matcher
+from torchvision.ops import batched_nms, box_iou
+
+from .losses import box_regression_loss, relation_classification_loss, select_hard_examples
+from .pre import BoxBranch
+from .relation_head import MultiRelationClassifier
+from .rpn import rank_within_groups
+
+
+class RelationROIHeads(nn.Module):
+    """Scores and refines each branch's proposals against that branch's class prototype.
+
+    Args:
+        classifier: the multi-relation classifier.
+        box_branch: class-agnostic regression (with or without PRE).
+        fg_iou: IoU for a proposal to be foreground in training.
+        batch_size_per_image, positive_fraction: ROIs sampled per branch in training.
+        bbox_reg_weights: box coder weights (10, 10, 5, 5).
+        score_thresh, nms_thresh, detections_per_image: inference post-processing.
+        max_background: cap on positive-branch background ROIs per query in the classification loss.
+    """
+
+    def __init__(self, classifier: MultiRelationClassifier, box_branch: BoxBranch, fg_iou: float,
+                 batch_size_per_image: int, positive_fraction: float, bbox_reg_weights: tuple[float, ...],
+                 score_thresh: float, nms_thresh: float, detections_per_image: int, max_background: int) -> None:
+        super().__init__()
+        self.classifier = classifier
+        self.box_branch = box_branch
+        self.matcher = Matcher(fg_iou, fg_iou, allow_low_quality_matches=False)
+        self.sampler = BalancedPositiveNegativeSampler(batch_size_per_image, positive_fraction)
+        self.box_coder = BoxCoder(weights=tuple(bbox_reg_weights))
+        self.score_thresh = score_thresh
+        self.nms_thresh = nms_thresh
+        self.detections_per_image = detections_per_image
+        self.max_background = max_background
+
+    def sample(self, proposals: list[Tensor], gt_boxes: list[Tensor]) -> tuple[list[Tensor], Tensor, Tensor]:
+        """Training ROIs per branch: proposals plus gt boxes, matched at fg_iou, sampled to a fixed budget.
+
+        Returns (rois per branch, labels [R] 1/0, regression targets [R, 4]).
+        """
+        rois, labels, targets = [], [], []
+        for props, gt in zip(proposals, gt_boxes):
+            props = torch.cat([props, gt])
+            if gt.numel():
+                matched = self.matcher(box_iou(gt, props))
+                lab = (matched >= 0).long()
+                tgt = self.box_coder.encode_single(gt[matched.clamp(min=0)], props)
+            else:
+                lab = props.new_zeros(len(props), dtype=torch.long)
+                tgt = torch.zeros_like(props)
+            pos, neg = self.sampler([lab])
+            keep = torch.nonzero(pos[0] | neg[0]).squeeze(1)
+            rois.append(props[keep])
+            labels.append(lab[keep])
+            targets.append(tgt[keep])
+        return rois, torch.cat(labels), torch.cat(targets)
+
+    def forward(self, pool, proposals: list[Tensor], prototypes: Tensor, query_index: Tensor, labels: Tensor,
+                image_sizes: Tensor, gt_boxes: list[Tensor] | None = None) -> tuple[list[dict[str, Tensor]], dict]:
+        """Classify and regress the proposals of all branches at once.
+
+        Args:
+            pool: callable(rois [R, 5] as (image index, XYXY)) -> ROI features [R, C, a, a].
+            proposals: per branch, [P_i, 4] XYXY in resized pixels.
+            prototypes: [N, C, a, a], one per branch.
+            query_index: [N] image of each branch; labels: [N] class label of each branch.
+            image_sizes: [B, 2] resized (h, w) of each image.
+            gt_boxes: per branch gt boxes (empty for negative branches) in training, else None.
+
+        Returns:
+            (detections per image as dicts of boxes [D, 4] / scores [D] / labels [D], losses).
+        """
+        if gt_boxes is not None:
+            proposals, roi_labels, roi_targets = self.sample(proposals, gt_boxes)
+        counts = torch.tensor([len(p) for p in proposals], device=query_index.device)
+        roi_branch = torch.repeat_interleave(torch.arange(len(proposals), device=query_index.device), counts)
+        boxes = torch.cat(proposals)
+        feats = pool(torch.cat([query_index[roi_branch, None].to(boxes.dtype), boxes], dim=1))
+        logits = self.classifier(feats, prototypes, roi_branch)
+        deltas = self.box_branch(feats, prototypes, roi_branch)
+        if gt_boxes is not None:
+            negative = torch.tensor([g.numel() == 0 for g in gt_boxes], device=boxes.device)[roi_branch]
+            return [], self.losses(logits, deltas, roi_labels, roi_targets, query_index[roi_branch], negative)
+        return self.postprocess(logits, deltas, boxes, roi_branch, query_index, labels, image_sizes), {}
+
+    def losses(self, logits: Tensor, deltas: Tensor, labels: Tensor, targets: Tensor, roi_query: Tensor,
+               negative: Tensor) -> dict[str, Tensor]:
+        fg_scores = torch.softmax(logits.detach(), dim=1)[:, 1]
+        chosen = select_hard_examples(fg_scores, labels, roi_query, negative, self.max_background)
+        fg = (labels == 1) & ~negative
+        return {
+            "loss_cls": relation_classification_loss(logits[chosen], labels[chosen]),
+            "loss_box_reg": box_regression_loss(deltas[fg], targets[fg], normalizer=int((~negative).sum())),
+        }
+
+    def postprocess(self, logits: Tensor, deltas: Tensor, proposals: Tensor, roi_branch: Tensor,
+                    query_index: Tensor, labels: Tensor, image_sizes: Tensor) -> list[dict[str, Tensor]]:
+        """Score threshold, per-class NMS and the top detections of each image, all branches at once."""
+        scores = torch.softmax(logits, dim=1)[:, 1]
+        boxes = self.box_coder.decode_single(deltas, proposals)
+        roi_query = query_index[roi_branch]
+        hw = image_sizes[roi_query].to(boxes.dtype)
+        boxes = torch.minimum(boxes.clamp(min=0), torch.stack([hw[:, 1], hw[:, 0], hw[:, 1], hw[:, 0]], 1))
+        keep = torch.nonzero(scores > self.score_thresh).squeeze(1)
+        # Per-class NMS: a branch is one (image, class) pair, so NMS within branches is NMS per class per image.
+        keep = keep[batched_nms(boxes[keep], scores[keep], roi_branch[keep], self.nms_thresh)]
+        order, rank = rank_within_groups(roi_query[keep])
+        keep = keep[order][rank < self.detections_per_image]
+        out = []
+        for b in range(len(image_sizes)):
+            k = keep[roi_query[keep] == b]
+            out.append({"boxes": boxes[k], "scores": scores[k], "labels": labels[roi_branch[k]]})
+        return out

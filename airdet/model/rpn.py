@@ -1,0 +1,161 @@
+"""Support-guided RPN on the stride-16 fused map, batched over branches (query x class pairs)."""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torchvision.models.detection._utils import BalancedPositiveNegativeSampler, BoxCoder, Matcher
+from torchvision.models.detection.anchor_utils import AnchorGenerator
+from torchvision.ops import batched_nms, box_iou, clip_boxes_to_image, remove_small_boxes
+
+from .losses import rpn_box_loss, rpn_objectness_loss
+from .relations import init_linear
+
+
+def anchor_grid(base_anchors: Tensor, stride: int, height: int, width: int) -> Tensor:
+    """All anchors of a feature map, location-major: [H * W * A, 4] XYXY in input pixels."""
+    ys = torch.arange(height, device=base_anchors.device, dtype=base_anchors.dtype) * stride
+    xs = torch.arange(width, device=base_anchors.device, dtype=base_anchors.dtype) * stride
+    yy, xx = torch.meshgrid(ys, xs, indexing="ij")
+    shifts = torch.stack([xx, yy, xx, yy], dim=-1).reshape(-1, 1, 4)  # [H*W, 1, 4]
+    return (shifts + base_anchors[None]).reshape(-1, 4)
+
+
+def rank_within_groups(groups: Tensor) -> tuple[Tensor, Tensor]:
+    """For rows already sorted by score, the order that groups them and each row's rank inside its group.
+
+    Returns (order, rank): ``groups[order]`` is non-decreasing, scores stay descending inside each group, and
+    ``rank[i]`` is the position of row ``order[i]`` within its group.
+    """
+    order = torch.argsort(groups, stable=True)
+    g = groups[order]
+    counts = torch.bincount(g)
+    starts = torch.cumsum(counts, 0) - counts
+    rank = torch.arange(len(g), device=groups.device) - starts[g]
+    return order, rank
+
+
+class SupportGuidedRPN(nn.Module):
+    """RPN over support-attended features (A-RPN), one set of proposals per branch.
+
+    Args:
+        in_channels: channels of the fused stride-16 map.
+        anchor_sizes, aspect_ratios: anchors on the single stride-16 level.
+        stride: the map's stride in input pixels.
+        fg_iou, bg_iou: anchor matching thresholds (low-quality matches allowed).
+        batch_size_per_image, positive_fraction: anchors sampled per branch for the losses.
+        pre_nms_top_n, post_nms_top_n: {"train": n, "test": n} per branch.
+        nms_thresh: NMS IoU within a branch.
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        anchor_sizes: tuple[int, ...],
+        aspect_ratios: tuple[float, ...],
+        stride: int,
+        fg_iou: float,
+        bg_iou: float,
+        batch_size_per_image: int,
+        positive_fraction: float,
+        pre_nms_top_n: dict[str, int],
+        post_nms_top_n: dict[str, int],
+        nms_thresh: float,
+        min_box_size: float = 1e-3,
+    ) -> None:
+        super().__init__()
+        base = AnchorGenerator().generate_anchors(list(anchor_sizes), list(aspect_ratios))
+        self.register_buffer("base_anchors", base, persistent=False)
+        num_anchors = base.shape[0]
+        self.stride = stride
+        self.conv = nn.Conv2d(in_channels, in_channels, 3, padding=1)
+        self.objectness = nn.Conv2d(in_channels, num_anchors, 1)
+        self.deltas = nn.Conv2d(in_channels, num_anchors * 4, 1)
+        for layer in (self.conv, self.objectness, self.deltas):
+            init_linear(layer, std=0.01)
+        self.box_coder = BoxCoder(weights=(1.0, 1.0, 1.0, 1.0))
+        self.matcher = Matcher(fg_iou, bg_iou, allow_low_quality_matches=True)
+        self.sampler = BalancedPositiveNegativeSampler(batch_size_per_image, positive_fraction)
+        self.pre_nms_top_n = pre_nms_top_n
+        self.post_nms_top_n = post_nms_top_n
+        self.nms_thresh = nms_thresh
+        self.min_box_size = min_box_size
+
+    def forward(
+        self,
+        features: Tensor,
+        image_sizes: Tensor,
+        gt_boxes: list[Tensor] | None = None,
+    ) -> tuple[list[Tensor], dict[str, Tensor]]:
+        """Propose boxes for every branch.
+
+        Args:
+            features: fused maps, [N, C, H, W], one per branch.
+            image_sizes: [N, 2] (height, width) of each branch's resized query, before padding.
+            gt_boxes: per branch, [n_i, 4] XYXY in resized pixels; an empty tensor marks a negative branch whose
+                anchors are all background. None at inference.
+
+        Returns:
+            (proposals, losses): per branch [P_i, 4] XYXY boxes sorted by objectness (detached), and
+            ``loss_rpn_cls`` / ``loss_rpn_box`` when gt_boxes is given (else empty).
+        """
+        n, _, h, w = features.shape
+        t = F.relu(self.conv(features))
+        # [N, A, H, W] -> [N, H*W*A], matching anchor_grid's location-major order.
+        objectness = self.objectness(t).permute(0, 2, 3, 1).reshape(n, -1)
+        deltas = self.deltas(t).reshape(n, -1, 4, h, w).permute(0, 3, 4, 1, 2).reshape(n, -1, 4)
+        anchors = anchor_grid(self.base_anchors, self.stride, h, w)
+        mode = "train" if self.training else "test"
+        # Faster R-CNN does not backprop through the proposals' coordinates.
+        proposals = self.select_proposals(anchors, objectness.detach(), deltas.detach(), image_sizes, mode)
+        losses: dict[str, Tensor] = {}
+        if gt_boxes is not None:
+            labels, targets = self.anchor_targets(anchors, gt_boxes)
+            pos, neg = self.sampler(list(labels))
+            sampled_pos = torch.stack(pos).bool()
+            sampled = sampled_pos | torch.stack(neg).bool()
+            losses["loss_rpn_cls"] = rpn_objectness_loss(objectness[sampled], labels[sampled].clamp(min=0))
+            losses["loss_rpn_box"] = rpn_box_loss(
+                deltas[sampled_pos], targets[sampled_pos], normalizer=int(sampled.sum().clamp(min=1))
+            )
+        return proposals, losses
+
+    def anchor_targets(self, anchors: Tensor, gt_boxes: list[Tensor]) -> tuple[Tensor, Tensor]:
+        """Labels [N, M] (1 fg, 0 bg, -1 ignore) and encoded regression targets [N, M, 4] for every anchor."""
+        labels, targets = [], []
+        for gt in gt_boxes:
+            if gt.numel() == 0:
+                # Negative branch (or no box of the class): every anchor is background.
+                labels.append(torch.zeros(len(anchors), device=anchors.device))
+                targets.append(torch.zeros_like(anchors))
+                continue
+            matched = self.matcher(box_iou(gt, anchors))  # [M], -1 below bg_iou, -2 between thresholds
+            lab = (matched >= 0).float()
+            lab[matched == Matcher.BETWEEN_THRESHOLDS] = -1.0
+            targets.append(self.box_coder.encode_single(gt[matched.clamp(min=0)], anchors))
+            labels.append(lab)
+        return torch.stack(labels), torch.stack(targets)
+
+    def select_proposals(
+        self, anchors: Tensor, objectness: Tensor, deltas: Tensor, image_sizes: Tensor, mode: str
+    ) -> list[Tensor]:
+        """Top-k, decode, clip, NMS and top-k again, for all branches at once (no loop over branches)."""
+        n, m = objectness.shape
+        k = min(self.pre_nms_top_n[mode], m)
+        scores, idx = objectness.topk(k, dim=1)  # [N, k]
+        boxes = self.box_coder.decode_single(deltas.gather(1, idx[..., None].expand(-1, -1, 4)).reshape(-1, 4),
+                                             anchors[idx.reshape(-1)]).reshape(n, k, 4)
+        sizes = image_sizes.to(boxes.dtype)  # [N, 2] (h, w)
+        upper = torch.stack([sizes[:, 1], sizes[:, 0], sizes[:, 1], sizes[:, 0]], dim=1)[:, None]
+        boxes = torch.minimum(boxes.clamp(min=0), upper).reshape(-1, 4)
+        scores = scores.reshape(-1)
+        branch = torch.arange(n, device=boxes.device).repeat_interleave(k)
+        keep = remove_small_boxes(boxes, self.min_box_size)
+        keep = keep[batched_nms(boxes[keep], scores[keep], branch[keep], self.nms_thresh)]
+        order, rank = rank_within_groups(branch[keep])
+        keep = keep[order][rank < self.post_nms_top_n[mode]]
+        counts = torch.bincount(branch[keep], minlength=n).tolist()
+        return list(boxes[keep].split(counts))
+
+
+__all__ = ["SupportGuidedRPN", "anchor_grid", "rank_within_groups", "clip_boxes_to_image"]

@@ -1,0 +1,59 @@
+"""Support-guided feature fusion that feeds the RPN: SCS (paper Sec. 4.2) and A-RPN's single-scale attention.
+
+Both take query feature maps batched over *branches* (one branch = one query image paired with one class) and
+one support kernel per branch and level, and return the RPN's input map at stride 16.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .relations import ChannelRelation, conv_bn_relu, depthwise_correlate
+
+
+class SingleScaleAttention(nn.Module):
+    """A-RPN's support attention: depth-wise correlation of res4 with the support's res4 kernel, nothing else."""
+
+    levels = ("res4",)
+
+    def forward(self, query: dict[str, Tensor], kernels: dict[str, Tensor]) -> Tensor:
+        """query["res4"]: [N, C4, H4, W4]; kernels["res4"]: [N, C4] -> [N, C4, H4, W4]."""
+        return depthwise_correlate(query["res4"], kernels["res4"])
+
+
+class CrossScaleFusion(nn.Module):
+    """SCS: spatial relation on res2, res3, res4, channel relation fusing res2 with res3, merged into res4.
+
+    As released (reference notes), R_s here uses the support's spatial mean as a C x 1 x 1 kernel (its Conv and MLP
+    weights fixed to 1). Two exact reorderings make it cheaper than the release without changing its function:
+    the res3 projection (1x1 conv + BN + ReLU, a per-pixel map) runs before the nearest upsampling, and the fused
+    map is downsampled before its 1x1 projection to res4 channels.
+
+    Args:
+        channels: (C2, C3, C4) channels of res2, res3, res4.
+        fused_channels: output channels of R_c at stride 4 (512 in the release, 2 x C2).
+        init_scale: initial value of the learned scale on the fused branch (uninitialised in the release).
+    """
+
+    levels = ("res2", "res3", "res4")
+
+    def __init__(self, channels: tuple[int, int, int], fused_channels: int, init_scale: float = 1.0) -> None:
+        super().__init__()
+        c2, c3, c4 = channels
+        self.project3 = conv_bn_relu(c3, c2)
+        self.channel_relation = ChannelRelation(c2, fused_channels)
+        self.project4 = conv_bn_relu(fused_channels, c4)
+        self.scale = nn.Parameter(torch.tensor(float(init_scale)))
+
+    def forward(self, query: dict[str, Tensor], kernels: dict[str, Tensor]) -> Tensor:
+        """query[level]: [N, C_l, H_l, W_l]; kernels[level]: [N, C_l] -> [N, C4, H4, W4]."""
+        r2 = depthwise_correlate(query["res2"], kernels["res2"])
+        r3 = self.project3(depthwise_correlate(query["res3"], kernels["res3"]))
+        r3 = F.interpolate(r3, size=r2.shape[-2:], mode="nearest")
+        fused = self.channel_relation(r2, r3)  # [N, fused, H2, W2]
+        r4 = depthwise_correlate(query["res4"], kernels["res4"])
+        # Area averaging, not the release's bicubic resize: a 4x bicubic downsample without antialiasing reads
+        # only a sixteenth of the fused map and aliases small objects, which SCS exists to help.
+        fused = F.adaptive_avg_pool2d(fused, r4.shape[-2:])
+        return r4 + self.scale * self.project4(fused)
