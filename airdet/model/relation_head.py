@@ -55,9 +55,11 @@ class MultiRelationClassifier(nn.Module):
 
     def local_relation(self, rois: Tensor, prototypes: Tensor, roi_branch: Tensor) -> Tensor:
         # Depth-wise correlation of the query with the a x a prototype kernel, no padding: one value per channel.
+        # Averaged rather than summed over the a*a positions: the same function up to a constant, but this
+        # quadratic term then does not dominate the gradients early in training (it made the loss diverge).
         q = self.local_conv(rois)
         p = self.local_conv(prototypes)[roi_branch]
-        return self.local_logits(F.relu((q * p).sum(dim=(2, 3))))
+        return self.local_logits(F.relu((q * p).mean(dim=(2, 3))))
 
     def patch_relation(self, rois: Tensor, prototypes: Tensor, roi_branch: Tensor) -> Tensor:
         c = self.channels

@@ -92,6 +92,19 @@ class EfficientNetLite(nn.Module):
         self.out_channels = cout
         self.head = ConvBN(cout, 1280, 1)
         self.classifier = nn.Linear(1280, num_classes)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Fan-in Kaiming convs: with frozen BN (unit statistics) a randomly initialised network keeps its signal."""
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_in", nonlinearity="relu")
+            elif isinstance(m, nn.BatchNorm2d):
+                nn.init.ones_(m.weight)
+                nn.init.zeros_(m.bias)
+            elif isinstance(m, nn.Linear):
+                nn.init.uniform_(m.weight, -1.0 / math.sqrt(m.out_features), 1.0 / math.sqrt(m.out_features))
+                nn.init.zeros_(m.bias)
 
     def forward(self, images: Tensor) -> Tensor:
         """images: [B, 3, H, W] normalised as (x - 127.5) / 128 on 0-255 RGB -> logits [B, num_classes]."""

@@ -1,0 +1,82 @@
+import torch
+
+from airdet.model.glr import MeanAggregator, ShotsAggregator
+from airdet.model.pre import BoxBranch, PrototypeRelationEmbedding
+from airdet.model.relation_head import MultiRelationClassifier
+from airdet.model.scs import CrossScaleFusion, SingleScaleAttention
+
+
+def test_glr_with_one_shot_returns_that_shot():
+    torch.manual_seed(0)
+    glr = ShotsAggregator(channels=8, conv_channels=6, relation_channels=4, mlp_channels=4).eval()
+    shot = torch.randn(3, 1, 8, 7, 7)
+    torch.testing.assert_close(glr(shot), shot[:, 0])
+
+
+def test_glr_weights_are_a_softmax_over_shots():
+    torch.manual_seed(0)
+    glr = ShotsAggregator(8, 6, 4, 4).eval()
+    with torch.no_grad():  # make the weights far from uniform
+        glr.mlp[2].weight.normal_(std=3.0)
+    shots = torch.randn(2, 5, 8, 7, 7)
+    w = glr.shot_weights(shots)
+    assert w.shape == (2, 5, 1, 7, 7)
+    torch.testing.assert_close(w.sum(1), torch.ones(2, 1, 7, 7))
+    assert (w.std(dim=1) > 1e-3).any(), "GLR weights collapsed to the mean"
+    torch.testing.assert_close(glr(shots), (w * shots).sum(1))
+    assert not torch.allclose(glr(shots), MeanAggregator()(shots), atol=1e-4)
+
+
+def test_pre_is_a_residual():
+    torch.manual_seed(0)
+    pre = PrototypeRelationEmbedding(channels=8, spatial_size=7, hidden=4).eval()
+    rois, proto = torch.randn(5, 8, 7, 7), torch.randn(1, 8, 7, 7)
+    k = pre.kernel(proto)
+    assert k.shape == (1, 8)
+    out = pre(rois, k.expand(5, -1))
+    torch.testing.assert_close(out - rois, rois * k[:, :, None, None])
+    torch.testing.assert_close(pre(rois, torch.zeros(5, 8)), rois)  # a zero kernel leaves proposals unchanged
+
+
+def test_box_branch_with_and_without_pre():
+    rois, protos, branch = torch.randn(6, 8, 7, 7), torch.randn(2, 8, 7, 7), torch.tensor([0, 0, 0, 1, 1, 1])
+    for pre_hidden in (4, None):
+        bb = BoxBranch(8, 7, hidden=16, pre_hidden=pre_hidden).eval()
+        assert bb(rois, protos, branch).shape == (6, 4)
+        assert (bb.pre is None) == (pre_hidden is None)
+
+
+def test_classifier_patch_relation_equals_conv_of_concatenation():
+    torch.manual_seed(0)
+    head = MultiRelationClassifier(channels=8, global_hidden=16, patch_channels=6, patch_out_channels=10).eval()
+    rois, protos, branch = torch.randn(4, 8, 7, 7), torch.randn(2, 8, 7, 7), torch.tensor([0, 1, 1, 0])
+    logits = head(rois, protos, branch)
+    assert logits.shape == (4, 2)
+    split = head.patch_relation(rois, protos, branch)
+    x = torch.relu(head.patch_in(torch.cat([rois, protos[branch]], 1)))
+    x = torch.relu(head.patch_mid(torch.nn.functional.avg_pool2d(x, 3, 1)))
+    direct = head.patch_logits(torch.relu(head.patch_out(x)).mean((2, 3)))
+    torch.testing.assert_close(split, direct)
+
+
+def test_scs_and_single_scale_shapes():
+    q = {"res2": torch.randn(3, 4, 32, 40), "res3": torch.randn(3, 6, 16, 20), "res4": torch.randn(3, 10, 8, 10)}
+    k = {"res2": torch.randn(3, 4), "res3": torch.randn(3, 6), "res4": torch.randn(3, 10)}
+    scs = CrossScaleFusion((4, 6, 10), fused_channels=8).eval()
+    assert scs(q, k).shape == (3, 10, 8, 10)
+    torch.testing.assert_close(SingleScaleAttention()(q, k), q["res4"] * k["res4"][:, :, None, None])
+    # SCS adds the fused branch on top of the res4 correlation; with scale 0 it reduces to A-RPN's attention.
+    with torch.no_grad():
+        scs.scale.zero_()
+    torch.testing.assert_close(scs(q, k), SingleScaleAttention()(q, k))
+
+
+def test_every_parameter_is_initialised_finite():
+    from tests.conftest import build_tiny
+
+    for preset in ("airdet_lite0", "arpn_lite0"):
+        model = build_tiny(preset)
+        for name, p in model.named_parameters():
+            assert torch.isfinite(p).all(), name
+        if preset == "airdet_lite0":  # the release left this scale uninitialised
+            assert model.fusion.scale.item() == 1.0
