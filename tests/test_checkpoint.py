@@ -1,0 +1,55 @@
+import json
+
+import pytest
+import torch
+
+from airdet.checkpoint import CheckpointError, config_path, load_checkpoint, model_fingerprint, save_checkpoint
+from airdet.config import config_to_dict
+from tests.conftest import build_tiny, tiny_config
+
+
+def test_round_trip_gives_identical_model(tmp_path):
+    model, cfg = build_tiny(), tiny_config()
+    path = save_checkpoint(tmp_path / "m.safetensors", model, cfg)
+    assert config_path(path).is_file()
+    side = json.loads(config_path(path).read_text())
+    assert side["config"]["model"]["head"]["box_hidden"] == 32
+    loaded, cfg2 = load_checkpoint(path)
+    assert cfg2.model.head == cfg.model.head and cfg2.model.rpn == cfg.model.rpn
+    assert model_fingerprint(loaded) == model_fingerprint(model)
+    for (k, a), (_, b) in zip(sorted(model.state_dict().items()), sorted(loaded.state_dict().items())):
+        assert torch.equal(a, b), k
+    # No temporary files left behind by the atomic writes.
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.json", "m.safetensors"]
+
+
+def test_half_precision_checkpoint_loads_as_float(tmp_path):
+    model, cfg = build_tiny(), tiny_config()
+    path = save_checkpoint(tmp_path / "h.safetensors", model, cfg, half=True)
+    loaded, _ = load_checkpoint(path)
+    w = loaded.rpn.conv.weight
+    assert w.dtype == torch.float32
+    torch.testing.assert_close(w, model.rpn.conv.weight.half().float())
+
+
+def test_corrupt_and_foreign_checkpoints_are_refused(tmp_path):
+    model, cfg = build_tiny(), tiny_config()
+    path = save_checkpoint(tmp_path / "m.safetensors", model, cfg)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="not a readable safetensors"):
+        load_checkpoint(path)
+    with pytest.raises(FileNotFoundError):
+        load_checkpoint(tmp_path / "none.safetensors")
+    # Weights of the A-RPN architecture under an AirDet config: a clear architecture error.
+    other = save_checkpoint(tmp_path / "arpn.safetensors", build_tiny("arpn_lite0"), tiny_config("arpn_lite0"))
+    config_path(other).write_text(json.dumps({"config": config_to_dict(cfg)}))
+    with pytest.raises(CheckpointError, match="another architecture.*missing"):
+        load_checkpoint(other)
+
+
+def test_pickle_files_are_never_loaded(tmp_path):
+    path = tmp_path / "evil.safetensors"
+    torch.save({"x": torch.zeros(1)}, path)  # a pickle with a safetensors name
+    with pytest.raises(CheckpointError):
+        load_checkpoint(path)
