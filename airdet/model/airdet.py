@@ -66,6 +66,25 @@ class AirDet(nn.Module):
             return self.backbone.roi_head(x)
         return roi_align(source, rois, (a, a), 1.0 / STRIDES["res5"], sampling_ratio=0, aligned=True)
 
+    def query_pooler(self, res4: Tensor):
+        """A callable rois [R, 5] -> (ROI features, classifier query terms or None) for the query images.
+
+        With shared pooling, the classifier's query-side 1x1 convs run once on the res5 map and are pooled with the
+        features (exact: both maps are linear, see MultiRelationClassifier.query_maps).
+        """
+        if self.roi_pooling == "per_roi":
+            return lambda rois: (self.pool(res4, rois), None)
+        res5 = self.backbone.roi_head(res4)
+        local, patch = self.roi_heads.classifier.query_maps(res5)
+        sizes = [res5.shape[1], local.shape[1], patch.shape[1]]
+        stacked = torch.cat([res5, local, patch], dim=1)
+
+        def pool(rois: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor]]:
+            feats, local_q, patch_q = self.pool(stacked, rois).split(sizes, dim=1)
+            return feats, (local_q, patch_q)
+
+        return pool
+
     def encode_supports(self, crops: Tensor, boxes: Tensor) -> ClassPrototypes:
         """Encode K shots of each of N classes into their prototypes.
 
@@ -112,9 +131,8 @@ class AirDet(nn.Module):
         fused = self.fusion({lv: feats[lv][query_index] for lv in self.fusion.levels}, prototypes.rpn_kernels)
         gt = None if gt_boxes is None else [g * box_scales[q] for g, q in zip(gt_boxes, query_index.tolist())]
         proposals, rpn_losses = self.rpn(fused, image_sizes[query_index], gt)
-        source = self.roi_source(feats["res4"])
         detections, head_losses = self.roi_heads(
-            lambda rois: self.pool(source, rois), proposals, prototypes.roi, query_index, labels, image_sizes, gt
+            self.query_pooler(feats["res4"]), proposals, prototypes.roi, query_index, labels, image_sizes, gt
         )
         for det, scale in zip(detections, box_scales):
             det["boxes"] = det["boxes"] / scale

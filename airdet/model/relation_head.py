@@ -42,29 +42,46 @@ class MultiRelationClassifier(nn.Module):
             init_linear(layer, std=0.01)
         self.channels = channels
 
-    def forward(self, rois: Tensor, prototypes: Tensor, roi_branch: Tensor) -> Tensor:
-        """rois: [R, C, a, a]; prototypes: [N, C, a, a]; roi_branch: [R] branch of each ROI -> logits [R, 2]."""
+    def query_maps(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """The query-side 1x1 convs of the local and patch relations (no bias), on any [B, C, H, W] map.
+
+        Both are linear per pixel and ROIAlign is linear, so running them on the whole res5 map once and pooling
+        the result equals running them on every pooled ROI; with shared ROI pooling that removes most of the
+        per-ROI cost. Returns ([B, C, H, W], [B, patch_channels, H, W]).
+        """
+        return self.local_conv(x), F.conv2d(x, self.patch_in.weight[:, : self.channels])
+
+    def forward(self, rois: Tensor, prototypes: Tensor, roi_branch: Tensor,
+                query_terms: tuple[Tensor, Tensor] | None = None) -> Tensor:
+        """Logits [R, 2] for each ROI against its branch's prototype.
+
+        Args:
+            rois: [R, C, a, a] ROI features.
+            prototypes: [N, C, a, a], one per branch.
+            roi_branch: [R] branch of each ROI.
+            query_terms: ``query_maps`` of the ROIs ([R, C, a, a], [R, patch_channels, a, a]) if already pooled
+                from the map; computed from ``rois`` otherwise.
+        """
+        local_q, patch_q = query_terms if query_terms is not None else self.query_maps(rois)
         return (self.global_relation(rois, prototypes, roi_branch)
-                + self.local_relation(rois, prototypes, roi_branch)
-                + self.patch_relation(rois, prototypes, roi_branch))
+                + self.local_relation(local_q, prototypes, roi_branch)
+                + self.patch_relation(patch_q, prototypes, roi_branch))
 
     def global_relation(self, rois: Tensor, prototypes: Tensor, roi_branch: Tensor) -> Tensor:
         q = rois.mean(dim=(2, 3))  # [R, C]
         p = prototypes.mean(dim=(2, 3))[roi_branch]  # [R, C]
         return self.global_logits(self.global_mlp(torch.cat([q, p], dim=1)))
 
-    def local_relation(self, rois: Tensor, prototypes: Tensor, roi_branch: Tensor) -> Tensor:
+    def local_relation(self, local_q: Tensor, prototypes: Tensor, roi_branch: Tensor) -> Tensor:
         # Depth-wise correlation of the query with the a x a prototype kernel, no padding: one value per channel.
         # Averaged rather than summed over the a*a positions: the same function up to a constant, but this
         # quadratic term then does not dominate the gradients early in training (it made the loss diverge).
-        q = self.local_conv(rois)
         p = self.local_conv(prototypes)[roi_branch]
-        return self.local_logits(F.relu((q * p).mean(dim=(2, 3))))
+        return self.local_logits(F.relu((local_q * p).mean(dim=(2, 3))))
 
-    def patch_relation(self, rois: Tensor, prototypes: Tensor, roi_branch: Tensor) -> Tensor:
-        c = self.channels
-        w, b = self.patch_in.weight, self.patch_in.bias
-        x = F.conv2d(rois, w[:, :c], b) + F.conv2d(prototypes, w[:, c:])[roi_branch]  # = conv(Cat(q, p))
+    def patch_relation(self, patch_q: Tensor, prototypes: Tensor, roi_branch: Tensor) -> Tensor:
+        c, b = self.channels, self.patch_in.bias[None, :, None, None]
+        x = patch_q + b + F.conv2d(prototypes, self.patch_in.weight[:, c:])[roi_branch]  # = conv(Cat(q, p))
         x = F.avg_pool2d(F.relu(x), kernel_size=3, stride=1)  # a -> a - 2
         x = F.relu(self.patch_mid(x))  # a - 2 -> a - 4
         x = F.relu(self.patch_out(x)).mean(dim=(2, 3))

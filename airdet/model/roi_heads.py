@@ -66,7 +66,8 @@ class RelationROIHeads(nn.Module):
         """Classify and regress the proposals of all branches at once.
 
         Args:
-            pool: callable(rois [R, 5] as (image index, XYXY)) -> ROI features [R, C, a, a].
+            pool: callable(rois [R, 5] as (image index, XYXY)) -> (ROI features [R, C, a, a], the classifier's
+                query terms pooled from the map or None).
             proposals: per branch, [P_i, 4] XYXY in resized pixels.
             prototypes: [N, C, a, a], one per branch.
             query_index: [N] image of each branch; labels: [N] class label of each branch.
@@ -81,8 +82,8 @@ class RelationROIHeads(nn.Module):
         counts = torch.tensor([len(p) for p in proposals], device=query_index.device)
         roi_branch = torch.repeat_interleave(torch.arange(len(proposals), device=query_index.device), counts)
         boxes = torch.cat(proposals)
-        feats = pool(torch.cat([query_index[roi_branch, None].to(boxes.dtype), boxes], dim=1))
-        logits = self.classifier(feats, prototypes, roi_branch)
+        feats, query_terms = pool(torch.cat([query_index[roi_branch, None].to(boxes.dtype), boxes], dim=1))
+        logits = self.classifier(feats, prototypes, roi_branch, query_terms)
         deltas = self.box_branch(feats, prototypes, roi_branch)
         if gt_boxes is not None:
             negative = torch.tensor([g.numel() == 0 for g in gt_boxes], device=boxes.device)[roi_branch]

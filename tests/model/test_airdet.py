@@ -112,3 +112,17 @@ def test_overfits_one_tiny_episode():
     last_total, last_cls = sum(total_hist[-10:]) / 10, sum(cls_hist[-10:]) / 10
     assert last_cls < cls_hist[0] / 2, f"classification losses {cls_hist[0]:.3f} -> {last_cls:.3f}"
     assert last_total < total_hist[0] / 1.5, f"total loss {total_hist[0]:.3f} -> {last_total:.3f}"
+
+
+def test_shared_pooling_of_query_terms_equals_per_roi_convs():
+    """Pooling the classifier's 1x1-conv maps equals applying the convs to pooled ROIs (the speed-up is exact)."""
+    model = build_tiny().eval()
+    res4 = torch.randn(1, 112, 8, 10)
+    rois = torch.tensor([[0, 0.0, 0, 60, 50], [0, 30, 20, 160, 128], [0, -10, -5, 20, 30]])
+    feats, terms = model.query_pooler(res4)(rois)
+    local, patch = model.roi_heads.classifier.query_maps(feats)
+    torch.testing.assert_close(terms[0], local, atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(terms[1], patch, atol=1e-4, rtol=1e-4)
+    protos, branch = torch.randn(1, 320, 7, 7), torch.zeros(3, dtype=torch.long)
+    clf = model.roi_heads.classifier
+    torch.testing.assert_close(clf(feats, protos, branch, terms), clf(feats, protos, branch), atol=1e-4, rtol=1e-4)

@@ -8,15 +8,17 @@ from airdet.model.backbones.resnet_c4 import ResNetC4
 
 
 def _chelsea(size=224):
-    skimage_data = pytest.importorskip("skimage.data")
-    img = Image.fromarray(skimage_data.chelsea()).resize((size, size), Image.BILINEAR)
+    import skimage.data  # test-only dependency (the [test] extra)
+
+    img = Image.fromarray(skimage.data.chelsea()).resize((size, size), Image.BILINEAR)
     return (torch.from_numpy(np.array(img)).permute(2, 0, 1)[None].float() - 127.5) / 128
 
 
 def test_lite0_matches_reference_implementation_and_sees_a_cat():
-    ref_pkg = pytest.importorskip("efficientnet_lite_pytorch")  # test-only dependency
+    import efficientnet_lite_pytorch  # the reference implementation, a test-only dependency
+
     path = packaged_weights_path("efficientnet_lite0")
-    ref = ref_pkg.EfficientNet.from_pretrained("efficientnet-lite0", weights_path=str(path)).eval()
+    ref = efficientnet_lite_pytorch.EfficientNet.from_pretrained("efficientnet-lite0", weights_path=str(path)).eval()
     ours = efficientnet_lite("efficientnet_lite0", "imagenet").eval()
     x = _chelsea()
     with torch.no_grad():

@@ -52,7 +52,7 @@ def test_classifier_patch_relation_equals_conv_of_concatenation():
     rois, protos, branch = torch.randn(4, 8, 7, 7), torch.randn(2, 8, 7, 7), torch.tensor([0, 1, 1, 0])
     logits = head(rois, protos, branch)
     assert logits.shape == (4, 2)
-    split = head.patch_relation(rois, protos, branch)
+    split = head.patch_relation(head.query_maps(rois)[1], protos, branch)
     x = torch.relu(head.patch_in(torch.cat([rois, protos[branch]], 1)))
     x = torch.relu(head.patch_mid(torch.nn.functional.avg_pool2d(x, 3, 1)))
     direct = head.patch_logits(torch.relu(head.patch_out(x)).mean((2, 3)))
