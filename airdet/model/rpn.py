@@ -6,7 +6,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torchvision.models.detection._utils import BalancedPositiveNegativeSampler, BoxCoder, Matcher
 from torchvision.models.detection.anchor_utils import AnchorGenerator
-from torchvision.ops import batched_nms, box_iou, clip_boxes_to_image, remove_small_boxes
+from torchvision.ops import batched_nms, box_iou, remove_small_boxes
 
 from .losses import rpn_box_loss, rpn_objectness_loss
 from .relations import init_linear
@@ -158,4 +158,4 @@ class SupportGuidedRPN(nn.Module):
         return list(boxes[keep].split(counts))
 
 
-__all__ = ["SupportGuidedRPN", "anchor_grid", "rank_within_groups", "clip_boxes_to_image"]
+__all__ = ["SupportGuidedRPN", "anchor_grid", "rank_within_groups"]
