@@ -58,8 +58,8 @@ def test_resnet50_c4_shapes_random_init_warns(tmp_path):
     assert not any(p.requires_grad for p in bb.res3.parameters())
     assert all(p.requires_grad for p in bb.res4.parameters())
     # A local weights file (here: these very weights) loads without touching the network.
-    from safetensors.torch import save_file
     import torchvision
+    from safetensors.torch import save_file
 
     net = torchvision.models.resnet50()
     save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(tmp_path / "r50.safetensors"))

@@ -2,8 +2,13 @@ import math
 
 import torch
 
-from airdet.model.losses import (box_regression_loss, relation_classification_loss, rpn_box_loss,
-                                 rpn_objectness_loss, select_hard_examples)
+from airdet.model.losses import (
+    box_regression_loss,
+    relation_classification_loss,
+    rpn_box_loss,
+    rpn_objectness_loss,
+    select_hard_examples,
+)
 
 
 def test_rpn_objectness_is_mean_bce_over_sampled_anchors():

@@ -13,7 +13,7 @@ def test_channel_relation_is_sum_of_joint_and_separate_terms():
     a, b = torch.randn(2, 6, 5, 5), torch.randn(2, 6, 5, 5)
 
     def term(block, x, w, bn_slice):
-        conv, bn = block[0], block[1]
+        bn = block[1]
         y = F.conv2d(x, w)
         y = (y - bn.running_mean[bn_slice, None, None]) / torch.sqrt(bn.running_var[bn_slice, None, None] + bn.eps)
         return F.relu(y * bn.weight[bn_slice, None, None] + bn.bias[bn_slice, None, None])

@@ -190,11 +190,3 @@ class EfficientNetLiteC4(Backbone):
         self.channels = {"res2": out(self.res2), "res3": out(self.res3), "res4": out(self.res4),
                          "res5": out(self.res5)}
         self.freeze([self.stem, self.res2, self.res3, self.res4][:frozen_stages])
-
-    def forward(self, images: Tensor) -> dict[str, Tensor]:
-        r2 = self.res2(self.stem(images))
-        r3 = self.res3(r2)
-        return {"res2": r2, "res3": r3, "res4": self.res4(r3)}
-
-    def roi_head(self, x: Tensor) -> Tensor:
-        return self.res5(x)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import torch
 from torch import Tensor, nn
-from torchvision.models import ResNet101_Weights, ResNet50_Weights, resnet50, resnet101
+from torchvision.models import ResNet50_Weights, ResNet101_Weights, resnet50, resnet101
 from torchvision.ops.misc import FrozenBatchNorm2d
 
 from .base import Backbone
@@ -43,14 +43,6 @@ class ResNetC4(Backbone):
         self.res2, self.res3, self.res4, self.res5 = net.layer1, net.layer2, net.layer3, net.layer4
         self.channels = {"res2": 256, "res3": 512, "res4": 1024, "res5": 2048}
         self.freeze([self.stem, self.res2, self.res3, self.res4][:frozen_stages])
-
-    def forward(self, images: Tensor) -> dict[str, Tensor]:
-        r2 = self.res2(self.stem(images))
-        r3 = self.res3(r2)
-        return {"res2": r2, "res3": r3, "res4": self.res4(r3)}
-
-    def roi_head(self, x: Tensor) -> Tensor:
-        return self.res5(x)
 
 
 def load_state_dict_file(path: str | Path) -> dict[str, Tensor]:
