@@ -30,6 +30,22 @@ def test_lite0_matches_reference_implementation_and_sees_a_cat():
     assert 281 <= cls <= 285, f"chelsea classified as ImageNet class {cls}"
 
 
+@pytest.mark.parametrize("variant, size, channels", [
+    ("efficientnet_lite1", 240, {"res2": 24, "res3": 40, "res4": 112, "res5": 320}),
+    ("efficientnet_lite2", 260, {"res2": 24, "res3": 48, "res4": 120, "res5": 352}),
+])
+def test_lite1_lite2_match_reference(variant, size, channels):
+    import efficientnet_lite_pytorch
+
+    path = packaged_weights_path(variant)
+    ref = efficientnet_lite_pytorch.EfficientNet.from_pretrained(variant.replace("_", "-"), weights_path=str(path))
+    ours = efficientnet_lite(variant, "imagenet").eval()
+    x = torch.randn(1, 3, size, size)
+    with torch.no_grad():
+        torch.testing.assert_close(ours(x), ref.eval()(x), atol=1e-4, rtol=1e-4)
+    assert EfficientNetLiteC4(variant, weights="imagenet").channels == channels
+
+
 def test_lite0_detection_backbone_shapes_and_freezing():
     bb = EfficientNetLiteC4("efficientnet_lite0", weights="imagenet", frozen_stages=2).eval()
     f = bb(torch.randn(1, 3, 128, 160))
