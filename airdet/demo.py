@@ -47,7 +47,7 @@ def make_scene(rng: np.random.Generator, shapes: list[str], h: int = 480, w: int
     objects = []
     for shape in shapes:
         for _ in range(50):
-            s = float(rng.uniform(50, 140))
+            s = float(rng.uniform(min(50, 0.3 * min(h, w)), min(140, 0.9 * min(h, w))))
             x1, y1 = float(rng.uniform(0, w - s)), float(rng.uniform(0, h - s))
             box = [x1, y1, x1 + s, y1 + s]
             if all(box[2] < p[0] or box[0] > p[2] or box[3] < p[1] or box[1] > p[3] for p in placed):

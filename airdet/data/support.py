@@ -2,9 +2,12 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from PIL import Image
+
+from .dataset import DatasetError, DetectionDataset
 
 
 def crop_support(image: np.ndarray, box_xyxy: np.ndarray | list[float], size: int = 320,
@@ -36,3 +39,52 @@ def crop_support(image: np.ndarray, box_xyxy: np.ndarray | list[float], size: in
     scale = size / side
     box = np.array([(x1 - ox) * scale, (y1 - oy) * scale, (x2 - ox) * scale, (y2 - oy) * scale], dtype=np.float32)
     return crop, box
+
+
+@dataclass
+class SupportShot:
+    """One support: an image and the box of the class in it."""
+
+    image_id: int
+    box_xyxy: list[float]
+    annotation_id: int = -1
+
+
+class SupportPool:
+    """Support candidates per class, drawn from a dataset, never from excluded (query/test) images.
+
+    Args:
+        dataset: where supports come from.
+        category_ids: classes to draw for.
+        exclude_images: image ids that may never provide a support (the test images of the evaluated group).
+        min_area: candidate boxes smaller than this are ignored (tiny supports carry little signal).
+    """
+
+    def __init__(self, dataset: DetectionDataset, category_ids: list[int], exclude_images: set[int] | None = None,
+                 min_area: float = 0.0) -> None:
+        self.dataset = dataset
+        excluded = exclude_images or set()
+        self.candidates: dict[int, list[SupportShot]] = {}
+        for c in category_ids:
+            self.candidates[c] = [SupportShot(a.image_id, a.bbox_xyxy, a.id)
+                                  for a in dataset.annotations_of_category(c)
+                                  if a.image_id not in excluded and not a.iscrowd
+                                  and a.bbox_xywh[2] * a.bbox_xywh[3] >= min_area]
+
+    def sample(self, category_id: int, k: int, rng: np.random.Generator,
+               exclude_images: set[int] | frozenset = frozenset()) -> list[SupportShot]:
+        """K shots of a class from K different images (none in ``exclude_images``).
+
+        Raises:
+            DatasetError: fewer than K distinct candidate images.
+        """
+        by_image: dict[int, list[SupportShot]] = {}
+        for s in self.candidates.get(category_id, []):
+            if s.image_id not in exclude_images:
+                by_image.setdefault(s.image_id, []).append(s)
+        if len(by_image) < k:
+            name = self.dataset.categories.get(category_id, category_id)
+            raise DatasetError(f"class {name!r} has {len(by_image)} support candidate images, fewer than K={k}")
+        images = sorted(by_image)
+        chosen = rng.choice(len(images), size=k, replace=False)
+        return [by_image[images[i]][int(rng.integers(len(by_image[images[i]])))] for i in sorted(chosen)]
