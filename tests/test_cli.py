@@ -28,3 +28,24 @@ def test_demo_runs_end_to_end_and_says_it_is_untrained(tmp_path):
     assert "UNTRAINED" in r.stdout and "ms per 640x480 image" in r.stdout
     out = tmp_path / "query_0.jpg"
     assert Image.open(out).size == (640, 480)
+
+
+def test_eval_cli_with_template_baseline(tmp_path):
+    import json
+
+    from tests.fixtures import make_coco
+
+    path = make_coco(tmp_path / "data", 10, seed=4)
+    out = tmp_path / "out"
+    r = run("eval", "--method", "template", "--coco", str(path), "--images", str(path.parent / "images"),
+            "--support-fraction", "0.4", "--shots", "1", "2",
+            "--groups", "2", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert set(report["shots"]) == {"1", "2"} and len(report["shots"]["2"]["groups"]) == 2
+    assert report["num_test_images"] == 6
+    assert (out / "ap_vs_shots.png").is_file() and (out / "pr_curves.png").is_file()
+    assert "| shots | AP |" in r.stdout
+    r = run("eval", "--method", "template", "--coco", str(path), "--images", str(path.parent / "images"),
+            "--classes", "nope", "--out", str(out))
+    assert r.returncode == 2 and "no category named 'nope'" in r.stderr

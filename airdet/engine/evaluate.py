@@ -75,8 +75,16 @@ def coco_metrics(gt: dict, results: list[dict], category_ids: list[int], image_i
     per_class = {}
     for k, c in enumerate(ev.params.catIds):
         p = precision[:, :, k, 0, -1]
-        per_class[c] = float(p[p > -1].mean() * 100) if (p > -1).any() else 0.0
+        per_class[int(c)] = float(p[p > -1].mean() * 100) if (p > -1).any() else 0.0
     return stats, per_class, ev
+
+
+def pr_curve(ev, category_id: int) -> list[float]:
+    """Precision at the 101 recall points, IoU 0.5, all areas, 100 detections (zeros without an evaluation)."""
+    if ev is None:
+        return [0.0] * 101
+    k = [int(c) for c in ev.params.catIds].index(category_id)
+    return np.clip(ev.eval["precision"][0, :, k, 0, -1], 0, None).tolist()
 
 
 def load_support_file(path: str | Path) -> tuple[int, list[dict[int, list[SupportShot]]]]:
@@ -171,8 +179,7 @@ def evaluate(method: FewShotMethod, test: DetectionDataset, category_ids: list[i
         results, t_detect, t_register = run_group(method, test, source, supports, cfg, progress)
         stats, per_class, ev = coco_metrics(gt, results, category_ids, image_ids)
         entry = {"stats": stats, "per_class_ap": per_class, "num_detections": len(results),
-                 "pr50": {c: (np.clip(ev.eval["precision"][0, :, i, 0, -1], 0, None).tolist() if ev else [0.0] * 101)
-                          for i, c in enumerate(category_ids)},
+                 "pr50": {c: pr_curve(ev, c) for c in category_ids},
                  "supports": {c: [{"image_id": s.image_id, "bbox_xyxy": s.box_xyxy} for s in v]
                               for c, v in supports.items()}, "detect_s": t_detect, "register_s": t_register}
         report["shots"].setdefault(k, {"groups": []})["groups"].append(entry)
