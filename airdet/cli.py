@@ -12,6 +12,18 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    import json
+
+    from .config import load_config
+    from .engine.train import train
+
+    cfg = load_config(args.config, args.overrides)
+    summary = train(cfg, resume=args.resume, progress=not args.no_progress)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
 def _presets(args: argparse.Namespace) -> int:
     from .config import preset_names
 
@@ -139,6 +151,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="outputs/eval")
     p.add_argument("--device", default="cpu")
     p.set_defaults(func=_eval)
+    p = sub.add_parser("train", help="episodic base training (one process, or many under torchrun)")
+    p.add_argument("config", help="YAML config or preset name")
+    p.add_argument("overrides", nargs="*", help="dotted key=value overrides, e.g. train.max_iter=100")
+    p.add_argument("--resume", action="store_true", help="continue the run in train.output_dir exactly")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_train)
     p = sub.add_parser("presets", help="list the model presets")
     p.set_defaults(func=_presets)
     p = sub.add_parser("info", help="parameter counts of a preset or config")
@@ -148,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError, RuntimeError, KeyError) as e:
+    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError, KeyError) as e:
         print(f"airdet: error: {e}", file=sys.stderr)
         return 2
 

@@ -85,9 +85,55 @@ class ModelConfig:
 
 
 @dataclass
+class DataConfig:
+    train_json: str = ""  # COCO-format training annotations
+    train_images: str = ""  # their image folder (default: the JSON's folder)
+    base_classes: tuple[str, ...] = ()  # class names to train on; empty = all except novel_classes
+    novel_classes: tuple[str, ...] = ()  # never seen in training
+    coco_protocol: bool = False  # base = the 60 non-VOC COCO classes (by category id)
+    min_area: float = 1024.0  # base boxes under this area (32 x 32) are dropped
+    shots: int = 10
+    ways: int = 2
+    num_workers: int = 2
+    flip: bool = True
+    val_json: str = ""  # optional periodic evaluation set (novel classes of it)
+    val_images: str = ""
+    val_classes: tuple[str, ...] = ()
+    val_shots: int = 3
+    val_groups: int = 1
+    val_max_images: int = 50
+
+
+@dataclass
+class TrainConfig:
+    output_dir: str = "outputs/train"
+    device: str = "auto"  # auto = cuda if available
+    seed: int = 0
+    batch_size: int = 8  # queries per iteration, over all ranks
+    max_iter: int = 80000
+    lr: float = 0.004
+    head_lr_mult: float = 2.0  # relation head + PRE, as released
+    early_backbone_lr_mult: float = 0.5  # res2 and res3, as released
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    warmup_iters: int = 1000
+    warmup_factor: float = 0.1
+    steps: tuple[int, ...] = (60000, 80000)
+    gamma: float = 0.1
+    clip_grad_norm: float = 0.0  # 0 = off
+    amp: bool = True  # mixed precision, CUDA only
+    checkpoint_period: int = 5000
+    keep_last: int = 3
+    log_period: int = 20
+    eval_period: int = 0  # 0 = no periodic evaluation
+
+
+@dataclass
 class AirDetConfig:
     name: str = "airdet_r101"
     model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
 
 
 class ConfigError(ValueError):

@@ -87,6 +87,20 @@ class EpisodeDataset(Dataset):
         self.shots, self.ways, self.support_size, self.context = shots, ways, support_size, context
         self.seed, self.flip = seed, flip
         self.classes = sorted(pool.candidates)
+        # A query needs its own class's K supports from other images and ways-1 classes absent from it; records
+        # that cannot have both are dropped here (and counted) rather than failing mid-training.
+        usable = [r for r in records if self._has_supports(r)]
+        self.dropped = len(records) - len(usable)
+        self.records = usable
+
+    def _has_supports(self, record: QueryRecord) -> bool:
+        own = {s.image_id for s in self.pool.candidates.get(record.category_id, [])} - {record.image_id}
+        if len(own) < self.shots:
+            return False
+        present = {a.category_id for a in self.dataset.annotations_of_image(record.image_id)}
+        negatives = [c for c in self.classes if c not in present
+                     and len({s.image_id for s in self.pool.candidates[c]} - {record.image_id}) >= self.shots]
+        return len(negatives) >= self.ways - 1
 
     def __len__(self) -> int:
         return len(self.records)

@@ -1,0 +1,273 @@
+"""Episodic base training: one process or many under torchrun, exact resume, JSONL + TensorBoard logs.
+
+    airdet train configs/lite0_synth.yaml train.max_iter=2000
+    torchrun --nproc_per_node 4 -m airdet.cli train configs/coco_r101_base.yaml
+"""
+from __future__ import annotations
+
+import json
+import math
+import random
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+from torch.utils.data import DataLoader
+
+from ..build import build_airdet
+from ..checkpoint import save_checkpoint
+from ..config import AirDetConfig, config_to_dict
+from ..data.base_set import prepare_base_set
+from ..data.dataset import DatasetError, DetectionDataset, load_coco
+from ..data.episodes import EpisodeDataset, EpisodeSampler, collate_episodes, episode_inputs
+from ..data.splits import coco_split
+from ..data.support import SupportPool
+from ..model.airdet import AirDet
+from .distributed import DistInfo, all_reduce_mean, barrier, cleanup, init_distributed
+from .optim import build_optimizer, build_scheduler
+from .state import latest_checkpoint, load_training_state, save_training_state
+
+LOSS_KEYS = ("loss_rpn_cls", "loss_rpn_box", "loss_cls", "loss_box_reg")
+
+
+class TrainingError(RuntimeError):
+    """Training cannot go on (a non-finite loss, bad data); the last good checkpoint is untouched."""
+
+
+class EpisodeModel(nn.Module):
+    """Support encoding + detection losses in one forward, so that DDP sees every parameter's use."""
+
+    def __init__(self, model: AirDet) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, inputs: dict) -> dict[str, Tensor]:
+        prototypes = self.model.encode_supports(inputs["crops"], inputs["crop_boxes"])
+        _, losses = self.model(inputs["images"], prototypes, inputs["query_index"], inputs["labels"],
+                               inputs["gt_boxes"])
+        return losses
+
+
+def resolve_device(name: str) -> str:
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"train.device={name!r} but CUDA is not available")
+    return name
+
+
+def base_class_ids(ds: DetectionDataset, cfg: AirDetConfig) -> list[int]:
+    d = cfg.data
+    if d.coco_protocol:
+        return coco_split(ds, "base")
+    novel = {ds.category_id(n) for n in d.novel_classes}
+    if d.base_classes:
+        ids = [ds.category_id(n) for n in d.base_classes]
+        overlap = novel & set(ids)
+        if overlap:
+            raise DatasetError(f"classes {[ds.categories[i] for i in overlap]} are both base and novel")
+        return ids
+    return sorted(c for c in ds.categories if c not in novel)
+
+
+def build_episodes(cfg: AirDetConfig, info: DistInfo) -> tuple[EpisodeDataset, str]:
+    d = cfg.data
+    if not d.train_json:
+        raise DatasetError("data.train_json is not set: give the COCO-format training annotations")
+    ds = load_coco(d.train_json, d.train_images or None, name="train")
+    base = base_class_ids(ds, cfg)
+    records, report = prepare_base_set(ds, base, d.min_area)
+    if not records:
+        raise DatasetError(f"no training records left after preparation:\n{report}")
+    pool = SupportPool(ds, base, min_area=d.min_area)
+    episodes = EpisodeDataset(ds, records, pool, d.shots, d.ways, cfg.model.input.support_size,
+                              cfg.model.input.support_context, cfg.train.seed, d.flip)
+    report.add(f"drop records without {d.shots} supports of their class and {d.ways - 1} absent classes",
+               0, episodes.dropped)
+    if not episodes.records:
+        raise DatasetError(f"no usable training episodes:\n{report}")
+    return episodes, str(report)
+
+
+class MetricsLog:
+    """JSONL metrics (one object per logged iteration) and TensorBoard scalars, on the main rank only."""
+
+    def __init__(self, out_dir: Path, enabled: bool, start_iter: int) -> None:
+        self.enabled = enabled
+        self.path = out_dir / "metrics.jsonl"
+        self.tb = None
+        if not enabled:
+            return
+        if self.path.exists():  # a resumed run rewrites what came after its checkpoint
+            keep = [ln for ln in self.path.read_text().splitlines() if ln and json.loads(ln)["iteration"] <= start_iter]
+            self.path.write_text("".join(ln + "\n" for ln in keep))
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.tb = SummaryWriter(str(out_dir / "tensorboard"), purge_step=start_iter + 1)
+        except ImportError:  # tensorboard is a dependency; keep training if someone removed it
+            self.tb = None
+
+    def write(self, iteration: int, values: dict[str, float]) -> None:
+        if not self.enabled:
+            return
+        with self.path.open("a") as f:
+            f.write(json.dumps({"iteration": iteration, **values}) + "\n")
+        if self.tb is not None:
+            for k, v in values.items():
+                self.tb.add_scalar(k, v, iteration)
+
+    def close(self) -> None:
+        if self.tb is not None:
+            self.tb.close()
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def train(cfg: AirDetConfig, resume: bool = False, progress: bool = True) -> dict:
+    """Run (or resume) base training as ``cfg.train`` and ``cfg.data`` say; returns a summary dict.
+
+    Raises:
+        DatasetError: missing or unusable training data.
+        ResumeError: ``resume`` against a checkpoint of another config.
+        TrainingError: a non-finite loss (the message names the iteration).
+    """
+    t_cfg = cfg.train
+    device = resolve_device(t_cfg.device)
+    info = init_distributed(device)
+    try:
+        return _train(cfg, resume, progress, device, info)
+    finally:
+        cleanup(info)
+
+
+def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: DistInfo) -> dict:
+    t_cfg = cfg.train
+    if t_cfg.batch_size % info.world_size:
+        raise ValueError(f"train.batch_size={t_cfg.batch_size} is not divisible by {info.world_size} ranks")
+    per_rank = t_cfg.batch_size // info.world_size
+    out = Path(t_cfg.output_dir)
+    episodes, prep_report = build_episodes(cfg, info)
+    seed_everything(t_cfg.seed)  # same initial weights on every rank (DDP also broadcasts rank 0's)
+    model = build_airdet(cfg.model).to(device)
+    wrapper: nn.Module = EpisodeModel(model)
+    if info.enabled:
+        wrapper = nn.parallel.DistributedDataParallel(
+            wrapper, device_ids=[info.local_rank] if device.startswith("cuda") else None)
+    optimizer = build_optimizer(model, t_cfg.lr, t_cfg.momentum, t_cfg.weight_decay, t_cfg.head_lr_mult,
+                                t_cfg.early_backbone_lr_mult)
+    scheduler = build_scheduler(optimizer, t_cfg.warmup_iters, t_cfg.warmup_factor, t_cfg.steps, t_cfg.gamma)
+    config_dict = config_to_dict(cfg)
+    start_iter = 0
+    if resume:
+        last = latest_checkpoint(out)
+        if last is None:
+            raise FileNotFoundError(f"--resume: no checkpoint in {out}")
+        meta = load_training_state(last, model, optimizer, scheduler, config_dict)
+        start_iter = meta["iteration"]
+    elif latest_checkpoint(out) is not None:
+        raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or choose another output_dir")
+    if info.is_main:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.json").write_text(json.dumps(config_dict, indent=2))
+        (out / "data_preparation.txt").write_text(prep_report + "\n")
+    sampler = EpisodeSampler(len(episodes.records), t_cfg.seed, info.rank, info.world_size,
+                             start=start_iter * t_cfg.batch_size, num_draws=t_cfg.max_iter * t_cfg.batch_size)
+    loader = DataLoader(episodes, batch_size=per_rank, sampler=sampler, num_workers=cfg.data.num_workers,
+                        collate_fn=collate_episodes, persistent_workers=cfg.data.num_workers > 0)
+    use_amp = t_cfg.amp and device.startswith("cuda")
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    log = MetricsLog(out, info.is_main, start_iter)
+    bar = None
+    if progress and info.is_main:
+        from tqdm import tqdm
+
+        bar = tqdm(total=t_cfg.max_iter, initial=start_iter, desc="train", dynamic_ncols=True)
+    wrapper.train()
+    t_start, last_ckpt_s, iteration = time.perf_counter(), [], start_iter
+    peak_rss = 0
+    for batch in loader:
+        inputs = episode_inputs(batch, device)
+        with torch.autocast("cuda", enabled=use_amp):
+            losses = wrapper(inputs)
+        total = sum(losses.values())
+        values = all_reduce_mean(torch.stack([losses[k].detach().float() for k in LOSS_KEYS]), info)
+        if not torch.isfinite(values).all() or not math.isfinite(float(total.detach())):
+            named = {k: float(v) for k, v in zip(LOSS_KEYS, values)}
+            raise TrainingError(f"non-finite loss at iteration {iteration + 1}: {named}; stopping. The last good "
+                                f"checkpoint ({latest_checkpoint(out)}) is unchanged; lower train.lr or enable "
+                                "train.clip_grad_norm")
+        optimizer.zero_grad(set_to_none=True)
+        scaler.scale(total).backward()
+        if t_cfg.clip_grad_norm > 0:
+            scaler.unscale_(optimizer)
+            torch.nn.utils.clip_grad_norm_(model.parameters(), t_cfg.clip_grad_norm)
+        scaler.step(optimizer)
+        scaler.update()
+        scheduler.step()
+        iteration += 1
+        if info.is_main and (iteration % t_cfg.log_period == 0 or iteration == t_cfg.max_iter or iteration == 1):
+            elapsed = time.perf_counter() - t_start
+            record = {k: float(v) for k, v in zip(LOSS_KEYS, values)}
+            record.update(total_loss=float(values.sum()), lr=optimizer.param_groups[0]["lr"],
+                          iters_per_s=(iteration - start_iter) / max(elapsed, 1e-9))
+            log.write(iteration, record)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix({k.replace("loss_", ""): f"{float(v):.3f}" for k, v in zip(LOSS_KEYS, values)})
+        if iteration % t_cfg.checkpoint_period == 0 or iteration == t_cfg.max_iter:
+            if not all(torch.isfinite(p).all() for p in model.parameters()):
+                raise TrainingError(f"non-finite weights after iteration {iteration}; not saving a checkpoint. "
+                                    f"The last good one ({latest_checkpoint(out)}) is unchanged")
+            if info.is_main:
+                t0 = time.perf_counter()
+                save_training_state(out, iteration, model, optimizer, scheduler, config_dict,
+                                    sampler_position=iteration * t_cfg.batch_size, keep_last=t_cfg.keep_last)
+                last_ckpt_s.append(time.perf_counter() - t0)
+            barrier(info)
+        if t_cfg.eval_period and iteration % t_cfg.eval_period == 0 and info.is_main:
+            log.write(iteration, periodic_eval(model, cfg))
+            wrapper.train()
+        peak_rss = max(peak_rss, _rss_mb())
+    wall = time.perf_counter() - t_start
+    if bar is not None:
+        bar.close()
+    log.close()
+    summary = {"iterations": iteration, "start_iteration": start_iter, "wall_s": wall, "world_size": info.world_size,
+               "iters_per_s": (iteration - start_iter) / max(wall, 1e-9), "peak_rss_mb": peak_rss,
+               "checkpoint_save_s": float(np.mean(last_ckpt_s)) if last_ckpt_s else None}
+    if info.is_main and iteration >= t_cfg.max_iter:
+        save_checkpoint(out / "model_final.safetensors", model, cfg, extra={"training": summary})
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def periodic_eval(model: AirDet, cfg: AirDetConfig) -> dict[str, float]:
+    """AP of the current model on the validation split (few images, one support group): a training signal."""
+    from ..api import Detector
+    from .evaluate import EvalConfig, evaluate
+
+    d = cfg.data
+    val = load_coco(d.val_json, d.val_images or None, name="val")
+    ids = [val.category_id(n) for n in d.val_classes] if d.val_classes else sorted(val.categories)
+    test = val.subset(set(sorted(val.images)[: d.val_max_images]), name="val")
+    det = Detector(model, cfg, device=next(model.parameters()).device)
+    report = evaluate(det, test, ids, support_source=val, progress=False,
+                      cfg=EvalConfig(shots=[d.val_shots], seeds=list(range(d.val_groups))))
+    mean = report["shots"][d.val_shots]["mean"]
+    return {"val_AP": mean["AP"], "val_AP50": mean["AP50"]}
+
+
+def _rss_mb() -> float:
+    try:
+        import resource
+
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    except ImportError:  # not on this platform
+        return 0.0
