@@ -21,6 +21,7 @@ def test_dotted_overrides_and_types():
     assert cfg.model.rpn.nms_thresh == 0.6
     assert cfg.model.input.min_size_train == (320, 352)
     assert cfg.model.backbone.weights is None and cfg.model.glr is False
+    assert load_config("airdet_lite0", ["train.lr=1e-3"]).train.lr == 0.001  # YAML 1.1 reads 1e-3 as a string
     with pytest.raises(ConfigError, match="expected an integer"):
         load_config("airdet_lite0", ["model.rpn.batch_size_per_image=lots"])
     with pytest.raises(ConfigError, match="key=value"):
