@@ -24,6 +24,18 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _finetune(args: argparse.Namespace) -> int:
+    import json
+
+    from .engine.finetune import finetune
+
+    summary = finetune(args.checkpoint, args.coco, args.classes, args.shots, args.out, images=args.images,
+                       seed=args.seed, overrides=args.overrides, progress=not args.no_progress)
+    print(json.dumps(summary, indent=2))
+    print(f"fine-tuning took {summary['finetune_minutes']:.2f} minutes (AirDet without fine-tuning: 0)")
+    return 0
+
+
 def _presets(args: argparse.Namespace) -> int:
     from .config import preset_names
 
@@ -157,6 +169,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--resume", action="store_true", help="continue the run in train.output_dir exactly")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_train)
+    p = sub.add_parser("finetune", help="fine-tune a trained model on K shots of novel classes (the comparison row)")
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--coco", required=True, help="COCO JSON holding the novel classes' images")
+    p.add_argument("--images")
+    p.add_argument("--classes", nargs="+", required=True)
+    p.add_argument("--shots", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="outputs/finetune")
+    p.add_argument("overrides", nargs="*", help="e.g. train.lr=0.001 train.max_iter=3000")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_finetune)
     p = sub.add_parser("presets", help="list the model presets")
     p.set_defaults(func=_presets)
     p = sub.add_parser("info", help="parameter counts of a preset or config")

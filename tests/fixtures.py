@@ -12,8 +12,10 @@ from airdet.demo import SHAPES, make_scene
 CATEGORY_IDS = {"star": 1, "ring": 2, "cross": 3}
 
 
-def make_coco(root: Path, n_images: int = 12, seed: int = 0, size=(120, 160)) -> Path:
+def make_coco(root: Path, n_images: int = 12, seed: int = 0, size=(120, 160),
+              category_ids: dict[str, int] | None = None) -> Path:
     """Scenes with 1-3 of the demo shapes each; returns the JSON path (images in root/images)."""
+    ids = category_ids or CATEGORY_IDS
     rng = np.random.default_rng(seed)
     (root / "images").mkdir(parents=True, exist_ok=True)
     images, anns = [], []
@@ -23,11 +25,11 @@ def make_coco(root: Path, n_images: int = 12, seed: int = 0, size=(120, 160)) ->
         Image.fromarray(img).save(root / "images" / f"{i:04d}.jpg", quality=95)
         images.append({"id": i, "file_name": f"{i:04d}.jpg", "width": img.shape[1], "height": img.shape[0]})
         for shape, (x1, y1, x2, y2) in objs:
-            anns.append({"id": len(anns) + 1, "image_id": i, "category_id": CATEGORY_IDS[shape],
+            anns.append({"id": len(anns) + 1, "image_id": i, "category_id": ids[shape],
                          "bbox": [x1, y1, x2 - x1, y2 - y1], "area": (x2 - x1) * (y2 - y1), "iscrowd": 0})
     path = root / "instances.json"
     path.write_text(json.dumps({"images": images, "annotations": anns,
-                                "categories": [{"id": v, "name": k} for k, v in CATEGORY_IDS.items()]}))
+                                "categories": [{"id": v, "name": k} for k, v in ids.items()]}))
     return path
 
 

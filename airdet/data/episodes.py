@@ -77,15 +77,18 @@ class EpisodeDataset(Dataset):
         support_size, context: support crop parameters.
         seed: base seed of all episode randomness.
         flip: horizontal-flip augmentation of the query.
+        self_support: let a query's own image provide supports too (fine-tuning on K shots, where the K images
+            are all there is); base training keeps it False.
     """
 
     def __init__(self, dataset: DetectionDataset, records: list[QueryRecord], pool: SupportPool, shots: int = 10,
-                 ways: int = 2, support_size: int = 320, context: int = 16, seed: int = 0, flip: bool = True) -> None:
+                 ways: int = 2, support_size: int = 320, context: int = 16, seed: int = 0, flip: bool = True,
+                 self_support: bool = False) -> None:
         if ways < 2:
             raise ValueError("contrastive episodes need ways >= 2 (the class plus at least one negative)")
         self.dataset, self.records, self.pool = dataset, records, pool
         self.shots, self.ways, self.support_size, self.context = shots, ways, support_size, context
-        self.seed, self.flip = seed, flip
+        self.seed, self.flip, self.self_support = seed, flip, self_support
         self.classes = sorted(pool.candidates)
         # A query needs its own class's K supports from other images and ways-1 classes absent from it; records
         # that cannot have both are dropped here (and counted) rather than failing mid-training.
@@ -94,13 +97,17 @@ class EpisodeDataset(Dataset):
         self.records = usable
 
     def _has_supports(self, record: QueryRecord) -> bool:
-        own = {s.image_id for s in self.pool.candidates.get(record.category_id, [])} - {record.image_id}
+        excl = self._excluded(record)
+        own = {s.image_id for s in self.pool.candidates.get(record.category_id, [])} - excl
         if len(own) < self.shots:
             return False
         present = {a.category_id for a in self.dataset.annotations_of_image(record.image_id)}
         negatives = [c for c in self.classes if c not in present
-                     and len({s.image_id for s in self.pool.candidates[c]} - {record.image_id}) >= self.shots]
+                     and len({s.image_id for s in self.pool.candidates[c]} - excl) >= self.shots]
         return len(negatives) >= self.ways - 1
+
+    def _excluded(self, record: QueryRecord) -> set[int]:
+        return set() if self.self_support else {record.image_id}
 
     def __len__(self) -> int:
         return len(self.records)
@@ -108,15 +115,15 @@ class EpisodeDataset(Dataset):
     def negative_classes(self, record: QueryRecord, rng: np.random.Generator) -> list[int]:
         present = {a.category_id for a in self.dataset.annotations_of_image(record.image_id)}
         options = [c for c in self.classes if c not in present
-                   and len({s.image_id for s in self.pool.candidates[c]} - {record.image_id}) >= self.shots]
+                   and len({s.image_id for s in self.pool.candidates[c]} - self._excluded(record)) >= self.shots]
         if len(options) < self.ways - 1:
             raise DatasetError(f"image {record.image_id}: only {len(options)} classes absent from it have "
                                f"{self.shots} supports; need {self.ways - 1} negatives")
         return [options[i] for i in rng.choice(len(options), size=self.ways - 1, replace=False)]
 
-    def supports(self, category_id: int, query_image: int, rng: np.random.Generator) -> tuple[Tensor, Tensor]:
+    def supports(self, category_id: int, record: QueryRecord, rng: np.random.Generator) -> tuple[Tensor, Tensor]:
         crops, boxes = [], []
-        for shot in self.pool.sample(category_id, self.shots, rng, exclude_images={query_image}):
+        for shot in self.pool.sample(category_id, self.shots, rng, exclude_images=self._excluded(record)):
             img = load_image(self.dataset.image_path(shot.image_id), what=f"support image {shot.image_id}")
             crop, box = crop_support(img, shot.box_xyxy, self.support_size, self.context)
             crops.append(torch.from_numpy(crop).permute(2, 0, 1))
@@ -134,7 +141,7 @@ class EpisodeDataset(Dataset):
             w = image.shape[1]
             boxes = torch.stack([w - boxes[:, 2], boxes[:, 1], w - boxes[:, 0], boxes[:, 3]], dim=1)
         classes = [rec.category_id, *self.negative_classes(rec, rng)]
-        crops, crop_boxes = zip(*(self.supports(c, rec.image_id, rng) for c in classes))
+        crops, crop_boxes = zip(*(self.supports(c, rec, rng) for c in classes))
         return {"image": torch.from_numpy(image).permute(2, 0, 1), "boxes": boxes, "image_id": rec.image_id,
                 "category_ids": classes, "support_crops": torch.stack(crops), "support_boxes": torch.stack(crop_boxes),
                 "draw": draw}

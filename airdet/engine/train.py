@@ -72,7 +72,7 @@ def base_class_ids(ds: DetectionDataset, cfg: AirDetConfig) -> list[int]:
     return sorted(c for c in ds.categories if c not in novel)
 
 
-def build_episodes(cfg: AirDetConfig, info: DistInfo) -> tuple[EpisodeDataset, str]:
+def build_episodes(cfg: AirDetConfig, info: DistInfo | None = None) -> tuple[EpisodeDataset, str]:
     d = cfg.data
     if not d.train_json:
         raise DatasetError("data.train_json is not set: give the COCO-format training annotations")
@@ -130,8 +130,12 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def train(cfg: AirDetConfig, resume: bool = False, progress: bool = True) -> dict:
+def train(cfg: AirDetConfig, resume: bool = False, progress: bool = True, episodes: EpisodeDataset | None = None,
+          init_weights: str | Path | None = None) -> dict:
     """Run (or resume) base training as ``cfg.train`` and ``cfg.data`` say; returns a summary dict.
+
+    ``episodes`` replaces the ones ``cfg.data`` describes (fine-tuning passes its K-shot episodes), and
+    ``init_weights`` starts from a model checkpoint instead of the preset's initialisation.
 
     Raises:
         DatasetError: missing or unusable training data.
@@ -142,20 +146,29 @@ def train(cfg: AirDetConfig, resume: bool = False, progress: bool = True) -> dic
     device = resolve_device(t_cfg.device)
     info = init_distributed(device)
     try:
-        return _train(cfg, resume, progress, device, info)
+        return _train(cfg, resume, progress, device, info, episodes, init_weights)
     finally:
         cleanup(info)
 
 
-def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: DistInfo) -> dict:
+def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: DistInfo,
+           episodes: EpisodeDataset | None, init_weights: str | Path | None) -> dict:
     t_cfg = cfg.train
     if t_cfg.batch_size % info.world_size:
         raise ValueError(f"train.batch_size={t_cfg.batch_size} is not divisible by {info.world_size} ranks")
     per_rank = t_cfg.batch_size // info.world_size
     out = Path(t_cfg.output_dir)
-    episodes, prep_report = build_episodes(cfg, info)
+    if episodes is None:
+        episodes, prep_report = build_episodes(cfg, info)
+    else:
+        prep_report = f"{len(episodes.records)} given episode records"
     seed_everything(t_cfg.seed)  # same initial weights on every rank (DDP also broadcasts rank 0's)
     model = build_airdet(cfg.model).to(device)
+    if init_weights is not None:
+        from ..checkpoint import load_checkpoint
+
+        source, _ = load_checkpoint(init_weights)
+        model.load_state_dict(source.state_dict())
     wrapper: nn.Module = EpisodeModel(model)
     if info.enabled:
         wrapper = nn.parallel.DistributedDataParallel(

@@ -44,3 +44,47 @@ def test_bad_inputs(tmp_path):
     with pytest.raises(FileNotFoundError, match="no annotation file"):
         train(load_config("airdet_lite0", train_overrides(tmp_path, tmp_path / "b", 1,
                                                           ["data.train_json=/nonexistent/x.json"])), progress=False)
+
+
+def test_finetune_on_kshot_novel_data(tmp_path):
+    from airdet.data.dataset import load_coco
+    from airdet.engine.finetune import finetune
+
+    base = tmp_path / "base"
+    train(load_config("airdet_lite0", train_overrides(tmp_path, base, 2)), progress=False)
+    data = tmp_path / "data"
+    out = tmp_path / "ft"
+    summary = finetune(base / "model_final.safetensors", data / "instances.json", ["cross", "star"], shots=2,
+                       output_dir=out, images=data / "images", seed=1, progress=False,
+                       overrides=["train.max_iter=3", "train.lr=0.001", "train.checkpoint_period=10"])
+    assert summary["iterations"] == 3 and summary["finetune_minutes"] > 0
+    supports = json.loads((out / "supports.json").read_text())
+    ds = load_coco(data / "instances.json", data / "images")
+    for cid, shots in supports["groups"][0].items():
+        assert len(shots) == 2 and len({s["image_id"] for s in shots}) == 2
+        assert all(ds.categories[int(cid)] in ("cross", "star") for _ in shots)
+    assert (out / "model_final.safetensors").is_file()
+
+
+def test_paper_recipe_runs_five_iterations_on_a_fixture(tmp_path):
+    """configs/coco_r101_base.yaml (R101 C4, COCO base/novel protocol), narrowed heads, on a COCO-like fixture
+    whose three classes carry base-class COCO ids (8 truck, 10 traffic light, 11 fire hydrant) plus a novel one."""
+    from pathlib import Path
+
+    from tests.conftest import TINY
+    from tests.fixtures import make_coco
+
+    data = tmp_path / "coco"
+    make_coco(data, 12, seed=6, category_ids={"star": 8, "ring": 10, "cross": 1})
+    recipe = Path(__file__).parents[2] / "configs" / "coco_r101_base.yaml"
+    narrow = [o for o in TINY if not o.startswith("model.head.batch")] + ["model.head.batch_size_per_image=16"]
+    cfg = load_config(recipe, narrow + [
+        f"data.train_json={data / 'instances.json'}", f"data.train_images={data / 'images'}", "data.shots=2",
+        "data.num_workers=0", "data.min_area=0", "train.batch_size=2", "train.max_iter=5", "train.device=cpu",
+        f"train.output_dir={tmp_path / 'out'}", "train.checkpoint_period=5", "train.log_period=1"])
+    assert cfg.model.backbone.name == "resnet101_c4" and cfg.data.coco_protocol
+    summary = train(cfg, progress=False)
+    assert summary["iterations"] == 5
+    prep = (tmp_path / "out" / "data_preparation.txt").read_text()
+    assert "keep base-class" in prep  # the novel class (COCO id 1) was removed
+    assert len(losses(tmp_path / "out")) == 5

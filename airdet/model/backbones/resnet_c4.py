@@ -32,7 +32,9 @@ class ResNetC4(Backbone):
     def __init__(self, name: str, weights: str | None = "imagenet", frozen_stages: int = 1) -> None:
         super().__init__()
         builder, enum = _BUILDERS[name]
-        net = builder(weights=None, norm_layer=FrozenBatchNorm2d)
+        # zero_init_residual: each block starts as the identity, so a randomly initialised network with frozen
+        # (unit) BN statistics does not blow its activations up over 33 blocks. Loaded weights overwrite it.
+        net = builder(weights=None, norm_layer=FrozenBatchNorm2d, zero_init_residual=True)
         if weights == "imagenet":
             net.load_state_dict(enum.get_state_dict(progress=True))
         elif weights:
