@@ -36,6 +36,15 @@ def _finetune(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_build(args: argparse.Namespace) -> int:
+    from .bench.build import build
+
+    manifest = build(args.preset, args.out, seed=args.seed, progress=not args.no_progress)
+    print(f"built {args.preset!r} in {manifest['build_seconds']} s, {manifest['size_mb']} MB -> {args.out} "
+          f"({len(manifest['files'])} files; see stats.md and contact_sheet.jpg)")
+    return 0
+
+
 def _presets(args: argparse.Namespace) -> int:
     from .config import preset_names
 
@@ -180,6 +189,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("overrides", nargs="*", help="e.g. train.lr=0.001 train.max_iter=3000")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_finetune)
+    p = sub.add_parser("bench", help="the synthetic few-shot benchmark")
+    bench = p.add_subparsers(dest="bench_command", required=True)
+    b = bench.add_parser("build", help="render the benchmark's stored test sets and write its manifest")
+    b.add_argument("--preset", default="default", choices=("tiny", "default"))
+    b.add_argument("--out", default="data/synth")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--no-progress", action="store_true")
+    b.set_defaults(func=_bench_build)
     p = sub.add_parser("presets", help="list the model presets")
     p.set_defaults(func=_presets)
     p = sub.add_parser("info", help="parameter counts of a preset or config")

@@ -86,6 +86,8 @@ class ModelConfig:
 
 @dataclass
 class DataConfig:
+    synthetic: str = ""  # a built synthetic benchmark folder: train on its base classes, rendered on the fly
+    synthetic_repeats: int = 10  # records per synthetic base class (one pass of the sampler)
     train_json: str = ""  # COCO-format training annotations
     train_images: str = ""  # their image folder (default: the JSON's folder)
     base_classes: tuple[str, ...] = ()  # class names to train on; empty = all except novel_classes

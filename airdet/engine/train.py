@@ -74,6 +74,15 @@ def base_class_ids(ds: DetectionDataset, cfg: AirDetConfig) -> list[int]:
 
 def build_episodes(cfg: AirDetConfig, info: DistInfo | None = None) -> tuple[EpisodeDataset, str]:
     d = cfg.data
+    if d.synthetic:
+        from ..bench.synthetic import SyntheticEpisodes
+
+        if not (Path(d.synthetic) / "splits.json").is_file():
+            raise DatasetError(f"data.synthetic={d.synthetic!r} is not a built benchmark (no splits.json); "
+                               f"run: airdet bench build --out {d.synthetic}")
+        episodes = SyntheticEpisodes(d.synthetic, d.shots, d.ways, cfg.model.input.support_size,
+                                     cfg.model.input.support_context, cfg.train.seed, d.synthetic_repeats)
+        return episodes, f"synthetic: {len(episodes.assets)} base classes from {d.synthetic}, rendered on the fly"
     if not d.train_json:
         raise DatasetError("data.train_json is not set: give the COCO-format training annotations")
     ds = load_coco(d.train_json, d.train_images or None, name="train")

@@ -1,0 +1,90 @@
+import json
+
+import pytest
+import torch
+
+from airdet.bench.build import SPLITS, build
+from airdet.bench.synthetic import SyntheticEpisodes
+from airdet.data.dataset import load_coco
+from airdet.data.episodes import EpisodeSampler, collate_episodes, episode_inputs
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("synth")
+    return out, build("tiny", out, progress=False)
+
+
+def test_tiny_build_layout_and_stats(tiny):
+    out, manifest = tiny
+    for split in SPLITS:
+        test = load_coco(out / split / "test" / "instances.json")
+        sup = load_coco(out / split / "supports" / "instances.json")
+        assert len(test.images) == 16 and len(test.categories) >= 2
+        assert set(test.categories) == set(sup.categories)
+        assert all(len(sup.annotations_of_image(i)) == 1 for i in sup.images)  # one box per support image
+    stats = json.loads((out / "stats.json").read_text())
+    assert set(stats["size_histogram"]) >= {"small (<32^2)", "medium"}
+    assert (out / "contact_sheet.jpg").is_file()
+    assert manifest["generator_version"] and manifest["seed"] == 0 and manifest["sources"]
+
+
+def test_splits_are_disjoint(tiny):
+    out, _ = tiny
+    meta = json.loads((out / "splits.json").read_text())
+    seen = {n: "base" for n in meta["base"]}
+    for split, classes in meta["novel"].items():
+        for c in classes:
+            for asset in set(c["query_assets"]) | set(c["support_assets"]):
+                assert seen.setdefault(asset, split) == split, f"{asset} in {seen[asset]} and {split}"
+        if split.endswith("category"):
+            for c in classes:  # category level: supports are other members than the queries
+                assert not set(c["query_assets"]) & set(c["support_assets"])
+    photo = [a for a in meta["base_assets"].values() if a["domain"] == "photo"]
+    assert photo == [], "training must never see the photo domain"
+
+
+def test_same_seed_same_bytes(tiny, tmp_path):
+    _, first = tiny
+    again = build("tiny", tmp_path / "again", progress=False)
+    assert again["files"] == first["files"] and again["sources"] == first["sources"]
+    other = build("tiny", tmp_path / "other", seed=1, progress=False)
+    assert other["files"] != first["files"]
+
+
+def test_on_the_fly_episodes_feed_training(tiny):
+    out, _ = tiny
+    ds = SyntheticEpisodes(out, shots=2, ways=2, support_size=64, seed=3, repeats=2)
+    a, b = ds[(0, 4)], ds[(0, 4)]
+    assert torch.equal(a["image"], b["image"]) and torch.equal(a["support_crops"], b["support_crops"])
+    c = ds[(0, 5)]
+    assert not torch.equal(a["image"], c["image"])  # new scene at every draw
+    assert a["support_crops"].shape == (2, 2, 3, 64, 64) and a["category_ids"][0] != a["category_ids"][1]
+    batch = collate_episodes([ds[x] for x in list(EpisodeSampler(len(ds), num_draws=2))])
+    inp = episode_inputs(batch)
+    assert len(inp["images"]) == 2 and inp["crops"].shape[0] == 4
+
+
+def test_evaluator_reads_a_stored_split(tiny):
+    from airdet.baselines import TemplateMatcher
+    from airdet.engine.evaluate import EvalConfig, evaluate
+
+    out, _ = tiny
+    test = load_coco(out / "indomain_instance" / "test" / "instances.json")
+    sup = load_coco(out / "indomain_instance" / "supports" / "instances.json")
+    report = evaluate(TemplateMatcher(), test.subset(set(sorted(test.images)[:4])), sorted(test.categories),
+                      support_source=sup, cfg=EvalConfig(shots=[1], seeds=[0]), progress=False)
+    assert 0 <= report["shots"][1]["mean"]["AP50"] <= 100
+
+
+def test_training_on_the_fly_from_the_benchmark(tiny, tmp_path):
+    from airdet.config import load_config
+    from airdet.engine.train import train
+    from tests.conftest import TINY
+
+    out, _ = tiny
+    cfg = load_config("airdet_lite0", TINY + [f"data.synthetic={out}", "data.shots=2", "data.num_workers=0",
+                                              "train.batch_size=2", "train.max_iter=2", "train.device=cpu",
+                                              f"train.output_dir={tmp_path / 'run'}", "train.log_period=1"])
+    summary = train(cfg, progress=False)
+    assert summary["iterations"] == 2 and (tmp_path / "run" / "model_final.safetensors").is_file()
