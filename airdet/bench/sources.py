@@ -182,7 +182,10 @@ SKIMAGE_TEXTURES = ("brick", "grass", "gravel")
 
 @lru_cache(maxsize=16)
 def _skimage_image(name: str) -> np.ndarray:
-    import skimage.io
+    try:
+        import skimage.io
+    except ImportError as e:
+        raise ImportError("the synthetic benchmark uses scikit-image's bundled photos: pip install 'airdet[bench]'") from e
 
     folder = Path(__import__("skimage.data", fromlist=["__file__"]).__file__).parent
     path = next(p for p in folder.iterdir() if p.stem == name)
