@@ -26,8 +26,18 @@ from PIL import Image, ImageDraw
 
 from ..io import atomic_write_bytes
 from .scenes import compose
-from .sources import (DEBIAN_PACKAGES, EMOJI_FONT, ObjectAsset, SourceReport, check_cutout, discover_objects,
-                      file_sha256, load_asset, skimage_backgrounds, wallpaper_backgrounds)
+from .sources import (
+    DEBIAN_PACKAGES,
+    EMOJI_FONT,
+    ObjectAsset,
+    SourceReport,
+    check_cutout,
+    discover_objects,
+    file_sha256,
+    load_asset,
+    skimage_backgrounds,
+    wallpaper_backgrounds,
+)
 
 GENERATOR_VERSION = "1.0"
 SPLITS = ("indomain_instance", "indomain_category", "crossdomain_instance", "crossdomain_category")

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from ..data.support import crop_support
+from ..data.support import support_tensors
 from .scenes import compose
 from .sources import ObjectAsset
 
@@ -48,14 +48,12 @@ class SyntheticEpisodes(Dataset):
         return len(self.records)
 
     def render_supports(self, cls: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-        crops, boxes = [], []
+        shots = []
         for _ in range(self.shots):
             scene, placed = compose(rng, [(self.assets[cls], 0)], self.backgrounds, *self.scene_size,
                                     size_range=(48, 0.6), occluder_prob=0.0)
-            crop, box = crop_support(scene, placed[0].box_xyxy, self.support_size, self.context)
-            crops.append(torch.from_numpy(crop).permute(2, 0, 1))
-            boxes.append(torch.from_numpy(box))
-        return torch.stack(crops), torch.stack(boxes)
+            shots.append((scene, placed[0].box_xyxy))
+        return support_tensors(shots, self.support_size, self.context)
 
     def __getitem__(self, item: tuple[int, int]) -> dict:
         index, draw = item

@@ -148,6 +148,16 @@ def check_image_files(images: dict[int, ImageRecord], root: Path, source: str, s
     return {i: r for i, r in images.items() if r not in absent}
 
 
+def read_json(path: Path, what: str = "annotation file") -> dict:
+    """Parse a JSON file; a missing or malformed file gets an error naming it."""
+    if not path.is_file():
+        raise FileNotFoundError(f"no {what} at {path}")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise DatasetError(f"{path} is not valid JSON ({e})") from e
+
+
 def load_coco(json_path: str | Path, image_root: str | Path | None = None, missing: str = "error",
               name: str | None = None) -> DetectionDataset:
     """Read a COCO-format detection JSON.
@@ -162,12 +172,7 @@ def load_coco(json_path: str | Path, image_root: str | Path | None = None, missi
         FileNotFoundError, DatasetError: unreadable JSON, unknown ids, missing files (with ``missing="error"``).
     """
     json_path = Path(json_path)
-    if not json_path.is_file():
-        raise FileNotFoundError(f"no annotation file at {json_path}")
-    try:
-        data = json.loads(json_path.read_text())
-    except json.JSONDecodeError as e:
-        raise DatasetError(f"{json_path} is not valid JSON ({e})") from e
+    data = read_json(json_path)
     for key in ("images", "annotations", "categories"):
         if key not in data:
             raise DatasetError(f"{json_path} has no '{key}' list: not a COCO detection file")

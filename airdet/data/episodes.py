@@ -18,7 +18,7 @@ from torch.utils.data import Dataset, Sampler
 from ..io import load_image
 from .base_set import QueryRecord
 from .dataset import DatasetError, DetectionDataset
-from .support import SupportPool, crop_support
+from .support import SupportPool, support_tensors
 
 
 class EpisodeSampler(Sampler):
@@ -122,13 +122,9 @@ class EpisodeDataset(Dataset):
         return [options[i] for i in rng.choice(len(options), size=self.ways - 1, replace=False)]
 
     def supports(self, category_id: int, record: QueryRecord, rng: np.random.Generator) -> tuple[Tensor, Tensor]:
-        crops, boxes = [], []
-        for shot in self.pool.sample(category_id, self.shots, rng, exclude_images=self._excluded(record)):
-            img = load_image(self.dataset.image_path(shot.image_id), what=f"support image {shot.image_id}")
-            crop, box = crop_support(img, shot.box_xyxy, self.support_size, self.context)
-            crops.append(torch.from_numpy(crop).permute(2, 0, 1))
-            boxes.append(torch.from_numpy(box))
-        return torch.stack(crops), torch.stack(boxes)
+        shots = self.pool.sample(category_id, self.shots, rng, exclude_images=self._excluded(record))
+        return support_tensors([(load_image(self.dataset.image_path(s.image_id), what=f"support image {s.image_id}"),
+                                 s.box_xyxy) for s in shots], self.support_size, self.context)
 
     def __getitem__(self, item: tuple[int, int]) -> dict:
         index, draw = item

@@ -1,12 +1,11 @@
 """LVIS v1 JSON (COCO layout plus synonyms and exhaustiveness lists) as a DetectionDataset."""
 from __future__ import annotations
 
-import json
 import re
 from collections import Counter
 from pathlib import Path
 
-from .dataset import DatasetError, DetectionDataset, ImageRecord, check_image_files, validate_annotations
+from .dataset import DatasetError, DetectionDataset, ImageRecord, check_image_files, read_json, validate_annotations
 
 
 def normalise_name(name: str) -> str:
@@ -23,12 +22,7 @@ def load_lvis(json_path: str | Path, image_root: str | Path | None = None, missi
         resolve the paper's class names.
     """
     json_path = Path(json_path)
-    if not json_path.is_file():
-        raise FileNotFoundError(f"no LVIS annotation file at {json_path}")
-    try:
-        data = json.loads(json_path.read_text())
-    except json.JSONDecodeError as e:
-        raise DatasetError(f"{json_path} is not valid JSON ({e})") from e
+    data = read_json(json_path, "LVIS annotation file")
     root = Path(image_root) if image_root is not None else json_path.parent
     categories = {int(c["id"]): str(c["name"]) for c in data["categories"]}
     synonyms = {int(c["id"]): sorted({normalise_name(c["name"]), *map(normalise_name, c.get("synonyms", []))})

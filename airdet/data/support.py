@@ -5,6 +5,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 from PIL import Image
 
 from .dataset import DatasetError, DetectionDataset
@@ -39,6 +40,14 @@ def crop_support(image: np.ndarray, box_xyxy: np.ndarray | list[float], size: in
     scale = size / side
     box = np.array([(x1 - ox) * scale, (y1 - oy) * scale, (x2 - ox) * scale, (y2 - oy) * scale], dtype=np.float32)
     return crop, box
+
+
+def support_tensors(shots: list[tuple[np.ndarray, list[float]]], size: int, context: int
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Crop K (image, box) shots: ([K, 3, S, S] uint8, [K, 4] boxes in crop pixels)."""
+    crops, boxes = zip(*(crop_support(img, box, size, context) for img, box in shots))
+    return (torch.from_numpy(np.stack(crops)).permute(0, 3, 1, 2).contiguous(),
+            torch.from_numpy(np.stack(boxes)))
 
 
 @dataclass

@@ -1,8 +1,8 @@
 import json
 
+import numpy as np
 import pytest
 from PIL import Image
-import numpy as np
 
 from airdet.data.dataset import DatasetError, load_coco
 from airdet.data.lvis import load_lvis, normalise_name

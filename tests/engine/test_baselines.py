@@ -1,5 +1,5 @@
-import numpy as np
 import cv2
+import numpy as np
 
 from airdet.baselines import FeatureMatcher, TemplateMatcher
 
