@@ -88,3 +88,14 @@ def test_paper_recipe_runs_five_iterations_on_a_fixture(tmp_path):
     prep = (tmp_path / "out" / "data_preparation.txt").read_text()
     assert "keep base-class" in prep  # the novel class (COCO id 1) was removed
     assert len(losses(tmp_path / "out")) == 5
+
+
+def test_periodic_evaluation_lands_in_the_metrics_log(tmp_path):
+    data = tmp_path / "data"
+    out = tmp_path / "run"
+    cfg = load_config("airdet_lite0", train_overrides(tmp_path, out, 2, [
+        "train.eval_period=2", f"data.val_json={data / 'instances.json'}", f"data.val_images={data / 'images'}",
+        "data.val_classes=[cross]", "data.val_shots=1", "data.val_max_images=3"]))
+    train(cfg, progress=False)
+    evals = [r for r in losses(out) if "val_AP" in r]
+    assert len(evals) == 1 and evals[0]["iteration"] == 2 and 0 <= evals[0]["val_AP50"] <= 100
