@@ -14,11 +14,6 @@ class MeanAggregator(nn.Module):
         """shots: [N, K, C, h, w] -> [N, C, h, w]."""
         return shots.mean(dim=1)
 
-    def shot_weights(self, shots: Tensor) -> Tensor:
-        """[N, K, C, h, w] -> uniform weights [N, K, 1, h, w]."""
-        n, k, _, h, w = shots.shape
-        return shots.new_full((n, k, 1, h, w), 1.0 / k)
-
 
 class ShotsAggregator(nn.Module):
     """GLR: e = sum_i phi(s_i) * M_i, with M_i = SoftMax_i(MLP(f_i)) and f_i = R_c(Conv(phi(s_i)), mean_j Conv(phi(s_j))).
