@@ -38,7 +38,7 @@ class Detector:
     """Few-shot detector with a run-time class bank.
 
     Example:
-        >>> det = Detector.from_preset("airdet_lite0")
+        >>> det = Detector.from_pretrained("airdet_lite0")  # the shipped, trained model
         >>> det.add_class("helmet", images=[a, b, c], boxes=[[10, 20, 110, 200], [5, 5, 90, 80], [0, 0, 50, 60]])
         >>> dets = det.detect(frame, score_threshold=0.3)
         >>> dets.boxes_xyxy, dets.scores, dets.names
@@ -62,6 +62,14 @@ class Detector:
         """A detector built from a preset (ImageNet backbone where available; heads untrained)."""
         cfg = load_config(name, overrides)
         return cls(build_airdet(cfg.model), cfg, device)
+
+    @classmethod
+    def from_pretrained(cls, name: str = "airdet_lite0", device: str | torch.device = "cpu") -> Detector:
+        """The trained model that ships with the package (``airdet_lite0``: trained on the synthetic benchmark's
+        base classes, see docs/results.md). Works offline."""
+        from .pretrained import pretrained_path
+
+        return cls.from_checkpoint(pretrained_path(name), device)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu") -> Detector:

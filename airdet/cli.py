@@ -3,12 +3,35 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
+
+# Not imported from .pretrained so that `airdet --help` stays free of package imports.
+DEMO_SET_DEFAULT = Path(__file__).parent / "assets" / "demo"
 
 
 def _demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
-    run_demo(args.preset, args.out, shots=args.shots, queries=args.queries, seed=args.seed, device=args.device)
+    run_demo(args.checkpoint, args.demo_dir, args.out, shots=args.shots, device=args.device,
+             draw_threshold=args.draw_threshold)
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    import json
+
+    from .engine.export import export_run
+
+    summary = export_run(args.run_dir, args.out, half=not args.fp32, recipe=args.recipe, command=args.command)
+    print(json.dumps(summary, indent=2))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _bench_demo_set(args: argparse.Namespace) -> int:
+    from .bench.demo_set import build_demo_set
+
+    print(build_demo_set(args.bench, args.out, num_classes=args.classes, num_queries=args.queries))
     return 0
 
 
@@ -137,14 +160,22 @@ def _eval(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="airdet", description="Few-shot object detection without fine-tuning.")
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("demo", help="register demo classes from 3 shots and detect them (offline)")
-    p.add_argument("--preset", default="airdet_lite0")
+    p = sub.add_parser("demo", help="the shipped model on the shipped demo set: register novel classes from 3 shots, "
+                                    "detect, print per-class AP50 and time per image (offline)")
+    p.add_argument("--checkpoint", help="model file (default: the shipped airdet_lite0)")
+    p.add_argument("--demo-dir", default=str(DEMO_SET_DEFAULT), help="folder with supports/ and queries/ (COCO JSON)")
     p.add_argument("--out", default="outputs/demo", help="folder for the annotated images")
     p.add_argument("--shots", type=int, default=3)
-    p.add_argument("--queries", type=int, default=3)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--draw-threshold", type=float, default=0.3, help="draw detections scoring at least this")
     p.add_argument("--device", default="cpu")
     p.set_defaults(func=_demo)
+    p = sub.add_parser("export", help="a finished training run -> release file (fp16 safetensors + JSON summary)")
+    p.add_argument("run_dir")
+    p.add_argument("out", help="e.g. airdet_lite0.safetensors")
+    p.add_argument("--recipe", help="config file that trained it (checked against the run's config)")
+    p.add_argument("--command", help="the command that reproduces the run, stored in the JSON")
+    p.add_argument("--fp32", action="store_true", help="keep fp32 (default: fp16)")
+    p.set_defaults(func=_export)
     p = sub.add_parser("eval", help="N-way K-shot evaluation with COCO metrics, mean +/- std over support groups")
     p.add_argument("--method", choices=("model", "template", "features"), default="model")
     p.add_argument("--checkpoint", help="model checkpoint (.safetensors); default: --preset, untrained")
@@ -197,6 +228,12 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--no-progress", action="store_true")
     b.set_defaults(func=_bench_build)
+    b = bench.add_parser("demo-set", help="render the shipped demo set from a built default benchmark's splits")
+    b.add_argument("--bench", required=True, help="a folder built by: airdet bench build --preset default")
+    b.add_argument("--out", default="airdet/assets/demo")
+    b.add_argument("--classes", type=int, default=5)
+    b.add_argument("--queries", type=int, default=20)
+    b.set_defaults(func=_bench_demo_set)
     p = sub.add_parser("presets", help="list the model presets")
     p.set_defaults(func=_presets)
     p = sub.add_parser("info", help="parameter counts of a preset or config")

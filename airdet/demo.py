@@ -1,95 +1,95 @@
-"""`airdet demo`: the whole pipeline (register classes from 3 shots, detect, draw) on procedurally drawn scenes.
+"""`airdet demo`: the shipped model on the shipped demo set, offline.
 
-Until a trained model ships, the preset's detection heads are untrained and the demo says so: it shows that the
-pipeline runs end to end and how fast, not what a trained model finds.
+It registers the demo's novel classes (never seen in training) from the first ``shots`` support images of each,
+detects them in every demo query, writes annotated images, and scores the detections with pycocotools: per-class
+AP50, overall AP / AP50, and the time per image.
 """
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
 import numpy as np
-from PIL import Image, ImageDraw, ImageFilter
 
-SHAPES = ("star", "ring", "cross")
-
-
-def _background(rng: np.random.Generator, h: int, w: int) -> Image.Image:
-    yy, xx = np.mgrid[0:h, 0:w] / max(h, w)
-    c0, c1 = rng.uniform(40, 215, 3), rng.uniform(40, 215, 3)
-    t = (xx * rng.uniform(-1, 1) + yy * rng.uniform(-1, 1))[..., None]
-    t = (t - t.min()) / max(np.ptp(t), 1e-6)
-    img = c0 * (1 - t) + c1 * t + rng.normal(0, 12, (h, w, 1))
-    return Image.fromarray(np.clip(img, 0, 255).astype(np.uint8)).filter(ImageFilter.GaussianBlur(1))
+from .data.dataset import load_coco
+from .io import atomic_write_bytes, load_image
+from .pretrained import DEMO_SET
 
 
-def _draw_shape(draw: ImageDraw.ImageDraw, shape: str, box: tuple[float, float, float, float]) -> None:
-    x1, y1, x2, y2 = box
-    cx, cy, r = (x1 + x2) / 2, (y1 + y2) / 2, (x2 - x1) / 2
-    if shape == "star":
-        pts = [(cx + (r if i % 2 == 0 else r * 0.45) * np.sin(i * np.pi / 5),
-                cy - (r if i % 2 == 0 else r * 0.45) * np.cos(i * np.pi / 5)) for i in range(10)]
-        draw.polygon(pts, fill=(250, 210, 20), outline=(120, 90, 0))
-    elif shape == "ring":
-        draw.ellipse(box, outline=(20, 60, 220), width=max(3, int(r * 0.35)))
-    else:
-        t = r * 0.35
-        draw.rectangle([cx - t, y1, cx + t, y2], fill=(220, 30, 40))
-        draw.rectangle([x1, cy - t, x2, cy + t], fill=(220, 30, 40))
+def ap50_per_class(ev, category_ids: list[int]) -> dict[int, float]:
+    """AP at IoU 0.5 per class (percent) from an evaluated COCOeval; 0 for a class without detections."""
+    if ev is None:
+        return {c: 0.0 for c in category_ids}
+    out = {}
+    for k, c in enumerate(ev.params.catIds):
+        p = ev.eval["precision"][0, :, k, 0, -1]  # IoU 0.5, all recall points, all areas, 100 detections
+        out[int(c)] = float(p[p > -1].mean() * 100) if (p > -1).any() else 0.0
+    return out
 
 
-def make_scene(rng: np.random.Generator, shapes: list[str], h: int = 480, w: int = 640
-               ) -> tuple[np.ndarray, list[tuple[str, list[float]]]]:
-    """A background with each shape drawn once at a random place and size; returns (image, [(shape, box)])."""
-    img = _background(rng, h, w)
-    draw = ImageDraw.Draw(img)
-    placed: list[list[float]] = []
-    objects = []
-    for shape in shapes:
-        for _ in range(50):
-            s = float(rng.uniform(min(50, 0.3 * min(h, w)), min(140, 0.9 * min(h, w))))
-            x1, y1 = float(rng.uniform(0, w - s)), float(rng.uniform(0, h - s))
-            box = [x1, y1, x1 + s, y1 + s]
-            if all(box[2] < p[0] or box[0] > p[2] or box[3] < p[1] or box[1] > p[3] for p in placed):
-                break
-        placed.append(box)
-        _draw_shape(draw, shape, tuple(box))
-        objects.append((shape, box))
-    return np.asarray(img), objects
+def run_demo(checkpoint: str | Path | None = None, demo_dir: str | Path = DEMO_SET, out_dir: str | Path = "outputs/demo",
+             shots: int = 3, device: str = "cpu", draw_threshold: float = 0.3, verbose: bool = True) -> dict:
+    """Run the demo; returns ``{"ap50", "ap", "ap50_per_class", "ms_per_image", ...}``.
 
-
-def run_demo(preset: str = "airdet_lite0", out_dir: str | Path = "outputs/demo", shots: int = 3,
-             queries: int = 3, seed: int = 0, device: str = "cpu") -> dict:
-    """Register the demo shapes from ``shots`` scenes each, detect them in ``queries`` scenes, draw the results."""
+    Args:
+        checkpoint: a model file; default the shipped ``airdet_lite0``.
+        demo_dir: a folder with ``supports/instances.json`` and ``queries/instances.json`` (COCO format).
+        out_dir: where the annotated queries and ``demo_results.json`` go.
+        shots: support images per class (the first ones of each class in the support file).
+        device: torch device.
+        draw_threshold: score above which a detection is drawn (AP uses every detection above 0.05).
+        verbose: print progress and the table.
+    """
     from .api import Detector
+    from .engine.evaluate import coco_metrics
+    from .pretrained import pretrained_path
     from .visualize import draw_detections
 
-    rng = np.random.default_rng(seed)
+    say = print if verbose else (lambda *a, **k: None)
+    demo = Path(demo_dir)
+    supports = load_coco(demo / "supports" / "instances.json")
+    queries = load_coco(demo / "queries" / "instances.json")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"[airdet demo] building preset {preset!r} ...")
-    det = Detector.from_preset(preset, device=device)
-    print("[airdet demo] NOTE: no trained model ships yet, so the detection heads are UNTRAINED (random init):\n"
-          "              the boxes below show the pipeline running, not what a trained AirDet finds.")
+    path = Path(checkpoint) if checkpoint else pretrained_path("airdet_lite0")
+    det = Detector.from_checkpoint(path, device=device)
+    say(f"[airdet demo] model {path.name} ({det.config.name}); classes never seen in training: "
+        f"{', '.join(queries.categories.values())}")
     t0 = time.perf_counter()
-    for shape in SHAPES:
-        images, boxes = [], []
-        for _ in range(shots):
-            img, objs = make_scene(rng, [shape])
-            images.append(img)
-            boxes.append(objs[0][1])
-        det.add_class(shape, images, boxes)
-    t_add = (time.perf_counter() - t0) / len(SHAPES)
-    print(f"[airdet demo] registered {det.classes} from {shots} shots each ({t_add * 1000:.0f} ms per class)")
-    times = []
-    for q in range(queries):
-        img, objs = make_scene(rng, list(SHAPES))
+    for c, name in supports.categories.items():
+        anns = sorted(supports.annotations_of_category(c), key=lambda a: a.image_id)[:shots]
+        if len(anns) < shots:
+            raise ValueError(f"the demo set has {len(anns)} support images of {name!r}, fewer than --shots {shots}")
+        det.add_class(name, [load_image(supports.image_path(a.image_id)) for a in anns], [a.bbox_xyxy for a in anns])
+    t_add = (time.perf_counter() - t0) / len(supports.categories)
+    say(f"[airdet demo] registered {len(det.classes)} classes from {shots} shots each ({t_add * 1000:.0f} ms per class)")
+    name_to_id = {n: c for c, n in queries.categories.items()}
+    results, times = [], []
+    for image_id in sorted(queries.images):
+        image = load_image(queries.image_path(image_id))
         t0 = time.perf_counter()
-        dets = det.detect(img, score_threshold=0.3)
+        dets = det.detect(image, score_threshold=0.05)
         times.append(time.perf_counter() - t0)
-        path = out / f"query_{q}.jpg"
-        draw_detections(img, dets).save(path, quality=90)
-        print(f"[airdet demo] query {q}: {len(dets)} detections in {times[-1] * 1000:.0f} ms -> {path}")
-    mean_ms = 1000 * float(np.mean(times[1:] if len(times) > 1 else times))
-    print(f"[airdet demo] {mean_ms:.0f} ms per 640x480 image for {len(SHAPES)} classes (after warm-up)")
-    return {"classes": det.classes, "ms_per_image": mean_ms, "ms_per_add_class": t_add * 1000}
+        for box, score, name in zip(dets.boxes_xyxy.tolist(), dets.scores.tolist(), dets.names):
+            results.append({"image_id": image_id, "category_id": name_to_id[name],
+                            "bbox": [box[0], box[1], box[2] - box[0], box[3] - box[1]], "score": float(score)})
+        draw_detections(image, dets, min_score=draw_threshold).save(out / queries.images[image_id].file_name,
+                                                                     quality=90)
+    cat_ids = sorted(queries.categories)
+    stats, _, ev = coco_metrics(queries.to_coco_dict(), results, cat_ids, sorted(queries.images))
+    per_class = ap50_per_class(ev, cat_ids)
+    ms = 1000 * float(np.mean(times[1:] if len(times) > 1 else times))  # the first call pays one-off set-up
+    summary = {"model": str(path), "shots": shots, "queries": len(queries.images), "ap": stats["AP"],
+               "ap50": stats["AP50"], "ap75": stats["AP75"],
+               "ap50_per_class": {queries.categories[c]: v for c, v in per_class.items()},
+               "ms_per_image": ms, "ms_per_class_registration": t_add * 1000, "classes": len(cat_ids)}
+    atomic_write_bytes(out / "demo_results.json", json.dumps(summary, indent=2).encode())
+    width = max(len(n) for n in summary["ap50_per_class"])
+    say(f"\n{'class':<{width}}  AP50")
+    for name, v in summary["ap50_per_class"].items():
+        say(f"{name:<{width}}  {v:5.1f}")
+    say(f"{'all (mean)':<{width}}  {stats['AP50']:5.1f}   (AP {stats['AP']:.1f}, AP75 {stats['AP75']:.1f})")
+    say(f"\n[airdet demo] {ms:.0f} ms per image ({len(cat_ids)} classes, {device}, after the first image); "
+        f"annotated images and demo_results.json in {out}")
+    return summary

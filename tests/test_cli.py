@@ -22,12 +22,19 @@ def test_bad_input_gives_clear_error():
     assert r.returncode == 2 and "did you mean 'model.rpn.nms_thresh'" in r.stderr
 
 
-def test_demo_runs_end_to_end_and_says_it_is_untrained(tmp_path):
-    r = run("demo", "--out", str(tmp_path), "--queries", "1")
+def test_demo_prints_per_class_ap50_and_time_and_writes_images(tmp_path):
+    r = run("demo", "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr
-    assert "UNTRAINED" in r.stdout and "ms per 640x480 image" in r.stdout
-    out = tmp_path / "query_0.jpg"
-    assert Image.open(out).size == (640, 480)
+    assert "ms per image" in r.stdout and "all (mean)" in r.stdout
+    for name in ("blue book", "satellite antenna", "wind chime", "galette", "semaphore yankee"):
+        assert name in r.stdout
+    assert Image.open(tmp_path / "00000.jpg").size == (640, 480)
+    assert (tmp_path / "demo_results.json").is_file()
+
+
+def test_demo_with_too_many_shots_is_a_clear_error(tmp_path):
+    r = run("demo", "--out", str(tmp_path), "--shots", "9")
+    assert r.returncode != 0 and "fewer than --shots 9" in r.stderr
 
 
 def test_eval_cli_with_template_baseline(tmp_path):

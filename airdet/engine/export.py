@@ -1,0 +1,72 @@
+"""`airdet export`: turn a finished training run into a release file (fp16 safetensors + JSON with its summary)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..checkpoint import config_path, load_checkpoint, save_checkpoint
+from ..config import load_config
+
+LOSS_KEYS = ("loss_rpn_cls", "loss_rpn_box", "loss_cls", "loss_box_reg", "total_loss")
+
+
+def final_losses(metrics_path: str | Path, last: int = 5) -> dict[str, float]:
+    """Mean of each loss over the last ``last`` logged records (single records are too noisy at batch 2)."""
+    records = [json.loads(line) for line in Path(metrics_path).read_text().splitlines() if line.strip()]
+    records = [r for r in records if "total_loss" in r][-last:]
+    if not records:
+        raise ValueError(f"{metrics_path} holds no loss records")
+    return {k: float(np.mean([r[k] for r in records])) for k in LOSS_KEYS if k in records[0]}
+
+
+def export_run(run_dir: str | Path, out: str | Path, half: bool = True, recipe: str | None = None,
+               command: str | None = None) -> dict:
+    """Write ``out`` (+ ``.json``) from ``run_dir/model_final.safetensors`` and the run's logs.
+
+    Args:
+        run_dir: a finished ``airdet train`` output folder.
+        out: the release file, ``*.safetensors``.
+        half: store fp16 (loading casts back to fp32).
+        recipe: the config file that trained it; its resolved config replaces the run's (only paths may differ).
+        command: the command line that reproduces the run, kept in the JSON.
+    Returns:
+        The training summary stored in the JSON.
+    """
+    run = Path(run_dir)
+    model, cfg = load_checkpoint(run / "model_final.safetensors")
+    if recipe is not None:
+        rcfg = load_config(recipe)
+        a, b = _comparable(cfg), _comparable(rcfg)
+        diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+        if diff:
+            raise ValueError(f"{run} was not trained with {recipe}: {', '.join(diff[:8])} differ")
+        cfg = rcfg
+    training = json.loads(config_path(run / "model_final.safetensors").read_text()).get("training", {})
+    summary = {**training, "final_losses_last5_logs": final_losses(run / "metrics.jsonl")}
+    if recipe:
+        summary["recipe"] = str(recipe)
+    if command:
+        summary["command"] = command
+    save_checkpoint(out, model, cfg, half=half, extra={"training": summary})
+    return summary
+
+
+def _comparable(cfg) -> dict:
+    from ..config import config_to_dict
+
+    flat: dict = {}
+
+    def walk(d: dict, prefix: str) -> None:
+        for k, v in d.items():
+            if isinstance(v, dict):
+                walk(v, f"{prefix}{k}.")
+            else:
+                flat[f"{prefix}{k}"] = list(v) if isinstance(v, (list, tuple)) else v
+
+    walk(config_to_dict(cfg), "")
+    # Where the data and outputs lived does not change the model.
+    for k in ("name", "data.synthetic", "train.output_dir", "model.backbone.weights"):
+        flat.pop(k, None)
+    return flat
