@@ -55,12 +55,20 @@ def main() -> None:
     ap.add_argument("--max-images", type=int, default=40)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--glr-mean", action="store_true",
+                    help="diagnostic: replace the trained GLR shot weighting by a plain mean at inference")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     import cv2
 
     cv2.setNumThreads(args.threads)
     method = make_method(args.method, args.checkpoint, args.device)
+    if args.glr_mean:
+        # Not a trained ablation: the rest of the model was trained with GLR's weighted mean of the shots; a plain
+        # mean is the same kind of input (a convex combination of the shot features), so the heads still apply.
+        from airdet.model.glr import MeanAggregator
+
+        method.model.aggregator = MeanAggregator()
     cfg = EvalConfig(score_threshold=0.05)
     for split in args.sets:
         test = load_coco(Path(args.bench) / split / "test" / "instances.json")

@@ -58,9 +58,10 @@ def fmt(groups: list[dict], metric: str) -> str:
     return f"{m:.2f} ± {s:.2f}"
 
 
-def methods_in(cells: dict) -> list[str]:
+def methods_in(cells: dict, main_only: bool = False) -> list[str]:
+    """The methods present, the four compared ones first; diagnostics (e.g. airdet_lite0_glr_mean) after them."""
     found = {m for m, _, _ in cells}
-    return [m for m in METHOD_ORDER if m in found] + sorted(found - set(METHOD_ORDER))
+    return [m for m in METHOD_ORDER if m in found] + ([] if main_only else sorted(found - set(METHOD_ORDER)))
 
 
 def shot_table(cells: dict, shots: int, n_images: int) -> list[str]:
@@ -92,7 +93,7 @@ def curve_table(cells: dict, n_images: int, metric: str = "AP") -> list[str]:
              "| set | method | " + " | ".join(f"{k} shots" for k in shots) + " |",
              "|---|---|" + "---|" * len(shots)]
     for split in SETS:
-        for m in methods_in(cells):
+        for m in methods_in(cells, main_only=True):
             row = [fmt(cells[(m, split, k)], metric) + ("" if len(cells[(m, split, k)]) == 5 else
                                                          f" ({len(cells[(m, split, k)])} g)")
                    if (m, split, k) in cells else "-" for k in shots]
@@ -109,7 +110,7 @@ def plot(cells: dict, path: Path, n_images: int) -> None:
 
     fig, axes = plt.subplots(1, 4, figsize=(18, 4.2), sharey=False)
     for ax, split in zip(axes, SETS):
-        for m in methods_in(cells):
+        for m in methods_in(cells, main_only=True):
             ks = sorted(k for mm, s, k in cells if mm == m and s == split)
             if not ks:
                 continue
