@@ -146,6 +146,9 @@ def main() -> None:
     lines = shot_table({k: v for k, v in table.items() if k[2] == args.table_shots}, args.table_shots,
                        args.table_images)
     lines += curve_table(curve, args.curve_images, "AP") + curve_table(curve, args.curve_images, "AP50")
+    # The same 3-shot comparison on the curves' images, where the inference-time diagnostics were run.
+    lines += shot_table({k: v for k, v in curve.items() if k[2] == args.table_shots}, args.table_shots,
+                        args.curve_images)
     atomic_write_bytes(out / "results_tables.md", "\n".join(lines).encode())
     blob = {"table_images": args.table_images, "curve_images": args.curve_images,
             "table": {f"{m}/{s}/{k}": g for (m, s, k), g in table.items()},
