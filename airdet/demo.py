@@ -17,17 +17,6 @@ from .io import atomic_write_bytes, load_image
 from .pretrained import DEMO_SET
 
 
-def ap50_per_class(ev, category_ids: list[int]) -> dict[int, float]:
-    """AP at IoU 0.5 per class (percent) from an evaluated COCOeval; 0 for a class without detections."""
-    if ev is None:
-        return {c: 0.0 for c in category_ids}
-    out = {}
-    for k, c in enumerate(ev.params.catIds):
-        p = ev.eval["precision"][0, :, k, 0, -1]  # IoU 0.5, all recall points, all areas, 100 detections
-        out[int(c)] = float(p[p > -1].mean() * 100) if (p > -1).any() else 0.0
-    return out
-
-
 def run_demo(checkpoint: str | Path | None = None, demo_dir: str | Path = DEMO_SET, out_dir: str | Path = "outputs/demo",
              shots: int = 3, device: str = "cpu", draw_threshold: float = 0.3, verbose: bool = True) -> dict:
     """Run the demo; returns ``{"ap50", "ap", "ap50_per_class", "ms_per_image", ...}``.
@@ -42,7 +31,7 @@ def run_demo(checkpoint: str | Path | None = None, demo_dir: str | Path = DEMO_S
         verbose: print progress and the table.
     """
     from .api import Detector
-    from .engine.evaluate import coco_metrics
+    from .engine.evaluate import coco_metrics, per_class_ap
     from .pretrained import pretrained_path
     from .visualize import draw_detections
 
@@ -78,7 +67,7 @@ def run_demo(checkpoint: str | Path | None = None, demo_dir: str | Path = DEMO_S
                                                                      quality=90)
     cat_ids = sorted(queries.categories)
     stats, _, ev = coco_metrics(queries.to_coco_dict(), results, cat_ids, sorted(queries.images))
-    per_class = ap50_per_class(ev, cat_ids)
+    per_class = per_class_ap(ev, iou_index=0) if ev is not None else {c: 0.0 for c in cat_ids}
     ms = 1000 * float(np.mean(times[1:] if len(times) > 1 else times))  # the first call pays one-off set-up
     summary = {"model": str(path), "shots": shots, "queries": len(queries.images), "ap": stats["AP"],
                "ap50": stats["AP50"], "ap75": stats["AP75"],

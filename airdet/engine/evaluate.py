@@ -71,12 +71,19 @@ def coco_metrics(gt: dict, results: list[dict], category_ids: list[int], image_i
         ev.accumulate()
         ev.summarize()
     stats = {m: float(max(v, 0.0)) * 100 for m, v in zip(METRICS, ev.stats)}
+    return stats, per_class_ap(ev), ev
+
+
+def per_class_ap(ev, iou_index: int | None = None) -> dict[int, float]:
+    """AP per class in percent from an evaluated COCOeval: over IoU 0.5:0.95, or at one IoU threshold
+    (``iou_index`` 0 = IoU 0.5); all areas, 100 detections; 0 for a class without any valid precision."""
     precision = ev.eval["precision"]  # [T, R, K, A, M]: IoU, recall, class, area, maxDets
-    per_class = {}
+    ious = slice(None) if iou_index is None else slice(iou_index, iou_index + 1)
+    out = {}
     for k, c in enumerate(ev.params.catIds):
-        p = precision[:, :, k, 0, -1]
-        per_class[int(c)] = float(p[p > -1].mean() * 100) if (p > -1).any() else 0.0
-    return stats, per_class, ev
+        p = precision[ious, :, k, 0, -1]
+        out[int(c)] = float(p[p > -1].mean() * 100) if (p > -1).any() else 0.0
+    return out
 
 
 def pr_curve(ev, category_id: int) -> list[float]:
