@@ -1,6 +1,6 @@
 # Two entry points that do all set-up on a fresh machine (Python 3.10+ with venv and pip):
 #   make demo   - install into .venv and run the main job (`airdet demo`) on the embedded default
-#   make test   - install into .venv (with test extras) and run the test suite
+#   make test   - install into .venv (with test extras) and run the test suite (make test-quick: without slow tests)
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -23,4 +23,8 @@ demo: install
 test: install
 	$(BIN)/python -m pytest
 
-.PHONY: install demo test
+# The quick tier for development: everything but the tests marked slow (make test runs them all, as CI does).
+test-quick: install
+	$(BIN)/python -m pytest -m "not slow"
+
+.PHONY: install demo test test-quick

@@ -1,7 +1,6 @@
 """The user-facing detector: register classes from a few boxes at run time, then detect them. No training."""
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -9,29 +8,33 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .build import build_airdet
+from .build import build_model
 from .checkpoint import load_checkpoint, model_fingerprint, save_checkpoint
 from .class_bank import ClassBank
 from .config import AirDetConfig, load_config
-from .data.support import crop_support
+from .data.support import support_tensors
 from .io import ImageLike, load_image
 from .model.airdet import AirDet
-from .structures import Detections
+from .model.transform import to_unit_float
+from .structures import Detections, check_box, check_score_threshold
 
 
-def _check_box(box: Sequence[float], height: int, width: int, what: str) -> np.ndarray:
-    try:
-        b = np.asarray(box, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{what}: a box must be 4 numbers [x1, y1, x2, y2], got {box!r}") from e
-    if b.shape != (4,) or not np.isfinite(b).all():
-        raise ValueError(f"{what}: a box must be 4 finite numbers [x1, y1, x2, y2], got {box!r}")
-    x1, y1, x2, y2 = b
-    if x2 <= x1 or y2 <= y1:
-        raise ValueError(f"{what}: box {b.tolist()} has zero area (need x2 > x1 and y2 > y1)")
-    if x1 < 0 or y1 < 0 or x2 > width or y2 > height:
-        raise ValueError(f"{what}: box {b.tolist()} lies outside the {width}x{height} image")
-    return b
+def _check_image_tensors(images: Tensor | Sequence[Tensor]) -> list[Tensor]:
+    if isinstance(images, Tensor):
+        if images.dim() != 4:
+            raise ValueError(f"images: expected a [B, 3, H, W] tensor or a list of [3, H, W] tensors, got a tensor of "
+                             f"shape {tuple(images.shape)}")
+        images = list(images)
+    elif images is None or isinstance(images, (str, bytes)) or not isinstance(images, Sequence):
+        raise ValueError(f"images: expected a [B, 3, H, W] tensor or a list of [3, H, W] tensors, got "
+                         f"{type(images).__name__}")
+    for i, im in enumerate(images):
+        if not isinstance(im, Tensor) or im.dim() != 3 or im.shape[0] != 3 or min(im.shape[1:]) < 1:
+            what = tuple(im.shape) if isinstance(im, Tensor) else type(im).__name__
+            raise ValueError(f"images[{i}]: expected a [3, H, W] RGB tensor, got {what}")
+        if not im.is_floating_point():
+            raise ValueError(f"images[{i}]: expected floats in [0, 1], got dtype {im.dtype} (divide uint8 by 255)")
+    return list(images)
 
 
 class Detector:
@@ -61,7 +64,7 @@ class Detector:
                     overrides: list[str] | None = None) -> Detector:
         """A detector built from a preset (ImageNet backbone where available; heads untrained)."""
         cfg = load_config(name, overrides)
-        return cls(build_airdet(cfg.model), cfg, device)
+        return cls(build_model(cfg.model), cfg, device)
 
     @classmethod
     def from_pretrained(cls, name: str = "airdet_lite0", device: str | torch.device = "cpu") -> Detector:
@@ -102,30 +105,28 @@ class Detector:
             ValueError: an empty or mismatched support list, a box outside its image or of zero area, an
                 undecodable image, a duplicate name without ``replace``. The class bank is then unchanged.
         """
-        if not isinstance(name, str) or not name.strip():
-            raise ValueError(f"class name must be a non-empty string, got {name!r}")
-        if not replace and name in self._bank:
-            raise ValueError(f"class {name!r} is already registered; pass replace=True to replace it")
+        self._bank.check_new(name, replace)
         if isinstance(images, (str, Path, np.ndarray)) or hasattr(images, "convert"):
             images = [images]
             if len(boxes) == 4 and all(isinstance(v, (int, float, np.number)) for v in boxes):
                 boxes = [boxes]
+        for what, value in (("images", images), ("boxes", boxes)):
+            if value is None or isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+                raise ValueError(f"class {name!r}: {what} must be a list (one per support), got "
+                                 f"{type(value).__name__}")
         images, boxes = list(images), list(boxes)
         if not images:
             raise ValueError(f"class {name!r}: the support list is empty; give at least one image and box")
         if len(images) != len(boxes):
             raise ValueError(f"class {name!r}: {len(images)} images but {len(boxes)} boxes (one box per image)")
         size, context = self.config.model.input.support_size, self.config.model.input.support_context
-        crops, crop_boxes = [], []
+        shots = []
         for i, (img, box) in enumerate(zip(images, boxes)):
             arr = load_image(img, what=f"class {name!r} support {i}")
-            b = _check_box(box, arr.shape[0], arr.shape[1], f"class {name!r} support {i}")
-            crop, cb = crop_support(arr, b, size, context)
-            crops.append(torch.from_numpy(crop).permute(2, 0, 1))
-            crop_boxes.append(torch.from_numpy(cb))
-        crops_t = torch.stack(crops)[None].to(self.device, torch.float32) / 255.0  # [1, K, 3, S, S]
-        boxes_t = torch.stack(crop_boxes)[None].to(self.device)
-        prototype = self.model.encode_supports(crops_t, boxes_t).detach()
+            shots.append((arr, check_box(box, arr.shape[0], arr.shape[1], f"class {name!r} support {i}")))
+        crops, crop_boxes = support_tensors(shots, size, context)  # [K, 3, S, S] uint8, [K, 4]
+        prototype = self.model.encode_supports(to_unit_float(crops[None], self.device),
+                                               crop_boxes[None].to(self.device)).detach()
         self._bank.add(name, prototype, shots=len(images), replace=replace)
 
     def remove_class(self, name: str) -> None:
@@ -154,7 +155,8 @@ class Detector:
 
         Args:
             image: path, PIL image or HWC array (converted like supports).
-            score_threshold: keep detections scoring at least this.
+            score_threshold: keep detections scoring at least this, in [0, 1] (0 keeps every detection the
+                model makes, up to ``model.head.detections_per_image``).
 
         Returns:
             Detections with boxes XYXY in the image's pixels, sorted by score.
@@ -162,29 +164,36 @@ class Detector:
         return self.detect_batch([image], score_threshold)[0]
 
     def detect_batch(self, images: Sequence[ImageLike], score_threshold: float = 0.3) -> list[Detections]:
-        """``detect`` for several images at once."""
+        """``detect`` for several images at once (an empty list gives an empty list)."""
+        if images is None or isinstance(images, (str, bytes)) or not isinstance(images, Sequence):
+            raise ValueError(f"images: expected a list of images, got {type(images).__name__}")
         tensors = [torch.from_numpy(load_image(im, what=f"query image {i}")).permute(2, 0, 1)
                    for i, im in enumerate(images)]
-        return self.detect_torch([t.to(self.device, torch.float32) / 255.0 for t in tensors], score_threshold)
+        return self.detect_torch([to_unit_float(t, self.device) for t in tensors], score_threshold)
 
     @torch.no_grad()
     def detect_torch(self, images: Tensor | list[Tensor], score_threshold: float = 0.3) -> list[Detections]:
         """Batched detection on tensors: [B, 3, H, W] or a list of [3, H_i, W_i], RGB floats in [0, 1].
 
+        Args:
+            images: the query images, on any device (moved to the detector's).
+            score_threshold: keep detections scoring at least this, in [0, 1].
+
+        Returns:
+            One Detections per image (an empty list for an empty batch).
+
         Raises:
+            ValueError: a tensor that is not a float image of 3 channels, or a threshold outside [0, 1].
             RuntimeError: no class is registered.
         """
-        if not math.isfinite(score_threshold):
-            raise ValueError(f"score_threshold must be a finite number, got {score_threshold}")
+        check_score_threshold(score_threshold)
+        images = _check_image_tensors(images)
         names, prototypes = self._bank.snapshot()
         if prototypes is None:
             raise RuntimeError("no class registered: call add_class(name, images, boxes) or load_classes(path) first")
-        images = list(images)
-        results = self.model.detect(images, prototypes)
-        out = []
-        for det in results:
-            keep = det["scores"] >= score_threshold
-            out.append(Detections(det["boxes"][keep].cpu().numpy().astype(np.float32),
-                                  det["scores"][keep].cpu().numpy().astype(np.float32),
-                                  det["labels"][keep].cpu().numpy().astype(np.int64), list(names)))
-        return out
+        if not images:
+            return []
+        images = [im.to(self.device) for im in images]
+        results = self.model.detect(images, prototypes, score_threshold=float(score_threshold))
+        return [Detections(d["boxes"].cpu().numpy().astype(np.float32), d["scores"].cpu().numpy().astype(np.float32),
+                           d["labels"].cpu().numpy().astype(np.int64), list(names)) for d in results]

@@ -1,7 +1,7 @@
 """Builds an AirDet model from a config: the only place that reads the config and maps it to module arguments."""
 from __future__ import annotations
 
-from .config import AirDetConfig, ModelConfig, load_config, preset_names
+from .config import AirDetConfig, ModelConfig, load_config
 from .model.airdet import AirDet
 from .model.backbones.base import STRIDES, Backbone
 from .model.backbones.efficientnet_lite import VARIANTS, EfficientNetLiteC4
@@ -27,8 +27,14 @@ def build_backbone(name: str, weights: str | None, frozen_stages: int) -> Backbo
     raise ValueError(f"unknown backbone {name!r}; choose from {', '.join(BACKBONES)}")
 
 
-def build_airdet(m: ModelConfig) -> AirDet:
-    """Map a ModelConfig to the modules' plain arguments."""
+def build_model(cfg: AirDetConfig | ModelConfig | str) -> AirDet:
+    """An AirDet model from a config, its model section, or a preset name (``airdet presets`` lists them).
+
+    The only place that maps the config to the modules' plain arguments.
+    """
+    if isinstance(cfg, str):
+        cfg = load_config(cfg)
+    m = cfg.model if isinstance(cfg, AirDetConfig) else cfg
     b = build_backbone(m.backbone.name, m.backbone.weights, m.backbone.frozen_stages)
     ch = b.channels
     if m.scs:
@@ -48,19 +54,10 @@ def build_airdet(m: ModelConfig) -> AirDet:
     heads = RelationROIHeads(
         MultiRelationClassifier(c5, h.global_hidden, h.patch_channels, h.patch_out_channels),
         BoxBranch(c5, h.pooler_size, h.box_hidden, h.pre_hidden if m.pre else None),
-        h.fg_iou, h.batch_size_per_image, h.positive_fraction, h.bbox_reg_weights, h.score_thresh, h.nms_thresh,
+        h.fg_iou, h.batch_size_per_image, h.positive_fraction, h.bbox_reg_weights, h.score_threshold, h.nms_thresh,
         h.detections_per_image, h.max_background,
     )
     transform = ImageTransform(b.pixel_mean, b.pixel_std, m.input.min_size_train, m.input.min_size_test,
                                m.input.max_size)
     return AirDet(b, fusion, rpn, aggregator, heads, transform, h.roi_pooling, h.pooler_size, h.support_pooler_size)
 
-
-def build_model(cfg: AirDetConfig | str) -> AirDet:
-    """An AirDet model from a config or a preset name (see ``PRESETS``)."""
-    if isinstance(cfg, str):
-        cfg = load_config(cfg)
-    return build_airdet(cfg.model)
-
-
-PRESETS = preset_names()

@@ -12,7 +12,7 @@ from safetensors.torch import load as load_safetensors
 from safetensors.torch import save as save_safetensors
 from torch import nn
 
-from .build import build_airdet
+from .build import build_model
 from .config import AirDetConfig, ConfigError, config_to_dict, load_config
 from .io import atomic_write_bytes
 from .model.airdet import AirDet
@@ -27,6 +27,25 @@ class CheckpointError(ValueError):
 def config_path(path: str | Path) -> Path:
     """The JSON config that sits beside a checkpoint: ``model.safetensors`` -> ``model.json``."""
     return Path(path).with_suffix(".json")
+
+
+def read_sidecar(path: str | Path) -> dict:
+    """The JSON beside a checkpoint: ``{"format", "config", "sha256", ...}`` (``training`` for exported models).
+
+    Raises:
+        FileNotFoundError: no JSON beside the checkpoint.
+        CheckpointError: a file that is not an airdet checkpoint's JSON.
+    """
+    side = config_path(path)
+    if not side.is_file():
+        raise FileNotFoundError(f"no {side.name} beside the checkpoint {path} (it holds the model's config)")
+    try:
+        data = json.loads(side.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError) as e:
+        raise CheckpointError(f"{side} is not an airdet checkpoint config ({e})") from e
+    if not isinstance(data, dict) or not isinstance(data.get("config"), dict):
+        raise CheckpointError(f"{side} is not an airdet checkpoint config (no 'config' mapping)")
+    return data
 
 
 def model_fingerprint(model: nn.Module) -> str:
@@ -82,12 +101,8 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tup
         state = load_safetensors(path.read_bytes())
     except (SafetensorError, ValueError, OSError) as e:
         raise CheckpointError(f"{path} is not a readable safetensors checkpoint ({e})") from e
-    cfg_dict = None
     if config_path(path).is_file():
-        try:
-            cfg_dict = json.loads(config_path(path).read_text())["config"]
-        except (json.JSONDecodeError, KeyError) as e:
-            raise CheckpointError(f"{config_path(path)} is not an airdet checkpoint config ({e})") from e
+        cfg_dict = read_sidecar(path)["config"]
     else:
         from safetensors import safe_open
 
@@ -103,7 +118,7 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tup
     cfg.model.backbone.weights = None  # the checkpoint carries the backbone's weights
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        model = build_airdet(cfg.model)
+        model = build_model(cfg.model)
     check_state_dict(model, state, str(path))
     model.load_state_dict({k: v.to(model.state_dict()[k].dtype) for k, v in state.items()})
     return model.to(device), cfg

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import threading
 from pathlib import Path
+from typing import Any
 
 import torch
 from safetensors import SafetensorError, safe_open
@@ -21,11 +22,15 @@ class ClassBankError(ValueError):
 
 
 class ClassBank:
-    """Named class prototypes, in registration order. All changes take a lock; reads get consistent snapshots."""
+    """Named classes, in registration order. All changes take a lock; reads get consistent snapshots.
+
+    Each class holds an encoding of its supports: a ClassPrototypes for the Detector (which ``snapshot``, ``save``
+    and ``read`` need), or whatever a classical baseline keeps (``items`` serves those).
+    """
 
     def __init__(self) -> None:
         self._lock = threading.RLock()
-        self._items: dict[str, tuple[ClassPrototypes, int]] = {}  # name -> (prototype, number of shots)
+        self._items: dict[str, tuple[Any, int]] = {}  # name -> (prototype or encoding, number of shots)
         self._snapshot: tuple[list[str], ClassPrototypes | None] | None = None
 
     @property
@@ -39,12 +44,23 @@ class ClassBank:
     def __contains__(self, name: str) -> bool:
         return name in self._items
 
-    def add(self, name: str, prototype: ClassPrototypes, shots: int, replace: bool = False) -> None:
+    def check_new(self, name: str, replace: bool = False) -> None:
+        """Raise ValueError unless ``name`` is a valid class name that may be added (call before encoding)."""
+        if not isinstance(name, str) or not name.strip():
+            raise ValueError(f"class name must be a non-empty string, got {name!r}")
+        if not replace and name in self._items:
+            raise ValueError(f"class {name!r} is already registered; pass replace=True to replace it")
+
+    def add(self, name: str, prototype: Any, shots: int, replace: bool = False) -> None:
         with self._lock:
-            if name in self._items and not replace:
-                raise ValueError(f"class {name!r} is already registered; pass replace=True to replace it")
+            self.check_new(name, replace)
             self._items[name] = (prototype, shots)
             self._snapshot = None
+
+    def items(self) -> list[tuple[str, Any, int]]:
+        """A consistent copy of (name, prototype or encoding, shots), in registration order."""
+        with self._lock:
+            return [(n, p, s) for n, (p, s) in self._items.items()]
 
     def remove(self, name: str) -> None:
         with self._lock:

@@ -1,9 +1,24 @@
-"""Command line: ``airdet demo | presets | info``, a thin layer over the Python API."""
+"""Command line, a thin layer over the Python API:
+
+    airdet demo       the shipped model on the shipped demo set (AP50 per class, ms per image)
+    airdet eval       N-way K-shot evaluation (COCO metrics, mean +/- std over support groups)
+    airdet train      episodic base training (one process, or torchrun)
+    airdet finetune   fine-tune on K shots of novel classes (the comparison row)
+    airdet export     a finished training run -> release file
+    airdet bench      build the synthetic benchmark (build | demo-set)
+    airdet presets    list the model presets
+    airdet info       parameter counts of a preset or config
+
+Every subcommand imports what it needs when it runs, so ``airdet --help`` and ``--version`` answer at once.
+"""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
+
+from . import __version__
 
 # Not imported from .pretrained so that `airdet --help` stays free of package imports.
 DEMO_SET_DEFAULT = Path(__file__).parent / "assets" / "demo"
@@ -13,7 +28,7 @@ def _demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
     run_demo(args.checkpoint, args.demo_dir, args.out, shots=args.shots, device=args.device,
-             draw_threshold=args.draw_threshold)
+             score_threshold=args.score_threshold)
     return 0
 
 
@@ -53,7 +68,7 @@ def _finetune(args: argparse.Namespace) -> int:
     from .engine.finetune import finetune
 
     summary = finetune(args.checkpoint, args.coco, args.classes, args.shots, args.out, images=args.images,
-                       seed=args.seed, overrides=args.overrides, progress=not args.no_progress)
+                       seed=args.seed, overrides=args.overrides, progress=not args.no_progress, recipe=args.recipe)
     print(json.dumps(summary, indent=2))
     print(f"fine-tuning took {summary['finetune_minutes']:.2f} minutes (AirDet without fine-tuning: 0)")
     return 0
@@ -157,8 +172,21 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def set_threads(n: int) -> None:
+    """Use n CPU threads: the environment for OpenMP / MKL pools not yet started, and torch's own setting."""
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = str(n)
+    import torch
+
+    torch.set_num_threads(n)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="airdet", description="Few-shot object detection without fine-tuning.")
+    parser.add_argument("--version", action="version", version=f"airdet {__version__}")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="CPU threads for torch and OpenMP (default: torch's choice, one per core). On a machine "
+                             "shared with other work, fewer threads than cores is often faster")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("demo", help="the shipped model on the shipped demo set: register novel classes from 3 shots, "
                                     "detect, print per-class AP50 and time per image (offline)")
@@ -166,7 +194,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--demo-dir", default=str(DEMO_SET_DEFAULT), help="folder with supports/ and queries/ (COCO JSON)")
     p.add_argument("--out", default="outputs/demo", help="folder for the annotated images")
     p.add_argument("--shots", type=int, default=3)
-    p.add_argument("--draw-threshold", type=float, default=0.3, help="draw detections scoring at least this")
+    p.add_argument("--score-threshold", "--draw-threshold", dest="score_threshold", type=float, default=0.3,
+                   help="draw detections scoring at least this (AP always uses every detection down to 0.05)")
     p.add_argument("--device", default="cpu")
     p.set_defaults(func=_demo)
     p = sub.add_parser("export", help="a finished training run -> release file (fp16 safetensors + JSON summary)")
@@ -217,7 +246,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--shots", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="outputs/finetune")
-    p.add_argument("overrides", nargs="*", help="e.g. train.lr=0.001 train.max_iter=3000")
+    p.add_argument("--recipe", help="YAML with a train: mapping, e.g. configs/coco_r101_finetune.yaml")
+    p.add_argument("overrides", nargs="*", help="e.g. train.lr=0.001 train.max_iter=3000 (after --recipe)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_finetune)
     p = sub.add_parser("bench", help="the synthetic few-shot benchmark")
@@ -241,6 +271,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("overrides", nargs="*", help="dotted key=value overrides")
     p.set_defaults(func=_info)
     args = parser.parse_args(argv)
+    if args.threads is not None:
+        if args.threads < 1:
+            parser.error(f"--threads must be at least 1, got {args.threads}")
+        set_threads(args.threads)
     try:
         return args.func(args)
     except (ValueError, FileNotFoundError, FileExistsError, RuntimeError, KeyError) as e:

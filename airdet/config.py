@@ -59,7 +59,7 @@ class HeadConfig:
     positive_fraction: float = 0.5
     max_background: int = 64
     bbox_reg_weights: tuple[float, ...] = (10.0, 10.0, 5.0, 5.0)
-    score_thresh: float = 0.05
+    score_threshold: float = 0.05  # default of AirDet.detect; Detector.detect passes its own
     nms_thresh: float = 0.5
     detections_per_image: int = 100
     global_hidden: int = 2048
@@ -177,10 +177,16 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
     return value
 
 
+# Keys renamed since a release: old checkpoints' configs still load (old name -> new name, per section).
+RENAMED_KEYS = {HeadConfig: {"score_thresh": "score_threshold"}}
+
+
 def _apply(obj: Any, updates: dict, prefix: str = "") -> None:
     hints = get_type_hints(type(obj))
     names = [f.name for f in dataclasses.fields(obj)]
+    renamed = RENAMED_KEYS.get(type(obj), {})
     for key, value in updates.items():
+        key = renamed.get(key, key)
         full = f"{prefix}{key}"
         if key not in names:
             close = difflib.get_close_matches(key, names, n=1)
@@ -207,6 +213,11 @@ def _dotted_to_nested(overrides: list[str]) -> dict:
             node = node.setdefault(part, {})
         node[parts[-1]] = yaml.safe_load(raw) if raw.strip() else None
     return nested
+
+
+def apply_updates(cfg: AirDetConfig, updates: dict) -> None:
+    """Apply a nested mapping of values to ``cfg`` in place, with the schema's checks (ConfigError)."""
+    _apply(cfg, updates)
 
 
 def preset_names() -> list[str]:
@@ -238,6 +249,21 @@ def load_config(source: str | Path | dict | None = None, overrides: list[str] | 
     if overrides:
         _apply(cfg, _dotted_to_nested(overrides))
     return cfg
+
+
+def config_differences(a: dict, b: dict, prefix: str = "", ignore: tuple[str, ...] = ()) -> list[str]:
+    """Dotted keys whose values differ between two nested config dicts."""
+    out = []
+    for key in sorted(set(a) | set(b)):
+        full = f"{prefix}{key}"
+        if full in ignore:
+            continue
+        va, vb = a.get(key), b.get(key)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += config_differences(va, vb, f"{full}.", ignore)
+        elif va != vb:
+            out.append(full)
+    return out
 
 
 def config_to_dict(cfg: AirDetConfig) -> dict:

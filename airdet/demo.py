@@ -1,24 +1,28 @@
 """`airdet demo`: the shipped model on the shipped demo set, offline.
 
 It registers the demo's novel classes (never seen in training) from the first ``shots`` support images of each,
-detects them in every demo query, writes annotated images, and scores the detections with pycocotools: per-class
-AP50, overall AP / AP50, and the time per image.
+detects them in every demo query, writes annotated images, and scores the detections with pycocotools (the
+evaluation protocol's ``run_group`` and ``coco_metrics``): per-class AP50, overall AP / AP50, and the time per image.
 """
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 
-from .data.dataset import load_coco
-from .io import atomic_write_bytes, load_image
+from .data.dataset import DatasetError, load_coco
+from .data.support import SupportShot
+from .io import atomic_write_bytes
 from .pretrained import DEMO_SET
 
+# AP is computed on every detection down to this score (the evaluation protocol's default), so that the
+# precision-recall curve is complete; the drawing threshold only decides what the annotated images show.
+AP_SCORE_THRESHOLD = 0.05
 
-def run_demo(checkpoint: str | Path | None = None, demo_dir: str | Path = DEMO_SET, out_dir: str | Path = "outputs/demo",
-             shots: int = 3, device: str = "cpu", draw_threshold: float = 0.3, verbose: bool = True) -> dict:
+
+def run_demo(checkpoint: str | Path | None = None, demo_dir: str | Path = DEMO_SET,
+             out_dir: str | Path = "outputs/demo", shots: int = 3, device: str = "cpu", score_threshold: float = 0.3, verbose: bool = True) -> dict:
     """Run the demo; returns ``{"ap50", "ap", "ap50_per_class", "ms_per_image", ...}``.
 
     Args:
@@ -27,14 +31,16 @@ def run_demo(checkpoint: str | Path | None = None, demo_dir: str | Path = DEMO_S
         out_dir: where the annotated queries and ``demo_results.json`` go.
         shots: support images per class (the first ones of each class in the support file).
         device: torch device.
-        draw_threshold: score above which a detection is drawn (AP uses every detection above 0.05).
+        score_threshold: detections scoring at least this are drawn (AP uses every detection down to 0.05).
         verbose: print progress and the table.
     """
     from .api import Detector
-    from .engine.evaluate import coco_metrics, per_class_ap
+    from .engine.evaluate import EvalConfig, coco_metrics, per_class_ap, run_group
     from .pretrained import pretrained_path
+    from .structures import check_score_threshold
     from .visualize import draw_detections
 
+    check_score_threshold(score_threshold)
     say = print if verbose else (lambda *a, **k: None)
     demo = Path(demo_dir)
     supports = load_coco(demo / "supports" / "instances.json")
@@ -45,26 +51,24 @@ def run_demo(checkpoint: str | Path | None = None, demo_dir: str | Path = DEMO_S
     det = Detector.from_checkpoint(path, device=device)
     say(f"[airdet demo] model {path.name} ({det.config.name}); classes never seen in training: "
         f"{', '.join(queries.categories.values())}")
-    t0 = time.perf_counter()
-    for c, name in supports.categories.items():
-        anns = sorted(supports.annotations_of_category(c), key=lambda a: a.image_id)[:shots]
+    plan = {}  # query category id -> the first `shots` support boxes of that class
+    for c, name in queries.categories.items():
+        anns = sorted(supports.annotations_of_category(supports.category_id(name)), key=lambda a: a.image_id)[:shots]
         if len(anns) < shots:
-            raise ValueError(f"the demo set has {len(anns)} support images of {name!r}, fewer than --shots {shots}")
-        det.add_class(name, [load_image(supports.image_path(a.image_id)) for a in anns], [a.bbox_xyxy for a in anns])
-    t_add = (time.perf_counter() - t0) / len(supports.categories)
-    say(f"[airdet demo] registered {len(det.classes)} classes from {shots} shots each ({t_add * 1000:.0f} ms per class)")
-    name_to_id = {n: c for c, n in queries.categories.items()}
-    results, times = [], []
-    for image_id in sorted(queries.images):
-        image = load_image(queries.image_path(image_id))
-        t0 = time.perf_counter()
-        dets = det.detect(image, score_threshold=0.05)
-        times.append(time.perf_counter() - t0)
-        for box, score, name in zip(dets.boxes_xyxy.tolist(), dets.scores.tolist(), dets.names):
-            results.append({"image_id": image_id, "category_id": name_to_id[name],
-                            "bbox": [box[0], box[1], box[2] - box[0], box[3] - box[1]], "score": float(score)})
-        draw_detections(image, dets, min_score=draw_threshold).save(out / queries.images[image_id].file_name,
-                                                                     quality=90)
+            raise DatasetError(f"the demo set has {len(anns)} support images of {name!r}, fewer than --shots {shots}")
+        plan[c] = [SupportShot(a.image_id, a.bbox_xyxy, a.id) for a in anns]
+    times = []
+
+    def draw(image_id: int, image: np.ndarray, dets, seconds: float) -> None:
+        times.append(seconds)
+        draw_detections(image, dets, score_threshold=score_threshold).save(
+            out / queries.images[image_id].file_name, quality=90)
+
+    say(f"[airdet demo] registering {len(plan)} classes from {shots} shots each, then detecting in "
+        f"{len(queries.images)} images")
+    results, _, t_register = run_group(det, queries, supports, plan, EvalConfig(score_threshold=AP_SCORE_THRESHOLD),
+                                       progress=verbose, on_image=draw)
+    t_add = t_register / len(plan)
     cat_ids = sorted(queries.categories)
     stats, _, ev = coco_metrics(queries.to_coco_dict(), results, cat_ids, sorted(queries.images))
     per_class = per_class_ap(ev, iou_index=0) if ev is not None else {c: 0.0 for c in cat_ids}
@@ -79,6 +83,9 @@ def run_demo(checkpoint: str | Path | None = None, demo_dir: str | Path = DEMO_S
     for name, v in summary["ap50_per_class"].items():
         say(f"{name:<{width}}  {v:5.1f}")
     say(f"{'all (mean)':<{width}}  {stats['AP50']:5.1f}   (AP {stats['AP']:.1f}, AP75 {stats['AP75']:.1f})")
-    say(f"\n[airdet demo] {ms:.0f} ms per image ({len(cat_ids)} classes, {device}, after the first image); "
-        f"annotated images and demo_results.json in {out}")
+    say(f"\nAP50: average precision (COCO, pycocotools) at box IoU >= 0.5, in percent (0-100; 100 = every object "
+        f"found, ranked above every false detection); AP averages IoU 0.5-0.95. AP uses every detection scoring "
+        f">= {AP_SCORE_THRESHOLD}; the images show only those >= {score_threshold}.")
+    say(f"[airdet demo] {ms:.0f} ms per image ({len(cat_ids)} classes, {device}, after the first image), "
+        f"{t_add * 1000:.0f} ms per class registration; annotated images and demo_results.json in {out}")
     return summary

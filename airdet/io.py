@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import os
-import tempfile
+import secrets
 from pathlib import Path
 from typing import Union
 
@@ -88,11 +88,16 @@ def load_image(image: ImageLike, what: str = "image") -> np.ndarray:
     raise TypeError(f"{what}: expected a path, PIL image or numpy array, got {type(image).__name__}")
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write to a temporary file in the same folder, fsync, then rename: readers see the old or the new file."""
+def atomic_write_bytes(path: str | os.PathLike, data: bytes, mode: int = 0o666) -> None:
+    """Write to a temporary file in the same folder, fsync, then rename: readers see the old or the new file.
+
+    The file gets ``mode`` less the process umask, as ``open()`` would give it (``mkstemp`` would make it 0600);
+    pass ``mode=0o600`` for secrets.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = str(path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), mode)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)

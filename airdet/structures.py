@@ -1,6 +1,8 @@
 """Typed containers: detections returned to users and class prototypes cached by the detector."""
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -68,3 +70,35 @@ class ClassPrototypes:
         keys = items[0].rpn_kernels.keys()
         return ClassPrototypes({k: torch.cat([p.rpn_kernels[k] for p in items]) for k in keys},
                                torch.cat([p.roi for p in items]))
+
+
+def check_box(box: Sequence[float], height: int, width: int, what: str) -> np.ndarray:
+    """A support box, validated against its image: [4] float64 XYXY in pixels.
+
+    Raises:
+        ValueError: not 4 finite numbers, zero area, or outside the ``width`` x ``height`` image (``what`` names
+            the input in the message).
+    """
+    try:
+        b = np.asarray(box, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{what}: a box must be 4 numbers [x1, y1, x2, y2], got {box!r}") from e
+    if b.shape != (4,) or not np.isfinite(b).all():
+        raise ValueError(f"{what}: a box must be 4 finite numbers [x1, y1, x2, y2], got {box!r}")
+    x1, y1, x2, y2 = b
+    if x2 <= x1 or y2 <= y1:
+        raise ValueError(f"{what}: box {b.tolist()} has zero area (need x2 > x1 and y2 > y1)")
+    if x1 < 0 or y1 < 0 or x2 > width or y2 > height:
+        raise ValueError(f"{what}: box {b.tolist()} lies outside the {width}x{height} image")
+    return b
+
+
+def check_score_threshold(score_threshold: float) -> float:
+    """A detection score threshold: a number in [0, 1] (scores are probabilities). Raises ValueError otherwise."""
+    try:
+        t = float(score_threshold)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"score_threshold must be a number in [0, 1], got {score_threshold!r}") from e
+    if not math.isfinite(t) or not 0.0 <= t <= 1.0:
+        raise ValueError(f"score_threshold must be a number in [0, 1], got {score_threshold!r}")
+    return t

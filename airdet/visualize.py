@@ -10,13 +10,14 @@ PALETTE = [(230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 13
            (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 212)]
 
 
-def draw_detections(image: np.ndarray, dets: Detections, width: int = 2, min_score: float = 0.0) -> Image.Image:
+def draw_detections(image: np.ndarray, dets: Detections, width: int = 2, score_threshold: float = 0.0
+                    ) -> Image.Image:
     """[H, W, 3] uint8 RGB image + detections -> PIL image with one coloured box and caption per detection
-    scoring at least ``min_score``."""
+    scoring at least ``score_threshold``."""
     img = Image.fromarray(image).convert("RGB")
     draw = ImageDraw.Draw(img)
     for box, score, label in zip(dets.boxes_xyxy, dets.scores, dets.labels):
-        if float(score) < min_score:
+        if float(score) < score_threshold:
             continue
         color = PALETTE[int(label) % len(PALETTE)]
         x1, y1, x2, y2 = (float(v) for v in box)

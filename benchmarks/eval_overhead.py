@@ -15,32 +15,18 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
-from PIL import Image
 
 from airdet import Detector
 from airdet.baselines import FeatureMatcher, TemplateMatcher
+from airdet.bench.shapes import make_coco
 from airdet.data.dataset import load_coco
-from airdet.demo import SHAPES, make_scene
 from airdet.engine.evaluate import EvalConfig, evaluate
 
 
 def make_fixture(root: Path, n: int, seed: int = 0) -> Path:
-    rng = np.random.default_rng(seed)
-    images, anns = [], []
-    for i in range(1, n + 1):
-        shapes = [s for s in SHAPES if rng.random() < 0.6] or [SHAPES[i % 3]]
-        img, objs = make_scene(rng, shapes)
-        Image.fromarray(img).save(root / f"{i:04d}.jpg", quality=90)
-        images.append({"id": i, "file_name": f"{i:04d}.jpg", "width": 640, "height": 480})
-        for shape, (x1, y1, x2, y2) in objs:
-            anns.append({"id": len(anns) + 1, "image_id": i, "category_id": SHAPES.index(shape) + 1,
-                         "bbox": [x1, y1, x2 - x1, y2 - y1], "area": (x2 - x1) * (y2 - y1), "iscrowd": 0})
-    path = root / "instances.json"
-    cats = [{"id": k + 1, "name": s} for k, s in enumerate(SHAPES)]
-    path.write_text(json.dumps({"images": images, "annotations": anns, "categories": cats}))
-    return path
+    """n shape scenes of 640x480 (3 classes) under root/images; returns the COCO JSON path."""
+    return make_coco(root, n, seed=seed, size=(480, 640))
 
 
 def main() -> None:
@@ -52,7 +38,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        ds = load_coco(make_fixture(Path(tmp), args.images))
+        ds = load_coco(make_fixture(Path(tmp), args.images), Path(tmp) / "images")
         ids = sorted(ds.images)
         pool_ids = set(ids[: int(0.4 * len(ids))])
         test = ds.subset(set(ids) - pool_ids, name="fixture")

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from airdet import Detector
-from airdet.build import build_airdet
+from airdet.build import build_model
 from airdet.config import load_config, preset_names
 
 
@@ -29,7 +29,7 @@ def build(preset: str) -> Detector:
         cfg.model.backbone.weights = None  # no ResNet weights offline; timing does not depend on values
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        return Detector(build_airdet(cfg.model), cfg)
+        return Detector(build_model(cfg.model), cfg)
 
 
 def timed(fn, repeats: int) -> float:
@@ -77,7 +77,7 @@ def count_parameters() -> dict[str, float]:
         cfg.model.backbone.weights = None
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
-            model = build_airdet(cfg.model)
+            model = build_model(cfg.model)
         out[preset] = {name: sum(p.numel() for p in child.parameters()) for name, child in model.named_children()}
         out[preset]["total"] = sum(p.numel() for p in model.parameters())
     return out

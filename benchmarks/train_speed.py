@@ -43,7 +43,7 @@ def main() -> None:
         data = tmp / "data"
         data.mkdir()
         ann = make_fixture(data, 24)
-        common = [f"data.train_json={ann}", f"data.train_images={data}", f"data.shots={args.shots}",
+        common = [f"data.train_json={ann}", f"data.train_images={data / 'images'}", f"data.shots={args.shots}",
                   "data.min_area=0", f"train.batch_size={args.batch}", f"train.max_iter={args.iters}",
                   f"train.checkpoint_period={max(1, args.iters // 2)}", "train.log_period=1", "train.device=cpu"]
         for procs in (1, 2):

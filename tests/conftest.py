@@ -1,12 +1,21 @@
+import os
 import random
 import warnings
 
-import numpy as np
-import pytest
-import torch
+# The suite sets its own thread count, before torch starts its pools, and passes it to the subprocesses it runs
+# (CLI, torchrun): on a shared 2-core machine, 2 threads per process thrash (a detect went from 0.6 s to 1.9 s).
+# AIRDET_TEST_THREADS overrides it.
+THREADS = os.environ.get("AIRDET_TEST_THREADS", "1")
+os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = THREADS
 
-from airdet.build import build_airdet
-from airdet.config import load_config
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+torch.set_num_threads(int(THREADS))
+
+from airdet.build import build_model  # noqa: E402
+from airdet.config import load_config  # noqa: E402
 
 # A small but complete AirDet: Lite0 layout, random init, narrow heads, small images. Same code paths as presets.
 TINY = [
@@ -40,7 +49,7 @@ def build_tiny(preset: str = "airdet_lite0", seed: int = 0, extra: list[str] | N
     random.seed(seed)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        return build_airdet(tiny_config(preset, extra).model)
+        return build_model(tiny_config(preset, extra).model)
 
 
 @pytest.fixture

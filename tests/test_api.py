@@ -34,13 +34,20 @@ def test_add_detect_remove(det, rng):
     det.add_class("helmet", images=[img(rng), img(rng)], boxes=[[10, 10, 60, 70], [20, 30, 100, 110]])
     det.add_class("drill", images=[img(rng)], boxes=[[0, 0, 160, 120]])
     assert det.classes == ["helmet", "drill"]
-    d = det.detect(img(rng), score_threshold=0.0)
+    query = img(rng)
+    d = det.detect(query, score_threshold=0.0)
     assert isinstance(d, Detections)
     assert d.boxes_xyxy.shape == (len(d), 4) and d.boxes_xyxy.dtype == np.float32
     assert d.class_names == ["helmet", "drill"] and set(d.names) <= {"helmet", "drill"}
     assert (d.scores >= 0).all() and np.all(np.diff(d.scores) <= 0)
-    high = det.detect(img(rng), score_threshold=0.99)
-    assert (high.scores >= 0.99).all()
+    # A threshold keeps exactly the detections at or above it, nothing else changes (the head cuts at the same
+    # threshold before NMS, which cannot alter what lies above it).
+    mid = float(np.median(d.scores))
+    cut = det.detect(query, score_threshold=mid)
+    keep = d.scores >= mid
+    assert 0 < len(cut) < len(d)
+    np.testing.assert_allclose(cut.scores, d.scores[keep], atol=1e-6)
+    np.testing.assert_allclose(cut.boxes_xyxy, d.boxes_xyxy[keep], atol=1e-4)
     det.remove_class("helmet")
     assert det.classes == ["drill"]
     with pytest.raises(KeyError, match="no class named 'helmet'"):
@@ -189,3 +196,72 @@ def test_concurrent_bank_changes_and_detection(det, rng):
         t.join()
     assert errors == []
     assert sorted(det.classes) == ["base", "c0", "c2", "c4"]
+
+
+def test_detect_torch_checks_its_inputs(det, rng):
+    det.add_class("a", [img(rng)], [[5, 5, 50, 50]])
+    batch = torch.rand(2, 3, 96, 128)
+    out = det.detect_torch(batch, score_threshold=0.0)
+    assert len(out) == 2 and all(len(d) > 0 for d in out)
+    # A batch tensor, a list of its images, and each image alone give the same detections (same size: no padding).
+    as_list = det.detect_torch([batch[0], batch[1]], score_threshold=0.0)
+    alone = det.detect_torch([batch[1]], score_threshold=0.0)[0]
+    for a, b in ((out[0], as_list[0]), (out[1], as_list[1]), (out[1], alone)):
+        np.testing.assert_allclose(a.scores, b.scores, atol=1e-5)
+    assert len(det.detect_torch([batch[0], torch.rand(3, 80, 60)])) == 2  # sizes may differ within a list
+    assert det.detect_torch([]) == [] and det.detect_batch([]) == []
+    for bad, match in [(torch.rand(3, 96, 128), r"\[B, 3, H, W\] tensor"), ([torch.rand(1, 50, 50)], "images\\[0\\]"),
+                       ([torch.zeros(3, 50, 50, dtype=torch.uint8)], "divide uint8 by 255"), (None, "NoneType"),
+                       ([np.zeros((3, 50, 50))], "ndarray")]:
+        with pytest.raises(ValueError, match=match):
+            det.detect_torch(bad)
+    for t in (-1, 2, float("nan"), "high"):
+        with pytest.raises(ValueError, match=r"score_threshold must be a number in \[0, 1\]"):
+            det.detect_torch(batch, score_threshold=t)
+    with pytest.raises(ValueError, match="list of images"):
+        det.detect_batch(None)
+
+
+def test_score_threshold_zero_is_not_cut_by_the_head(rng):
+    """detect(score_threshold=0) returns detections below the head's configured default (0.05)."""
+    det = Detector(build_tiny(extra=["model.head.score_threshold=0.6"]), tiny_config())
+    det.add_class("a", [img(rng)], [[5, 5, 50, 50]])
+    everything = det.detect(img(rng), score_threshold=0.0)
+    assert len(everything) > 0 and everything.scores.min() < 0.6
+
+
+def test_add_class_with_no_list_is_a_clear_error(det, rng):
+    with pytest.raises(ValueError, match="images must be a list"):
+        det.add_class("a", None, [[0, 0, 5, 5]])
+    with pytest.raises(ValueError, match="boxes must be a list"):
+        det.add_class("a", [img(rng)], None)
+    assert det.classes == []
+
+
+def test_from_preset_and_build_model_agree():
+    from airdet import build_model
+    from airdet.config import load_config
+
+    a = Detector.from_preset("arpn_lite0", overrides=["model.backbone.weights=null"])
+    assert a.config.name == "arpn_lite0" and not a.config.model.scs
+    cfg = load_config("arpn_lite0", ["model.backbone.weights=null"])
+    for source in (cfg, cfg.model):
+        b = build_model(source)
+        shapes = {k: v.shape for k, v in b.state_dict().items()}
+        assert shapes == {k: v.shape for k, v in a.model.state_dict().items()}
+    with pytest.raises(FileNotFoundError, match="no config file or preset"):
+        Detector.from_preset("no_such_preset")
+
+
+def test_draw_detections_draws_only_above_the_threshold():
+    from airdet.visualize import PALETTE, draw_detections
+
+    image = np.zeros((60, 80, 3), np.uint8)
+    dets = Detections(np.array([[10, 20, 40, 50], [50, 5, 70, 30]], np.float32), np.array([0.9, 0.2], np.float32),
+                      np.array([0, 1]), ["a", "b"])
+    drawn = np.asarray(draw_detections(image, dets, score_threshold=0.5))
+    assert drawn.shape == image.shape
+    assert tuple(drawn[35, 10]) == PALETTE[0]  # the left edge of the kept box, in class 0's colour
+    assert not drawn[15:30, 55:70].any()  # the 0.2 box (class 1) is not drawn
+    everything = np.asarray(draw_detections(image, dets))
+    assert tuple(everything[20, 50]) == PALETTE[1]

@@ -1,45 +1,91 @@
+import json
+import stat
 import subprocess
 import sys
 
+import pytest
+import torch
 from PIL import Image
+
+from airdet.cli import main
+
+# What `airdet demo` measured on the shipped demo set when the model was released (docs/results.md): 3 shots,
+# 5 classes, 20 queries, CPU. The margin absorbs BLAS / platform differences in the scores' last digits.
+RELEASE_AP50 = 20.0
+MARGIN = 3.0
 
 
 def run(*args):
     return subprocess.run([sys.executable, "-m", "airdet.cli", *args], capture_output=True, text=True, timeout=300)
 
 
-def test_presets_and_info():
-    r = run("presets")
-    assert r.returncode == 0 and "airdet_lite0" in r.stdout.split()
-    r = run("info", "arpn_lite0", "model.head.box_hidden=64")
-    assert r.returncode == 0 and "parameters" in r.stdout and "roi_heads" in r.stdout
+def test_help_and_version_answer_without_importing_torch():
+    code = ("import sys; from airdet import cli\n"
+            "try:\n    cli.main(['--version'])\nexcept SystemExit:\n    pass\n"
+            "print('torch' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split()[-1] == "False" and "airdet 0.1.0" in r.stdout
+    r = run("--help")
+    assert r.returncode == 0
+    for command in ("demo", "eval", "train", "finetune", "export", "bench", "presets", "info"):
+        assert command in r.stdout
 
 
-def test_bad_input_gives_clear_error():
-    r = run("info", "no_such_preset")
-    assert r.returncode == 2 and "no config file or preset" in r.stderr
-    r = run("info", "airdet_lite0", "model.rpn.nms_tresh=0.1")
-    assert r.returncode == 2 and "did you mean 'model.rpn.nms_thresh'" in r.stderr
+def test_presets_and_info(capsys):
+    assert main(["presets"]) == 0
+    assert "airdet_lite0" in capsys.readouterr().out.split()
+    assert main(["info", "arpn_lite0", "model.head.box_hidden=64"]) == 0
+    out = capsys.readouterr().out
+    assert "parameters" in out and "roi_heads" in out
 
 
-def test_demo_prints_per_class_ap50_and_time_and_writes_images(tmp_path):
+def test_threads_option_sets_torch_threads(capsys):
+    before = torch.get_num_threads()
+    try:
+        assert main(["--threads", "1", "presets"]) == 0
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+    with pytest.raises(SystemExit):
+        main(["--threads", "0", "presets"])
+    assert "--threads must be at least 1" in capsys.readouterr().err
+
+
+def test_bad_input_gives_clear_error(capsys):
+    assert main(["info", "no_such_preset"]) == 2
+    assert "no config file or preset" in capsys.readouterr().err
+    assert main(["info", "airdet_lite0", "model.rpn.nms_tresh=0.1"]) == 2
+    assert "did you mean 'model.rpn.nms_thresh'" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_demo_keeps_its_ap50_prints_the_table_and_writes_readable_files(tmp_path):
     r = run("demo", "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr
-    assert "ms per image" in r.stdout and "all (mean)" in r.stdout
+    assert "ms per image" in r.stdout and "all (mean)" in r.stdout and "IoU >= 0.5" in r.stdout
     for name in ("blue book", "satellite antenna", "wind chime", "galette", "semaphore yankee"):
         assert name in r.stdout
+    summary = json.loads((tmp_path / "demo_results.json").read_text())
+    assert summary["ap50"] >= RELEASE_AP50 - MARGIN, summary["ap50_per_class"]
+    assert len(list(tmp_path.glob("*.jpg"))) == summary["queries"] == 20
     assert Image.open(tmp_path / "00000.jpg").size == (640, 480)
-    assert (tmp_path / "demo_results.json").is_file()
+    # Written atomically but with the usual umask-respecting mode, not mkstemp's private 0600.
+    assert stat.S_IMODE((tmp_path / "demo_results.json").stat().st_mode) & 0o044 == 0o044
 
 
-def test_demo_with_too_many_shots_is_a_clear_error(tmp_path):
-    r = run("demo", "--out", str(tmp_path), "--shots", "9")
-    assert r.returncode != 0 and "fewer than --shots 9" in r.stderr
+def test_demo_with_too_many_shots_is_a_clear_error(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--shots", "9"]) == 2
+    assert "fewer than --shots 9" in capsys.readouterr().err
 
 
+def test_demo_refuses_a_score_threshold_outside_0_1(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--score-threshold", "1.5"]) == 2
+    assert "score_threshold must be a number in [0, 1]" in capsys.readouterr().err
+
+
+@pytest.mark.slow
 def test_eval_cli_with_template_baseline(tmp_path):
-    import json
-
     from tests.fixtures import make_coco
 
     path = make_coco(tmp_path / "data", 10, seed=4)
@@ -56,3 +102,23 @@ def test_eval_cli_with_template_baseline(tmp_path):
     r = run("eval", "--method", "template", "--coco", str(path), "--images", str(path.parent / "images"),
             "--classes", "nope", "--out", str(out))
     assert r.returncode == 2 and "no category named 'nope'" in r.stderr
+
+
+def test_eval_cli_with_a_model_checkpoint(tmp_path, capsys):
+    from airdet.checkpoint import save_checkpoint
+    from tests.conftest import build_tiny, tiny_config
+    from tests.fixtures import make_coco
+
+    ckpt = save_checkpoint(tmp_path / "tiny.safetensors", build_tiny(), tiny_config())
+    path = make_coco(tmp_path / "data", 10, seed=4)
+    out = tmp_path / "out"
+    assert main(["eval", "--method", "model", "--checkpoint", str(ckpt), "--coco", str(path), "--images",
+                 str(path.parent / "images"), "--support-fraction", "0.4", "--shots", "1", "--groups", "2",
+                 "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    groups = report["shots"]["1"]["groups"]
+    assert len(groups) == 2 and report["method"] == "model"
+    # An untrained model still detects (scores near 0.5) and every detection is scored by COCOeval.
+    assert all(g["num_detections"] > 0 for g in groups)
+    assert set(groups[0]["stats"]) >= {"AP", "AP50", "AP75"}
+    assert "| shots | AP |" in capsys.readouterr().out

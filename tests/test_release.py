@@ -1,16 +1,10 @@
-"""The shipped model and demo set: size limits, offline loading, and an accuracy regression check.
-
-RELEASE_AP50 is what `airdet demo` measured on the shipped demo set when the model was released (docs/results.md);
-the margin absorbs BLAS / platform differences in the last digits of the scores, not a real regression.
-"""
+"""The shipped model and demo set: size limits, offline loading, integrity. (The demo's AP50 regression check runs
+the real `airdet demo` in tests/test_cli.py.)"""
+import hashlib
 import json
 
 from airdet import Detector
-from airdet.demo import run_demo
 from airdet.pretrained import DEMO_SET, MODELS
-
-RELEASE_AP50 = 20.0  # `airdet demo`, 3 shots, 5 classes, 20 queries, CPU
-MARGIN = 3.0
 
 
 def test_shipped_files_fit_the_size_limits():
@@ -21,12 +15,10 @@ def test_shipped_files_fit_the_size_limits():
     assert meta["training"]["iterations"] > 0 and "final_losses_last5_logs" in meta["training"]
 
 
-def test_shipped_model_loads_offline_and_is_trained():
+def test_shipped_model_loads_offline_and_matches_its_recorded_hash():
+    model = MODELS["airdet_lite0"]
+    meta = json.loads(model.with_suffix(".json").read_text())
+    assert hashlib.sha256(model.read_bytes()).hexdigest() == meta["sha256"]
     det = Detector.from_pretrained()
     assert det.config.name == "airdet_lite0" and det.config.model.scs and det.config.model.glr
-
-
-def test_shipped_model_keeps_its_demo_ap50(tmp_path):
-    summary = run_demo(out_dir=tmp_path, verbose=False)
-    assert summary["ap50"] >= RELEASE_AP50 - MARGIN, summary["ap50_per_class"]
-    assert len(list(tmp_path.glob("*.jpg"))) == summary["queries"]
+    assert det.config.model.head.score_threshold == 0.05  # its JSON says score_thresh: the old key still loads

@@ -1,16 +1,15 @@
-"""What the classical baselines share with the Detector: a validated, thread-safe class registry."""
+"""What the classical baselines share with the Detector: the class bank, the box checks, the Detections result."""
 from __future__ import annotations
 
-import threading
 from collections.abc import Sequence
 
 import numpy as np
 import torch
 from torchvision.ops import batched_nms
 
-from ..api import _check_box
+from ..class_bank import ClassBank
 from ..io import ImageLike, load_image
-from ..structures import Detections
+from ..structures import Detections, check_box, check_score_threshold
 
 
 class SupportMatcher:
@@ -18,41 +17,32 @@ class SupportMatcher:
     scores)``; this class does registration, input checks, per-class NMS and the top-k."""
 
     def __init__(self, nms_thresh: float = 0.5, max_dets: int = 100) -> None:
-        self._lock = threading.RLock()
-        self._classes: dict[str, list] = {}
+        self._bank = ClassBank()
         self.nms_thresh, self.max_dets = nms_thresh, max_dets
 
     @property
     def classes(self) -> list[str]:
-        with self._lock:
-            return list(self._classes)
+        return self._bank.names
 
     def add_class(self, name: str, images: Sequence[ImageLike], boxes: Sequence[Sequence[float]],
                   replace: bool = False) -> None:
-        if not isinstance(name, str) or not name.strip():
-            raise ValueError(f"class name must be a non-empty string, got {name!r}")
+        self._bank.check_new(name, replace)
         images, boxes = list(images), list(boxes)
         if not images or len(images) != len(boxes):
             raise ValueError(f"class {name!r}: need as many boxes as images, at least one ({len(images)} / {len(boxes)})")
         encoded = []
         for i, (img, box) in enumerate(zip(images, boxes)):
             arr = load_image(img, what=f"class {name!r} support {i}")
-            b = _check_box(box, arr.shape[0], arr.shape[1], f"class {name!r} support {i}")
+            b = check_box(box, arr.shape[0], arr.shape[1], f"class {name!r} support {i}")
             encoded.append(self.encode(arr, b))
-        with self._lock:
-            if name in self._classes and not replace:
-                raise ValueError(f"class {name!r} is already registered; pass replace=True to replace it")
-            self._classes[name] = encoded
+        self._bank.add(name, encoded, shots=len(encoded), replace=replace)
 
     def remove_class(self, name: str) -> None:
-        with self._lock:
-            if name not in self._classes:
-                raise KeyError(f"no class named {name!r}")
-            del self._classes[name]
+        self._bank.remove(name)
 
     def detect(self, image: ImageLike, score_threshold: float = 0.3) -> Detections:
-        with self._lock:
-            classes = dict(self._classes)
+        check_score_threshold(score_threshold)
+        classes = {name: encoded for name, encoded, _ in self._bank.items()}
         if not classes:
             raise RuntimeError("no class registered: call add_class first")
         query = self.prepare_query(load_image(image, what="query image"))

@@ -16,6 +16,7 @@ from torch import Tensor
 from torch.utils.data import Dataset, Sampler
 
 from ..io import load_image
+from ..model.transform import to_unit_float
 from .base_set import QueryRecord
 from .dataset import DatasetError, DetectionDataset
 from .support import SupportPool, support_tensors
@@ -163,8 +164,8 @@ def episode_inputs(batch: dict, device: torch.device | str = "cpu") -> dict:
     for boxes in batch["boxes"]:
         gt += [boxes.to(device)] + [torch.zeros(0, 4, device=device)] * (ways - 1)
     return {
-        "images": [im.to(device, torch.float32) / 255.0 for im in batch["images"]],
-        "crops": batch["support_crops"].flatten(0, 1).to(device, torch.float32) / 255.0,
+        "images": [to_unit_float(im, device) for im in batch["images"]],
+        "crops": to_unit_float(batch["support_crops"].flatten(0, 1), device),
         "crop_boxes": batch["support_boxes"].flatten(0, 1).to(device),
         "query_index": torch.arange(b, device=device).repeat_interleave(ways),
         "labels": torch.arange(ways, device=device).repeat(b),

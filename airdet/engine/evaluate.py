@@ -110,13 +110,17 @@ def _progress(iterable, total: int, desc: str, enabled: bool):
         return iterable
     from tqdm import tqdm
 
-    return tqdm(iterable, total=total, desc=desc, leave=False)
+    return tqdm(iterable, total=total, desc=desc, leave=False, dynamic_ncols=True)
 
 
 def run_group(method: FewShotMethod, test: DetectionDataset, support_source: DetectionDataset,
-              supports: dict[int, list[SupportShot]], cfg: EvalConfig, progress: bool = False
+              supports: dict[int, list[SupportShot]], cfg: EvalConfig, progress: bool = False,
+              on_image: Callable[[int, np.ndarray, Detections, float], None] | None = None
               ) -> tuple[list[dict], float, float]:
-    """Register one support group, detect in every test image. Returns (COCO results, detect s, register s)."""
+    """Register one support group, detect in every test image. Returns (COCO results, detect s, register s).
+
+    ``on_image(image_id, image [H, W, 3] uint8, detections, detect seconds)`` is called after each image.
+    """
     for name in list(method.classes):
         method.remove_class(name)
     t0 = time.perf_counter()
@@ -132,7 +136,10 @@ def run_group(method: FewShotMethod, test: DetectionDataset, support_source: Det
         image = load_image(test.image_path(image_id))
         t0 = time.perf_counter()
         dets = method.detect(image, score_threshold=cfg.score_threshold)
-        t_detect += time.perf_counter() - t0
+        seconds = time.perf_counter() - t0
+        t_detect += seconds
+        if on_image:
+            on_image(image_id, image, dets, seconds)
         for box, score, name in list(zip(dets.boxes_xyxy, dets.scores, dets.names))[: cfg.max_dets]:
             x1, y1, x2, y2 = (float(v) for v in box)
             results.append({"image_id": image_id, "category_id": names[name], "bbox": [x1, y1, x2 - x1, y2 - y1],

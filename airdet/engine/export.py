@@ -6,10 +6,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..checkpoint import config_path, load_checkpoint, save_checkpoint
-from ..config import load_config
+from ..checkpoint import load_checkpoint, read_sidecar, save_checkpoint
+from ..config import config_differences, config_to_dict, load_config
+from ..model.losses import LOSS_KEYS
 
-LOSS_KEYS = ("loss_rpn_cls", "loss_rpn_box", "loss_cls", "loss_box_reg", "total_loss")
+# Where the data and outputs lived does not change the model.
+NOT_PART_OF_THE_RECIPE = ("name", "data.synthetic", "train.output_dir", "model.backbone.weights")
 
 
 def final_losses(metrics_path: str | Path, last: int = 5) -> dict[str, float]:
@@ -18,7 +20,7 @@ def final_losses(metrics_path: str | Path, last: int = 5) -> dict[str, float]:
     records = [r for r in records if "total_loss" in r][-last:]
     if not records:
         raise ValueError(f"{metrics_path} holds no loss records")
-    return {k: float(np.mean([r[k] for r in records])) for k in LOSS_KEYS if k in records[0]}
+    return {k: float(np.mean([r[k] for r in records])) for k in (*LOSS_KEYS, "total_loss") if k in records[0]}
 
 
 def export_run(run_dir: str | Path, out: str | Path, half: bool = True, recipe: str | None = None,
@@ -38,12 +40,11 @@ def export_run(run_dir: str | Path, out: str | Path, half: bool = True, recipe: 
     model, cfg = load_checkpoint(run / "model_final.safetensors")
     if recipe is not None:
         rcfg = load_config(recipe)
-        a, b = _comparable(cfg), _comparable(rcfg)
-        diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+        diff = config_differences(config_to_dict(cfg), config_to_dict(rcfg), ignore=NOT_PART_OF_THE_RECIPE)
         if diff:
             raise ValueError(f"{run} was not trained with {recipe}: {', '.join(diff[:8])} differ")
         cfg = rcfg
-    training = json.loads(config_path(run / "model_final.safetensors").read_text()).get("training", {})
+    training = read_sidecar(run / "model_final.safetensors").get("training", {})
     summary = {**training, "final_losses_last5_logs": final_losses(run / "metrics.jsonl")}
     if recipe:
         summary["recipe"] = str(recipe)
@@ -52,21 +53,3 @@ def export_run(run_dir: str | Path, out: str | Path, half: bool = True, recipe: 
     save_checkpoint(out, model, cfg, half=half, extra={"training": summary})
     return summary
 
-
-def _comparable(cfg) -> dict:
-    from ..config import config_to_dict
-
-    flat: dict = {}
-
-    def walk(d: dict, prefix: str) -> None:
-        for k, v in d.items():
-            if isinstance(v, dict):
-                walk(v, f"{prefix}{k}.")
-            else:
-                flat[f"{prefix}{k}"] = list(v) if isinstance(v, (list, tuple)) else v
-
-    walk(config_to_dict(cfg), "")
-    # Where the data and outputs lived does not change the model.
-    for k in ("name", "data.synthetic", "train.output_dir", "model.backbone.weights"):
-        flat.pop(k, None)
-    return flat

@@ -9,9 +9,10 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
+import yaml
 
-from ..checkpoint import config_path
-from ..config import load_config
+from ..checkpoint import read_sidecar
+from ..config import AirDetConfig, ConfigError, apply_updates, config_to_dict, load_config
 from ..data.base_set import prepare_base_set
 from ..data.dataset import DatasetError, DetectionDataset, load_coco
 from ..data.episodes import EpisodeDataset
@@ -39,17 +40,36 @@ def kshot_dataset(ds: DetectionDataset, category_ids: list[int], shots: int, see
     return few, support_file
 
 
+def apply_train_recipe(cfg: AirDetConfig, recipe: str | Path) -> None:
+    """Apply a fine-tuning recipe (a YAML file with only a ``train:`` mapping) to ``cfg`` in place.
+
+    The model part of the config is the checkpoint's and cannot change, so any other section is refused.
+    """
+    path = Path(recipe)
+    if not path.is_file():
+        raise FileNotFoundError(f"no fine-tuning recipe at {path}")
+    data = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(data, dict) or set(data) - {"train"}:
+        extra = sorted(set(data) - {"train"}) if isinstance(data, dict) else [type(data).__name__]
+        raise ConfigError(f"{path}: a fine-tuning recipe holds only a 'train:' mapping (the model is the "
+                          f"checkpoint's); found {extra}")
+    apply_updates(cfg, {"train": data.get("train") or {}})
+
+
 def finetune(checkpoint: str | Path, data_json: str | Path, classes: list[str], shots: int, output_dir: str | Path,
              images: str | Path | None = None, seed: int = 0, overrides: list[str] | None = None,
-             progress: bool = True) -> dict:
+             progress: bool = True, recipe: str | Path | None = None) -> dict:
     """Fine-tune ``checkpoint`` on K shots of ``classes`` (2-way episodes among them); returns the summary with
-    ``finetune_minutes``. The recipe (lr 0.001, ~3000 iterations in the paper) comes from ``overrides``.
+    ``finetune_minutes``. The schedule comes from ``recipe`` (e.g. ``configs/coco_r101_finetune.yaml``: the
+    paper's lr 0.001 for ~3000 iterations), then ``overrides``, over the checkpoint's own config.
 
     Writes ``output_dir/model_final.safetensors`` and ``output_dir/supports.json`` (the shots, reusable by
     ``airdet eval --support-file`` so the fine-tuned model is evaluated on the supports it was tuned on).
     """
-    side = json.loads(config_path(checkpoint).read_text())
-    cfg = load_config(side["config"], [f"train.output_dir={output_dir}", *(overrides or [])])
+    cfg = load_config(read_sidecar(checkpoint)["config"])
+    if recipe is not None:
+        apply_train_recipe(cfg, recipe)
+    cfg = load_config(config_to_dict(cfg), [f"train.output_dir={output_dir}", *(overrides or [])])
     ds = load_coco(data_json, images, name="finetune")
     ids = [ds.category_id(n) for n in classes]
     if len(ids) < 2:

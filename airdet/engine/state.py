@@ -16,6 +16,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load as load_safetensors
 from safetensors.torch import save as save_safetensors
 
+from ..config import config_differences
 from ..io import atomic_write_bytes
 
 POINTER = "last_checkpoint"
@@ -89,7 +90,7 @@ def load_training_state(path: Path, model: torch.nn.Module, optimizer: torch.opt
         meta = json.loads(path.with_suffix(".json").read_text())
     except (SafetensorError, OSError, json.JSONDecodeError, ValueError) as e:
         raise ResumeError(f"cannot read training checkpoint {path} ({e})") from e
-    diffs = config_differences(meta["config"], config)
+    diffs = config_differences(meta["config"], config, ignore=RESUMABLE_CHANGES)
     if diffs:
         raise ResumeError(f"{path} was made with a different config; differing keys: {', '.join(diffs[:8])}. "
                           "Resume with the same config, or start a new output_dir")
@@ -116,18 +117,3 @@ def load_training_state(path: Path, model: torch.nn.Module, optimizer: torch.opt
     v, st, gauss = meta["python_rng"]
     random.setstate((v, tuple(st), gauss))
     return meta
-
-
-def config_differences(a: dict, b: dict, prefix: str = "", ignore: tuple[str, ...] = RESUMABLE_CHANGES) -> list[str]:
-    """Dotted keys whose values differ between two nested config dicts."""
-    out = []
-    for key in sorted(set(a) | set(b)):
-        full = f"{prefix}{key}"
-        if full in ignore:
-            continue
-        va, vb = a.get(key), b.get(key)
-        if isinstance(va, dict) and isinstance(vb, dict):
-            out += config_differences(va, vb, f"{full}.", ignore)
-        elif va != vb:
-            out.append(full)
-    return out

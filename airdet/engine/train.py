@@ -1,6 +1,6 @@
 """Episodic base training: one process or many under torchrun, exact resume, JSONL + TensorBoard logs.
 
-    airdet train configs/lite0_synth.yaml train.max_iter=2000
+    airdet train configs/synthetic_airdet_lite0.yaml data.synthetic=data/synth train.max_iter=2000
     torchrun --nproc_per_node 4 -m airdet.cli train configs/coco_r101_base.yaml
 """
 from __future__ import annotations
@@ -16,7 +16,7 @@ import torch
 from torch import Tensor, nn
 from torch.utils.data import DataLoader
 
-from ..build import build_airdet
+from ..build import build_model
 from ..checkpoint import save_checkpoint
 from ..config import AirDetConfig, config_to_dict
 from ..data.base_set import prepare_base_set
@@ -25,11 +25,10 @@ from ..data.episodes import EpisodeDataset, EpisodeSampler, collate_episodes, ep
 from ..data.splits import coco_split
 from ..data.support import SupportPool
 from ..model.airdet import AirDet
+from ..model.losses import LOSS_KEYS
 from .distributed import DistInfo, all_reduce_mean, barrier, cleanup, init_distributed
 from .optim import build_optimizer, build_scheduler
 from .state import latest_checkpoint, load_training_state, save_training_state
-
-LOSS_KEYS = ("loss_rpn_cls", "loss_rpn_box", "loss_cls", "loss_box_reg")
 
 
 class TrainingError(RuntimeError):
@@ -172,7 +171,7 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
     else:
         prep_report = f"{len(episodes.records)} given episode records"
     seed_everything(t_cfg.seed)  # same initial weights on every rank (DDP also broadcasts rank 0's)
-    model = build_airdet(cfg.model).to(device)
+    model = build_model(cfg.model).to(device)
     if init_weights is not None:
         from ..checkpoint import load_checkpoint
 

@@ -66,24 +66,19 @@ class AirDet(nn.Module):
             return self.backbone.roi_head(x)
         return roi_align(source, rois, (a, a), 1.0 / STRIDES["res5"], sampling_ratio=0, aligned=True)
 
-    def query_pooler(self, res4: Tensor):
-        """A callable rois [R, 5] -> (ROI features, classifier query terms or None) for the query images.
+    def pool_query_rois(self, res4: Tensor, rois: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor] | None]:
+        """rois [R, 5] of the query images -> (ROI features [R, C5, a, a], the classifier's query terms or None).
 
         With shared pooling, the classifier's query-side 1x1 convs run once on the res5 map and are pooled with the
         features (exact: both maps are linear, see MultiRelationClassifier.query_maps).
         """
         if self.roi_pooling == "per_roi":
-            return lambda rois: (self.pool(res4, rois), None)
+            return self.pool(res4, rois), None
         res5 = self.backbone.roi_head(res4)
         local, patch = self.roi_heads.classifier.query_maps(res5)
         sizes = [res5.shape[1], local.shape[1], patch.shape[1]]
-        stacked = torch.cat([res5, local, patch], dim=1)
-
-        def pool(rois: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor]]:
-            feats, local_q, patch_q = self.pool(stacked, rois).split(sizes, dim=1)
-            return feats, (local_q, patch_q)
-
-        return pool
+        feats, local_q, patch_q = self.pool(torch.cat([res5, local, patch], dim=1), rois).split(sizes, dim=1)
+        return feats, (local_q, patch_q)
 
     def encode_supports(self, crops: Tensor, boxes: Tensor) -> ClassPrototypes:
         """Encode K shots of each of N classes into their prototypes.
@@ -109,7 +104,8 @@ class AirDet(nn.Module):
         return ClassPrototypes(kernels, self.aggregator(shots))
 
     def forward(self, images: list[Tensor], prototypes: ClassPrototypes, query_index: Tensor, labels: Tensor,
-                gt_boxes: list[Tensor] | None = None) -> tuple[list[dict[str, Tensor]], dict[str, Tensor]]:
+                gt_boxes: list[Tensor] | None = None, score_threshold: float | None = None
+                ) -> tuple[list[dict[str, Tensor]], dict[str, Tensor]]:
         """Detect the branches' classes in their query images; with gt_boxes, also return the losses.
 
         Args:
@@ -119,6 +115,7 @@ class AirDet(nn.Module):
             labels: [N] the class label each branch reports in its detections.
             gt_boxes: per branch [n_i, 4] XYXY boxes of the branch's class in its image, in input pixels; an
                 empty tensor makes it a negative branch. Required in training mode.
+            score_threshold: at inference, keep detections scoring at least this (default: the head's).
 
         Returns:
             (detections, losses): per image a dict of "boxes" [D, 4] XYXY in input pixels, "scores" [D],
@@ -131,16 +128,21 @@ class AirDet(nn.Module):
         fused = self.fusion({lv: feats[lv][query_index] for lv in self.fusion.levels}, prototypes.rpn_kernels)
         gt = None if gt_boxes is None else [g * box_scales[q] for g, q in zip(gt_boxes, query_index.tolist())]
         proposals, rpn_losses = self.rpn(fused, image_sizes[query_index], gt)
-        detections, head_losses = self.roi_heads(
-            self.query_pooler(feats["res4"]), proposals, prototypes.roi, query_index, labels, image_sizes, gt
-        )
+        boxes, roi_branch, targets = self.roi_heads.select(proposals, gt)
+        rois = torch.cat([query_index[roi_branch, None].to(boxes.dtype), boxes], dim=1)
+        roi_feats, query_terms = self.pool_query_rois(feats["res4"], rois)
+        detections, head_losses = self.roi_heads(roi_feats, query_terms, boxes, roi_branch, prototypes.roi,
+                                                 query_index, labels, image_sizes, targets, score_threshold)
         for det, scale in zip(detections, box_scales):
             det["boxes"] = det["boxes"] / scale
         return detections, {**rpn_losses, **head_losses}
 
     @torch.no_grad()
-    def detect(self, images: list[Tensor], prototypes: ClassPrototypes, batched: bool = True) -> list[dict]:
+    def detect(self, images: list[Tensor], prototypes: ClassPrototypes, batched: bool = True,
+               score_threshold: float | None = None) -> list[dict]:
         """Detect all N classes of ``prototypes`` in every image (labels are indices into prototypes).
+
+        Detections score at least ``score_threshold`` (default: the head's configured ``score_threshold``).
 
         ``batched=False`` runs one class at a time and merges, the reference path that tests compare against.
         """
@@ -149,9 +151,9 @@ class AirDet(nn.Module):
         if batched:
             query_index = torch.arange(b, device=dev).repeat_interleave(n)
             labels = torch.arange(n, device=dev).repeat(b)
-            return self(images, prototypes.index(labels), query_index, labels)[0]
-        per_class = [self(images, prototypes.index([c]), torch.arange(b, device=dev),
-                          torch.full((b,), c, device=dev))[0] for c in range(n)]
+            return self(images, prototypes.index(labels), query_index, labels, score_threshold=score_threshold)[0]
+        per_class = [self(images, prototypes.index([c]), torch.arange(b, device=dev), torch.full((b,), c, device=dev),
+                          score_threshold=score_threshold)[0] for c in range(n)]
         merged = []
         for i in range(b):
             dets = [pc[i] for pc in per_class]

@@ -8,6 +8,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+# Every loss the model returns in training, in logging order.
+LOSS_KEYS = ("loss_rpn_cls", "loss_rpn_box", "loss_cls", "loss_box_reg")
+
 
 def rpn_objectness_loss(logits: Tensor, labels: Tensor) -> Tensor:
     """Binary cross-entropy over the anchors sampled in all branches (positive and negative ones).
@@ -22,17 +25,6 @@ def rpn_objectness_loss(logits: Tensor, labels: Tensor) -> Tensor:
     if logits.numel() == 0:
         return logits.sum()
     return F.binary_cross_entropy_with_logits(logits, labels.to(logits.dtype))
-
-
-def rpn_box_loss(deltas: Tensor, targets: Tensor, normalizer: int) -> Tensor:
-    """L1 loss on positive-branch foreground anchors, divided by the number of sampled anchors.
-
-    Args:
-        deltas: [P, 4] predicted anchor deltas of the sampled positives.
-        targets: [P, 4] encoded targets.
-        normalizer: number of sampled anchors over all branches.
-    """
-    return F.l1_loss(deltas, targets, reduction="sum") / max(normalizer, 1)
 
 
 def select_hard_examples(
@@ -87,11 +79,15 @@ def relation_classification_loss(logits: Tensor, labels: Tensor) -> Tensor:
 
 
 def box_regression_loss(deltas: Tensor, targets: Tensor, normalizer: int) -> Tensor:
-    """L1 loss on foreground ROIs of positive branches (targets encoded with weights 10, 10, 5, 5).
+    """Summed L1 loss on the foreground boxes, divided by the number of sampled boxes.
+
+    Used by both stages: the RPN (positive-branch foreground anchors, normalised by the anchors sampled over all
+    branches) and the box branch (foreground ROIs of positive branches, targets encoded with weights 10, 10, 5, 5,
+    normalised by the ROIs sampled in positive branches).
 
     Args:
-        deltas: [F, 4] class-agnostic predicted deltas of the foreground ROIs.
+        deltas: [F, 4] predicted deltas of the foreground anchors or ROIs.
         targets: [F, 4] encoded targets.
-        normalizer: number of sampled ROIs in the positive branches.
+        normalizer: number of sampled anchors or ROIs it is divided by.
     """
     return F.l1_loss(deltas, targets, reduction="sum") / max(normalizer, 1)

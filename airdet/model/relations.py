@@ -38,18 +38,6 @@ def depthwise_correlate(query: Tensor, kernel: Tensor) -> Tensor:
     return query * kernel[:, :, None, None]
 
 
-def spatial_mean_kernel(support: Tensor) -> Tensor:
-    """R_s's kernel with its Conv and MLP weights fixed to 1: the spatial mean (paper appendix, SCS).
-
-    Args:
-        support: [N, C, h, w] support features.
-
-    Returns:
-        [N, C] kernels.
-    """
-    return support.mean(dim=(2, 3))
-
-
 class SpatialRelation(nn.Module):
     """Learned spatial relation R_s(A, B) = A (.) MLP(Flatten(Conv(B))) (eq. 1).
 

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
-from torchvision.models.detection._utils import BalancedPositiveNegativeSampler, BoxCoder, Matcher
 from torchvision.ops import batched_nms, box_iou
 
+from .box_coding import BalancedSampler, BoxCoder, Matcher
 from .losses import box_regression_loss, relation_classification_loss, select_hard_examples
 from .pre import BoxBranch
 from .relation_head import MultiRelationClassifier
@@ -21,20 +21,21 @@ class RelationROIHeads(nn.Module):
         fg_iou: IoU for a proposal to be foreground in training.
         batch_size_per_image, positive_fraction: ROIs sampled per branch in training.
         bbox_reg_weights: box coder weights (10, 10, 5, 5).
-        score_thresh, nms_thresh, detections_per_image: inference post-processing.
+        score_threshold: default minimum score kept at inference (a detect call may pass its own).
+        nms_thresh, detections_per_image: inference post-processing.
         max_background: cap on positive-branch background ROIs per query in the classification loss.
     """
 
     def __init__(self, classifier: MultiRelationClassifier, box_branch: BoxBranch, fg_iou: float,
                  batch_size_per_image: int, positive_fraction: float, bbox_reg_weights: tuple[float, ...],
-                 score_thresh: float, nms_thresh: float, detections_per_image: int, max_background: int) -> None:
+                 score_threshold: float, nms_thresh: float, detections_per_image: int, max_background: int) -> None:
         super().__init__()
         self.classifier = classifier
         self.box_branch = box_branch
         self.matcher = Matcher(fg_iou, fg_iou, allow_low_quality_matches=False)
-        self.sampler = BalancedPositiveNegativeSampler(batch_size_per_image, positive_fraction)
+        self.sampler = BalancedSampler(batch_size_per_image, positive_fraction)
         self.box_coder = BoxCoder(weights=tuple(bbox_reg_weights))
-        self.score_thresh = score_thresh
+        self.score_threshold = score_threshold
         self.nms_thresh = nms_thresh
         self.detections_per_image = detections_per_image
         self.max_background = max_background
@@ -61,34 +62,55 @@ class RelationROIHeads(nn.Module):
             targets.append(tgt[keep])
         return rois, torch.cat(labels), torch.cat(targets)
 
-    def forward(self, pool, proposals: list[Tensor], prototypes: Tensor, query_index: Tensor, labels: Tensor,
-                image_sizes: Tensor, gt_boxes: list[Tensor] | None = None) -> tuple[list[dict[str, Tensor]], dict]:
-        """Classify and regress the proposals of all branches at once.
+    def select(self, proposals: list[Tensor], gt_boxes: list[Tensor] | None = None
+               ) -> tuple[Tensor, Tensor, tuple[Tensor, Tensor, Tensor] | None]:
+        """The ROIs to pool: every proposal at inference, a sampled budget per branch in training.
 
         Args:
-            pool: callable(rois [R, 5] as (image index, XYXY)) -> (ROI features [R, C, a, a], the classifier's
-                query terms pooled from the map or None).
             proposals: per branch, [P_i, 4] XYXY in resized pixels.
+            gt_boxes: per branch gt boxes (empty for negative branches) in training, else None.
+
+        Returns:
+            boxes [R, 4] XYXY, roi_branch [R] (the branch of each ROI), and in training the targets
+            (labels [R] 1/0, regression targets [R, 4], negative [R] True for ROIs of negative branches), else None.
+        """
+        targets = None
+        if gt_boxes is not None:
+            proposals, roi_labels, roi_targets = self.sample(proposals, gt_boxes)
+        device = proposals[0].device if proposals else torch.device("cpu")
+        counts = torch.tensor([len(p) for p in proposals], device=device)
+        roi_branch = torch.repeat_interleave(torch.arange(len(proposals), device=device), counts)
+        if gt_boxes is not None:
+            negative = torch.tensor([g.numel() == 0 for g in gt_boxes], device=device)[roi_branch]
+            targets = (roi_labels, roi_targets, negative)
+        return torch.cat(proposals), roi_branch, targets
+
+    def forward(self, feats: Tensor, query_terms: tuple[Tensor, Tensor] | None, boxes: Tensor, roi_branch: Tensor,
+                prototypes: Tensor, query_index: Tensor, labels: Tensor, image_sizes: Tensor,
+                targets: tuple[Tensor, Tensor, Tensor] | None = None, score_threshold: float | None = None
+                ) -> tuple[list[dict[str, Tensor]], dict]:
+        """Classify and regress the pooled ROIs of all branches at once.
+
+        Args:
+            feats: [R, C, a, a] ROI features of ``boxes``.
+            query_terms: the classifier's query-side maps pooled with them (shared pooling), or None.
+            boxes: [R, 4] XYXY in resized pixels; roi_branch: [R] branch of each ROI (from ``select``).
             prototypes: [N, C, a, a], one per branch.
             query_index: [N] image of each branch; labels: [N] class label of each branch.
             image_sizes: [B, 2] resized (h, w) of each image.
-            gt_boxes: per branch gt boxes (empty for negative branches) in training, else None.
+            targets: the training targets from ``select``; None at inference.
+            score_threshold: keep detections scoring at least this (default: the head's ``score_threshold``).
 
         Returns:
             (detections per image as dicts of boxes [D, 4] / scores [D] / labels [D], losses).
         """
-        if gt_boxes is not None:
-            proposals, roi_labels, roi_targets = self.sample(proposals, gt_boxes)
-        counts = torch.tensor([len(p) for p in proposals], device=query_index.device)
-        roi_branch = torch.repeat_interleave(torch.arange(len(proposals), device=query_index.device), counts)
-        boxes = torch.cat(proposals)
-        feats, query_terms = pool(torch.cat([query_index[roi_branch, None].to(boxes.dtype), boxes], dim=1))
         logits = self.classifier(feats, prototypes, roi_branch, query_terms)
         deltas = self.box_branch(feats, prototypes, roi_branch)
-        if gt_boxes is not None:
-            negative = torch.tensor([g.numel() == 0 for g in gt_boxes], device=boxes.device)[roi_branch]
+        if targets is not None:
+            roi_labels, roi_targets, negative = targets
             return [], self.losses(logits, deltas, roi_labels, roi_targets, query_index[roi_branch], negative)
-        return self.postprocess(logits, deltas, boxes, roi_branch, query_index, labels, image_sizes), {}
+        threshold = self.score_threshold if score_threshold is None else score_threshold
+        return self.postprocess(logits, deltas, boxes, roi_branch, query_index, labels, image_sizes, threshold), {}
 
     def losses(self, logits: Tensor, deltas: Tensor, labels: Tensor, targets: Tensor, roi_query: Tensor,
                negative: Tensor) -> dict[str, Tensor]:
@@ -101,14 +123,19 @@ class RelationROIHeads(nn.Module):
         }
 
     def postprocess(self, logits: Tensor, deltas: Tensor, proposals: Tensor, roi_branch: Tensor,
-                    query_index: Tensor, labels: Tensor, image_sizes: Tensor) -> list[dict[str, Tensor]]:
-        """Score threshold, per-class NMS and the top detections of each image, all branches at once."""
+                    query_index: Tensor, labels: Tensor, image_sizes: Tensor, score_threshold: float
+                    ) -> list[dict[str, Tensor]]:
+        """Scores >= score_threshold, per-class NMS and the top detections of each image, all branches at once.
+
+        Thresholding before NMS changes nothing above the threshold: a box is only suppressed by a higher-scoring
+        one, and the per-image cap keeps the highest scores.
+        """
         scores = torch.softmax(logits, dim=1)[:, 1]
         boxes = self.box_coder.decode_single(deltas, proposals)
         roi_query = query_index[roi_branch]
         hw = image_sizes[roi_query].to(boxes.dtype)
         boxes = torch.minimum(boxes.clamp(min=0), torch.stack([hw[:, 1], hw[:, 0], hw[:, 1], hw[:, 0]], 1))
-        keep = torch.nonzero(scores > self.score_thresh).squeeze(1)
+        keep = torch.nonzero(scores >= score_threshold).squeeze(1)
         # Per-class NMS: a branch is one (image, class) pair, so NMS within branches is NMS per class per image.
         keep = keep[batched_nms(boxes[keep], scores[keep], roi_branch[keep], self.nms_thresh)]
         order, rank = rank_within_groups(roi_query[keep])

@@ -4,11 +4,11 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
-from torchvision.models.detection._utils import BalancedPositiveNegativeSampler, BoxCoder, Matcher
 from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.ops import batched_nms, box_iou, remove_small_boxes
 
-from .losses import rpn_box_loss, rpn_objectness_loss
+from .box_coding import BalancedSampler, BoxCoder, Matcher
+from .losses import box_regression_loss, rpn_objectness_loss
 from .relations import init_linear
 
 
@@ -75,7 +75,7 @@ class SupportGuidedRPN(nn.Module):
             init_linear(layer, std=0.01)
         self.box_coder = BoxCoder(weights=(1.0, 1.0, 1.0, 1.0))
         self.matcher = Matcher(fg_iou, bg_iou, allow_low_quality_matches=True)
-        self.sampler = BalancedPositiveNegativeSampler(batch_size_per_image, positive_fraction)
+        self.sampler = BalancedSampler(batch_size_per_image, positive_fraction)
         self.pre_nms_top_n = pre_nms_top_n
         self.post_nms_top_n = post_nms_top_n
         self.nms_thresh = nms_thresh
@@ -115,7 +115,7 @@ class SupportGuidedRPN(nn.Module):
             sampled_pos = torch.stack(pos).bool()
             sampled = sampled_pos | torch.stack(neg).bool()
             losses["loss_rpn_cls"] = rpn_objectness_loss(objectness[sampled], labels[sampled].clamp(min=0))
-            losses["loss_rpn_box"] = rpn_box_loss(
+            losses["loss_rpn_box"] = box_regression_loss(
                 deltas[sampled_pos], targets[sampled_pos], normalizer=int(sampled.sum().clamp(min=1))
             )
         return proposals, losses

@@ -9,6 +9,12 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 
+def to_unit_float(images: Tensor, device: torch.device | str | None = None) -> Tensor:
+    """uint8 images [..., 3, H, W] (0-255) -> float32 in [0, 1], on ``device``: the one conversion every input
+    (queries, supports; API, training, evaluation) goes through before ``ImageTransform``."""
+    return images.to(device, torch.float32) / 255.0
+
+
 class ImageTransform(nn.Module):
     """Resize each query so its short side is ``min_size`` (long side at most ``max_size``), normalise, pad.
 

@@ -44,6 +44,7 @@ def test_splits_are_disjoint(tiny):
     assert photo == [], "training must never see the photo domain"
 
 
+@pytest.mark.slow
 def test_same_seed_same_bytes(tiny, tmp_path):
     _, first = tiny
     again = build("tiny", tmp_path / "again", progress=False)
@@ -72,9 +73,15 @@ def test_evaluator_reads_a_stored_split(tiny):
     out, _ = tiny
     test = load_coco(out / "indomain_instance" / "test" / "instances.json")
     sup = load_coco(out / "indomain_instance" / "supports" / "instances.json")
-    report = evaluate(TemplateMatcher(), test.subset(set(sorted(test.images)[:4])), sorted(test.categories),
+    subset = test.subset(set(sorted(test.images)[:4]))
+    report = evaluate(TemplateMatcher(), subset, sorted(test.categories),
                       support_source=sup, cfg=EvalConfig(shots=[1], seeds=[0]), progress=False)
-    assert 0 <= report["shots"][1]["mean"]["AP50"] <= 100
+    group = report["shots"][1]["groups"][0]
+    assert report["num_test_images"] == 4 and set(report["classes"]) == set(test.categories)
+    # Supports come from the split's own support pool, never from its test images.
+    used = {s["image_id"] for shots in group["supports"].values() for s in shots}
+    assert used <= set(sup.images) and all(len(v) == 1 for v in group["supports"].values())
+    assert group["num_detections"] > 0
 
 
 def test_training_on_the_fly_from_the_benchmark(tiny, tmp_path):

@@ -20,7 +20,11 @@ def test_base_set_records_one_class_each_and_reports_removals(tmp_path):
     assert kept == len(big)
     assert "drop boxes under 4900 px area" in str(report)
     strict, _ = prepare_base_set(ds, base_ids=[1, 2], min_area=70 * 70, drop_images_with_tiny=True)
-    assert len(strict) <= len(records)
+    # Whole images with any tiny base box go: exactly the records of images whose base boxes are all big.
+    tiny_images = {a.image_id for a in ds.annotations
+                   if a.category_id in (1, 2) and a.bbox_xywh[2] * a.bbox_xywh[3] < 70 * 70}
+    assert tiny_images, "the fixture should hold some tiny base boxes"
+    assert [(r.image_id, r.category_id) for r in strict] == [k for k in keys if k[0] not in tiny_images]
 
 
 def test_support_crop_geometry():

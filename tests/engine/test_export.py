@@ -10,6 +10,7 @@ from airdet.engine.train import train
 from tests.engine.train_helpers import train_overrides
 
 
+@pytest.mark.slow
 def test_export_writes_fp16_with_the_training_summary_and_checks_the_recipe(tmp_path):
     run = tmp_path / "run"
     train(load_config("airdet_lite0", train_overrides(tmp_path, run, 3)), progress=False)

@@ -11,6 +11,7 @@ def losses(out):
     return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_five_iterations_write_logs_checkpoints_and_a_loadable_model(tmp_path):
     out = tmp_path / "run"
     summary = train(load_config("airdet_lite0", train_overrides(tmp_path, out, 5)), progress=False)
@@ -46,6 +47,7 @@ def test_bad_inputs(tmp_path):
                                                           ["data.train_json=/nonexistent/x.json"])), progress=False)
 
 
+@pytest.mark.slow
 def test_finetune_on_kshot_novel_data(tmp_path):
     from airdet.data.dataset import load_coco
     from airdet.engine.finetune import finetune
@@ -66,6 +68,7 @@ def test_finetune_on_kshot_novel_data(tmp_path):
     assert (out / "model_final.safetensors").is_file()
 
 
+@pytest.mark.slow
 def test_paper_recipe_runs_five_iterations_on_a_fixture(tmp_path):
     """configs/coco_r101_base.yaml (R101 C4, COCO base/novel protocol), narrowed heads, on a COCO-like fixture
     whose three classes carry base-class COCO ids (8 truck, 10 traffic light, 11 fire hydrant) plus a novel one."""
@@ -98,4 +101,15 @@ def test_periodic_evaluation_lands_in_the_metrics_log(tmp_path):
         "data.val_classes=[cross]", "data.val_shots=1", "data.val_max_images=3"]))
     train(cfg, progress=False)
     evals = [r for r in losses(out) if "val_AP" in r]
-    assert len(evals) == 1 and evals[0]["iteration"] == 2 and 0 <= evals[0]["val_AP50"] <= 100
+    assert len(evals) == 1 and evals[0]["iteration"] == 2
+    # The last iteration's evaluation is of the final weights: the evaluator run on the saved model agrees.
+    from airdet import Detector
+    from airdet.data.dataset import load_coco
+    from airdet.engine.evaluate import EvalConfig, evaluate
+
+    val = load_coco(data / "instances.json", data / "images")
+    report = evaluate(Detector.from_checkpoint(out / "model_final.safetensors"),
+                      val.subset(set(sorted(val.images)[:3])), [val.category_id("cross")], support_source=val,
+                      cfg=EvalConfig(shots=[1], seeds=[0]), progress=False)
+    assert abs(report["shots"][1]["mean"]["AP50"] - evals[0]["val_AP50"]) < 1e-6
+    assert abs(report["shots"][1]["mean"]["AP"] - evals[0]["val_AP"]) < 1e-6

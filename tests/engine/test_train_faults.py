@@ -35,6 +35,7 @@ def metrics(out):
     return {r["iteration"]: r for r in map(json.loads, (out / "metrics.jsonl").read_text().splitlines())}
 
 
+@pytest.mark.slow
 def test_two_gloo_processes_match_one_process(tmp_path):
     """2 ranks x 1 query == 1 rank x 2 queries: rpn and classification losses within 1% for 3 iterations.
 
@@ -52,6 +53,7 @@ def test_two_gloo_processes_match_one_process(tmp_path):
     assert json.loads((two / "summary.json").read_text())["world_size"] == 2
 
 
+@pytest.mark.slow
 def test_resume_after_a_real_kill_continues_exactly(tmp_path):
     full, killed = tmp_path / "full", tmp_path / "killed"
     cli_train(train_overrides(tmp_path, full, 8, DETERMINISTIC))
@@ -75,6 +77,7 @@ def test_resume_after_a_real_kill_continues_exactly(tmp_path):
             assert b[it][k] == pytest.approx(a[it][k], rel=1e-5, abs=1e-7), (it, k)
 
 
+@pytest.mark.slow
 def test_resume_with_another_config_is_refused(tmp_path):
     out = tmp_path / "run"
     train(load_config("airdet_lite0", train_overrides(tmp_path, out, 2)), progress=False)
@@ -104,6 +107,7 @@ def test_nan_loss_stops_naming_the_iteration_and_keeps_the_checkpoint(tmp_path):
     assert all(v.isfinite().all() for k, v in load_file(str(last)).items() if v.is_floating_point())
 
 
+@pytest.mark.slow
 def test_full_disk_while_saving_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
     out = tmp_path / "run"
     train(load_config("airdet_lite0", train_overrides(tmp_path, out, 2)), progress=False)
@@ -122,6 +126,7 @@ def test_full_disk_while_saving_keeps_the_previous_checkpoint(tmp_path, monkeypa
     assert not list(out.glob(".*.tmp")), "a partial temporary file was left behind"
 
 
+@pytest.mark.slow
 def test_really_full_disk_keeps_the_previous_checkpoint(tmp_path):
     """The same on a real, tiny tmpfs that cannot hold a second checkpoint."""
     import shutil

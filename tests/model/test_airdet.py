@@ -1,3 +1,4 @@
+import math
 import random
 
 import pytest
@@ -54,7 +55,7 @@ def test_inference_shapes_and_prototypes(tiny_model):
 
 @pytest.mark.parametrize("num_classes", [1, 3, 20])
 def test_batched_inference_equals_per_class_loop(num_classes):
-    model = build_tiny(extra=["model.head.score_thresh=0.0"]).eval()
+    model = build_tiny(extra=["model.head.score_threshold=0.0"]).eval()
     torch.manual_seed(num_classes)
     protos = model.encode_supports(torch.rand(num_classes, 2, 3, 64, 64),
                                    torch.tensor([4.0, 4, 60, 60]).expand(num_classes, 2, 4))
@@ -88,11 +89,14 @@ def test_training_mode_requires_targets():
         model(images, model.encode_supports(crops, boxes), qi, labels)
 
 
+@pytest.mark.slow
 def test_overfits_one_tiny_episode():
     """80 SGD steps on one fixed episode: the classification losses fall >= 2x and the total >= 1.5x.
 
     Factors compare the first step with the mean of the last 10 (the box losses appear only once the RPN finds
-    foreground proposals, so the total is noisier than its parts).
+    foreground proposals, so the total is noisier than its parts). Gradients are clipped (norm 0.5) because
+    unclipped SGD at this rate diverged to NaN on some machines (step ~55, BLAS- and thread-dependent); with
+    clipping the loop falls by 4-5x under both 1 and 2 threads.
     """
     model = build_tiny(seed=0).train()
     random.seed(0)
@@ -106,9 +110,11 @@ def test_overfits_one_tiny_episode():
         total = sum(losses.values())
         opt.zero_grad()
         total.backward()
+        torch.nn.utils.clip_grad_norm_(params, 0.5)
         opt.step()
         total_hist.append(total.item())
         cls_hist.append(losses["loss_rpn_cls"].item() + losses["loss_cls"].item())
+    assert all(math.isfinite(t) for t in total_hist), f"non-finite loss at step {total_hist}"
     last_total, last_cls = sum(total_hist[-10:]) / 10, sum(cls_hist[-10:]) / 10
     assert last_cls < cls_hist[0] / 2, f"classification losses {cls_hist[0]:.3f} -> {last_cls:.3f}"
     assert last_total < total_hist[0] / 1.5, f"total loss {total_hist[0]:.3f} -> {last_total:.3f}"
@@ -119,10 +125,24 @@ def test_shared_pooling_of_query_terms_equals_per_roi_convs():
     model = build_tiny().eval()
     res4 = torch.randn(1, 112, 8, 10)
     rois = torch.tensor([[0, 0.0, 0, 60, 50], [0, 30, 20, 160, 128], [0, -10, -5, 20, 30]])
-    feats, terms = model.query_pooler(res4)(rois)
+    feats, terms = model.pool_query_rois(res4, rois)
     local, patch = model.roi_heads.classifier.query_maps(feats)
     torch.testing.assert_close(terms[0], local, atol=1e-4, rtol=1e-4)
     torch.testing.assert_close(terms[1], patch, atol=1e-4, rtol=1e-4)
     protos, branch = torch.randn(1, 320, 7, 7), torch.zeros(3, dtype=torch.long)
     clf = model.roi_heads.classifier
     torch.testing.assert_close(clf(feats, protos, branch, terms), clf(feats, protos, branch), atol=1e-4, rtol=1e-4)
+
+
+def test_seeded_losses_keep_their_known_values():
+    """A fixed tiny model, episode and seed give these losses (recorded on 2026-12-13, identical under 1 and 2
+    threads and before the box-coding code moved out of torchvision's private module). A change here means the
+    training numerics changed: the sampling, matching, box coding or a loss."""
+    model = build_tiny(seed=0).train()
+    random.seed(0)
+    torch.manual_seed(0)
+    images, crops, boxes, qi, labels, gt = episode(seed=1, b=2)
+    _, losses = model(images, model.encode_supports(crops, boxes), qi, labels, gt)
+    expected = {"loss_rpn_cls": 0.698629, "loss_rpn_box": 0.00191, "loss_cls": 0.691135, "loss_box_reg": 0.18898}
+    for key, value in expected.items():
+        assert losses[key].item() == pytest.approx(value, rel=1e-3, abs=2e-6), key

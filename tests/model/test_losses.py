@@ -5,7 +5,6 @@ import torch
 from airdet.model.losses import (
     box_regression_loss,
     relation_classification_loss,
-    rpn_box_loss,
     rpn_objectness_loss,
     select_hard_examples,
 )
@@ -23,7 +22,7 @@ def test_rpn_objectness_is_mean_bce_over_sampled_anchors():
 
 def test_box_losses_are_l1_sums_over_normalizer():
     d, t = torch.tensor([[1.0, 0, 0, 0], [0, 2.0, 0, 0]]), torch.zeros(2, 4)
-    assert rpn_box_loss(d, t, normalizer=6).item() == 0.5
+    assert box_regression_loss(d, t, normalizer=6).item() == 0.5
     assert box_regression_loss(d, t, normalizer=3).item() == 1.0
     # No foreground (an episode whose query has no box of the class): the loss is exactly zero.
     assert box_regression_loss(torch.zeros(0, 4), torch.zeros(0, 4), normalizer=0).item() == 0.0

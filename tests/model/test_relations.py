@@ -1,7 +1,7 @@
 import torch
 import torch.nn.functional as F
 
-from airdet.model.relations import ChannelRelation, SpatialRelation, depthwise_correlate, spatial_mean_kernel
+from airdet.model.relations import ChannelRelation, SpatialRelation, depthwise_correlate
 
 
 def test_channel_relation_is_sum_of_joint_and_separate_terms():
@@ -43,9 +43,8 @@ def test_depthwise_correlation_scales_each_channel():
     torch.testing.assert_close(out[1, 2], q[1, 2] * k[1, 2])
 
 
-def test_spatial_mean_kernel_and_learned_spatial_relation_shapes():
+def test_learned_spatial_relation_shapes():
     s = torch.randn(2, 8, 7, 7)
-    torch.testing.assert_close(spatial_mean_kernel(s), s.mean((2, 3)))
     rs = SpatialRelation(channels=8, spatial_size=7, hidden=5)
     assert rs.kernel(s).shape == (2, 8)
     q = torch.randn(2, 8, 7, 7)

@@ -53,3 +53,34 @@ def test_negative_branch_anchors_are_all_background():
     # Only negative branches: no box loss at all.
     _, losses = rpn(feats, torch.tensor([[96, 128]] * 2), [torch.zeros(0, 4), torch.zeros(0, 4)])
     assert losses["loss_rpn_box"].item() == 0.0 and losses["loss_rpn_cls"].item() > 0
+
+
+def test_box_coding_matching_and_sampling_equal_torchvisions():
+    """The owned BoxCoder / Matcher / BalancedSampler give torchvision's results on the same inputs."""
+    from torchvision.models.detection import _utils as tv
+    from torchvision.ops import box_iou
+
+    from airdet.model.box_coding import BalancedSampler, BoxCoder, Matcher
+
+    g = torch.Generator().manual_seed(0)
+    xy = torch.rand(200, 2, generator=g) * 300
+    refs = torch.cat([xy, xy + 5 + torch.rand(200, 2, generator=g) * 200], dim=1)
+    gts = refs[torch.randperm(200, generator=g)[:200]] + torch.randn(200, 4, generator=g) * 8
+    gts[:, 2:] = torch.maximum(gts[:, 2:], gts[:, :2] + 2)
+    for w in ((1.0, 1.0, 1.0, 1.0), (10.0, 10.0, 5.0, 5.0)):
+        ours, theirs = BoxCoder(w), tv.BoxCoder(w)
+        d = ours.encode_single(gts, refs)
+        assert torch.equal(d, theirs.encode_single(gts, refs))
+        big = d * 3  # some dw, dh beyond the clip
+        assert torch.equal(ours.decode_single(big, refs), theirs.decode_single(big, refs))
+        torch.testing.assert_close(ours.decode_single(d, refs), gts, atol=1e-3, rtol=1e-4)
+    iou = box_iou(gts[:7], refs)
+    for low_quality in (False, True):
+        assert torch.equal(Matcher(0.7, 0.3, low_quality)(iou), tv.Matcher(0.7, 0.3, low_quality)(iou))
+    labels = [torch.tensor([1.0, 0, -1, 0, 1, 0, 0, 1] * 20), torch.zeros(50)]
+    torch.manual_seed(3)
+    pos, neg = BalancedSampler(32, 0.25)(labels)
+    torch.manual_seed(3)
+    tpos, tneg = tv.BalancedPositiveNegativeSampler(32, 0.25)(labels)
+    assert all(torch.equal(a, b) for a, b in zip(pos + neg, tpos + tneg))
+    assert int(pos[0].sum()) == 8 and int(neg[0].sum()) == 24 and int(neg[1].sum()) == 32

@@ -4,7 +4,6 @@ from __future__ import annotations
 from torch import Tensor, nn
 from torchvision.ops.misc import FrozenBatchNorm2d
 
-LEVELS = ("res2", "res3", "res4")
 STRIDES = {"res2": 4, "res3": 8, "res4": 16, "res5": 32}
 
 
