@@ -133,7 +133,8 @@ def _load_test_set(args: argparse.Namespace):
 
 def _eval(args: argparse.Namespace) -> int:
     from .data.dataset import load_coco
-    from .engine.evaluate import EvalConfig, evaluate, report_markdown, write_report
+    from .engine.evaluate import EvalConfig, evaluate
+    from .engine.report import report_markdown, write_report
 
     test, ids = _load_test_set(args)
     source = load_coco(args.support_coco, args.support_images, missing=args.missing) if args.support_coco else None

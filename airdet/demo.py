@@ -35,7 +35,8 @@ def run_demo(checkpoint: str | Path | None = None, demo_dir: str | Path = DEMO_S
         verbose: print progress and the table.
     """
     from .api import Detector
-    from .engine.evaluate import EvalConfig, coco_metrics, per_class_ap, run_group
+    from .engine.coco_metrics import coco_metrics, per_class_ap
+    from .engine.evaluate import EvalConfig, run_group
     from .pretrained import pretrained_path
     from .structures import check_score_threshold
     from .visualize import draw_detections

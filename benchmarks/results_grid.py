@@ -16,12 +16,11 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from airdet.data.dataset import load_coco
 from airdet.data.support import SupportPool
-from airdet.engine.evaluate import EvalConfig, run_group
+from airdet.engine.evaluate import EvalConfig, run_group, sample_support_group
 from airdet.io import atomic_write_bytes
 
 SETS = ("indomain_instance", "crossdomain_instance", "indomain_category", "crossdomain_category")
@@ -81,8 +80,7 @@ def main() -> None:
                 path = Path(args.raw) / args.method / split / f"k{k}_g{g}.json"
                 if path.is_file():
                     continue
-                rng = np.random.default_rng([g, k])
-                supports = {c: pool.sample(c, k, rng) for c in ids}
+                supports = sample_support_group(pool, ids, k, seed=g)
                 t0 = time.perf_counter()
                 results, t_detect, t_register = run_group(method, test, source, supports, cfg)
                 blob = {"method": args.method, "set": split, "shots": k, "group": g,

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from airdet.data.dataset import load_coco
-from airdet.engine.evaluate import coco_metrics
+from airdet.engine.coco_metrics import coco_metrics
 from airdet.io import atomic_write_bytes
 
 SETS = ("indomain_instance", "crossdomain_instance", "indomain_category", "crossdomain_category")

@@ -1,8 +1,10 @@
 """Support crops by the paper's procedure: context margin, square zero-padding, resize, box rescaled into the crop."""
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -97,3 +99,14 @@ class SupportPool:
         images = sorted(by_image)
         chosen = rng.choice(len(images), size=k, replace=False)
         return [by_image[images[i]][int(rng.integers(len(by_image[images[i]])))] for i in sorted(chosen)]
+
+
+def load_support_file(path: str | Path) -> tuple[int, list[dict[int, list[SupportShot]]]]:
+    """A published support set: ``{"shots": K, "groups": [{"<category_id>": [{"image_id", "bbox_xyxy"}, ...]}]}``."""
+    data = json.loads(Path(path).read_text())
+    try:
+        groups = [{int(c): [SupportShot(int(s["image_id"]), [float(v) for v in s["bbox_xyxy"]]) for s in shots]
+                   for c, shots in g.items()} for g in data["groups"]]
+        return int(data["shots"]), groups
+    except (KeyError, TypeError, ValueError) as e:
+        raise DatasetError(f"{path} is not a support file ({e}); see airdet.data.support.load_support_file") from e

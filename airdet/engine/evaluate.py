@@ -6,9 +6,6 @@ Works with anything that has ``add_class(name, images, boxes)``, ``remove_class(
 """
 from __future__ import annotations
 
-import contextlib
-import io
-import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -18,11 +15,10 @@ from typing import Protocol
 import numpy as np
 
 from ..data.dataset import DatasetError, DetectionDataset
-from ..data.support import SupportPool, SupportShot
-from ..io import atomic_write_bytes, load_image
+from ..data.support import SupportPool, SupportShot, load_support_file
+from ..io import load_image
 from ..structures import Detections
-
-METRICS = ("AP", "AP50", "AP75", "APs", "APm", "APl", "AR1", "AR10", "AR100", "ARs", "ARm", "ARl")
+from .coco_metrics import METRICS, coco_metrics, pr_curve
 
 
 class FewShotMethod(Protocol):
@@ -46,71 +42,22 @@ class EvalConfig:
     min_support_area: float = 0.0
 
 
-def coco_metrics(gt: dict, results: list[dict], category_ids: list[int], image_ids: list[int]
-                 ) -> tuple[dict[str, float], dict[int, float], object]:
-    """COCOeval (bbox) restricted to the given classes and images.
-
-    Returns:
-        (the 12 summary metrics in percent, per-class AP in percent, the COCOeval object for PR curves).
-        With no detections at all, every metric is 0.
-    """
-    from pycocotools.coco import COCO
-    from pycocotools.cocoeval import COCOeval
-
-    with contextlib.redirect_stdout(io.StringIO()):
-        coco_gt = COCO()
-        coco_gt.dataset = gt
-        coco_gt.createIndex()
-        if not results:
-            return {m: 0.0 for m in METRICS}, {c: 0.0 for c in category_ids}, None
-        coco_dt = coco_gt.loadRes(results)
-        ev = COCOeval(coco_gt, coco_dt, "bbox")
-        ev.params.catIds = list(category_ids)
-        ev.params.imgIds = list(image_ids)
-        ev.evaluate()
-        ev.accumulate()
-        ev.summarize()
-    stats = {m: float(max(v, 0.0)) * 100 for m, v in zip(METRICS, ev.stats)}
-    return stats, per_class_ap(ev), ev
-
-
-def per_class_ap(ev, iou_index: int | None = None) -> dict[int, float]:
-    """AP per class in percent from an evaluated COCOeval: over IoU 0.5:0.95, or at one IoU threshold
-    (``iou_index`` 0 = IoU 0.5); all areas, 100 detections; 0 for a class without any valid precision."""
-    precision = ev.eval["precision"]  # [T, R, K, A, M]: IoU, recall, class, area, maxDets
-    ious = slice(None) if iou_index is None else slice(iou_index, iou_index + 1)
-    out = {}
-    for k, c in enumerate(ev.params.catIds):
-        p = precision[ious, :, k, 0, -1]
-        out[int(c)] = float(p[p > -1].mean() * 100) if (p > -1).any() else 0.0
-    return out
-
-
-def pr_curve(ev, category_id: int) -> list[float]:
-    """Precision at the 101 recall points, IoU 0.5, all areas, 100 detections (zeros without an evaluation)."""
-    if ev is None:
-        return [0.0] * 101
-    k = [int(c) for c in ev.params.catIds].index(category_id)
-    return np.clip(ev.eval["precision"][0, :, k, 0, -1], 0, None).tolist()
-
-
-def load_support_file(path: str | Path) -> tuple[int, list[dict[int, list[SupportShot]]]]:
-    """A published support set: ``{"shots": K, "groups": [{"<category_id>": [{"image_id", "bbox_xyxy"}, ...]}]}``."""
-    data = json.loads(Path(path).read_text())
-    try:
-        groups = [{int(c): [SupportShot(int(s["image_id"]), [float(v) for v in s["bbox_xyxy"]]) for s in shots]
-                   for c, shots in g.items()} for g in data["groups"]]
-        return int(data["shots"]), groups
-    except (KeyError, TypeError, ValueError) as e:
-        raise DatasetError(f"{path} is not a support file ({e}); see airdet.engine.evaluate.load_support_file") from e
-
-
 def _progress(iterable, total: int, desc: str, enabled: bool):
     if not enabled:
         return iterable
     from tqdm import tqdm
 
     return tqdm(iterable, total=total, desc=desc, leave=False, dynamic_ncols=True)
+
+
+def sample_support_group(pool: SupportPool, category_ids: list[int], shots: int, seed: int
+                         ) -> dict[int, list[SupportShot]]:
+    """The protocol's support group ``seed`` at K = ``shots``: K shots per class from ``default_rng([seed, K])``.
+
+    Every method evaluated with the same pool and seed sees the same supports.
+    """
+    rng = np.random.default_rng([seed, shots])
+    return {c: pool.sample(c, shots, rng) for c in category_ids}
 
 
 def run_group(method: FewShotMethod, test: DetectionDataset, support_source: DetectionDataset,
@@ -182,8 +129,7 @@ def evaluate(method: FewShotMethod, test: DetectionDataset, category_ids: list[i
     else:
         for k in cfg.shots:
             for g, seed in enumerate(cfg.seeds):
-                rng = np.random.default_rng([seed, k])
-                plan.append((k, g, {c: pool.sample(c, k, rng) for c in category_ids}))
+                plan.append((k, g, sample_support_group(pool, category_ids, k, seed)))
     report: dict = {"dataset": test.name, "classes": {c: test.categories[c] for c in category_ids},
                     "num_test_images": len(image_ids), "skipped": dict(test.skipped), "seeds": cfg.seeds,
                     "shots": {}, "timing": {}}
@@ -213,79 +159,3 @@ def evaluate(method: FewShotMethod, test: DetectionDataset, category_ids: list[i
     return report
 
 
-def report_markdown(report: dict, title: str = "Few-shot evaluation") -> str:
-    """Mean +/- std over groups per shot count, then per-class AP."""
-    lines = [f"# {title}", "", f"Dataset `{report['dataset']}`, {report['num_test_images']} test images, "
-             f"{len(report['classes'])} classes, {len(report['seeds'])} support groups per shot count.", ""]
-    if report["skipped"]:
-        lines += ["Skipped while loading: " + ", ".join(f"{n} {r}" for r, n in report["skipped"].items()), ""]
-    cols = ("AP", "AP50", "AP75", "APs", "APm", "APl", "AR1", "AR10", "AR100")
-    lines += ["| shots | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
-    for k, res in sorted(report["shots"].items(), key=lambda kv: int(kv[0])):
-        lines.append(f"| {k} | " + " | ".join(f"{res['mean'][m]:.2f} ± {res['std'][m]:.2f}" for m in cols) + " |")
-    lines += ["", "Per-class AP (mean over groups):", "", "| class | " + " | ".join(
-        f"{k}-shot" for k in sorted(report["shots"], key=int)) + " |", "|---|" + "---|" * len(report["shots"])]
-    for c, name in report["classes"].items():
-        lines.append(f"| {name} | " + " | ".join(f"{report['shots'][k]['per_class_ap_mean'][c]:.2f}"
-                                                  for k in sorted(report["shots"], key=int)) + " |")
-    t = report["timing"]
-    lines += ["", f"Detection {t['detect_ms_per_image']:.1f} ms per image; evaluator overhead "
-              f"{t['overhead_ms_per_image']:.1f} ms per image (loading, registering supports, COCOeval)."]
-    return "\n".join(lines) + "\n"
-
-
-def plot_ap_vs_shots(report: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    ks = sorted(report["shots"], key=int)
-    fig, ax = plt.subplots(figsize=(4.5, 3.2))
-    for m in ("AP", "AP50"):
-        mean = [report["shots"][k]["mean"][m] for k in ks]
-        std = [report["shots"][k]["std"][m] for k in ks]
-        ax.errorbar([int(k) for k in ks], mean, yerr=std, marker="o", capsize=3, label=m)
-    ax.set_xlabel("shots (K)")
-    ax.set_ylabel("novel-class metric (%)")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def plot_pr_curves(report: dict, path: Path) -> None:
-    """Precision-recall at IoU 0.5 per class, averaged over the groups of the largest shot count."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    k = max(report["shots"], key=int)
-    groups = report["shots"][k]["groups"]
-    fig, ax = plt.subplots(figsize=(4.5, 3.2))
-    recall = np.linspace(0, 1, 101)
-    for c, name in report["classes"].items():
-        ax.plot(recall, np.mean([g["pr50"][c] for g in groups], axis=0), label=name)
-    ax.set_title(f"{k}-shot, mean of {len(groups)} groups", fontsize=8)
-    ax.set_xlabel("recall")
-    ax.set_ylabel("precision (IoU 0.5)")
-    ax.legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def write_report(report: dict, out_dir: str | Path, title: str = "Few-shot evaluation") -> list[Path]:
-    """report.json, report.md and ap_vs_shots.png under out_dir (each written atomically)."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(out / "report.json", json.dumps(report, indent=2, default=str).encode())
-    atomic_write_bytes(out / "report.md", report_markdown(report, title).encode())
-    paths = [out / "report.json", out / "report.md"]
-    if report["shots"]:
-        plot_ap_vs_shots(report, out / "ap_vs_shots.png")
-        plot_pr_curves(report, out / "pr_curves.png")
-        paths += [out / "ap_vs_shots.png", out / "pr_curves.png"]
-    return paths

@@ -19,16 +19,15 @@ from torch.utils.data import DataLoader
 from ..build import build_model
 from ..checkpoint import save_checkpoint
 from ..config import AirDetConfig, config_to_dict
-from ..data.base_set import prepare_base_set
-from ..data.dataset import DatasetError, DetectionDataset, load_coco
 from ..data.episodes import EpisodeDataset, EpisodeSampler, collate_episodes, episode_inputs
-from ..data.splits import coco_split
-from ..data.support import SupportPool
 from ..model.airdet import AirDet
 from ..model.losses import LOSS_KEYS
 from .distributed import DistInfo, all_reduce_mean, barrier, cleanup, init_distributed
+from .metrics_log import MetricsLog
 from .optim import build_optimizer, build_scheduler
+from .periodic_eval import periodic_eval
 from .state import latest_checkpoint, load_training_state, save_training_state
+from .training_data import build_episodes
 
 
 class TrainingError(RuntimeError):
@@ -55,81 +54,6 @@ def resolve_device(name: str) -> str:
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"train.device={name!r} but CUDA is not available")
     return name
-
-
-def base_class_ids(ds: DetectionDataset, cfg: AirDetConfig) -> list[int]:
-    d = cfg.data
-    if d.coco_protocol:
-        return coco_split(ds, "base")
-    novel = {ds.category_id(n) for n in d.novel_classes}
-    if d.base_classes:
-        ids = [ds.category_id(n) for n in d.base_classes]
-        overlap = novel & set(ids)
-        if overlap:
-            raise DatasetError(f"classes {[ds.categories[i] for i in overlap]} are both base and novel")
-        return ids
-    return sorted(c for c in ds.categories if c not in novel)
-
-
-def build_episodes(cfg: AirDetConfig, info: DistInfo | None = None) -> tuple[EpisodeDataset, str]:
-    d = cfg.data
-    if d.synthetic:
-        from ..bench.synthetic import SyntheticEpisodes
-
-        if not (Path(d.synthetic) / "splits.json").is_file():
-            raise DatasetError(f"data.synthetic={d.synthetic!r} is not a built benchmark (no splits.json); "
-                               f"run: airdet bench build --out {d.synthetic}")
-        episodes = SyntheticEpisodes(d.synthetic, d.shots, d.ways, cfg.model.input.support_size,
-                                     cfg.model.input.support_context, cfg.train.seed, d.synthetic_repeats)
-        return episodes, f"synthetic: {len(episodes.assets)} base classes from {d.synthetic}, rendered on the fly"
-    if not d.train_json:
-        raise DatasetError("data.train_json is not set: give the COCO-format training annotations")
-    ds = load_coco(d.train_json, d.train_images or None, name="train")
-    base = base_class_ids(ds, cfg)
-    records, report = prepare_base_set(ds, base, d.min_area)
-    if not records:
-        raise DatasetError(f"no training records left after preparation:\n{report}")
-    pool = SupportPool(ds, base, min_area=d.min_area)
-    episodes = EpisodeDataset(ds, records, pool, d.shots, d.ways, cfg.model.input.support_size,
-                              cfg.model.input.support_context, cfg.train.seed, d.flip)
-    report.add(f"drop records without {d.shots} supports of their class and {d.ways - 1} absent classes",
-               0, episodes.dropped)
-    if not episodes.records:
-        raise DatasetError(f"no usable training episodes:\n{report}")
-    return episodes, str(report)
-
-
-class MetricsLog:
-    """JSONL metrics (one object per logged iteration) and TensorBoard scalars, on the main rank only."""
-
-    def __init__(self, out_dir: Path, enabled: bool, start_iter: int) -> None:
-        self.enabled = enabled
-        self.path = out_dir / "metrics.jsonl"
-        self.tb = None
-        if not enabled:
-            return
-        if self.path.exists():  # a resumed run rewrites what came after its checkpoint
-            keep = [ln for ln in self.path.read_text().splitlines() if ln and json.loads(ln)["iteration"] <= start_iter]
-            self.path.write_text("".join(ln + "\n" for ln in keep))
-        try:
-            from torch.utils.tensorboard import SummaryWriter
-
-            self.tb = SummaryWriter(str(out_dir / "tensorboard"), purge_step=start_iter + 1)
-        except ImportError:  # tensorboard is a dependency; keep training if someone removed it
-            self.tb = None
-
-    def write(self, iteration: int, values: dict[str, float]) -> None:
-        if not self.enabled:
-            return
-        with self.path.open("a") as f:
-            f.write(json.dumps({"iteration": iteration, **values}) + "\n")
-        if self.tb is not None:
-            for k, v in values.items():
-                self.tb.add_scalar(k, v, iteration)
-
-    def close(self) -> None:
-        if self.tb is not None:
-            self.tb.close()
 
 
 def seed_everything(seed: int) -> None:
@@ -267,22 +191,6 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
         save_checkpoint(out / "model_final.safetensors", model, cfg, extra={"training": summary})
         (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
-
-
-def periodic_eval(model: AirDet, cfg: AirDetConfig) -> dict[str, float]:
-    """AP of the current model on the validation split (few images, one support group): a training signal."""
-    from ..api import Detector
-    from .evaluate import EvalConfig, evaluate
-
-    d = cfg.data
-    val = load_coco(d.val_json, d.val_images or None, name="val")
-    ids = [val.category_id(n) for n in d.val_classes] if d.val_classes else sorted(val.categories)
-    test = val.subset(set(sorted(val.images)[: d.val_max_images]), name="val")
-    det = Detector(model, cfg, device=next(model.parameters()).device)
-    report = evaluate(det, test, ids, support_source=val, progress=False,
-                      cfg=EvalConfig(shots=[d.val_shots], seeds=list(range(d.val_groups))))
-    mean = report["shots"][d.val_shots]["mean"]
-    return {"val_AP": mean["AP"], "val_AP50": mean["AP50"]}
 
 
 def _rss_mb() -> float:
