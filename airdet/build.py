@@ -1,5 +1,11 @@
-"""Builds an AirDet model from a config: the only place that reads the config and maps it to module arguments."""
+"""Builds an AirDet model from a config: the only place that reads the config and maps it to module arguments.
+
+Named preset builders (``airdet_lite0()``, ...), their registry, and the trained weights that ship with the package
+live here too, so that everything a preset name means is in one file.
+"""
 from __future__ import annotations
+
+from pathlib import Path
 
 from .config import AirDetConfig, ModelConfig, load_config
 from .model.airdet import AirDet
@@ -61,3 +67,39 @@ def build_model(cfg: AirDetConfig | ModelConfig | str) -> AirDet:
                                m.input.max_size)
     return AirDet(b, fusion, rpn, aggregator, heads, transform, h.roi_pooling, h.pooler_size, h.support_pooler_size)
 
+
+# Trained weights shipped inside the package (preset name -> file); the other presets have ImageNet backbones only.
+SHIPPED_WEIGHTS = {"airdet_lite0": Path(__file__).parent / "assets" / "models" / "airdet_lite0.safetensors"}
+
+
+def _preset(name: str, overrides: list[str] | None) -> AirDet:
+    return build_model(load_config(name, overrides))
+
+
+def airdet_r101(overrides: list[str] | None = None) -> AirDet:
+    """The paper's AirDet: ResNet-101 C4, MSRA ImageNet backbone, paper-width heads (untrained heads)."""
+    return _preset("airdet_r101", overrides)
+
+
+def airdet_r50(overrides: list[str] | None = None) -> AirDet:
+    """AirDet on ResNet-50 C4 (untrained heads)."""
+    return _preset("airdet_r50", overrides)
+
+
+def arpn_r101(overrides: list[str] | None = None) -> AirDet:
+    """The A-RPN baseline: airdet_r101 with SCS, GLR and PRE off (untrained heads)."""
+    return _preset("arpn_r101", overrides)
+
+
+def airdet_lite0(overrides: list[str] | None = None) -> AirDet:
+    """AirDet on EfficientNet-Lite0 with narrow heads, for CPUs (untrained; ``Detector.from_pretrained`` loads the
+    trained one in ``SHIPPED_WEIGHTS``)."""
+    return _preset("airdet_lite0", overrides)
+
+
+def arpn_lite0(overrides: list[str] | None = None) -> AirDet:
+    """The A-RPN baseline at the Lite0 layout (untrained heads)."""
+    return _preset("arpn_lite0", overrides)
+
+
+MODEL_REGISTRY = {f.__name__: f for f in (airdet_r101, airdet_r50, arpn_r101, airdet_lite0, arpn_lite0)}

@@ -1,19 +1,20 @@
-"""The files that ship inside the package: the trained ``airdet_lite0`` model and the small demo set."""
+"""The files that ship inside the package: the trained models (listed in ``build.SHIPPED_WEIGHTS``) and the small
+demo set."""
 from __future__ import annotations
 
 from pathlib import Path
 
-ASSETS = Path(__file__).parent / "assets"
-MODELS = {"airdet_lite0": ASSETS / "models" / "airdet_lite0.safetensors"}
-DEMO_SET = ASSETS / "demo"
+DEMO_SET = Path(__file__).parent / "assets" / "demo"
 
 
 def pretrained_path(name: str = "airdet_lite0") -> Path:
     """Path of a shipped model; raises with the available names if ``name`` is not one."""
-    if name not in MODELS:
-        raise KeyError(f"no shipped model {name!r}; shipped: {sorted(MODELS)} (presets without weights: "
+    from .build import SHIPPED_WEIGHTS
+
+    if name not in SHIPPED_WEIGHTS:
+        raise KeyError(f"no shipped model {name!r}; shipped: {sorted(SHIPPED_WEIGHTS)} (presets without weights: "
                        f"Detector.from_preset)")
-    path = MODELS[name]
+    path = SHIPPED_WEIGHTS[name]
     if not path.is_file():
         raise FileNotFoundError(f"the shipped model file {path} is missing: reinstall airdet, or on a git clone "
                                 f"check that the file was checked out")

@@ -122,3 +122,30 @@ def test_eval_cli_with_a_model_checkpoint(tmp_path, capsys):
     assert all(g["num_detections"] > 0 for g in groups)
     assert set(groups[0]["stats"]) >= {"AP", "AP50", "AP75"}
     assert "| shots | AP |" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_train_export_finetune_chain_from_the_shell(tmp_path, capsys):
+    """The CLI paths of train, export and finetune (with a recipe file) on the tiny fixture, in one chain."""
+    from tests.engine.train_helpers import train_overrides
+
+    run = tmp_path / "run"
+    assert main(["train", "airdet_lite0", *train_overrides(tmp_path, run, 2), "--no-progress"]) == 0
+    assert '"iterations": 2' in capsys.readouterr().out  # the run's summary, as JSON
+    assert (run / "model_final.safetensors").is_file()
+    release = tmp_path / "release.safetensors"
+    assert main(["export", str(run), str(release), "--command", "airdet train ..."]) == 0
+    assert json.loads(release.with_suffix(".json").read_text())["training"]["iterations"] == 2
+    recipe = tmp_path / "ft.yaml"
+    recipe.write_text("train:\n  max_iter: 2\n  lr: 0.001\n  checkpoint_period: 10\n")
+    data = tmp_path / "data"
+    assert main(["finetune", "--checkpoint", str(release), "--coco", str(data / "instances.json"), "--images",
+                 str(data / "images"), "--classes", "cross", "star", "--shots", "2", "--out", str(tmp_path / "ft"),
+                 "--recipe", str(recipe), "--no-progress"]) == 0
+    assert "fine-tuning took" in capsys.readouterr().out
+    assert json.loads((tmp_path / "ft" / "summary.json").read_text())["iterations"] == 2
+    # A recipe that tries to change the model is refused with a message naming the section.
+    recipe.write_text("model:\n  scs: false\n")
+    assert main(["finetune", "--checkpoint", str(release), "--coco", str(data / "instances.json"), "--classes",
+                 "cross", "star", "--out", str(tmp_path / "ft2"), "--recipe", str(recipe)]) == 2
+    assert "holds only a 'train:' mapping" in capsys.readouterr().err

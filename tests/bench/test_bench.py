@@ -11,8 +11,12 @@ from airdet.data.episodes import EpisodeSampler, collate_episodes, episode_input
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
+    """The tiny benchmark, built through the CLI (`airdet bench build`), as a user would."""
+    from airdet.cli import main
+
     out = tmp_path_factory.mktemp("synth")
-    return out, build("tiny", out, progress=False)
+    assert main(["bench", "build", "--preset", "tiny", "--out", str(out), "--no-progress"]) == 0
+    return out, json.loads((out / "manifest.json").read_text())
 
 
 def test_tiny_build_layout_and_stats(tiny):

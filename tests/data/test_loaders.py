@@ -90,3 +90,53 @@ def test_coco_protocol_split(tmp_path):
     novel, base = coco_split(ds, "novel"), coco_split(ds, "base")
     assert novel == list(COCO_NOVEL_IDS) and len(novel) == 20 and len(base) == 60
     assert not set(novel) & set(base)
+
+
+def test_voc_lvis_and_coco_copies_of_one_set_evaluate_identically(tmp_path):
+    """End to end through `airdet eval`: the same scenes and integer boxes written as COCO, PASCAL VOC (1-based XML)
+    and LVIS (images named by coco_url) give the same support groups, detections and metrics."""
+    from airdet.cli import main
+
+    names = {"star": "bird", "ring": "bottle", "cross": "cat"}  # VOC class names, VOC's alphabetical ids
+    path = make_coco(tmp_path, 10, seed=4, category_ids={"star": 3, "ring": 5, "cross": 8})
+    coco = json.loads(path.read_text())
+    for c in coco["categories"]:
+        c["name"] = names[c["name"]]
+    for a in coco["annotations"]:
+        x1, y1, w, h = a["bbox"]
+        x1, y1, x2, y2 = round(x1), round(y1), round(x1 + w), round(y1 + h)
+        a["bbox"] = [x1, y1, x2 - x1, y2 - y1]
+    path.write_text(json.dumps(coco))
+    voc = tmp_path / "voc"
+    for d in ("Annotations", "JPEGImages", "ImageSets/Main"):
+        (voc / d).mkdir(parents=True)
+    cat_name = {c["id"]: c["name"] for c in coco["categories"]}
+    for im in coco["images"]:
+        (voc / "JPEGImages" / im["file_name"]).write_bytes((tmp_path / "images" / im["file_name"]).read_bytes())
+        objs = "".join(
+            f"<object><name>{cat_name[a['category_id']]}</name><difficult>0</difficult><bndbox>"
+            f"<xmin>{a['bbox'][0] + 1}</xmin><ymin>{a['bbox'][1] + 1}</ymin><xmax>{a['bbox'][0] + a['bbox'][2]}</xmax>"
+            f"<ymax>{a['bbox'][1] + a['bbox'][3]}</ymax></bndbox></object>"
+            for a in coco["annotations"] if a["image_id"] == im["id"])
+        (voc / "Annotations" / f"{im['file_name'][:-4]}.xml").write_text(
+            f"<annotation><filename>{im['file_name']}</filename><size><width>{im['width']}</width><height>"
+            f"{im['height']}</height><depth>3</depth></size>{objs}</annotation>")
+    (voc / "ImageSets/Main/val.txt").write_text("".join(im["file_name"][:-4] + "\n" for im in coco["images"]))
+    lvis = dict(coco, images=[{k: v for k, v in im.items() if k != "file_name"} | {"coco_url": f"http://x/images/"
+                                                                                   f"{im['file_name']}"}
+                              for im in coco["images"]],
+                categories=[dict(c, synonyms=[]) for c in coco["categories"]])
+    (tmp_path / "lvis.json").write_text(json.dumps(lvis))
+    common = ["--method", "template", "--support-fraction", "0.4", "--shots", "1", "--groups", "2",
+              "--classes", "bird", "bottle", "cat"]
+    reports = []
+    for source in (["--coco", str(path), "--images", str(tmp_path / "images")], ["--voc", str(voc)],
+                   ["--lvis", str(tmp_path / "lvis.json")]):
+        out = tmp_path / f"out{len(reports)}"
+        assert main(["eval", *source, *common, "--out", str(out)]) == 0
+        reports.append(json.loads((out / "report.json").read_text()))
+    first = reports[0]["shots"]["1"]
+    assert first["groups"][0]["num_detections"] > 0
+    for other in reports[1:]:
+        assert [g["supports"] for g in other["shots"]["1"]["groups"]] == [g["supports"] for g in first["groups"]]
+        assert other["shots"]["1"]["mean"] == pytest.approx(first["mean"])
