@@ -5,7 +5,12 @@ live here too, so that everything a preset name means is in one file.
 """
 from __future__ import annotations
 
+import contextlib
+import zlib
+from collections.abc import Iterator
 from pathlib import Path
+
+import torch
 
 from .config import AirDetConfig, ModelConfig, load_config
 from .model.airdet import AirDet
@@ -13,7 +18,7 @@ from .model.backbones.base import STRIDES, Backbone
 from .model.backbones.efficientnet_lite import VARIANTS, EfficientNetLiteC4
 from .model.backbones.resnet_c4 import ResNetC4
 from .model.glr import MeanAggregator, ShotsAggregator
-from .model.pre import BoxBranch
+from .model.pre import BoxBranch, PrototypeRelationEmbedding
 from .model.relation_head import MultiRelationClassifier
 from .model.roi_heads import RelationROIHeads
 from .model.rpn import SupportGuidedRPN
@@ -33,33 +38,64 @@ def build_backbone(name: str, weights: str | None, frozen_stages: int) -> Backbo
     raise ValueError(f"unknown backbone {name!r}; choose from {', '.join(BACKBONES)}")
 
 
-def build_model(cfg: AirDetConfig | ModelConfig | str) -> AirDet:
+@contextlib.contextmanager
+def module_stream(seed: int, name: str) -> Iterator[None]:
+    """Draw a module's initial weights from its own random stream, derived from ``seed`` and the module's name.
+
+    Presets that share a module (AirDet and A-RPN share the backbone, RPN, classifier and box MLP) then start it
+    bit-identically whatever else they build, and building a model leaves the global stream (the data's and the
+    samplers') where it was, so an A/B compares modules, not random draws.
+    """
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed((seed * 0x9E3779B1 + zlib.crc32(name.encode())) % 2 ** 63)
+        yield
+
+
+def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) -> AirDet:
     """An AirDet model from a config, its model section, or a preset name (``airdet presets`` lists them).
 
     The only place that maps the config to the modules' plain arguments.
+
+    Args:
+        cfg: the config.
+        seed: base of the modules' random streams (see ``module_stream``); default ``torch.initial_seed()``,
+            i.e. the last ``torch.manual_seed``.
     """
     if isinstance(cfg, str):
         cfg = load_config(cfg)
     m = cfg.model if isinstance(cfg, AirDetConfig) else cfg
-    b = build_backbone(m.backbone.name, m.backbone.weights, m.backbone.frozen_stages)
+    if m.module_init not in ("active", "release"):
+        raise ValueError(f"model.module_init must be 'active' or 'release', got {m.module_init!r}")
+    seed = torch.initial_seed() if seed is None else seed
+    active = m.module_init == "active"
+    with module_stream(seed, "backbone"):
+        b = build_backbone(m.backbone.name, m.backbone.weights, m.backbone.frozen_stages)
     ch = b.channels
-    if m.scs:
-        fused = m.scs_fused_channels or 2 * ch["res2"]
-        fusion = CrossScaleFusion((ch["res2"], ch["res3"], ch["res4"]), fused)
-    else:
-        fusion = SingleScaleAttention()
+    with module_stream(seed, "fusion"):
+        if m.scs:
+            fused = m.scs_fused_channels or 2 * ch["res2"]
+            fusion = CrossScaleFusion((ch["res2"], ch["res3"], ch["res4"]), fused, m.scs_init_scale)
+        else:
+            fusion = SingleScaleAttention()
     r, h = m.rpn, m.head
-    rpn = SupportGuidedRPN(
-        ch["res4"], r.anchor_sizes, r.aspect_ratios, STRIDES["res4"], r.fg_iou, r.bg_iou, r.batch_size_per_image,
-        r.positive_fraction, {"train": r.pre_nms_top_n_train, "test": r.pre_nms_top_n_test},
-        {"train": r.post_nms_top_n_train, "test": r.post_nms_top_n_test}, r.nms_thresh,
-    )
+    with module_stream(seed, "rpn"):
+        rpn = SupportGuidedRPN(
+            ch["res4"], r.anchor_sizes, r.aspect_ratios, STRIDES["res4"], r.fg_iou, r.bg_iou, r.batch_size_per_image,
+            r.positive_fraction, {"train": r.pre_nms_top_n_train, "test": r.pre_nms_top_n_test},
+            {"train": r.post_nms_top_n_train, "test": r.post_nms_top_n_test}, r.nms_thresh, r.anchor_offset,
+        )
     c5 = ch["res5"]
-    aggregator = (ShotsAggregator(c5, h.glr_conv_channels, h.glr_relation_channels, h.glr_mlp_channels)
-                  if m.glr else MeanAggregator())
+    with module_stream(seed, "aggregator"):
+        aggregator = (ShotsAggregator(c5, h.glr_conv_channels, h.glr_relation_channels, h.glr_mlp_channels,
+                                      zero_init=active) if m.glr else MeanAggregator())
+    with module_stream(seed, "classifier"):
+        classifier = MultiRelationClassifier(c5, h.global_hidden, h.patch_channels, h.patch_out_channels)
+    with module_stream(seed, "pre"):
+        pre = PrototypeRelationEmbedding(c5, h.pooler_size, h.pre_hidden, zero_init=active) if m.pre else None
+    with module_stream(seed, "box_branch"):
+        box_branch = BoxBranch(c5, h.pooler_size, h.box_hidden, pre)
     heads = RelationROIHeads(
-        MultiRelationClassifier(c5, h.global_hidden, h.patch_channels, h.patch_out_channels),
-        BoxBranch(c5, h.pooler_size, h.box_hidden, h.pre_hidden if m.pre else None),
+        classifier, box_branch,
         h.fg_iou, h.batch_size_per_image, h.positive_fraction, h.bbox_reg_weights, h.score_threshold, h.nms_thresh,
         h.detections_per_image, h.max_background,
     )

@@ -47,6 +47,7 @@ class RPNConfig:
     pre_nms_top_n_test: int = 6000
     post_nms_top_n_test: int = 100  # proposals per class at test time
     nms_thresh: float = 0.7
+    anchor_offset: float = 0.0  # pixels from stride * cell index to the anchors' centre
 
 
 @dataclass
@@ -78,6 +79,10 @@ class ModelConfig:
     glr: bool = True  # global-local relation over shots; off = mean of shots
     pre: bool = True  # prototype relation embedding in the box branch; off = plain regression
     scs_fused_channels: int = 0  # 0: 2 x res2 channels, as released
+    # "active": GLR starts as the exact mean and PRE as the exact identity, each with a learnable path (Kaiming
+    # first layer, zero last layer); "release": the release's two std-0.01 layers, which barely learn.
+    module_init: str = "active"
+    scs_init_scale: float = 1.0  # initial scale of the SCS term in the RPN input (the release leaves it unset)
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     input: InputConfig = field(default_factory=InputConfig)
     rpn: RPNConfig = field(default_factory=RPNConfig)
@@ -113,20 +118,28 @@ class TrainConfig:
     seed: int = 0
     batch_size: int = 8  # queries per iteration, over all ranks
     max_iter: int = 80000
+    optimizer: str = "sgd"  # sgd (as released) | adamw
     lr: float = 0.004
-    head_lr_mult: float = 2.0  # relation head + PRE, as released
+    head_lr_mult: float = 2.0  # the head group (train.head_modules), as released
+    # Top-level modules in the head group; the release puts only the relation head (+ PRE) there. Modules trained
+    # from scratch (fusion, rpn, aggregator) learn at the backbone's rate otherwise.
+    head_modules: tuple[str, ...] = ("roi_heads",)
     early_backbone_lr_mult: float = 0.5  # res2 and res3, as released
-    momentum: float = 0.9
+    momentum: float = 0.9  # SGD momentum; AdamW's beta1
+    adam_beta2: float = 0.999
     weight_decay: float = 1e-4
     warmup_iters: int = 1000
     warmup_factor: float = 0.1
     steps: tuple[int, ...] = (60000, 80000)
+    # If set, the steps are these fractions of max_iter instead (a schedule that scales with the run's length).
+    step_fractions: tuple[float, ...] = ()
     gamma: float = 0.1
     clip_grad_norm: float = 0.0  # 0 = off
     amp: bool = True  # mixed precision, CUDA only
     checkpoint_period: int = 5000
     keep_last: int = 3
-    log_period: int = 20
+    log_period: int = 20  # losses are averaged over the period
+    health: bool = True  # log per-module health at each log period (gradient / weight ratios, GLR, SCS, PRE)
     eval_period: int = 0  # 0 = no periodic evaluation
 
 

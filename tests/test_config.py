@@ -41,3 +41,28 @@ def test_yaml_file_with_base(tmp_path):
     assert cfg.name == "mine" and cfg.model.head.box_hidden == 64 and cfg.model.scs is False
     with pytest.raises(FileNotFoundError, match="presets"):
         load_config("no_such_preset")
+
+
+def test_presets_sharing_a_module_start_it_identically_and_leave_the_global_stream_alone():
+    """The fair A/B: with one seed, AirDet and A-RPN draw bit-identical shared parameters, and building a model
+    consumes nothing from the global random stream (the data and samplers see the same draws either way)."""
+    import torch
+
+    from airdet.build import build_model
+
+    models = {}
+    for preset in ("airdet_lite0", "arpn_lite0"):
+        torch.manual_seed(7)
+        models[preset] = build_model(load_config(preset, ["model.backbone.weights=null"]))
+        after = torch.rand(3)
+        torch.manual_seed(7)
+        assert torch.equal(after, torch.rand(3)), "building the model consumed the global random stream"
+    a, b = (dict(m.named_parameters()) for m in models.values())
+    shared = sorted(set(a) & set(b))
+    assert len(shared) > 50 and any(k.startswith("rpn.") for k in shared)
+    assert any(k.startswith("roi_heads.box_branch.mlp") for k in shared)
+    assert [k for k in shared if not torch.equal(a[k], b[k])] == []
+    assert set(a) - set(b) and all(k.split(".")[0] in ("fusion", "aggregator") or ".pre." in k for k in set(a) - set(b))
+    # Another seed gives other weights.
+    other = build_model(load_config("arpn_lite0", ["model.backbone.weights=null"]), seed=8)
+    assert not torch.equal(dict(other.named_parameters())["rpn.conv.weight"], b["rpn.conv.weight"])

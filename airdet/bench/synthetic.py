@@ -55,9 +55,8 @@ class SyntheticEpisodes(Dataset):
             shots.append((scene, placed[0].box_xyxy))
         return support_tensors(shots, self.support_size, self.context)
 
-    def __getitem__(self, item: tuple[int, int]) -> dict:
-        index, draw = item
-        rng = np.random.default_rng([self.seed, draw])
+    def query_scene(self, index: int, rng: np.random.Generator) -> tuple[np.ndarray, list, int, list[int]]:
+        """The query of an episode: (scene [H, W, 3] uint8, boxes of its class, the class, the negative classes)."""
         n = len(self.assets)
         positive = index % n
         others = [c for c in rng.permutation(n).tolist() if c != positive]
@@ -67,6 +66,12 @@ class SyntheticEpisodes(Dataset):
         objs = [objs[i] for i in rng.permutation(len(objs))]
         scene, placed = compose(rng, objs, self.backgrounds, *self.scene_size)
         boxes = [o.box_xyxy for o in placed if o.label == 1 and o.visible >= 0.3]
+        return scene, boxes, positive, negatives
+
+    def __getitem__(self, item: tuple[int, int]) -> dict:
+        index, draw = item
+        rng = np.random.default_rng([self.seed, draw])
+        scene, boxes, positive, negatives = self.query_scene(index, rng)
         crops, crop_boxes = zip(*(self.render_supports(c, rng) for c in [positive, *negatives]))
         return {"image": torch.from_numpy(scene).permute(2, 0, 1), "image_id": -1,
                 "boxes": torch.tensor(boxes, dtype=torch.float32).reshape(-1, 4),

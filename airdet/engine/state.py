@@ -22,7 +22,7 @@ from ..io import atomic_write_bytes
 POINTER = "last_checkpoint"
 # Keys a resumed run may change: where and how often it writes, how long it runs, how it loads data.
 RESUMABLE_CHANGES = ("train.output_dir", "train.max_iter", "train.checkpoint_period", "train.keep_last",
-                     "train.log_period", "train.eval_period", "data.num_workers")
+                     "train.log_period", "train.eval_period", "train.health", "data.num_workers")
 
 
 class ResumeError(ValueError):

@@ -23,8 +23,9 @@ from ..data.episodes import EpisodeDataset, EpisodeSampler, collate_episodes, ep
 from ..model.airdet import AirDet
 from ..model.losses import LOSS_KEYS
 from .distributed import DistInfo, all_reduce_mean, barrier, cleanup, init_distributed
+from .health import ModuleHealth
 from .metrics_log import MetricsLog
-from .optim import build_optimizer, build_scheduler
+from .optim import build_optimizer, build_scheduler, schedule_steps
 from .periodic_eval import periodic_eval
 from .state import latest_checkpoint, load_training_state, save_training_state
 from .training_data import build_episodes
@@ -94,8 +95,10 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
         episodes, prep_report = build_episodes(cfg, info)
     else:
         prep_report = f"{len(episodes.records)} given episode records"
-    seed_everything(t_cfg.seed)  # same initial weights on every rank (DDP also broadcasts rank 0's)
-    model = build_model(cfg.model).to(device)
+    seed_everything(t_cfg.seed)
+    # Each module from its own stream of the run's seed: the same initial weights on every rank (DDP also
+    # broadcasts rank 0's), and presets that share a module start it identically.
+    model = build_model(cfg.model, seed=t_cfg.seed).to(device)
     if init_weights is not None:
         from ..checkpoint import load_checkpoint
 
@@ -106,8 +109,9 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
         wrapper = nn.parallel.DistributedDataParallel(
             wrapper, device_ids=[info.local_rank] if device.startswith("cuda") else None)
     optimizer = build_optimizer(model, t_cfg.lr, t_cfg.momentum, t_cfg.weight_decay, t_cfg.head_lr_mult,
-                                t_cfg.early_backbone_lr_mult)
-    scheduler = build_scheduler(optimizer, t_cfg.warmup_iters, t_cfg.warmup_factor, t_cfg.steps, t_cfg.gamma)
+                                t_cfg.early_backbone_lr_mult, t_cfg.optimizer, t_cfg.head_modules, t_cfg.adam_beta2)
+    steps = schedule_steps(t_cfg.steps, t_cfg.step_fractions, t_cfg.max_iter)
+    scheduler = build_scheduler(optimizer, t_cfg.warmup_iters, t_cfg.warmup_factor, steps, t_cfg.gamma)
     config_dict = config_to_dict(cfg)
     start_iter = 0
     if resume:
@@ -137,7 +141,13 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
     wrapper.train()
     t_start, last_ckpt_s, iteration = time.perf_counter(), [], start_iter
     peak_rss = 0
+    health = ModuleHealth(model) if t_cfg.health and info.is_main else None
+    loss_sum, loss_count = torch.zeros(len(LOSS_KEYS)), 0  # averaged over each logging period
     for batch in loader:
+        logged = info.is_main and ((iteration + 1) % t_cfg.log_period == 0 or iteration + 1 == t_cfg.max_iter
+                                   or iteration == 0)
+        if health is not None and logged:
+            health.arm()
         inputs = episode_inputs(batch, device)
         with torch.autocast("cuda", enabled=use_amp):
             losses = wrapper(inputs)
@@ -150,6 +160,7 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
                                 "train.clip_grad_norm")
         optimizer.zero_grad(set_to_none=True)
         scaler.scale(total).backward()
+        module_health = health.collect() if health is not None and logged else {}
         if t_cfg.clip_grad_norm > 0:
             scaler.unscale_(optimizer)
             torch.nn.utils.clip_grad_norm_(model.parameters(), t_cfg.clip_grad_norm)
@@ -157,12 +168,17 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
         scaler.update()
         scheduler.step()
         iteration += 1
-        if info.is_main and (iteration % t_cfg.log_period == 0 or iteration == t_cfg.max_iter or iteration == 1):
+        loss_sum += values.cpu()
+        loss_count += 1
+        if logged:
             elapsed = time.perf_counter() - t_start
-            record = {k: float(v) for k, v in zip(LOSS_KEYS, values)}
-            record.update(total_loss=float(values.sum()), lr=optimizer.param_groups[0]["lr"],
-                          iters_per_s=(iteration - start_iter) / max(elapsed, 1e-9))
+            mean = loss_sum / loss_count
+            record = {k: float(v) for k, v in zip(LOSS_KEYS, mean)}
+            record.update(total_loss=float(mean.sum()), logged_iterations=loss_count,
+                          lr=optimizer.param_groups[0]["lr"], iters_per_s=(iteration - start_iter) / max(elapsed, 1e-9),
+                          **module_health)
             log.write(iteration, record)
+            loss_sum, loss_count = torch.zeros(len(LOSS_KEYS)), 0
         if bar is not None:
             bar.update(1)
             bar.set_postfix({k.replace("loss_", ""): f"{float(v):.3f}" for k, v in zip(LOSS_KEYS, values)})
@@ -181,6 +197,8 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
             wrapper.train()
         peak_rss = max(peak_rss, _rss_mb())
     wall = time.perf_counter() - t_start
+    if health is not None:
+        health.close()
     if bar is not None:
         bar.close()
     log.close()

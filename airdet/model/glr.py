@@ -26,17 +26,25 @@ class ShotsAggregator(nn.Module):
         conv_channels: output of the 1x1 Conv applied to each shot (2048 in the release).
         relation_channels: output of R_c (1024 in the release).
         mlp_channels: hidden width of the per-location MLP (1024 in the release).
+        zero_init: start as the exact mean of the shots with a learnable path (Kaiming first layer, zero last
+            layer) instead of the release's two std-0.01 layers, whose logits barely move (weights stay ~1/K).
     """
 
-    def __init__(self, channels: int, conv_channels: int, relation_channels: int, mlp_channels: int) -> None:
+    def __init__(self, channels: int, conv_channels: int, relation_channels: int, mlp_channels: int,
+                 zero_init: bool = False) -> None:
         super().__init__()
         self.conv = conv_bn_relu(channels, conv_channels)
         self.relation = ChannelRelation(conv_channels, relation_channels)
         self.mlp = nn.Sequential(
             nn.Conv2d(relation_channels, mlp_channels, 1), nn.ReLU(inplace=True), nn.Conv2d(mlp_channels, 1, 1)
         )
-        init_linear(self.mlp[0], std=0.01)
-        init_linear(self.mlp[2], std=0.01)
+        if zero_init:
+            nn.init.kaiming_normal_(self.mlp[0].weight, nonlinearity="relu")
+            nn.init.zeros_(self.mlp[0].bias)
+            init_linear(self.mlp[2], std=0.0)
+        else:
+            init_linear(self.mlp[0], std=0.01)
+            init_linear(self.mlp[2], std=0.01)
 
     def shot_weights(self, shots: Tensor) -> Tensor:
         """Confidence maps M: [N, K, C, h, w] -> [N, K, 1, h, w], summing to 1 over K."""

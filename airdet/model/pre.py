@@ -13,11 +13,12 @@ class PrototypeRelationEmbedding(nn.Module):
         channels: C of proposal features and prototype.
         spatial_size: a, the prototype's side (7).
         hidden: the R_s MLP's hidden width (2048 in the release).
+        zero_init: start exactly at the identity with a learnable path (see SpatialRelation).
     """
 
-    def __init__(self, channels: int, spatial_size: int, hidden: int) -> None:
+    def __init__(self, channels: int, spatial_size: int, hidden: int, zero_init: bool = False) -> None:
         super().__init__()
-        self.relation = SpatialRelation(channels, spatial_size, hidden, kernel_size=3)
+        self.relation = SpatialRelation(channels, spatial_size, hidden, kernel_size=3, zero_init=zero_init)
 
     def kernel(self, prototypes: Tensor) -> Tensor:
         """[N, C, a, a] prototypes -> [N, C] depth-wise kernels (computed once per class, not per ROI)."""
@@ -34,12 +35,14 @@ class BoxBranch(nn.Module):
     Args:
         channels, spatial_size: shape of the ROI features, C x a x a.
         hidden: MLP width (1024 in the release).
-        pre_hidden: width of PRE's MLP, or None to switch PRE off (plain regression, as in A-RPN).
+        pre: PRE, or None to switch it off (plain regression, as in A-RPN). Built outside, so that the MLP below
+            draws the same initial weights with and without it.
     """
 
-    def __init__(self, channels: int, spatial_size: int, hidden: int, pre_hidden: int | None) -> None:
+    def __init__(self, channels: int, spatial_size: int, hidden: int,
+                 pre: PrototypeRelationEmbedding | None = None) -> None:
         super().__init__()
-        self.pre = PrototypeRelationEmbedding(channels, spatial_size, pre_hidden) if pre_hidden else None
+        self.pre = pre
         self.mlp = nn.Sequential(
             nn.Flatten(1),
             nn.Linear(channels * spatial_size * spatial_size, hidden),

@@ -50,15 +50,22 @@ class SpatialRelation(nn.Module):
         spatial_size: h = w of B (7 for the ROI prototype).
         hidden: width of the MLP's hidden layer.
         kernel_size: the Conv's kernel (3 in PRE).
+        zero_init: start the kernel at exactly 0 with a learnable path (first layer at unit gain, last layer 0)
+            instead of the release's two std-0.01 layers, whose product is ~1e-4 and barely receives gradient.
     """
 
-    def __init__(self, channels: int, spatial_size: int, hidden: int, kernel_size: int = 3) -> None:
+    def __init__(self, channels: int, spatial_size: int, hidden: int, kernel_size: int = 3,
+                 zero_init: bool = False) -> None:
         super().__init__()
         self.conv = conv_bn_relu(channels, channels, kernel_size)
         self.mlp = nn.Sequential(nn.Linear(spatial_size * spatial_size, hidden), nn.Linear(hidden, 1))
-        # Small weights: the kernel starts near 0, so PRE's residual l = p + R_s(p, e) starts near the identity.
-        for layer in self.mlp:
-            init_linear(layer, std=0.01)
+        # Either way the kernel starts at (or near) 0, so PRE's residual l = p + R_s(p, e) starts as the identity.
+        if zero_init:
+            init_linear(self.mlp[0], std=(spatial_size * spatial_size) ** -0.5)  # linear layer: unit gain
+            init_linear(self.mlp[1], std=0.0)
+        else:
+            for layer in self.mlp:
+                init_linear(layer, std=0.01)
 
     def kernel(self, support: Tensor) -> Tensor:
         """[N, C, h, w] support features -> [N, C] depth-wise kernels."""

@@ -12,10 +12,13 @@ from .losses import box_regression_loss, rpn_objectness_loss
 from .relations import init_linear
 
 
-def anchor_grid(base_anchors: Tensor, stride: int, height: int, width: int) -> Tensor:
-    """All anchors of a feature map, location-major: [H * W * A, 4] XYXY in input pixels."""
-    ys = torch.arange(height, device=base_anchors.device, dtype=base_anchors.dtype) * stride
-    xs = torch.arange(width, device=base_anchors.device, dtype=base_anchors.dtype) * stride
+def anchor_grid(base_anchors: Tensor, stride: int, height: int, width: int, offset: float = 0.0) -> Tensor:
+    """All anchors of a feature map, location-major: [H * W * A, 4] XYXY in input pixels.
+
+    Cell (i, j) is centred at (stride * j + offset, stride * i + offset).
+    """
+    ys = torch.arange(height, device=base_anchors.device, dtype=base_anchors.dtype) * stride + offset
+    xs = torch.arange(width, device=base_anchors.device, dtype=base_anchors.dtype) * stride + offset
     yy, xx = torch.meshgrid(ys, xs, indexing="ij")
     shifts = torch.stack([xx, yy, xx, yy], dim=-1).reshape(-1, 1, 4)  # [H*W, 1, 4]
     return (shifts + base_anchors[None]).reshape(-1, 4)
@@ -46,6 +49,9 @@ class SupportGuidedRPN(nn.Module):
         batch_size_per_image, positive_fraction: anchors sampled per branch for the losses.
         pre_nms_top_n, post_nms_top_n: {"train": n, "test": n} per branch.
         nms_thresh: NMS IoU within a branch.
+        anchor_offset: pixels from a cell's corner (stride * index) to its anchors' centre; 0 as in torchvision,
+            but a backbone whose receptive fields are centred elsewhere (TF "SAME" padding) fits better with its
+            own centre.
     """
 
     def __init__(
@@ -61,6 +67,7 @@ class SupportGuidedRPN(nn.Module):
         pre_nms_top_n: dict[str, int],
         post_nms_top_n: dict[str, int],
         nms_thresh: float,
+        anchor_offset: float = 0.0,
         min_box_size: float = 1e-3,
     ) -> None:
         super().__init__()
@@ -68,6 +75,7 @@ class SupportGuidedRPN(nn.Module):
         self.register_buffer("base_anchors", base, persistent=False)
         num_anchors = base.shape[0]
         self.stride = stride
+        self.anchor_offset = anchor_offset
         self.conv = nn.Conv2d(in_channels, in_channels, 3, padding=1)
         self.objectness = nn.Conv2d(in_channels, num_anchors, 1)
         self.deltas = nn.Conv2d(in_channels, num_anchors * 4, 1)
@@ -104,7 +112,7 @@ class SupportGuidedRPN(nn.Module):
         # [N, A, H, W] -> [N, H*W*A], matching anchor_grid's location-major order.
         objectness = self.objectness(t).permute(0, 2, 3, 1).reshape(n, -1)
         deltas = self.deltas(t).reshape(n, -1, 4, h, w).permute(0, 3, 4, 1, 2).reshape(n, -1, 4)
-        anchors = anchor_grid(self.base_anchors, self.stride, h, w)
+        anchors = anchor_grid(self.base_anchors, self.stride, h, w, self.anchor_offset)
         mode = "train" if self.training else "test"
         # Faster R-CNN does not backprop through the proposals' coordinates.
         proposals = self.select_proposals(anchors, objectness.detach(), deltas.detach(), image_sizes, mode)

@@ -3,6 +3,9 @@
 # res5 runs once per image ("shared" ROI pooling), so an extra class costs only its head, not a backbone pass.
 name: airdet_lite0
 model:
+  # At scale 1 the SCS term is ~5 % of the res4 attention term's rms in the RPN input (measured on the demo set,
+  # docs/benchmarks/module_health.md): 10 makes it about half, so SCS shapes the proposals from the first step.
+  scs_init_scale: 10.0
   backbone: {name: efficientnet_lite0, weights: imagenet, frozen_stages: 1}
   input:
     min_size_train: [384, 416, 448, 480, 512]

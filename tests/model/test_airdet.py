@@ -21,19 +21,33 @@ def episode(seed=0, b=1, k=2):
     return images, crops, boxes, query_index, labels, gt
 
 
-@pytest.mark.parametrize("preset", ["airdet_lite0", "arpn_lite0"])
-def test_training_step_reaches_every_trainable_parameter(preset):
-    model = build_tiny(preset).train()
-    images, crops, boxes, qi, labels, gt = episode(b=2)
-    protos = model.encode_supports(crops, boxes)
-    _, losses = model(images, protos, qi, labels, gt)
+def silent_parameters(model, images, crops, boxes, qi, labels, gt) -> list[str]:
+    model.zero_grad(set_to_none=True)
+    _, losses = model(images, model.encode_supports(crops, boxes), qi, labels, gt)
     assert set(losses) == {"loss_rpn_cls", "loss_rpn_box", "loss_cls", "loss_box_reg"}
     assert all(torch.isfinite(v) for v in losses.values())
     sum(losses.values()).backward()
     trainable = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
     assert trainable
-    silent = [n for n, p in trainable if p.grad is None or not torch.any(p.grad != 0)]
-    assert silent == []
+    return [n for n, p in trainable if p.grad is None or not torch.any(p.grad != 0)]
+
+
+@pytest.mark.parametrize("preset", ["airdet_lite0", "arpn_lite0"])
+def test_training_step_reaches_every_trainable_parameter(preset):
+    model = build_tiny(preset, extra=["model.module_init=release"]).train()
+    assert silent_parameters(model, *episode(b=2)) == []
+
+
+def test_active_init_reaches_every_parameter_after_one_step():
+    """GLR and PRE start with a zero last layer: at step 1 only the layers behind it get no gradient; once the last
+    layer has moved (one SGD step), every parameter does."""
+    model = build_tiny().train()
+    inputs = episode(b=2)
+    silent = silent_parameters(model, *inputs)
+    assert silent and all(n.startswith("aggregator.") or ".pre.relation." in n for n in silent)
+    assert "aggregator.mlp.2.weight" not in silent and "roi_heads.box_branch.pre.relation.mlp.1.weight" not in silent
+    torch.optim.SGD([p for p in model.parameters() if p.requires_grad], lr=0.01).step()
+    assert silent_parameters(model, *inputs) == []
 
 
 def test_inference_shapes_and_prototypes(tiny_model):
@@ -136,13 +150,14 @@ def test_shared_pooling_of_query_terms_equals_per_roi_convs():
 
 def test_seeded_losses_keep_their_known_values():
     """A fixed tiny model, episode and seed give these losses (recorded on 2026-12-13, identical under 1 and 2
-    threads and before the box-coding code moved out of torchvision's private module). A change here means the
-    training numerics changed: the sampling, matching, box coding or a loss."""
+    threads; the box coding moved out of torchvision's private module without changing them, the per-module
+    random streams did). A change here means the training numerics changed: initialisation, sampling, matching,
+    box coding or a loss."""
     model = build_tiny(seed=0).train()
     random.seed(0)
     torch.manual_seed(0)
     images, crops, boxes, qi, labels, gt = episode(seed=1, b=2)
     _, losses = model(images, model.encode_supports(crops, boxes), qi, labels, gt)
-    expected = {"loss_rpn_cls": 0.698629, "loss_rpn_box": 0.00191, "loss_cls": 0.691135, "loss_box_reg": 0.18898}
+    expected = {"loss_rpn_cls": 0.672859, "loss_rpn_box": 0.002895, "loss_cls": 0.705191, "loss_box_reg": 7.4e-05}
     for key, value in expected.items():
         assert losses[key].item() == pytest.approx(value, rel=1e-3, abs=2e-6), key

@@ -40,10 +40,10 @@ def test_pre_is_a_residual():
 
 def test_box_branch_with_and_without_pre():
     rois, protos, branch = torch.randn(6, 8, 7, 7), torch.randn(2, 8, 7, 7), torch.tensor([0, 0, 0, 1, 1, 1])
-    for pre_hidden in (4, None):
-        bb = BoxBranch(8, 7, hidden=16, pre_hidden=pre_hidden).eval()
+    for pre in (PrototypeRelationEmbedding(8, 7, 4), None):
+        bb = BoxBranch(8, 7, hidden=16, pre=pre).eval()
         assert bb(rois, protos, branch).shape == (6, 4)
-        assert (bb.pre is None) == (pre_hidden is None)
+        assert bb.pre is pre
 
 
 def test_classifier_patch_relation_equals_conv_of_concatenation():
@@ -78,5 +78,24 @@ def test_every_parameter_is_initialised_finite():
         model = build_tiny(preset)
         for name, p in model.named_parameters():
             assert torch.isfinite(p).all(), name
-        if preset == "airdet_lite0":  # the release left this scale uninitialised
-            assert model.fusion.scale.item() == 1.0
+        if preset == "airdet_lite0":  # the release left this scale uninitialised; the preset sets 10
+            assert model.fusion.scale.item() == 10.0
+    assert build_tiny(extra=["model.scs_init_scale=2.5"]).fusion.scale.item() == 2.5
+
+
+def test_active_init_starts_glr_as_the_mean_and_pre_as_the_identity_and_both_learn():
+    torch.manual_seed(0)
+    glr = ShotsAggregator(8, 6, 4, 4, zero_init=True)
+    pre = PrototypeRelationEmbedding(8, 7, 4, zero_init=True)
+    shots, rois = torch.randn(2, 3, 8, 7, 7), torch.randn(5, 8, 7, 7)
+    torch.testing.assert_close(glr(shots), MeanAggregator()(shots))
+    kernel = pre.kernel(shots[:1, 0])
+    assert torch.equal(kernel, torch.zeros_like(kernel))
+    torch.testing.assert_close(pre(rois, kernel.expand(5, -1)), rois)
+    # The zero last layers still get a gradient (their inputs are not zero), so both leave their start at once.
+    (glr(shots) * torch.randn(2, 8, 7, 7)).sum().backward()
+    (pre(rois, pre.kernel(shots[:1, 0]).expand(5, -1)) * torch.randn(5, 8, 7, 7)).sum().backward()
+    assert glr.mlp[2].weight.grad.abs().sum() > 0 and pre.relation.mlp[1].weight.grad.abs().sum() > 0
+    # The release's init: the last layer's gradient is ~1e-2 x smaller, the first layer's ~1e-2 x too.
+    release = ShotsAggregator(8, 6, 4, 4, zero_init=False)
+    assert not torch.allclose(release(shots), MeanAggregator()(shots), atol=1e-7)

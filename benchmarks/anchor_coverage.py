@@ -1,0 +1,96 @@
+"""Anchor coverage: the fraction of training and test boxes that some RPN anchor reaches at IoU >= 0.5 (and 0.3).
+
+    python benchmarks/anchor_coverage.py --bench /tmp/synth_default --train-scenes 300 --out docs/benchmarks
+
+Boxes are taken in the model's input pixels (after the test-time resize of the preset, min_size_test / max_size),
+as the RPN sees them; training boxes come from freshly rendered base-class query scenes (the trainer's renderer,
+without the supports), test boxes from the four stored test sets. Each anchor set (sizes, offset) is scored by the
+best IoU any anchor on the stride-16 grid reaches with each box. Writes anchor_coverage.md and .json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torchvision.models.detection.anchor_utils import AnchorGenerator
+from torchvision.ops import box_iou
+
+from airdet.bench.build import SPLITS
+from airdet.bench.synthetic import SyntheticEpisodes
+from airdet.config import load_config
+from airdet.data.dataset import load_coco
+from airdet.model.rpn import anchor_grid
+
+CANDIDATES = {  # name -> (anchor sizes, aspect ratios, centre offset in pixels)
+    "current (32-512, offset 0)": ((32, 64, 128, 256, 512), (0.5, 1.0, 2.0), 0.0),
+    "16-256, offset 0": ((16, 32, 64, 128, 256), (0.5, 1.0, 2.0), 0.0),
+    "16-256, offset 8": ((16, 32, 64, 128, 256), (0.5, 1.0, 2.0), 8.0),
+    "16-362 (x sqrt2), offset 8": ((16, 23, 32, 45, 64, 91, 128, 181, 256, 362), (0.5, 1.0, 2.0), 8.0),
+}
+
+
+def best_iou(boxes: torch.Tensor, h: int, w: int, sizes, ratios, offset: float, stride: int = 16) -> torch.Tensor:
+    base = AnchorGenerator().generate_anchors(list(sizes), list(ratios))
+    anchors = anchor_grid(base, stride, (h + stride - 1) // stride, (w + stride - 1) // stride, offset)
+    return box_iou(boxes, anchors).amax(dim=1)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--bench", required=True, help="a built default benchmark")
+    ap.add_argument("--preset", default="airdet_lite0")
+    ap.add_argument("--train-scenes", type=int, default=300)
+    ap.add_argument("--out", default="docs/benchmarks")
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    cfg = load_config(args.preset).model.input
+    sets: dict[str, list[tuple[np.ndarray, int, int]]] = {}
+    for split in SPLITS:
+        ds = load_coco(Path(args.bench) / split / "test" / "instances.json")
+        sets[f"test: {split}"] = [(np.array([a.bbox_xyxy]), ds.images[a.image_id].height, ds.images[a.image_id].width)
+                                  for a in ds.annotations]
+    episodes = SyntheticEpisodes(args.bench, shots=1, ways=2)
+    train = []
+    for draw in range(args.train_scenes):
+        scene, boxes, _, _ = episodes.query_scene(draw, np.random.default_rng([0, draw]))
+        train += [(np.array([b]), scene.shape[0], scene.shape[1]) for b in boxes]
+    sets["train: base-class scenes"] = train
+    rows = []
+    for set_name, items in sets.items():
+        scaled = []
+        for box, h, w in items:  # the test-time resize of the preset
+            s = min(cfg.min_size_test / min(h, w), cfg.max_size / max(h, w))
+            scaled.append((torch.tensor(box * s, dtype=torch.float32), round(h * s), round(w * s)))
+        sides = np.array([float(np.sqrt((b[0, 2] - b[0, 0]) * (b[0, 3] - b[0, 1]))) for b, _, _ in scaled])
+        row = {"set": set_name, "boxes": len(scaled), "side_p5": float(np.percentile(sides, 5)),
+               "side_median": float(np.median(sides)), "side_p95": float(np.percentile(sides, 95)),
+               "under_32px": float((sides < 32).mean())}
+        for name, (sizes, ratios, offset) in CANDIDATES.items():
+            ious = torch.cat([best_iou(b, h, w, sizes, ratios, offset) for b, h, w in scaled])
+            row[name] = {"iou50": float((ious >= 0.5).float().mean()), "iou30": float((ious >= 0.3).float().mean())}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "anchor_coverage.json").write_text(json.dumps(rows, indent=2))
+    cmd = (f"python benchmarks/anchor_coverage.py --bench {args.bench} --train-scenes {args.train_scenes} "
+           f"--out {args.out}")
+    lines = ["# Anchor coverage", "", f"Measured with `{cmd}` ({time.strftime('%Y-%m-%d')}, "
+             f"{time.perf_counter() - t0:.0f} s): boxes in `{args.preset}`'s input pixels (test-time resize), "
+             "fraction reached by some stride-16 anchor at IoU >= 0.5 (IoU >= 0.3 in brackets).", "",
+             "| boxes | n | side p5 / median / p95 (px) | < 32 px | " + " | ".join(CANDIDATES) + " |",
+             "|---|---|---|---|" + "---|" * len(CANDIDATES)]
+    for r in rows:
+        cells = " | ".join(f"{100 * r[n]['iou50']:.1f} % ({100 * r[n]['iou30']:.1f} %)" for n in CANDIDATES)
+        lines.append(f"| {r['set']} | {r['boxes']} | {r['side_p5']:.0f} / {r['side_median']:.0f} / "
+                     f"{r['side_p95']:.0f} | {100 * r['under_32px']:.1f} % | {cells} |")
+    (out / "anchor_coverage.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {out / 'anchor_coverage.md'}")
+
+
+if __name__ == "__main__":
+    main()
