@@ -20,10 +20,10 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 DETERMINISTIC = ["model.rpn.batch_size_per_image=100000", "model.head.batch_size_per_image=100000"]
 
 
-def cli_train(overrides, *extra, torchrun=0, wait=True):
+def cli_train(overrides, *extra, torchrun=0, wait=True, preset="airdet_lite0"):
     prefix = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(torchrun), "--master_port",
               str(29400 + os.getpid() % 500), "-m", "airdet.cli"] if torchrun else [sys.executable, "-m", "airdet.cli"]
-    cmd = [*prefix, "train", "airdet_lite0", *overrides, "--no-progress", *extra]
+    cmd = [*prefix, "train", preset, *overrides, "--no-progress", *extra]
     if not wait:
         return subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     r = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=600)
@@ -40,11 +40,13 @@ def test_two_gloo_processes_match_one_process(tmp_path):
     """2 ranks x 1 query == 1 rank x 2 queries: rpn and classification losses within 1% for 3 iterations.
 
     loss_box_reg is left out: each rank divides it by its own count of foreground ROIs (as detectron2 does), so the
-    mean over ranks is not the global ratio.
+    mean over ranks is not the global ratio. The model is A-RPN: SCS, GLR and PRE hold BatchNorm layers in batch
+    mode, whose statistics are per process (no SyncBN on CPU), so with them the two set-ups differ by design (6 %
+    in loss_rpn_box once SCS carries half the RPN input); A-RPN has no batch-dependent layer.
     """
     one, two = tmp_path / "one", tmp_path / "two"
-    cli_train(train_overrides(tmp_path, one, 3, DETERMINISTIC))
-    cli_train(train_overrides(tmp_path, two, 3, DETERMINISTIC), torchrun=2)
+    cli_train(train_overrides(tmp_path, one, 3, DETERMINISTIC), preset="arpn_lite0")
+    cli_train(train_overrides(tmp_path, two, 3, DETERMINISTIC), torchrun=2, preset="arpn_lite0")
     a, b = metrics(one), metrics(two)
     assert sorted(a) == sorted(b) == [1, 2, 3]
     for it in a:
