@@ -23,7 +23,7 @@ train:
   output_dir: outputs/synthetic_airdet_lite0_heads
   seed: 0
   batch_size: 1                   # one 2-way 5-shot episode per iteration
-  max_iter: 600
+  max_iter: 500
   optimizer: adamw
   lr: 0.0001
   head_lr_mult: 1.0

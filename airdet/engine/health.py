@@ -70,8 +70,19 @@ class ModuleHealth:
         shots = inputs[0]
         if shots.shape[1] < 2:
             return
-        with torch.no_grad():
-            w = module.shot_weights(shots.detach())  # [N, K, 1, h, w]
+        # Recompute the weights without touching the BatchNorm statistics: momentum 0 keeps the running mean and
+        # variance, and the batch counter is put back.
+        norms = [m for m in module.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+        saved = [(m.momentum, m.num_batches_tracked.clone()) for m in norms]
+        try:
+            for m in norms:
+                m.momentum = 0.0
+            with torch.no_grad():
+                w = module.shot_weights(shots.detach())  # [N, K, 1, h, w]
+        finally:
+            for m, (momentum, count) in zip(norms, saved):
+                m.momentum = momentum
+                m.num_batches_tracked.copy_(count)
         self.values["glr_weight_spread"] = float(w.std(dim=1).mean())
         self.values["glr_weight_max"] = float(w.amax(dim=1).mean())
 

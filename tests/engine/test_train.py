@@ -113,3 +113,32 @@ def test_periodic_evaluation_lands_in_the_metrics_log(tmp_path):
                       cfg=EvalConfig(shots=[1], seeds=[0]), progress=False)
     assert abs(report["shots"][1]["mean"]["AP50"] - evals[0]["val_AP50"]) < 1e-6
     assert abs(report["shots"][1]["mean"]["AP"] - evals[0]["val_AP"]) < 1e-6
+
+
+def test_module_health_measures_without_changing_the_model():
+    """The health hooks read SCS, GLR and PRE during a training step and leave weights and BatchNorm statistics
+    as they were."""
+    import torch
+
+    from airdet.engine.health import ModuleHealth
+    from tests.conftest import build_tiny
+    from tests.model.test_airdet import episode
+
+    model = build_tiny().train()
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    images, crops, boxes, qi, labels, gt = episode(b=1, k=3)
+    health = ModuleHealth(model)
+    health.arm()
+    with torch.no_grad():
+        model(images, model.encode_supports(crops, boxes), qi, labels, gt)
+    values = health.collect()
+    assert {"scs_share", "scs_scale", "glr_weight_spread", "glr_weight_max", "pre_kernel_rms"} <= set(values)
+    assert values["scs_scale"] == 10.0 and values["pre_kernel_rms"] == 0.0  # the active init: PRE is the identity
+    assert values["glr_weight_spread"] == 0.0 and abs(values["glr_weight_max"] - 1 / 3) < 1e-6  # the exact mean
+    # Only the forward itself moved the BatchNorm statistics: the same forward without hooks gives the same state.
+    after_hooks = {k: v.clone() for k, v in model.state_dict().items()}
+    health.close()
+    model.load_state_dict(before)
+    with torch.no_grad():
+        model(images, model.encode_supports(crops, boxes), qi, labels, gt)
+    assert all(torch.equal(after_hooks[k], v) for k, v in model.state_dict().items())
