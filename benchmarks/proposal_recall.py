@@ -1,0 +1,81 @@
+"""Proposal recall of trained models: does the support-guided RPN find the objects of the class it is given?
+
+    python benchmarks/proposal_recall.py --bench ~/.cache/airdet/synth_default --images 40 \
+        airdet/assets/models/airdet_lite0.safetensors RUN/airdet_heads_s0.safetensors
+
+For each of the first N test images of a split and each class present in it, the RPN runs with that class's
+prototype (the first K support images of the class in the split's support pool); recall is the fraction of that
+class's boxes that one of the top-P proposals covers at IoU >= 0.5. ``--bn-batch`` runs SCS's BatchNorm layers on
+each forward's own statistics instead of the running ones (a diagnostic of the train / test gap of BatchNorm).
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+from torchvision.ops import box_iou
+
+from airdet import Detector
+from airdet.data.dataset import load_coco
+from airdet.io import load_image
+from airdet.model.transform import to_unit_float
+
+
+def proposal_recall(det: Detector, test, supports, images: int, shots: int, top: int) -> tuple[int, int]:
+    model = det.model
+    hits = total = 0
+    for image_id in sorted(test.images)[:images]:
+        anns = test.annotations_of_image(image_id)
+        img = to_unit_float(torch.from_numpy(load_image(test.image_path(image_id))).permute(2, 0, 1))
+        with torch.no_grad():
+            batch, sizes, scales = model.transform([img])
+            feats = model.backbone(batch)
+        for c in sorted({a.category_id for a in anns}):
+            name = test.categories[c]
+            if name not in det.classes:
+                chosen = sorted(supports.annotations_of_category(supports.category_id(name)),
+                                key=lambda a: a.image_id)[:shots]
+                det.add_class(name, [load_image(supports.image_path(a.image_id)) for a in chosen],
+                              [a.bbox_xyxy for a in chosen])
+            names, protos = det._bank.snapshot()
+            proto = protos.index([names.index(name)])
+            with torch.no_grad():
+                fused = model.fusion({lv: feats[lv] for lv in model.fusion.levels}, proto.rpn_kernels)
+                proposals, _ = model.rpn(fused, sizes)
+            boxes = proposals[0][:top] / scales[0]
+            gt = torch.tensor([a.bbox_xyxy for a in anns if a.category_id == c])
+            hits += int((box_iou(gt, boxes).amax(1) >= 0.5).sum())
+            total += len(gt)
+    return hits, total
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("checkpoints", nargs="+")
+    ap.add_argument("--bench", required=True)
+    ap.add_argument("--split", default="indomain_instance")
+    ap.add_argument("--images", type=int, default=40)
+    ap.add_argument("--shots", type=int, default=3)
+    ap.add_argument("--top", type=int, default=100)
+    ap.add_argument("--bn-batch", action="store_true")
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    test = load_coco(Path(args.bench) / args.split / "test" / "instances.json")
+    supports = load_coco(Path(args.bench) / args.split / "supports" / "instances.json")
+    for path in args.checkpoints:
+        det = Detector.from_checkpoint(path)
+        if args.bn_batch:
+            for m in det.model.fusion.modules():
+                if isinstance(m, torch.nn.BatchNorm2d):
+                    m.train()
+                    m.momentum = 0.0  # batch statistics; the running ones stay as trained
+        hits, total = proposal_recall(det, test, supports, args.images, args.shots, args.top)
+        print(f"{Path(path).name}: proposal recall@{args.top} at IoU 0.5 on {args.split} (first {args.images} images,"
+              f" {args.shots} shots{', SCS BN on batch statistics' if args.bn_batch else ''}): {hits}/{total} = "
+              f"{100 * hits / max(total, 1):.1f} %")
+
+
+if __name__ == "__main__":
+    main()
