@@ -53,8 +53,9 @@ def _from_array(arr: np.ndarray, what: str) -> np.ndarray:
 def _from_pil(img: Image.Image, what: str) -> np.ndarray:
     if img.mode in ("I;16", "I;16B", "I;16L", "I"):
         arr = np.asarray(img)
-        if img.mode == "I" and arr.max() > 65535:
-            raise ValueError(f"{what}: 32-bit integer images are not supported")
+        if img.mode == "I" and (arr.max() > 65535 or arr.min() < 0):
+            raise ValueError(f"{what}: a 32-bit integer image must hold values in [0, 65535] (read as 16-bit); got "
+                             f"[{arr.min()}, {arr.max()}]")
         return _from_array(arr.astype(np.uint16), what)
     if img.mode == "F":
         return _from_array(np.asarray(img), what)

@@ -265,3 +265,12 @@ def test_draw_detections_draws_only_above_the_threshold():
     assert not drawn[15:30, 55:70].any()  # the 0.2 box (class 1) is not drawn
     everything = np.asarray(draw_detections(image, dets))
     assert tuple(everything[20, 50]) == PALETTE[1]
+
+
+def test_32_bit_integer_images_outside_16_bit_are_refused(det, rng):
+    negative = Image.fromarray(np.full((120, 160), -5, np.int32), mode="I")
+    with pytest.raises(ValueError, match=r"values in \[0, 65535\]"):
+        det.add_class("a", [negative], [[0, 0, 50, 50]])
+    ok = Image.fromarray(rng.integers(0, 65535, (120, 160)).astype(np.int32), mode="I")
+    det.add_class("a", [ok], [[0, 0, 50, 50]])
+    assert det.classes == ["a"]

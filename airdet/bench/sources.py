@@ -9,9 +9,11 @@ Backgrounds: KDE and GNOME wallpapers and scikit-image's bundled photos and text
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import unicodedata
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -91,10 +93,21 @@ def check_cutout(rgba: np.ndarray | None, reason_counter: Counter, min_side: int
     return True
 
 
+@contextlib.contextmanager
+def _trusted_source_images() -> Iterator[None]:
+    """Lift PIL's decompression-bomb limit while opening the benchmark's own Debian source files (whose size is
+    checked before decoding), and put it back afterwards: it guards every other image the process opens."""
+    saved = Image.MAX_IMAGE_PIXELS
+    Image.MAX_IMAGE_PIXELS = None
+    try:
+        yield
+    finally:
+        Image.MAX_IMAGE_PIXELS = saved
+
+
 def load_file_cutout(path: str | Path, max_pixels: int = 16_000_000) -> np.ndarray | None:
     """An RGBA cut-out from a PNG, or None if oversized or undecodable."""
-    Image.MAX_IMAGE_PIXELS = None  # we check the size ourselves, before decoding
-    with Image.open(path) as img:
+    with _trusted_source_images(), Image.open(path) as img:
         if img.width * img.height > max_pixels:
             return None
         img.draft("RGBA", (MAX_SIDE * 2, MAX_SIDE * 2))
@@ -224,8 +237,8 @@ def load_background(kind: str, name: str, max_side: int = 1280) -> np.ndarray:
         img = _skimage_image(name)
         pil = Image.fromarray(img)
     else:
-        Image.MAX_IMAGE_PIXELS = None
-        pil = Image.open(name).convert("RGB")
+        with _trusted_source_images(), Image.open(name) as img:
+            pil = img.convert("RGB")
     pil.thumbnail((max_side, max_side), Image.LANCZOS)
     if min(pil.size) < 256:
         pil = pil.resize((max(256, pil.width * 256 // min(pil.size)), max(256, pil.height * 256 // min(pil.size))))

@@ -99,3 +99,22 @@ def test_training_on_the_fly_from_the_benchmark(tiny, tmp_path):
                                               f"train.output_dir={tmp_path / 'run'}", "train.log_period=1"])
     summary = train(cfg, progress=False)
     assert summary["iterations"] == 2 and (tmp_path / "run" / "model_final.safetensors").is_file()
+
+
+def test_source_loading_keeps_pils_decompression_bomb_limit(tmp_path):
+    """Loading the benchmark's sources lifts PIL's pixel limit only while it opens them (it used to switch the guard
+    off for the whole process)."""
+    import numpy as np
+    from PIL import Image
+
+    from airdet.bench.sources import load_background, load_file_cutout
+
+    rgba = np.zeros((300, 300, 4), np.uint8)
+    rgba[50:250, 60:240] = (200, 30, 30, 255)
+    Image.fromarray(rgba).save(tmp_path / "cut.png")
+    Image.fromarray(np.full((300, 400, 3), 90, np.uint8)).save(tmp_path / "bg.png")
+    limit = Image.MAX_IMAGE_PIXELS
+    assert limit is not None
+    assert load_file_cutout(tmp_path / "cut.png") is not None
+    assert load_background("file", str(tmp_path / "bg.png")).shape[2] == 3
+    assert Image.MAX_IMAGE_PIXELS == limit
