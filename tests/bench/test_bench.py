@@ -114,7 +114,7 @@ def test_source_loading_keeps_pils_decompression_bomb_limit(tmp_path):
     Image.fromarray(rgba).save(tmp_path / "cut.png")
     Image.fromarray(np.full((300, 400, 3), 90, np.uint8)).save(tmp_path / "bg.png")
     limit = Image.MAX_IMAGE_PIXELS
-    assert limit is not None
+    assert isinstance(limit, int) and limit > 0  # the guard is on to begin with
     assert load_file_cutout(tmp_path / "cut.png") is not None
     assert load_background("file", str(tmp_path / "bg.png")).shape[2] == 3
     assert Image.MAX_IMAGE_PIXELS == limit
