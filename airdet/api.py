@@ -10,7 +10,7 @@ from torch import Tensor
 
 from .build import build_model
 from .checkpoint import load_checkpoint, model_fingerprint, save_checkpoint
-from .class_bank import ClassBank
+from .class_bank import ClassBank, SupportCrops
 from .config import AirDetConfig, load_config
 from .data.support import support_tensors
 from .io import ImageLike, load_image
@@ -57,6 +57,7 @@ class Detector:
         self.model = model.eval().to(self.device)
         self.config = config
         self.fingerprint = model_fingerprint(self.model)
+        self.model_name = config.name  # named in class-bank files and in the errors about them
         self._bank = ClassBank()
 
     @classmethod
@@ -78,7 +79,9 @@ class Detector:
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu") -> Detector:
         """A detector from a safetensors checkpoint and the JSON config beside it."""
         model, cfg = load_checkpoint(path, device)
-        return cls(model, cfg, device)
+        det = cls(model, cfg, device)
+        det.model_name = f"{cfg.name} ({Path(path).name})"
+        return det
 
     def save(self, path: str | Path, half: bool = False) -> Path:
         """Save the model (not the classes; see ``save_classes``)."""
@@ -127,7 +130,17 @@ class Detector:
         crops, crop_boxes = support_tensors(shots, size, context)  # [K, 3, S, S] uint8, [K, 4]
         prototype = self.model.encode_supports(to_unit_float(crops[None], self.device),
                                                crop_boxes[None].to(self.device)).detach()
-        self._bank.add(name, prototype, shots=len(images), replace=replace)
+        supports = SupportCrops(crops.permute(0, 2, 3, 1).numpy(), crop_boxes.numpy())
+        self._bank.add(name, prototype, shots=len(images), replace=replace, supports=supports)
+
+    def class_supports(self, name: str) -> SupportCrops | None:
+        """The support crops class ``name`` was encoded from ([K, S, S, 3] uint8 and [K, 4] boxes in crop pixels),
+        or None for a class loaded from a bank file that predates stored crops. Raises KeyError for an unknown name.
+        """
+        for e in self._bank.entries():
+            if e.name == name:
+                return e.supports
+        raise KeyError(f"no class named {name!r}; registered: {self.classes}")
 
     def remove_class(self, name: str) -> None:
         """Unregister a class. Raises KeyError if there is none of that name."""
@@ -135,7 +148,7 @@ class Detector:
 
     def save_classes(self, path: str | Path) -> None:
         """Write the class bank (safetensors, atomically), tagged with this model's fingerprint."""
-        self._bank.save(path, self.fingerprint)
+        self._bank.save(path, self.fingerprint, self.model_name)
 
     def load_classes(self, path: str | Path, merge: bool = False) -> None:
         """Load a class bank saved by this model: replaces the registered classes (or adds to them with ``merge``).
@@ -143,12 +156,12 @@ class Detector:
         Raises:
             ClassBankError: a corrupt file or one made by a different model (the bank is then unchanged).
         """
-        items = ClassBank.read(path, self.fingerprint, self.device)
+        entries = ClassBank.read(path, self.fingerprint, self.device, self.model_name)
         if merge:
-            for n, p, s in items:
-                self._bank.add(n, p, s, replace=True)
+            for e in entries:
+                self._bank.add(e.name, e.prototype, e.shots, replace=True, supports=e.supports)
         else:
-            self._bank.replace_all(items)
+            self._bank.replace_all(entries)
 
     def detect(self, image: ImageLike, score_threshold: float = 0.3) -> Detections:
         """Detect every registered class in one image.

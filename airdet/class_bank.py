@@ -1,12 +1,20 @@
-"""The registry of class prototypes: thread-safe changes, and a safetensors file format (never pickle)."""
+"""The registry of class prototypes: thread-safe changes, and a safetensors file format (never pickle).
+
+A bank file holds, per class, the prototype the detector uses and (from airdet 0.3 on) the support crops it was
+encoded from, JPEG-coded, so that an operator can look at what the model was given (``airdet classes show``).
+"""
 from __future__ import annotations
 
+import io
 import json
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
+from PIL import Image
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load as load_safetensors
 from safetensors.torch import save as save_safetensors
@@ -21,6 +29,40 @@ class ClassBankError(ValueError):
     """A class-bank file that is corrupt or was made by another model."""
 
 
+@dataclass
+class SupportCrops:
+    """The support crops a class was encoded from: what the model was given.
+
+    Attributes:
+        crops: [K, S, S, 3] uint8 RGB square crops (context margin and zero padding included).
+        boxes: [K, 4] float32 XYXY boxes in crop pixels.
+    """
+
+    crops: np.ndarray
+    boxes: np.ndarray
+
+
+@dataclass
+class BankEntry:
+    """One class of a bank: its prototype (or a baseline's encoding), shot count and optional support crops."""
+
+    name: str
+    prototype: Any
+    shots: int
+    supports: SupportCrops | None = None
+
+
+def _encode_jpeg(crop: np.ndarray) -> torch.Tensor:
+    buf = io.BytesIO()
+    Image.fromarray(crop).save(buf, format="JPEG", quality=95)
+    return torch.frombuffer(bytearray(buf.getvalue()), dtype=torch.uint8)
+
+
+def _decode_jpeg(data: torch.Tensor) -> np.ndarray:
+    with Image.open(io.BytesIO(data.numpy().tobytes())) as img:
+        return np.asarray(img.convert("RGB"))
+
+
 class ClassBank:
     """Named classes, in registration order. All changes take a lock; reads get consistent snapshots.
 
@@ -30,7 +72,7 @@ class ClassBank:
 
     def __init__(self) -> None:
         self._lock = threading.RLock()
-        self._items: dict[str, tuple[Any, int]] = {}  # name -> (prototype or encoding, number of shots)
+        self._items: dict[str, BankEntry] = {}
         self._snapshot: tuple[list[str], ClassPrototypes | None] | None = None
 
     @property
@@ -51,16 +93,22 @@ class ClassBank:
         if not replace and name in self._items:
             raise ValueError(f"class {name!r} is already registered; pass replace=True to replace it")
 
-    def add(self, name: str, prototype: Any, shots: int, replace: bool = False) -> None:
+    def add(self, name: str, prototype: Any, shots: int, replace: bool = False,
+            supports: SupportCrops | None = None) -> None:
         with self._lock:
             self.check_new(name, replace)
-            self._items[name] = (prototype, shots)
+            self._items[name] = BankEntry(name, prototype, shots, supports)
             self._snapshot = None
 
     def items(self) -> list[tuple[str, Any, int]]:
         """A consistent copy of (name, prototype or encoding, shots), in registration order."""
         with self._lock:
-            return [(n, p, s) for n, (p, s) in self._items.items()]
+            return [(e.name, e.prototype, e.shots) for e in self._items.values()]
+
+    def entries(self) -> list[BankEntry]:
+        """A consistent copy of every entry, in registration order."""
+        with self._lock:
+            return list(self._items.values())
 
     def remove(self, name: str) -> None:
         with self._lock:
@@ -74,48 +122,97 @@ class ClassBank:
         with self._lock:
             if self._snapshot is None:
                 names = list(self._items)
-                stacked = ClassPrototypes.cat([p for p, _ in self._items.values()]) if names else None
+                stacked = ClassPrototypes.cat([e.prototype for e in self._items.values()]) if names else None
                 self._snapshot = (names, stacked)
             return self._snapshot
 
-    def save(self, path: str | Path, fingerprint: str) -> None:
-        """Write all classes atomically, tagged with the fingerprint of the model that encoded them."""
+    def save(self, path: str | Path, fingerprint: str, model_name: str = "") -> None:
+        """Write all classes atomically, tagged with the fingerprint (and name) of the model that encoded them."""
         with self._lock:
             names, stacked = self.snapshot()
-            shots = [self._items[n][1] for n in names]
+            entries = [self._items[n] for n in names]
         if stacked is None:
             raise ValueError("no classes registered: nothing to save")
         tensors = {f"kernel.{k}": v.detach().cpu().contiguous() for k, v in stacked.rpn_kernels.items()}
         tensors["roi"] = stacked.roi.detach().cpu().contiguous()
-        meta = {"format": FORMAT, "model_fingerprint": fingerprint, "names": json.dumps(names),
-                "shots": json.dumps(shots)}
+        for i, e in enumerate(entries):
+            if e.supports is not None:
+                for k, crop in enumerate(e.supports.crops):
+                    tensors[f"support.{i}.{k}"] = _encode_jpeg(crop)
+                tensors[f"support_boxes.{i}"] = torch.from_numpy(np.asarray(e.supports.boxes, np.float32))
+        meta = {"format": FORMAT, "model_fingerprint": fingerprint, "model_name": model_name,
+                "names": json.dumps(names), "shots": json.dumps([e.shots for e in entries])}
         atomic_write_bytes(path, save_safetensors(tensors, metadata=meta))
 
     @staticmethod
-    def read(path: str | Path, fingerprint: str, device: torch.device | str = "cpu"
-             ) -> list[tuple[str, ClassPrototypes, int]]:
-        """Read a class-bank file, refusing one made by a different model. Returns (name, prototype, shots)."""
+    def read_metadata(path: str | Path) -> dict[str, Any]:
+        """The header of a bank file: format, model fingerprint and name, class names and shots (no tensors)."""
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"no class-bank file at {path}")
         try:
             with safe_open(str(path), framework="pt") as f:
                 meta = f.metadata() or {}
-            tensors = load_safetensors(path.read_bytes())
         except (SafetensorError, ValueError, OSError) as e:
             raise ClassBankError(f"{path} is not a readable class-bank file ({e})") from e
         if meta.get("format") != FORMAT:
             raise ClassBankError(f"{path} is not an airdet class bank (format {meta.get('format')!r})")
-        if meta.get("model_fingerprint") != fingerprint:
-            raise ClassBankError(
-                f"{path} was made by a different model (fingerprint {meta.get('model_fingerprint')}, this model "
-                f"{fingerprint}); register the classes again with this model")
-        names, shots = json.loads(meta["names"]), json.loads(meta["shots"])
-        kernels = {k.split(".", 1)[1]: v.to(device) for k, v in tensors.items() if k.startswith("kernel.")}
-        stacked = ClassPrototypes(kernels, tensors["roi"].to(device))
-        return [(n, stacked.index([i]), s) for i, (n, s) in enumerate(zip(names, shots))]
+        try:
+            names, shots = json.loads(meta["names"]), json.loads(meta["shots"])
+        except (KeyError, ValueError) as e:
+            raise ClassBankError(f"{path}: the class list in its header is missing or not JSON ({e})") from e
+        if (not isinstance(names, list) or not all(isinstance(n, str) and n.strip() for n in names)
+                or len(set(names)) != len(names)):
+            raise ClassBankError(f"{path}: class names must be distinct non-empty strings, got {names!r}")
+        if not isinstance(shots, list) or len(shots) != len(names) or not all(
+                isinstance(s, int) and not isinstance(s, bool) and s >= 1 for s in shots):
+            raise ClassBankError(f"{path}: need one positive shot count per class ({len(names)} classes), got "
+                                 f"{shots!r}")
+        return {"format": meta["format"], "model_fingerprint": meta.get("model_fingerprint", ""),
+                "model_name": meta.get("model_name", ""), "names": names, "shots": shots}
 
-    def replace_all(self, items: list[tuple[str, ClassPrototypes, int]]) -> None:
+    @staticmethod
+    def read(path: str | Path, fingerprint: str, device: torch.device | str = "cpu", model_name: str = ""
+             ) -> list[BankEntry]:
+        """Read a class-bank file, refusing one made by a different model or whose contents disagree."""
+        path = Path(path)
+        meta = ClassBank.read_metadata(path)
+        if meta["model_fingerprint"] != fingerprint:
+            theirs = f"{meta['model_name'] or 'unnamed model'} (fingerprint {meta['model_fingerprint']})"
+            ours = f"{model_name or 'unnamed model'} (fingerprint {fingerprint})"
+            raise ClassBankError(f"{path} was made by a different model: {theirs}; this detector is {ours}. Register "
+                                 "the classes again with this model")
+        try:
+            tensors = load_safetensors(path.read_bytes())
+        except (SafetensorError, ValueError, OSError) as e:
+            raise ClassBankError(f"{path} is not a readable class-bank file ({e})") from e
+        names, shots = meta["names"], meta["shots"]
+        kernels = {k.split(".", 1)[1]: v for k, v in tensors.items() if k.startswith("kernel.")}
+        roi = tensors.get("roi")
+        n = len(names)
+        for key, t in [("roi", roi), *((f"kernel.{k}", v) for k, v in kernels.items())]:
+            if t is None or not t.is_floating_point() or t.dim() < 2 or t.shape[0] != n:
+                what = "missing" if t is None else f"{t.dtype} of shape {tuple(t.shape)}"
+                raise ClassBankError(f"{path}: tensor {key!r} should be floats with one row per class ({n}), got "
+                                     f"{what}")
+            if not torch.isfinite(t).all():
+                raise ClassBankError(f"{path}: tensor {key!r} holds non-finite values")
+        if not kernels:
+            raise ClassBankError(f"{path}: no RPN kernels (kernel.*) in the file")
+        stacked = ClassPrototypes({k: v.to(device) for k, v in kernels.items()}, roi.to(device))
+        entries = []
+        for i, (name, k) in enumerate(zip(names, shots)):
+            supports = None
+            if f"support_boxes.{i}" in tensors:
+                try:
+                    crops = np.stack([_decode_jpeg(tensors[f"support.{i}.{j}"]) for j in range(k)])
+                except (KeyError, OSError, ValueError) as e:
+                    raise ClassBankError(f"{path}: the support crops of class {name!r} are damaged ({e})") from e
+                supports = SupportCrops(crops, tensors[f"support_boxes.{i}"].numpy())
+            entries.append(BankEntry(name, stacked.index([i]), k, supports))
+        return entries
+
+    def replace_all(self, entries: list[BankEntry]) -> None:
         with self._lock:
-            self._items = {n: (p, s) for n, p, s in items}
+            self._items = {e.name: e for e in entries}
             self._snapshot = None

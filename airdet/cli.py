@@ -1,6 +1,8 @@
 """Command line, a thin layer over the Python API:
 
     airdet demo       the shipped model on the shipped demo set (AP50 per class, ms per image)
+    airdet classes    class banks: add classes from a few boxes (or a COCO file), list, remove, show
+    airdet detect     detect a bank's classes in images, folders, videos, cameras and ROS bags
     airdet eval       N-way K-shot evaluation (COCO metrics, mean +/- std over support groups)
     airdet train      episodic base training (one process, or torchrun)
     airdet finetune   fine-tune on K shots of novel classes (the comparison row)
@@ -29,6 +31,130 @@ def _demo(args: argparse.Namespace) -> int:
 
     run_demo(args.checkpoint, args.demo_dir, args.out, shots=args.shots, device=args.device,
              score_threshold=args.score_threshold)
+    return 0
+
+
+def _classes_add(args: argparse.Namespace) -> int:
+    from .bank_tools import add_from_coco, load_bank_into, open_detector, parse_box
+
+    if args.from_coco:
+        if args.name or args.image or args.box:
+            raise ValueError("--from-coco registers every category of the file: give no NAME, --image or --box")
+    else:
+        if not args.name:
+            raise ValueError("give a class NAME with --image F --box X1,Y1,X2,Y2 (repeat for more shots), or "
+                             "--from-coco FILE")
+        if not args.image or len(args.image) != len(args.box or []):
+            raise ValueError(f"give one --box per --image (got {len(args.image or [])} images and "
+                             f"{len(args.box or [])} boxes)")
+    det = open_detector(args.checkpoint, args.preset, args.device)
+    load_bank_into(det, args.bank, create=True)
+    if args.from_coco:
+        added = add_from_coco(det, args.from_coco, args.images, shots=args.shots, progress=not args.no_progress,
+                              replace=args.replace)
+        print("added " + ", ".join(f"{n} ({k} shots)" for n, k in added))
+    else:
+        det.add_class(args.name, args.image, [parse_box(b) for b in args.box], replace=args.replace)
+        print(f"added {args.name!r} ({len(args.image)} shot{'s' if len(args.image) > 1 else ''})")
+    det.save_classes(args.bank)
+    print(f"{args.bank}: {len(det.classes)} classes for model {det.model_name}")
+    return 0
+
+
+def _classes_list(args: argparse.Namespace) -> int:
+    from .class_bank import ClassBank
+
+    meta = ClassBank.read_metadata(args.bank)
+    print(f"{args.bank}: {len(meta['names'])} classes, model {meta['model_name'] or '?'} "
+          f"(fingerprint {meta['model_fingerprint']})")
+    for name, k in zip(meta["names"], meta["shots"]):
+        print(f"  {name}  ({k} shot{'s' if k > 1 else ''})")
+    return 0
+
+
+def _classes_remove(args: argparse.Namespace) -> int:
+    from .bank_tools import remove_from_bank
+
+    left = remove_from_bank(args.bank, args.name)
+    print(f"removed {args.name!r}; {args.bank} has {len(left)} classes: {', '.join(left)}")
+    return 0
+
+
+def _classes_show(args: argparse.Namespace) -> int:
+    from .bank_tools import bank_entries, contact_sheet
+
+    meta, entries = bank_entries(args.bank)
+    out = args.out or str(Path(args.bank).with_suffix(".png"))
+    contact_sheet(entries, out, title=f"{Path(args.bank).name}: {len(entries)} classes, model "
+                                      f"{meta['model_name'] or meta['model_fingerprint']}")
+    print(f"wrote {out}")
+    return 0
+
+
+def _detect(args: argparse.Namespace) -> int:
+    import json
+
+    from .bank_tools import load_bank_into, open_detector
+    from .sinks import BagSink, CocoResultsSink, FramesSink, JsonlSink, VideoSink
+    from .sources import image_topics, open_source, source_kind
+    from .stream import run_stream
+    from .structures import check_score_threshold
+
+    check_score_threshold(args.score)
+    kind = source_kind(args.source)
+    if kind == "bag" and not args.topic:
+        topics = image_topics(args.source)
+        if not topics:
+            raise ValueError(f"{args.source} holds no image topic (sensor_msgs/Image or CompressedImage)")
+        print(f"{args.source}: image topics (pick one with --topic):")
+        for topic, msgtype, count in topics:
+            print(f"  {topic}  {msgtype}  {count} messages")
+        return 0
+    if args.out_bag and kind != "bag":
+        raise ValueError("--out-bag needs a ROS bag --source")
+    det = open_detector(args.checkpoint, args.preset, args.device)
+    load_bank_into(det, args.bank)
+    tracker = None
+    if args.track:
+        from .track import Tracker
+
+        tracker = Tracker(score_threshold=args.score)
+    source = open_source(args.source, stride=args.stride, topic=args.topic)
+    out = Path(args.out)
+    sinks = []
+    try:
+        sinks.append(JsonlSink(out / "detections.jsonl"))
+        sinks.append(CocoResultsSink(out / "results.json", det.classes))
+        draw = args.draw
+        if draw == "auto":
+            draw = "frames" if kind == "images" else "video"
+        if draw == "frames":
+            sinks.append(FramesSink(out / "frames"))
+        elif draw == "video":
+            sinks.append(VideoSink(out / "annotated.mp4", fps=getattr(source, "fps", 0.0) or 30.0))
+        if args.out_bag:
+            sinks.append(BagSink(args.source, args.out_bag, args.det_topic, source.is_ros2, det.classes))
+    except BaseException:
+        source.close()
+        for s in sinks:
+            s.close()
+        raise
+    print(f"detecting {len(det.classes)} classes ({', '.join(det.classes)}) in {args.source} -> {out}", file=sys.stderr)
+    summary = run_stream(det, source, sinks, score_threshold=args.score, max_fps=args.max_fps, tracker=tracker,
+                         progress=not args.no_progress, max_frames=args.max_frames)
+    record = summary.as_dict() | {"source": str(args.source), "bank": str(args.bank), "model": det.model_name,
+                                  "classes": det.classes, "score_threshold": args.score}
+    (out / "summary.json").write_text(json.dumps(record, indent=2))
+    print(summary.text())
+    print(f"wrote {out}/detections.jsonl, results.json, summary.json" +
+          ("" if draw == "none" else f", {'frames/' if draw == 'frames' else 'annotated.mp4'}") +
+          (f"; {args.out_bag} (detections on {args.det_topic})" if args.out_bag else ""))
+    if summary.error:
+        print(f"airdet: error: {summary.error}", file=sys.stderr)
+        return 2
+    if summary.frames == 0:
+        print("airdet: error: no frame could be read from the source", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -199,6 +325,56 @@ def main(argv: list[str] | None = None) -> int:
                    help="draw detections scoring at least this (AP always uses every detection down to 0.05)")
     p.add_argument("--device", default="cpu")
     p.set_defaults(func=_demo)
+    p = sub.add_parser("classes", help="class banks: add classes from a few boxes or a COCO file, list, remove, "
+                                       "show their support crops")
+    cls = p.add_subparsers(dest="classes_command", required=True)
+    c = cls.add_parser("add", help="add a class from K (image, box) shots, or every category of a COCO file")
+    c.add_argument("name", nargs="?", help="the class name (not with --from-coco)")
+    c.add_argument("--image", action="append", help="a support image (repeat for more shots)")
+    c.add_argument("--box", action="append", help="its box X1,Y1,X2,Y2 in pixels (one per --image)")
+    c.add_argument("--from-coco", help="a COCO JSON: register each category from its first --shots boxes")
+    c.add_argument("--images", help="image folder of --from-coco (default: the JSON's folder)")
+    c.add_argument("--shots", type=int, default=5, help="boxes per category with --from-coco")
+    c.add_argument("--bank", required=True, help="the bank file (created if missing), e.g. site.classes")
+    c.add_argument("--checkpoint", help="model file (default: the shipped airdet_lite0)")
+    c.add_argument("--preset", help="a preset instead of a checkpoint (untrained heads: for tests)")
+    c.add_argument("--replace", action="store_true", help="replace a class of the same name")
+    c.add_argument("--device", default="cpu")
+    c.add_argument("--no-progress", action="store_true")
+    c.set_defaults(func=_classes_add)
+    c = cls.add_parser("list", help="the classes of a bank and the model that made it")
+    c.add_argument("--bank", required=True)
+    c.set_defaults(func=_classes_list)
+    c = cls.add_parser("remove", help="remove a class from a bank")
+    c.add_argument("name")
+    c.add_argument("--bank", required=True)
+    c.set_defaults(func=_classes_remove)
+    c = cls.add_parser("show", help="a contact sheet PNG of every class's support crops (what the model was given)")
+    c.add_argument("--bank", required=True)
+    c.add_argument("--out", help="PNG path (default: the bank's path with .png)")
+    c.set_defaults(func=_classes_show)
+    p = sub.add_parser("detect", help="detect a bank's classes in images, folders, globs, videos, cameras or ROS bags")
+    p.add_argument("--bank", required=True, help="class bank (airdet classes add ...)")
+    p.add_argument("--source", required=True,
+                   help="an image, folder or glob; a video; a camera (0, /dev/video0, rtsp://...); a ROS1 .bag or "
+                        "ROS2 bag folder")
+    p.add_argument("--checkpoint", help="model file (default: the shipped airdet_lite0; must be the bank's model)")
+    p.add_argument("--preset", help="a preset instead of a checkpoint (untrained heads: for tests)")
+    p.add_argument("--out", default="outputs/detect", help="output folder (detections.jsonl, results.json, ...)")
+    p.add_argument("--score", type=float, default=0.3, help="report detections scoring at least this")
+    p.add_argument("--stride", type=int, default=1, help="take every N-th frame of a video or bag")
+    p.add_argument("--topic", help="image topic of a bag (without it: list the image topics and exit)")
+    p.add_argument("--out-bag", help="write a copy of the input bag with the detections added")
+    p.add_argument("--det-topic", default="/airdet/detections", help="the detections topic in --out-bag")
+    p.add_argument("--draw", choices=("auto", "frames", "video", "none"), default="auto",
+                   help="annotated output: images for image sources, an MP4 for streams (auto), or none")
+    p.add_argument("--max-fps", type=float, help="process at most this many frames per second")
+    p.add_argument("--max-frames", type=int, help="stop after this many frames")
+    p.add_argument("--track", action="store_true",
+                   help="link detections across frames (ByteTrack; pip install 'airdet[track]')")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_detect)
     p = sub.add_parser("export", help="a finished training run -> release file (fp16 safetensors + JSON summary)")
     p.add_argument("run_dir")
     p.add_argument("out", help="e.g. airdet_lite0.safetensors")
@@ -278,8 +454,8 @@ def main(argv: list[str] | None = None) -> int:
         set_threads(args.threads)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError, KeyError) as e:
-        print(f"airdet: error: {e}", file=sys.stderr)
+    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError, KeyError, ImportError) as e:
+        print(f"airdet: error: {e.args[0] if isinstance(e, KeyError) and e.args else e}", file=sys.stderr)
         return 2
 
 

@@ -1,0 +1,146 @@
+"""Class banks from the shell (``airdet classes``): add classes from boxes or a COCO file, list, remove, and a
+contact sheet of every class's support crops, the first thing to look at when a class misfires.
+
+Listing, removing and drawing work on the file alone (no model is loaded); adding needs the model that will
+detect with the bank, and refuses a bank another model made.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+from .class_bank import BankEntry, ClassBank, ClassBankError
+from .io import atomic_write_bytes
+
+
+def open_detector(checkpoint: str | None = None, preset: str | None = None, device: str = "cpu") -> Any:
+    """The detector a bank belongs to: a checkpoint, a preset (untrained heads) or, with neither, the shipped
+    ``airdet_lite0``."""
+    from .api import Detector
+
+    if checkpoint and preset:
+        raise ValueError("give --checkpoint or --preset, not both")
+    if checkpoint:
+        return Detector.from_checkpoint(checkpoint, device)
+    if preset:
+        return Detector.from_preset(preset, device)
+    return Detector.from_pretrained("airdet_lite0", device)
+
+
+def load_bank_into(det: Any, bank: str | Path, create: bool = False) -> None:
+    """Load ``bank`` into ``det`` (refusing another model's bank). With ``create``, a missing file is an empty bank."""
+    if Path(bank).exists():
+        det.load_classes(bank)
+    elif not create:
+        raise FileNotFoundError(f"no class bank at {bank} (make one with `airdet classes add NAME --image F --box "
+                                f"X1,Y1,X2,Y2 --bank {bank}`)")
+
+
+def parse_box(text: str) -> list[float]:
+    """``"X1,Y1,X2,Y2"`` -> four floats (pixels)."""
+    try:
+        box = [float(v) for v in text.replace(" ", "").split(",")]
+    except ValueError as e:
+        raise ValueError(f"--box {text!r}: expected X1,Y1,X2,Y2 in pixels, e.g. --box 10,20,110,220") from e
+    if len(box) != 4:
+        raise ValueError(f"--box {text!r}: expected 4 numbers X1,Y1,X2,Y2, got {len(box)}")
+    return box
+
+
+def add_from_coco(det: Any, coco_json: str | Path, images: str | Path | None = None, shots: int = 5,
+                  progress: bool = True, replace: bool = False) -> list[tuple[str, int]]:
+    """Register every category of a COCO file from its first ``shots`` boxes (file order, crowd boxes skipped).
+
+    Returns:
+        (name, shots used) per category, in the file's category order. All or nothing: a failing category leaves
+        the detector's bank as it was.
+
+    Raises:
+        ValueError: a category with no usable box, a bad box or image (named in the message).
+    """
+    from tqdm import tqdm
+
+    from .data.dataset import load_coco
+
+    if shots < 1:
+        raise ValueError(f"--shots must be at least 1, got {shots}")
+    data = load_coco(coco_json, images)
+    plan = []
+    for cid, name in sorted(data.categories.items()):
+        anns = [a for a in sorted(data.annotations_of_category(cid), key=lambda a: a.id) if not a.iscrowd][:shots]
+        if not anns:
+            raise ValueError(f"{coco_json}: category {name!r} has no (non-crowd) box to register it from")
+        plan.append((name, anns))
+    before = det.classes
+    added = []
+    try:
+        for name, anns in tqdm(plan, desc="registering classes", unit="class", disable=not progress):
+            det.add_class(name, [data.image_path(a.image_id) for a in anns], [a.bbox_xyxy for a in anns],
+                          replace=replace)
+            added.append((name, len(anns)))
+    except BaseException:
+        for name, _ in added:  # undo: the bank is either fully extended or unchanged
+            if name not in before:
+                det.remove_class(name)
+        raise
+    return added
+
+
+def bank_entries(bank: str | Path) -> tuple[dict[str, Any], list[BankEntry]]:
+    """(header, entries) of a bank file, without a model (its own fingerprint is taken as given)."""
+    meta = ClassBank.read_metadata(bank)
+    return meta, ClassBank.read(bank, meta["model_fingerprint"], "cpu", meta["model_name"])
+
+
+def remove_from_bank(bank: str | Path, name: str) -> list[str]:
+    """Remove one class from a bank file in place (atomically). Returns the classes left."""
+    meta, entries = bank_entries(bank)
+    if name not in meta["names"]:
+        raise KeyError(f"no class named {name!r} in {bank}; it has {meta['names']}")
+    rest = ClassBank()
+    for e in entries:
+        if e.name != name:
+            rest.add(e.name, e.prototype, e.shots, supports=e.supports)
+    if not len(rest):
+        raise ValueError(f"{name!r} is the last class of {bank}; delete the file to remove them all")
+    rest.save(bank, meta["model_fingerprint"], meta["model_name"])
+    return rest.names
+
+
+def contact_sheet(entries: list[BankEntry], out: str | Path, thumb: int = 128, title: str = "") -> Path:
+    """One PNG: a row per class (its name, then each support crop with its box in green). Written atomically."""
+    if not entries:
+        raise ValueError("the bank is empty: nothing to draw")
+    cols = max(e.shots for e in entries)
+    label_w, pad, head = 180, 6, 24 if title else 0
+    sheet = Image.new("RGB", (label_w + cols * (thumb + pad) + pad, head + len(entries) * (thumb + pad) + pad),
+                      (255, 255, 255))
+    draw = ImageDraw.Draw(sheet)
+    if title:
+        draw.text((pad, 6), title, fill=(0, 0, 0))
+    for r, e in enumerate(entries):
+        y = head + pad + r * (thumb + pad)
+        draw.text((pad, y + thumb // 2 - 12), e.name[:28], fill=(0, 0, 0))
+        draw.text((pad, y + thumb // 2 + 2), f"{e.shots} shot{'s' if e.shots > 1 else ''}", fill=(90, 90, 90))
+        if e.supports is None:
+            draw.text((label_w, y + thumb // 2 - 6), "(no crops stored: bank made before airdet 0.3)",
+                      fill=(160, 0, 0))
+            continue
+        for k, (crop, box) in enumerate(zip(e.supports.crops, e.supports.boxes)):
+            img = Image.fromarray(np.asarray(crop)).resize((thumb, thumb), Image.BILINEAR)
+            s = thumb / crop.shape[0]
+            ImageDraw.Draw(img).rectangle([float(v) * s for v in box], outline=(0, 200, 0), width=2)
+            sheet.paste(img, (label_w + k * (thumb + pad), y))
+    import io
+
+    buf = io.BytesIO()
+    sheet.save(buf, format="PNG")
+    atomic_write_bytes(out, buf.getvalue())
+    return Path(out)
+
+
+__all__ = ["open_detector", "load_bank_into", "parse_box", "add_from_coco", "bank_entries", "remove_from_bank",
+           "contact_sheet", "ClassBankError"]

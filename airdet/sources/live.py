@@ -1,0 +1,122 @@
+"""Live sources (USB cameras, V4L2 devices, network streams): always the newest frame, never a growing queue.
+
+A grabber thread reads the capture as fast as it delivers and keeps one slot: a frame that arrives while the
+detector is still busy replaces the unconsumed one, which is counted as dropped. Latency therefore stays at one
+detector pass and memory at one frame, whatever the camera's rate.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from .frame import Frame, SourceError
+
+
+class Capture(Protocol):
+    """What a live source reads: OpenCV's VideoCapture, or anything with the same two methods."""
+
+    def read(self) -> tuple[bool, np.ndarray | None]: ...
+
+    def release(self) -> None: ...
+
+
+class LiveSource:
+    """The newest frame of a capture, with dropped frames counted.
+
+    Args:
+        capture: ``read() -> (ok, image)`` and ``release()``; ``ok`` False ends the stream.
+        name: prefix of the frames' names.
+        bgr: the capture delivers BGR (OpenCV) rather than RGB.
+
+    Attributes:
+        grabbed: frames read from the capture so far.
+        dropped: frames replaced before the consumer took them.
+    """
+
+    kind = "live"
+
+    def __init__(self, capture: Capture, name: str = "camera", bgr: bool = True) -> None:
+        self._cap = capture
+        self.name = name
+        self.bgr = bgr
+        self.grabbed = 0
+        self.dropped = 0
+        self.fps = 30.0  # nominal, for an annotated MP4
+        self.skipped: list[tuple[str, str]] = []
+        self._cond = threading.Condition()
+        self._latest: tuple[int, np.ndarray, float] | None = None
+        self._ended = False
+        self._error: BaseException | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def __len__(self) -> int:
+        return 0  # unknown: a live stream has no length
+
+    def _grab(self) -> None:
+        try:
+            while not self._stop.is_set():
+                ok, image = self._cap.read()
+                if not ok or image is None:
+                    break
+                t = time.time()
+                with self._cond:
+                    if self._latest is not None:
+                        self.dropped += 1
+                    self._latest = (self.grabbed, image, t)
+                    self.grabbed += 1
+                    self._cond.notify()
+        except BaseException as e:  # a capture that raises ends the stream; the consumer re-raises it
+            self._error = e
+        finally:
+            with self._cond:
+                self._ended = True
+                self._cond.notify()
+
+    def __iter__(self) -> Iterator[Frame]:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._grab, name=f"airdet-{self.name}-grabber", daemon=True)
+            self._thread.start()
+        while True:
+            with self._cond:
+                # short waits keep Ctrl-C responsive in the main thread
+                while self._latest is None and not self._ended:
+                    self._cond.wait(timeout=0.1)
+                if self._latest is None:
+                    break
+                index, image, t = self._latest
+                self._latest = None
+            if self.bgr:
+                image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+            yield Frame(index, np.ascontiguousarray(image), f"{self.name}_{index:06d}", timestamp=t)
+        if self._error is not None:
+            raise SourceError(f"{self.name}: the capture failed ({self._error})") from self._error
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self._cap.release()
+
+
+def open_camera(spec: str | int) -> LiveSource:
+    """A camera by index (``0``), device path (``/dev/video0``) or stream URL (``rtsp://...``), through OpenCV.
+
+    Raises:
+        SourceError: the camera cannot be opened or gives no first frame.
+    """
+    target: str | int = int(spec) if str(spec).isdigit() else str(spec)
+    cap = cv2.VideoCapture(target)
+    if not cap.isOpened():
+        cap.release()
+        raise SourceError(f"cannot open camera {spec!r} (is it connected, and is it free? try `v4l2-ctl "
+                          "--list-devices`)")
+    name = f"camera{target}" if isinstance(target, int) else "camera"
+    live = LiveSource(cap, name=name)
+    live.fps = float(cap.get(cv2.CAP_PROP_FPS)) or 30.0
+    return live
