@@ -135,7 +135,7 @@ class Detector:
 
     def class_supports(self, name: str) -> SupportCrops | None:
         """The support crops class ``name`` was encoded from ([K, S, S, 3] uint8 and [K, 4] boxes in crop pixels),
-        or None for a class loaded from a bank file that predates stored crops. Raises KeyError for an unknown name.
+        or None for a class loaded from an older bank file that stored none. Raises KeyError for an unknown name.
         """
         for e in self._bank.entries():
             if e.name == name:

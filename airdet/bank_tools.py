@@ -126,7 +126,7 @@ def contact_sheet(entries: list[BankEntry], out: str | Path, thumb: int = 128, t
         draw.text((pad, y + thumb // 2 - 12), e.name[:28], fill=(0, 0, 0))
         draw.text((pad, y + thumb // 2 + 2), f"{e.shots} shot{'s' if e.shots > 1 else ''}", fill=(90, 90, 90))
         if e.supports is None:
-            draw.text((label_w, y + thumb // 2 - 6), "(no crops stored: bank made before airdet 0.3)",
+            draw.text((label_w, y + thumb // 2 - 6), "(no crops stored: an older bank file)",
                       fill=(160, 0, 0))
             continue
         for k, (crop, box) in enumerate(zip(e.supports.crops, e.supports.boxes)):

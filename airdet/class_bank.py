@@ -1,6 +1,6 @@
 """The registry of class prototypes: thread-safe changes, and a safetensors file format (never pickle).
 
-A bank file holds, per class, the prototype the detector uses and (from airdet 0.3 on) the support crops it was
+A bank file holds, per class, the prototype the detector uses and (since the robot I/O release) the support crops it was
 encoded from, JPEG-coded, so that an operator can look at what the model was given (``airdet classes show``).
 """
 from __future__ import annotations

@@ -52,7 +52,7 @@ def _classes_add(args: argparse.Namespace) -> int:
     if args.from_coco:
         added = add_from_coco(det, args.from_coco, args.images, shots=args.shots, progress=not args.no_progress,
                               replace=args.replace)
-        print("added " + ", ".join(f"{n} ({k} shots)" for n, k in added))
+        print("added " + ", ".join(f"{n} ({k} shot{'s' if k > 1 else ''})" for n, k in added))
     else:
         det.add_class(args.name, args.image, [parse_box(b) for b in args.box], replace=args.replace)
         print(f"added {args.name!r} ({len(args.image)} shot{'s' if len(args.image) > 1 else ''})")

@@ -28,7 +28,7 @@ def test_help_and_version_answer_without_importing_torch():
     assert r.stdout.split()[-1] == "False" and "airdet 0.1.0" in r.stdout
     r = run("--help")
     assert r.returncode == 0
-    for command in ("demo", "eval", "train", "finetune", "export", "bench", "presets", "info"):
+    for command in ("demo", "classes", "detect", "eval", "train", "finetune", "export", "bench", "presets", "info"):
         assert command in r.stdout
 
 

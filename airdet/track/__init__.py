@@ -5,9 +5,16 @@ Apache-2.0/MIT-clean, pure Python on numpy and scipy, and installs beside ``open
 norfair 2.3 pins ``numpy<2`` (installing it downgraded numpy here and broke OpenCV 5), and the ``trackers``
 package that succeeds supervision's tracker requires the GUI ``opencv-python`` wheel, which overwrites the
 headless ``cv2`` this package depends on. ByteTrack's two-stage association also fits a few-shot detector:
-detections below the reporting threshold (down to ``low_threshold``) may only extend an existing track, never
-start one, so a true object whose score dips for a frame keeps its track while a one-frame flicker starts none
-(``min_frames`` consecutive frames before a track is reported).
+detections below the reporting threshold (down to half of it) may only extend an existing track, never start one,
+so a true object whose score dips for a frame keeps its track (and is reported with its own low score) while a
+one-frame flicker starts none (``min_frames`` consecutive frames before a track is reported).
+
+ByteTrack's constants assume a detector whose true positives score 0.5-0.9: tracks start at its activation
+threshold + 0.1, its second stage floor is 0.1, and a new track is confirmed only if IoU x score > 0.3 with its
+next detection. A few-shot detector's scores sit lower (the shipped model's true positives score ~0.3-0.4), so
+raw scores would confirm no track at all. The tracker therefore sees a monotone rescaling of the scores:
+[score_threshold / 2, score_threshold) -> [0.1, 0.5), [score_threshold, 1] -> [0.5, 1], with its activation at
+0.4 (tracks start at 0.5, i.e. exactly at ``score_threshold``); the reported scores stay the detector's.
 
 Tracking is per class: ByteTrack matches boxes by IoU only, so one tracker for all classes would let a track jump
 from "helmet" to "vest" on the same box.
@@ -25,8 +32,8 @@ class Tracker:
     """Links detections across frames and drops unconfirmed ones.
 
     Args:
-        score_threshold: detections at or above it may start a track (ByteTrack's activation threshold).
-        low_threshold: detections from here to ``score_threshold`` may only continue a track.
+        score_threshold: detections at or above it may start a track; from ``low_threshold`` (half of it) up to it
+            they may only continue one.
         min_frames: consecutive frames before a track is reported (2 suppresses one-frame flickers).
         lost_frames: frames a lost track is kept for re-association.
         frame_rate: of the stream, scales ``lost_frames`` as ByteTrack does.
@@ -35,15 +42,17 @@ class Tracker:
         ImportError: supervision is not installed (``pip install 'airdet[track]'``).
     """
 
-    def __init__(self, score_threshold: float = 0.3, low_threshold: float = 0.1, min_frames: int = 2,
-                 lost_frames: int = 30, frame_rate: float = 30.0) -> None:
+    def __init__(self, score_threshold: float = 0.3, min_frames: int = 2, lost_frames: int = 30,
+                 frame_rate: float = 30.0) -> None:
         try:
             import supervision  # noqa: F401
         except ImportError as e:
             raise ImportError("tracking needs supervision: pip install 'airdet[track]'") from e
         self.score_threshold = float(score_threshold)
-        self.low_threshold = min(float(low_threshold), self.score_threshold)
-        self.params = dict(track_activation_threshold=self.score_threshold, lost_track_buffer=lost_frames,
+        if not 0.0 < self.score_threshold < 1.0:
+            raise ValueError(f"tracking needs a score threshold strictly between 0 and 1, got {score_threshold}")
+        self.low_threshold = self.score_threshold / 2
+        self.params = dict(track_activation_threshold=0.4, lost_track_buffer=lost_frames,
                            minimum_matching_threshold=0.8, frame_rate=frame_rate,
                            minimum_consecutive_frames=min_frames)
         self._trackers: dict[str, object] = {}
@@ -58,8 +67,14 @@ class Tracker:
                 self._trackers[name] = sv.ByteTrack(**self.params)
         return self._trackers[name]
 
+    def rescale(self, scores: np.ndarray) -> np.ndarray:
+        """Detector scores -> the scale ByteTrack's constants expect (see the module docstring)."""
+        t, lo = self.score_threshold, self.low_threshold
+        s = np.asarray(scores, np.float64)
+        return np.where(s >= t, 0.5 + 0.5 * (s - t) / (1 - t), 0.1 + 0.4 * (s - lo) / (t - lo)).astype(np.float32)
+
     def update(self, dets: Detections) -> tuple[Detections, np.ndarray]:
-        """One frame's detections (down to ``low_threshold``) -> (the tracked ones, [D] int64 track ids).
+        """One frame's detections (pass them down to ``low_threshold``) -> (the tracked ones, [D] int64 track ids).
 
         Every class seen so far is updated every frame, also with no detection, so that its lost tracks age.
         """
@@ -73,14 +88,15 @@ class Tracker:
             label = names.index(name) if name in names else -1
             mask = (dets.labels == label) & (dets.scores >= self.low_threshold)
             sv_dets = sv.Detections(xyxy=dets.boxes_xyxy[mask].astype(np.float32).reshape(-1, 4),
-                                    confidence=dets.scores[mask].astype(np.float32),
-                                    class_id=np.full(int(mask.sum()), max(label, 0), dtype=int))
+                                    confidence=self.rescale(dets.scores[mask]),
+                                    class_id=np.full(int(mask.sum()), max(label, 0), dtype=int),
+                                    data={"score": dets.scores[mask].astype(np.float32)})
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", FutureWarning)
                 tracked = tracker.update_with_detections(sv_dets)
             if label < 0 or len(tracked) == 0:
                 continue
-            for box, score, tid in zip(tracked.xyxy, tracked.confidence, tracked.tracker_id):
+            for box, score, tid in zip(tracked.xyxy, tracked.data["score"], tracked.tracker_id):
                 key = (name, int(tid))
                 if key not in self._ids:
                     self._ids[key] = len(self._ids) + 1

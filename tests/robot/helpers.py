@@ -1,5 +1,6 @@
 """Real fixtures for the robot I/O tests, made here and never committed: shape-scene frames, an MP4 written with
-OpenCV, ROS 1 and ROS 2 bags written with rosbags itself, and a tiny random-head model saved as a checkpoint (it detects something everywhere at score 0)."""
+OpenCV, ROS 1 and ROS 2 bags written with rosbags itself, and a tiny random-head model saved as a checkpoint (it
+detects something everywhere at score 0)."""
 from __future__ import annotations
 
 import io

@@ -88,7 +88,8 @@ def test_bag_in_bag_out_opens_in_rosbags_with_the_detections(setup, tmp_path, ca
 
     det, ckpt, bank, _ = setup
     frames = scene_frames(3, seed=3)
-    bag = write_bag(tmp_path / ("in" if ros2 else "in.bag"), frames, ros2=ros2, raw_encoding="mono8" if ros2 else "bgr8")
+    bag = write_bag(tmp_path / ("in" if ros2 else "in.bag"), frames, ros2=ros2,
+                    raw_encoding="mono8" if ros2 else "bgr8")
     # no --topic: the image topics are listed, nothing else happens
     assert main(["detect", "--bank", str(bank), "--checkpoint", str(ckpt), "--source", str(bag)]) == 0
     assert "/camera/image/compressed  sensor_msgs/msg/CompressedImage  3 messages" in capsys.readouterr().out

@@ -9,8 +9,16 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from airdet.sources import (BagSource, ImageFiles, LiveSource, SourceError, VideoFile, image_topics, open_source,
-                            source_kind)
+from airdet.sources import (
+    BagSource,
+    ImageFiles,
+    LiveSource,
+    SourceError,
+    VideoFile,
+    image_topics,
+    open_source,
+    source_kind,
+)
 from airdet.sources.rosbag import decode_image
 from tests.robot.helpers import image_message, scene_frames, write_bag, write_video
 

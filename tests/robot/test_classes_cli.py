@@ -1,0 +1,122 @@
+"""`airdet classes`: banks built from boxes or a COCO file, listed, pruned and drawn; other models' banks refused."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from airdet.api import Detector
+from airdet.class_bank import ClassBank, ClassBankError
+from airdet.cli import main
+from tests.conftest import build_tiny, tiny_config
+from tests.fixtures import make_coco
+
+
+def coco_args(coco, path=None):
+    return ["--from-coco", str(path or coco), "--images", str(coco.parent / "images")]
+
+
+@pytest.fixture(scope="module")
+def ckpts(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("classes")
+    a = Detector(build_tiny(seed=0), tiny_config()).save(tmp / "a.safetensors")
+    b = Detector(build_tiny(seed=1), tiny_config()).save(tmp / "b.safetensors")
+    coco = make_coco(tmp / "coco", n_images=6)
+    return a, b, coco
+
+
+def test_add_list_remove_show(ckpts, tmp_path, capsys):
+    a, _, coco = ckpts
+    data = json.loads(coco.read_text())
+    imgs = {i["id"]: coco.parent / "images" / i["file_name"] for i in data["images"]}
+    anns = [x for x in data["annotations"] if x["category_id"] == 1][:2]
+    args = []
+    for x in anns:
+        bx, by, bw, bh = x["bbox"]
+        args += ["--image", str(imgs[x["image_id"]]), "--box", f"{bx},{by},{bx + bw},{by + bh}"]
+    bank = tmp_path / "site.classes"
+    assert main(["classes", "add", "helmet", *args, "--bank", str(bank), "--checkpoint", str(a)]) == 0
+    assert main(["classes", "add", "vest", *args[:4], "--bank", str(bank), "--checkpoint", str(a)]) == 0
+    capsys.readouterr()
+    assert main(["classes", "list", "--bank", str(bank)]) == 0
+    out = capsys.readouterr().out
+    assert "2 classes, model airdet_lite0 (a.safetensors)" in out and "helmet  (2 shots)" in out
+    assert "vest  (1 shot)" in out
+    # the stored crops are what the model was given: the detector's own crops
+    det = Detector.from_checkpoint(a)
+    det.load_classes(bank)
+    crops = det.class_supports("helmet")
+    assert crops.crops.shape == (2, 64, 64, 3) and crops.boxes.shape == (2, 4)
+    assert main(["classes", "show", "--bank", str(bank), "--out", str(tmp_path / "sheet.png")]) == 0
+    with Image.open(tmp_path / "sheet.png") as sheet:
+        assert sheet.size[1] > 2 * 128 and sheet.size[0] > 180 + 2 * 128
+    assert main(["classes", "remove", "helmet", "--bank", str(bank)]) == 0
+    assert ClassBank.read_metadata(bank)["names"] == ["vest"]
+    assert main(["classes", "remove", "helmet", "--bank", str(bank)]) == 2
+    assert "no class named 'helmet'" in capsys.readouterr().err
+    # a duplicate is refused and the file is unchanged
+    before = bank.read_bytes()
+    assert main(["classes", "add", "vest", *args[:4], "--bank", str(bank), "--checkpoint", str(a)]) == 2
+    assert "already registered" in capsys.readouterr().err and bank.read_bytes() == before
+
+
+def test_a_bank_from_another_model_is_refused_naming_both(ckpts, tmp_path, capsys):
+    a, b, coco = ckpts
+    bank = tmp_path / "site.classes"
+    assert main(["classes", "add", *coco_args(coco), "--shots", "2", "--bank", str(bank), "--checkpoint", str(a),
+                 "--no-progress"]) == 0
+    assert ClassBank.read_metadata(bank)["names"] == ["star", "ring", "cross"]
+    capsys.readouterr()
+    assert main(["classes", "add", *coco_args(coco), "--bank", str(bank), "--checkpoint", str(b),
+                 "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "different model" in err and "a.safetensors" in err and "b.safetensors" in err
+
+
+def test_from_coco_is_all_or_nothing(ckpts, tmp_path, capsys):
+    a, _, coco = ckpts
+    data = json.loads(coco.read_text())
+    data["categories"].append({"id": 9, "name": "ghost"})  # no box
+    bad = coco.parent / "bad.json"
+    bad.write_text(json.dumps(data))
+    bank = tmp_path / "site.classes"
+    assert main(["classes", "add", *coco_args(coco, bad), "--bank", str(bank), "--checkpoint", str(a),
+                 "--no-progress"]) == 2
+    assert "'ghost' has no (non-crowd) box" in capsys.readouterr().err
+    assert not bank.exists()
+
+
+def test_tampered_bank_files_are_refused_with_the_reason(ckpts, tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    a, _, coco = ckpts
+    bank = tmp_path / "site.classes"
+    assert main(["classes", "add", *coco_args(coco), "--shots", "1", "--bank", str(bank), "--checkpoint",
+                 str(a), "--no-progress"]) == 0
+    meta = ClassBank.read_metadata(bank)
+    det = Detector.from_checkpoint(a)
+    tensors = load_file(bank)
+    header = {"format": "airdet-classes/1", "model_fingerprint": meta["model_fingerprint"], "model_name": "x",
+              "names": json.dumps(meta["names"]), "shots": json.dumps(meta["shots"])}
+
+    def write(tensors, **changes):
+        path = tmp_path / f"t{len(list(tmp_path.glob('t*.classes')))}.classes"
+        save_file(tensors, path, metadata={**header, **changes})
+        return path
+
+    cases = [
+        (write(tensors, names=json.dumps(["a", "b"]), shots="[1, 1]"), "should be floats with one row per class"),
+        (write(tensors, names=json.dumps(["a", "a", "b"])), "distinct non-empty strings"),
+        (write(tensors, shots="[1, 0, 1]"), "one positive shot count per class"),
+        (write(tensors, names="not json"), "not JSON"),
+        (write({**tensors, "roi": tensors["roi"].to(dtype=__import__("torch").int32)}), "should be floats"),
+        (write({**tensors, "roi": tensors["roi"] * float("nan")}), "non-finite"),
+        (write({k: v for k, v in tensors.items() if k != "roi"}), "'roi' should be floats"),
+    ]
+    det.add_class("keep", [np.zeros((40, 40, 3), np.uint8)], [[2, 2, 30, 30]])
+    for path, message in cases:
+        with pytest.raises(ClassBankError, match=message):
+            det.load_classes(path)
+        assert det.classes == ["keep"]
