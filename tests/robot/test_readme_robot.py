@@ -1,0 +1,33 @@
+"""The README's "Use it on your robot" shell block: its `airdet classes` and folder `airdet detect` lines run as
+written (from the repository root, on the shipped model and demo set); the bag and camera lines need a bag and a
+camera, and their code paths are tested in test_detect_cli.py."""
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+
+from airdet.cli import main
+
+ROOT = Path(__file__).parents[2]
+
+
+@pytest.mark.slow
+def test_readme_robot_commands_run(tmp_path, monkeypatch, capsys):
+    text = (ROOT / "README.md").read_text()
+    block = re.search(r"## Use it on your robot.*?```bash\n(.*?)```", text, flags=re.S).group(1)
+    block = re.sub(r"\\\n\s*", " ", block)
+    lines = [line.split("#")[0].strip() for line in block.splitlines()]
+    demo = str(ROOT / "airdet" / "assets" / "demo")
+    runnable = [line.replace("$D", demo) for line in lines
+                if line.startswith("airdet classes") or (line.startswith("airdet detect") and "$D" in line)]
+    assert len(runnable) == 4
+    monkeypatch.chdir(tmp_path)
+    for line in runnable:
+        argv = shlex.split(line)[1:]
+        if argv[0] == "detect":
+            argv += ["--max-frames", "2", "--no-progress"]
+        assert main(argv) == 0, line
+    assert (tmp_path / "demo.png").is_file()
+    assert len(list((tmp_path / "outputs" / "detect" / "frames").iterdir())) == 2
+    assert "satellite antenna" in capsys.readouterr().out
