@@ -59,6 +59,7 @@ class Detector:
         self.fingerprint = model_fingerprint(self.model)
         self.model_name = config.name  # named in class-bank files and in the errors about them
         self._bank = ClassBank()
+        self._layout: dict[str, tuple[int, ...]] | None = None
 
     @classmethod
     def from_preset(cls, name: str = "airdet_lite0", device: str | torch.device = "cpu",
@@ -76,9 +77,10 @@ class Detector:
         return cls.from_checkpoint(pretrained_path(name), device)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu") -> Detector:
-        """A detector from a safetensors checkpoint and the JSON config beside it."""
-        model, cfg = load_checkpoint(path, device)
+    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", verify: bool = True) -> Detector:
+        """A detector from a safetensors checkpoint and the JSON config beside it (whose SHA-256 of the weights is
+        checked; ``verify=False`` loads changed weights anyway, with a warning). Raises CheckpointError."""
+        model, cfg = load_checkpoint(path, device, verify=verify)
         det = cls(model, cfg, device)
         det.model_name = f"{cfg.name} ({Path(path).name})"
         return det
@@ -142,6 +144,19 @@ class Detector:
                 return e.supports
         raise KeyError(f"no class named {name!r}; registered: {self.classes}")
 
+    @torch.no_grad()
+    def prototype_layout(self) -> dict[str, tuple[int, ...]]:
+        """The shape of one class's prototype tensors (bank tensor name -> shape without the class axis), from one
+        encoding of a blank support; cached. Bank files are checked against it."""
+        if self._layout is None:
+            s = self.config.model.input.support_size
+            crops = torch.zeros(1, 1, 3, s, s, device=self.device)
+            boxes = torch.tensor([[[s * 0.25, s * 0.25, s * 0.75, s * 0.75]]], device=self.device)
+            p = self.model.encode_supports(crops, boxes)
+            self._layout = {"roi": tuple(p.roi.shape[1:]),
+                            **{f"kernel.{k}": tuple(v.shape[1:]) for k, v in p.rpn_kernels.items()}}
+        return self._layout
+
     def remove_class(self, name: str) -> None:
         """Unregister a class. Raises KeyError if there is none of that name."""
         self._bank.remove(name)
@@ -156,7 +171,7 @@ class Detector:
         Raises:
             ClassBankError: a corrupt file or one made by a different model (the bank is then unchanged).
         """
-        entries = ClassBank.read(path, self.fingerprint, self.device, self.model_name)
+        entries = ClassBank.read(path, self.fingerprint, self.device, self.model_name, layout=self.prototype_layout())
         if merge:
             for e in entries:
                 self._bank.add(e.name, e.prototype, e.shots, replace=True, supports=e.supports)

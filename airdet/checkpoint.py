@@ -87,39 +87,75 @@ def save_checkpoint(path: str | Path, model: AirDet, cfg: AirDetConfig, half: bo
     return path
 
 
-def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tuple[AirDet, AirDetConfig]:
-    """Build the model its config describes and load its weights.
+def _config_of(path: Path, blob_sha256: str, verify: bool) -> dict:
+    """The config dict of a checkpoint: from its JSON (whose SHA-256 is checked) or, without one, embedded."""
+    if config_path(path).is_file():
+        side = read_sidecar(path)
+        if side.get("format", FORMAT) != FORMAT:
+            raise CheckpointError(f"{config_path(path)} is of format {side.get('format')!r}, not {FORMAT}")
+        recorded = side.get("sha256")
+        if recorded is None:
+            warnings.warn(f"{config_path(path)} records no SHA-256: the weights cannot be verified", stacklevel=3)
+        elif recorded != blob_sha256:
+            if verify:
+                raise CheckpointError(
+                    f"{path} does not match the SHA-256 recorded in {config_path(path).name} ({blob_sha256[:12]}... vs "
+                    f"{str(recorded)[:12]}...): the file was changed or damaged. Restore it, or pass verify=False "
+                    "to load it anyway")
+            warnings.warn(f"{path}: SHA-256 mismatch ignored (verify=False); the weights are not the recorded ones",
+                          stacklevel=3)
+        return side["config"]
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        meta = f.metadata() or {}
+    if meta.get("format") != FORMAT or "config" not in meta:
+        raise CheckpointError(f"{path} has no {config_path(path).name} beside it and no embedded airdet config")
+    try:
+        cfg = json.loads(meta["config"])
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"{path}: its embedded config is not JSON ({e})") from e
+    if not isinstance(cfg, dict):
+        raise CheckpointError(f"{path}: its embedded config is not a mapping")
+    return cfg
+
+
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", verify: bool = True
+                    ) -> tuple[AirDet, AirDetConfig]:
+    """Build the model its config describes and load its weights, after checking them.
+
+    The weights' SHA-256 must match the one recorded in the JSON beside them (``verify=False`` loads them anyway,
+    with a warning); a checkpoint with no JSON must embed its config (``save_checkpoint`` always does).
 
     Raises:
         FileNotFoundError: no such checkpoint.
-        CheckpointError: a corrupt file, an unknown format, or weights that do not fit the configured architecture.
+        CheckpointError: a corrupt or changed file, an unknown format, a config this version cannot read, or weights
+            that do not fit the configured architecture.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")
+    blob = path.read_bytes()
     try:
-        state = load_safetensors(path.read_bytes())
+        state = load_safetensors(blob)
     except (SafetensorError, ValueError, OSError) as e:
         raise CheckpointError(f"{path} is not a readable safetensors checkpoint ({e})") from e
-    if config_path(path).is_file():
-        cfg_dict = read_sidecar(path)["config"]
-    else:
-        from safetensors import safe_open
-
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
-        if meta.get("format") != FORMAT:
-            raise CheckpointError(f"{path} has no {config_path(path).name} beside it and no embedded airdet config")
-        cfg_dict = json.loads(meta["config"])
+    cfg_dict = _config_of(path, hashlib.sha256(blob).hexdigest(), verify)
     try:
         cfg = load_config(cfg_dict)
-    except ConfigError as e:
+    except (ConfigError, TypeError, ValueError, AttributeError, FileNotFoundError) as e:
         raise CheckpointError(f"the config of {path} does not fit this version of airdet: {e}") from e
     cfg.model.backbone.weights = None  # the checkpoint carries the backbone's weights
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        model = build_model(cfg.model)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            model = build_model(cfg.model)
+    except (ValueError, KeyError, TypeError, RuntimeError) as e:
+        raise CheckpointError(f"the config of {path} does not describe a model airdet can build: {e}") from e
     check_state_dict(model, state, str(path))
+    bad = [k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all()]
+    if bad:
+        raise CheckpointError(f"{path} holds non-finite weights in {len(bad)} tensors (e.g. {', '.join(bad[:3])})")
     model.load_state_dict({k: v.to(model.state_dict()[k].dtype) for k, v in state.items()})
     return model.to(device), cfg
 
@@ -131,6 +167,12 @@ def check_state_dict(model: nn.Module, state: dict[str, torch.Tensor], source: s
     missing = sorted(set(expected) - set(got))
     unexpected = sorted(set(got) - set(expected))
     shapes = sorted(k for k in set(expected) & set(got) if expected[k] != got[k])
+    kinds = model.state_dict()
+    dtypes = sorted(k for k in set(expected) & set(got)
+                    if kinds[k].is_floating_point() != state[k].is_floating_point())
+    if dtypes:
+        raise CheckpointError(f"{source}: {len(dtypes)} tensors have the wrong kind of dtype (e.g. {dtypes[0]}: "
+                              f"{state[dtypes[0]].dtype}, expected {kinds[dtypes[0]].dtype})")
     if missing or unexpected or shapes:
         parts = []
         for label, keys in (("missing", missing), ("unexpected", unexpected), ("wrong shape", shapes)):

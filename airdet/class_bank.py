@@ -172,9 +172,19 @@ class ClassBank:
                 "model_name": meta.get("model_name", ""), "names": names, "shots": shots}
 
     @staticmethod
-    def read(path: str | Path, fingerprint: str, device: torch.device | str = "cpu", model_name: str = ""
-             ) -> list[BankEntry]:
-        """Read a class-bank file, refusing one made by a different model or whose contents disagree."""
+    def read(path: str | Path, fingerprint: str, device: torch.device | str = "cpu", model_name: str = "",
+             layout: dict[str, tuple[int, ...]] | None = None) -> list[BankEntry]:
+        """Read a class-bank file, refusing one made by a different model or whose contents disagree.
+
+        Everything is checked before anything is returned: the header (names: distinct non-empty strings, one per
+        prototype row; one positive shot count per class; the model's fingerprint), every tensor's name, kind and
+        shape (``layout``: tensor name -> the shape of one class's row, from the model), no missing or extra
+        tensor, finite values, and the stored support crops (K JPEGs and a [K, 4] box array per class).
+
+        Raises:
+            FileNotFoundError: no such file.
+            ClassBankError: anything else, naming the field.
+        """
         path = Path(path)
         meta = ClassBank.read_metadata(path)
         if meta["model_fingerprint"] != fingerprint:
@@ -199,16 +209,37 @@ class ClassBank:
                 raise ClassBankError(f"{path}: tensor {key!r} holds non-finite values")
         if not kernels:
             raise ClassBankError(f"{path}: no RPN kernels (kernel.*) in the file")
+        if layout is not None:
+            got = {"roi": tuple(roi.shape[1:]), **{f"kernel.{k}": tuple(v.shape[1:]) for k, v in kernels.items()}}
+            if set(got) != set(layout):
+                raise ClassBankError(f"{path}: prototype tensors {sorted(got)} do not match this model's "
+                                     f"{sorted(layout)}")
+            wrong = [k for k in got if got[k] != tuple(layout[k])]
+            if wrong:
+                raise ClassBankError(f"{path}: tensor {wrong[0]!r} has rows of shape {got[wrong[0]]}, this model's "
+                                     f"are {tuple(layout[wrong[0]])}")
+        allowed = {"roi", *(f"kernel.{k}" for k in kernels)}
+        for i, k in enumerate(shots):
+            if f"support_boxes.{i}" in tensors:
+                allowed |= {f"support_boxes.{i}", *(f"support.{i}.{j}" for j in range(k))}
+        extra = sorted(set(tensors) - allowed)
+        if extra:
+            raise ClassBankError(f"{path}: unexpected tensors {extra[:5]} (a bank holds kernel.*, roi and the support "
+                                 "crops of its classes)")
         stacked = ClassPrototypes({k: v.to(device) for k, v in kernels.items()}, roi.to(device))
         entries = []
         for i, (name, k) in enumerate(zip(names, shots)):
             supports = None
             if f"support_boxes.{i}" in tensors:
+                boxes = tensors[f"support_boxes.{i}"]
                 try:
+                    if boxes.shape != (k, 4) or not boxes.is_floating_point() or not torch.isfinite(boxes).all():
+                        raise ValueError(f"support_boxes.{i} should be {k}x4 finite floats, got {boxes.dtype} "
+                                         f"{tuple(boxes.shape)}")
                     crops = np.stack([_decode_jpeg(tensors[f"support.{i}.{j}"]) for j in range(k)])
-                except (KeyError, OSError, ValueError) as e:
+                except (KeyError, OSError, ValueError, TypeError, RuntimeError) as e:
                     raise ClassBankError(f"{path}: the support crops of class {name!r} are damaged ({e})") from e
-                supports = SupportCrops(crops, tensors[f"support_boxes.{i}"].numpy())
+                supports = SupportCrops(crops, boxes.numpy())
             entries.append(BankEntry(name, stacked.index([i]), k, supports))
         return entries
 

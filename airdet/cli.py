@@ -203,6 +203,9 @@ def _finetune(args: argparse.Namespace) -> int:
 def _bench_build(args: argparse.Namespace) -> int:
     from .bench.build import build
 
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise FileExistsError(f"--out {args.out} is a file; give a folder for the benchmark")
+
     manifest = build(args.preset, args.out, seed=args.seed, progress=not args.no_progress)
     print(f"built {args.preset!r} in {manifest['build_seconds']} s, {manifest['size_mb']} MB -> {args.out} "
           f"({len(manifest['files'])} files; see stats.md and contact_sheet.jpg)")
@@ -299,6 +302,39 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {v}")
+    return v
+
+
+def unit_float(text: str) -> float:
+    """argparse type: a number in [0, 1]."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {v:g}")
+    return v
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a number > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {v:g}")
+    return v
+
+
 def set_threads(n: int) -> None:
     """Use n CPU threads: the environment for OpenMP / MKL pools not yet started, and torch's own setting."""
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -311,7 +347,7 @@ def set_threads(n: int) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="airdet", description="Few-shot object detection without fine-tuning.")
     parser.add_argument("--version", action="version", version=f"airdet {__version__}")
-    parser.add_argument("--threads", type=int, default=None,
+    parser.add_argument("--threads", type=positive_int, default=None,
                         help="CPU threads for torch and OpenMP (default: torch's choice, one per core). On a machine "
                              "shared with other work, fewer threads than cores is often faster")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -320,8 +356,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint", help="model file (default: the shipped airdet_lite0)")
     p.add_argument("--demo-dir", default=str(DEMO_SET_DEFAULT), help="folder with supports/ and queries/ (COCO JSON)")
     p.add_argument("--out", default="outputs/demo", help="folder for the annotated images")
-    p.add_argument("--shots", type=int, default=3)
-    p.add_argument("--score-threshold", "--draw-threshold", dest="score_threshold", type=float, default=0.3,
+    p.add_argument("--shots", type=positive_int, default=3)
+    p.add_argument("--score-threshold", "--draw-threshold", dest="score_threshold", type=unit_float, default=0.3,
                    help="draw detections scoring at least this (AP always uses every detection down to 0.05)")
     p.add_argument("--device", default="cpu")
     p.set_defaults(func=_demo)
@@ -334,7 +370,7 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--box", action="append", help="its box X1,Y1,X2,Y2 in pixels (one per --image)")
     c.add_argument("--from-coco", help="a COCO JSON: register each category from its first --shots boxes")
     c.add_argument("--images", help="image folder of --from-coco (default: the JSON's folder)")
-    c.add_argument("--shots", type=int, default=5, help="boxes per category with --from-coco")
+    c.add_argument("--shots", type=positive_int, default=5, help="boxes per category with --from-coco")
     c.add_argument("--bank", required=True, help="the bank file (created if missing), e.g. site.classes")
     c.add_argument("--checkpoint", help="model file (default: the shipped airdet_lite0)")
     c.add_argument("--preset", help="a preset instead of a checkpoint (untrained heads: for tests)")
@@ -361,15 +397,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint", help="model file (default: the shipped airdet_lite0; must be the bank's model)")
     p.add_argument("--preset", help="a preset instead of a checkpoint (untrained heads: for tests)")
     p.add_argument("--out", default="outputs/detect", help="output folder (detections.jsonl, results.json, ...)")
-    p.add_argument("--score", type=float, default=0.3, help="report detections scoring at least this")
-    p.add_argument("--stride", type=int, default=1, help="take every N-th frame of a video or bag")
+    p.add_argument("--score", type=unit_float, default=0.3, help="report detections scoring at least this")
+    p.add_argument("--stride", type=positive_int, default=1, help="take every N-th frame of a video or bag")
     p.add_argument("--topic", help="image topic of a bag (without it: list the image topics and exit)")
     p.add_argument("--out-bag", help="write a copy of the input bag with the detections added")
     p.add_argument("--det-topic", default="/airdet/detections", help="the detections topic in --out-bag")
     p.add_argument("--draw", choices=("auto", "frames", "video", "none"), default="auto",
                    help="annotated output: images for image sources, an MP4 for streams (auto), or none")
-    p.add_argument("--max-fps", type=float, help="process at most this many frames per second")
-    p.add_argument("--max-frames", type=int, help="stop after this many frames")
+    p.add_argument("--max-fps", type=positive_float, help="process at most this many frames per second")
+    p.add_argument("--max-frames", type=positive_int, help="stop after this many frames")
     p.add_argument("--track", action="store_true",
                    help="link detections across frames (ByteTrack; pip install 'airdet[track]')")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
@@ -396,16 +432,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--classes", nargs="+", help="evaluate these class names instead of a split")
     p.add_argument("--support-coco", help="support pool: COCO JSON (default: held-out images of the test set)")
     p.add_argument("--support-images")
-    p.add_argument("--support-fraction", type=float, default=0.0,
+    p.add_argument("--support-fraction", type=unit_float, default=0.0,
                    help="without --support-coco: hold out this fraction of test images as the support pool")
     p.add_argument("--support-fraction-seed", type=int, default=0)
     p.add_argument("--support-file", help="fixed support groups (JSON) instead of sampled ones")
-    p.add_argument("--shots", type=int, nargs="+", default=[1, 2, 3, 5])
-    p.add_argument("--groups", type=int, default=5, help="support groups (seeds 0..G-1) per shot count")
+    p.add_argument("--shots", type=positive_int, nargs="+", default=[1, 2, 3, 5])
+    p.add_argument("--groups", type=positive_int, default=5, help="support groups (seeds 0..G-1) per shot count")
     p.add_argument("--seeds", type=int, nargs="+", help="explicit support-group seeds")
-    p.add_argument("--score-threshold", type=float, default=0.05)
+    p.add_argument("--score-threshold", type=unit_float, default=0.05)
     p.add_argument("--missing", choices=("error", "skip"), default="error", help="images whose file is absent")
-    p.add_argument("--max-images", type=int, help="evaluate on the first N test images only")
+    p.add_argument("--max-images", type=positive_int, help="evaluate on the first N test images only")
     p.add_argument("--out", default="outputs/eval")
     p.add_argument("--device", default="cpu")
     p.set_defaults(func=_eval)
@@ -420,7 +456,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--coco", required=True, help="COCO JSON holding the novel classes' images")
     p.add_argument("--images")
     p.add_argument("--classes", nargs="+", required=True)
-    p.add_argument("--shots", type=int, default=3)
+    p.add_argument("--shots", type=positive_int, default=3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="outputs/finetune")
     p.add_argument("--recipe", help="YAML with a train: mapping, e.g. configs/coco_r101_finetune.yaml")
@@ -438,8 +474,8 @@ def main(argv: list[str] | None = None) -> int:
     b = bench.add_parser("demo-set", help="render the shipped demo set from a built default benchmark's splits")
     b.add_argument("--bench", required=True, help="a folder built by: airdet bench build --preset default")
     b.add_argument("--out", default="airdet/assets/demo")
-    b.add_argument("--classes", type=int, default=5)
-    b.add_argument("--queries", type=int, default=20)
+    b.add_argument("--classes", type=positive_int, default=5)
+    b.add_argument("--queries", type=positive_int, default=20)
     b.set_defaults(func=_bench_demo_set)
     p = sub.add_parser("presets", help="list the model presets")
     p.set_defaults(func=_presets)
@@ -447,16 +483,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("preset", help="preset name or YAML path")
     p.add_argument("overrides", nargs="*", help="dotted key=value overrides")
     p.set_defaults(func=_info)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, --version (0) or a usage error (2, one line on stderr): a code, not a raise
+        return int(e.code or 0)
     if args.threads is not None:
-        if args.threads < 1:
-            parser.error(f"--threads must be at least 1, got {args.threads}")
         set_threads(args.threads)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError, KeyError, ImportError) as e:
+    except (ValueError, OSError, RuntimeError, KeyError, ImportError) as e:
         print(f"airdet: error: {e.args[0] if isinstance(e, KeyError) and e.args else e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("airdet: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

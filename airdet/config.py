@@ -190,6 +190,58 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
     return value
 
 
+# Ranges checked where the schema is defined, so every entry point (YAML, overrides, checkpoints) gets them:
+# dotted key -> (low, high), closed, None = unbounded; for lists, every element.
+RANGES: dict[str, tuple[float | None, float | None]] = {
+    "model.backbone.frozen_stages": (0, 5),
+    "model.scs_fused_channels": (0, None), "model.scs_init_scale": (0, None),
+    "model.input.min_size_train": (1, None), "model.input.min_size_test": (1, None), "model.input.max_size": (1, None),
+    "model.input.support_size": (8, None), "model.input.support_context": (0, None),
+    "model.rpn.anchor_sizes": (1, None), "model.rpn.aspect_ratios": (1e-3, 1e3),
+    "model.rpn.fg_iou": (0, 1), "model.rpn.bg_iou": (0, 1), "model.rpn.batch_size_per_image": (1, None),
+    "model.rpn.positive_fraction": (0, 1), "model.rpn.pre_nms_top_n_train": (1, None),
+    "model.rpn.post_nms_top_n_train": (1, None), "model.rpn.pre_nms_top_n_test": (1, None),
+    "model.rpn.post_nms_top_n_test": (1, None), "model.rpn.nms_thresh": (0, 1),
+    "model.head.pooler_size": (1, None), "model.head.support_pooler_size": (1, None), "model.head.fg_iou": (0, 1),
+    "model.head.batch_size_per_image": (1, None), "model.head.positive_fraction": (0, 1),
+    "model.head.max_background": (0, None), "model.head.bbox_reg_weights": (1e-6, None),
+    "model.head.score_threshold": (0, 1), "model.head.nms_thresh": (0, 1), "model.head.detections_per_image": (1, None),
+    "model.head.global_hidden": (1, None), "model.head.patch_channels": (1, None),
+    "model.head.patch_out_channels": (1, None), "model.head.box_hidden": (1, None), "model.head.pre_hidden": (1, None),
+    "model.head.glr_conv_channels": (1, None), "model.head.glr_relation_channels": (1, None),
+    "model.head.glr_mlp_channels": (1, None),
+    "data.synthetic_repeats": (1, None), "data.min_area": (0, None), "data.shots": (1, None), "data.ways": (1, None),
+    "data.num_workers": (0, None), "data.val_shots": (1, None), "data.val_groups": (1, None),
+    "data.val_max_images": (0, None),
+    "train.batch_size": (1, None), "train.max_iter": (1, None), "train.lr": (0, None), "train.head_lr_mult": (0, None),
+    "train.early_backbone_lr_mult": (0, None), "train.momentum": (0, 1), "train.adam_beta2": (0, 1),
+    "train.weight_decay": (0, None), "train.warmup_iters": (0, None), "train.warmup_factor": (0, 1),
+    "train.steps": (1, None), "train.step_fractions": (0, 1), "train.gamma": (0, None),
+    "train.clip_grad_norm": (0, None), "train.checkpoint_period": (1, None), "train.keep_last": (1, None),
+    "train.log_period": (1, None), "train.eval_period": (0, None),
+}
+CHOICES: dict[str, tuple[str, ...]] = {
+    "model.module_init": ("active", "release"),
+    "model.head.roi_pooling": ("per_roi", "shared"),
+    "train.optimizer": ("sgd", "adamw"),
+}
+
+
+def _check_range(full: str, value: Any) -> None:
+    if full in CHOICES and value not in CHOICES[full]:
+        raise ConfigError(f"{full}: expected one of {', '.join(CHOICES[full])}, got {value!r}")
+    if full not in RANGES:
+        return
+    lo, hi = RANGES[full]
+    for v in value if isinstance(value, tuple) else (value,):
+        if v is None:
+            continue
+        if v != v or (lo is not None and v < lo) or (hi is not None and v > hi):
+            want = (f"in [{lo}, {hi}]" if lo is not None and hi is not None else
+                    f">= {lo}" if lo is not None else f"<= {hi}")
+            raise ConfigError(f"{full}: expected a value {want}, got {value!r}")
+
+
 # Keys renamed since a release: old checkpoints' configs still load (old name -> new name, per section).
 RENAMED_KEYS = {HeadConfig: {"score_thresh": "score_threshold"}}
 
@@ -211,7 +263,9 @@ def _apply(obj: Any, updates: dict, prefix: str = "") -> None:
                 raise ConfigError(f"{full}: expected a mapping, got {value!r}")
             _apply(current, value, prefix=f"{full}.")
         else:
-            setattr(obj, key, _coerce(value, hints[key], full))
+            value = _coerce(value, hints[key], full)
+            _check_range(full, value)
+            setattr(obj, key, value)
 
 
 def _dotted_to_nested(overrides: list[str]) -> dict:
@@ -247,14 +301,23 @@ def load_config(source: str | Path | dict | None = None, overrides: list[str] | 
     cfg = AirDetConfig()
     data: dict = {}
     if isinstance(source, dict):
-        data = source
+        data = dict(source)
     elif source is not None:
         path = Path(source)
         if not path.suffix and (PRESET_DIR / f"{source}.yaml").is_file():
             path = PRESET_DIR / f"{source}.yaml"
         if not path.is_file():
             raise FileNotFoundError(f"no config file or preset {str(source)!r}; presets: {', '.join(preset_names())}")
-        data = yaml.safe_load(path.read_text()) or {}
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{path} is not valid YAML: {str(e).splitlines()[0]} "
+                              f"({getattr(e, 'problem_mark', '') or ''})".replace(" ()", "")) from e
+        except UnicodeDecodeError as e:
+            raise ConfigError(f"{path} is not a text (YAML) file") from e
+        if not isinstance(data, dict):
+            raise ConfigError(f"{path}: a config must be a mapping of sections (model:, data:, train:), got a "
+                              f"{type(data).__name__}")
         base = data.pop("base", None)  # a YAML may build on a preset or another file
         if base:
             cfg = load_config(base if Path(base).is_absolute() or base in preset_names() else path.parent / base)

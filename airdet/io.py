@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import secrets
+import warnings
 from pathlib import Path
 from typing import Union
 
@@ -11,8 +12,16 @@ from PIL import Image, UnidentifiedImageError
 
 ImageLike = Union[str, os.PathLike, Image.Image, np.ndarray]
 
+# The largest image file decoded, in pixels (width x height): a 50-megapixel frame is ~150 MB as RGB and several
+# times that through the detector. A small PNG can declare 40000 x 40000 pixels and expand to gigabytes: such a
+# decompression bomb is refused from its header, before decoding. Raise it with AIRDET_MAX_PIXELS or by setting
+# this attribute; Pillow's own global limit is never changed.
+MAX_PIXELS = int(os.environ.get("AIRDET_MAX_PIXELS", 50_000_000))
+
 
 def _to_uint8(arr: np.ndarray, what: str) -> np.ndarray:
+    if arr.dtype.byteorder not in ("=", "|"):  # e.g. big-endian '>u2' from a file or a ROS message: same values
+        arr = arr.astype(arr.dtype.newbyteorder("="))
     if arr.dtype == np.uint8:
         return arr
     if arr.dtype == np.uint16:
@@ -77,27 +86,61 @@ def load_image(image: ImageLike, what: str = "image") -> np.ndarray:
         if not path.is_file():
             raise FileNotFoundError(f"{what}: no such file: {path}")
         try:
-            with Image.open(path) as img:
-                img.load()
-                return _from_pil(img, f"{what} {path}")
+            with warnings.catch_warnings():
+                # our own limit below replaces Pillow's warning; its hard error is caught as a bomb too
+                warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+                with Image.open(path) as img:
+                    w, h = img.size
+                    if w * h > MAX_PIXELS:
+                        raise ValueError(f"{what}: {path} is {w}x{h} = {w * h / 1e6:.0f} megapixels, over the limit "
+                                         f"of {MAX_PIXELS / 1e6:.0f} (a decompression bomb, or set "
+                                         "AIRDET_MAX_PIXELS)")
+                    img.load()
+                    return _from_pil(img, f"{what} {path}")
+        except Image.DecompressionBombError as e:
+            raise ValueError(f"{what}: {path} is refused as a decompression bomb ({e})") from e
         except (UnidentifiedImageError, OSError) as e:
             raise ValueError(f"{what}: cannot decode {path} as an image ({e})") from e
     if isinstance(image, Image.Image):
+        if image.size[0] * image.size[1] > MAX_PIXELS:
+            raise ValueError(f"{what}: a {image.size[0]}x{image.size[1]} image is over the limit of "
+                             f"{MAX_PIXELS / 1e6:.0f} megapixels (set AIRDET_MAX_PIXELS)")
         return _from_pil(image, what)
     if isinstance(image, np.ndarray):
         return _from_array(image, what)
     raise TypeError(f"{what}: expected a path, PIL image or numpy array, got {type(image).__name__}")
 
 
+def _sweep_stale_temporaries(path: Path) -> None:
+    """Remove temporaries of earlier writes to ``path`` whose writer process is gone (killed mid-write)."""
+    for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+        parts = tmp.name[len(path.name) + 2: -len(".tmp")].split(".")
+        if len(parts) != 2 or not parts[0].isdigit():
+            continue
+        pid = int(parts[0])
+        if pid == os.getpid():
+            continue
+        try:
+            os.kill(pid, 0)  # still running (maybe writing right now): leave its file alone
+        except ProcessLookupError:
+            try:
+                tmp.unlink()
+            except FileNotFoundError:
+                pass
+        except PermissionError:
+            pass  # another user's live process
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes, mode: int = 0o666) -> None:
     """Write to a temporary file in the same folder, fsync, then rename: readers see the old or the new file.
 
-    The file gets ``mode`` less the process umask, as ``open()`` would give it (``mkstemp`` would make it 0600);
-    pass ``mode=0o600`` for secrets.
+    The temporary is named ``.<name>.<pid>.<random>.tmp``; it is removed if the write fails, and a successful
+    write sweeps the temporaries that killed writers left behind. The file gets ``mode`` less the process umask, as
+    ``open()`` would give it (``mkstemp`` would make it 0600); pass ``mode=0o600`` for secrets.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = str(path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp")
+    tmp = str(path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(6)}.tmp")
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), mode)
     try:
         with os.fdopen(fd, "wb") as f:
@@ -109,3 +152,4 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes, mode: int = 0o666) 
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+    _sweep_stale_temporaries(path)

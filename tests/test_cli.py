@@ -47,9 +47,8 @@ def test_threads_option_sets_torch_threads(capsys):
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
-    with pytest.raises(SystemExit):
-        main(["--threads", "0", "presets"])
-    assert "--threads must be at least 1" in capsys.readouterr().err
+    assert main(["--threads", "0", "presets"]) == 2
+    assert "--threads: expected a whole number >= 1, got 0" in capsys.readouterr().err
 
 
 def test_bad_input_gives_clear_error(capsys):
@@ -81,7 +80,7 @@ def test_demo_with_too_many_shots_is_a_clear_error(tmp_path, capsys):
 
 def test_demo_refuses_a_score_threshold_outside_0_1(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path), "--score-threshold", "1.5"]) == 2
-    assert "score_threshold must be a number in [0, 1]" in capsys.readouterr().err
+    assert "expected a number in [0, 1], got 1.5" in capsys.readouterr().err
 
 
 @pytest.mark.slow

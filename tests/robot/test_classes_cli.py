@@ -114,6 +114,12 @@ def test_tampered_bank_files_are_refused_with_the_reason(ckpts, tmp_path):
         (write({**tensors, "roi": tensors["roi"].to(dtype=__import__("torch").int32)}), "should be floats"),
         (write({**tensors, "roi": tensors["roi"] * float("nan")}), "non-finite"),
         (write({k: v for k, v in tensors.items() if k != "roi"}), "'roi' should be floats"),
+        (write({**tensors, "extra": tensors["roi"].clone()}), r"unexpected tensors \['extra'\]"),
+        (write({**tensors, "roi": tensors["roi"][:, :, :2].clone()}), "has rows of shape"),
+        (write({**tensors, "support_boxes.0": tensors["support_boxes.0"][:, :2].clone()}), "support crops of class 'star'"),
+        (write({**tensors, "support.1.0": tensors["support.1.0"][:40].clone()}), "support crops of class 'ring'"),
+        (write(tensors, model_fingerprint="0" * 16), "different model"),
+        (write(tensors, format="airdet-classes/9"), "not an airdet class bank"),
     ]
     det.add_class("keep", [np.zeros((40, 40, 3), np.uint8)], [[2, 2, 30, 30]])
     for path, message in cases:

@@ -135,7 +135,8 @@ def test_bad_input_is_one_clear_line_and_exit_code_2(setup, tmp_path, capsys):
         (["--source", "/dev/video99"], "cannot open camera"),
         (["--source", str(write_bag(tmp_path / "b.bag", scene_frames(1), ros2=False)), "--topic", "/nope"],
          "has no topic '/nope'"),
-        (["--source", str(tmp_path), "--score", "1.5"], "score_threshold must be a number in [0, 1]"),
+        (["--source", str(tmp_path), "--score", "1.5"], "--score: expected a number in [0, 1], got 1.5"),
+        (["--source", str(tmp_path), "--stride", "0"], "--stride: expected a whole number >= 1, got 0"),
     ]
     for extra, message in cases:
         assert main(base + extra) == 2
