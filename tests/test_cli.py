@@ -148,3 +148,26 @@ def test_train_export_finetune_chain_from_the_shell(tmp_path, capsys):
     assert main(["finetune", "--checkpoint", str(release), "--coco", str(data / "instances.json"), "--classes",
                  "cross", "star", "--out", str(tmp_path / "ft2"), "--recipe", str(recipe)]) == 2
     assert "holds only a 'train:' mapping" in capsys.readouterr().err
+
+
+def test_nonsense_values_and_bad_configs_are_one_line_and_exit_2(tmp_path, capsys):
+    (tmp_path / "broken.yaml").write_text("model: {backbone: [unclosed\n")
+    (tmp_path / "list.yaml").write_text("- 1\n- 2\n")
+    (tmp_path / "file").write_text("x")
+    cases = [
+        (["train", str(tmp_path / "broken.yaml")], "is not valid YAML"),
+        (["train", str(tmp_path / "list.yaml")], "a config must be a mapping"),
+        (["train", "airdet_lite0", "train.max_iter=-5"], "train.max_iter: expected a value >= 1, got -5"),
+        (["info", "airdet_lite0", "model.head.nms_thresh=5.0"], "model.head.nms_thresh: expected a value in [0, 1]"),
+        (["info", "airdet_lite0", "train.optimizer=adam"], "train.optimizer: expected one of sgd, adamw"),
+        (["eval", "--method", "template", "--coco", "x.json", "--max-images", "-19"], "--max-images: expected a whole"),
+        (["eval", "--method", "template", "--coco", "x.json", "--groups", "0"], "--groups: expected a whole number"),
+        (["eval", "--method", "template", "--coco", "x.json", "--support-fraction", "1.5"], "expected a number in [0, 1]"),
+        (["eval", "--method", "template", "--coco", "x.json", "--support-fraction", "-0.5"], "expected a number in"),
+        (["demo", "--shots", "-1"], "--shots: expected a whole number >= 1, got -1"),
+        (["bench", "build", "--out", str(tmp_path / "file")], "is a file"),
+    ]
+    for argv, message in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, (argv, err)
