@@ -10,7 +10,7 @@ from torch import Tensor
 
 from .build import build_model
 from .checkpoint import load_checkpoint, model_fingerprint, save_checkpoint
-from .class_bank import ClassBank, SupportCrops
+from .class_bank import BankEntry, ClassBank, SupportCrops
 from .config import AirDetConfig, load_config
 from .data.support import support_tensors
 from .io import ImageLike, load_image
@@ -134,6 +134,10 @@ class Detector:
                                                crop_boxes[None].to(self.device)).detach()
         supports = SupportCrops(crops.permute(0, 2, 3, 1).numpy(), crop_boxes.numpy())
         self._bank.add(name, prototype, shots=len(images), replace=replace, supports=supports)
+
+    def class_entries(self) -> list[BankEntry]:
+        """A consistent copy of the registered classes: name, prototype, shots and support crops of each."""
+        return self._bank.entries()
 
     def class_supports(self, name: str) -> SupportCrops | None:
         """The support crops class ``name`` was encoded from ([K, S, S, 3] uint8 and [K, 4] boxes in crop pixels),

@@ -3,6 +3,7 @@
     airdet demo       the shipped model on the shipped demo set (AP50 per class, ms per image)
     airdet classes    class banks: add classes from a few boxes (or a COCO file), list, remove, show
     airdet detect     detect a bank's classes in images, folders, videos, cameras and ROS bags
+    airdet serve      the operator console: a local service and browser page to box classes, watch detections
     airdet eval       N-way K-shot evaluation (COCO metrics, mean +/- std over support groups)
     airdet train      episodic base training (one process, or torchrun)
     airdet finetune   fine-tune on K shots of novel classes (the comparison row)
@@ -155,6 +156,21 @@ def _detect(args: argparse.Namespace) -> int:
     if summary.frames == 0:
         print("airdet: error: no frame could be read from the source", file=sys.stderr)
         return 2
+    return 0
+
+
+def _serve(args: argparse.Namespace) -> int:
+    try:
+        import fastapi  # noqa: F401
+        import uvicorn  # noqa: F401
+    except ImportError as e:
+        raise ImportError("the console needs FastAPI and uvicorn: pip install 'airdet[serve]'") from e
+    from .bank_tools import open_detector
+    from .service.server import serve
+
+    det = open_detector(args.checkpoint, args.preset, args.device)
+    serve(det, args.bank, host=args.host, port=args.port, token_file=args.token_file, source=args.source,
+          topic=args.topic, stride=args.stride, max_fps=args.max_fps, score_threshold=args.score)
     return 0
 
 
@@ -411,6 +427,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_detect)
+    p = sub.add_parser("serve", help="the operator console: a local service and page to box new classes and watch "
+                                     "detections")
+    p.add_argument("--bank", help="class bank to load at start and save after every change")
+    p.add_argument("--checkpoint", help="model file (default: the shipped airdet_lite0)")
+    p.add_argument("--preset", help="a preset instead of a checkpoint (untrained heads: for tests)")
+    p.add_argument("--host", default="127.0.0.1", help="bind address (beyond loopback every call needs the token)")
+    p.add_argument("--port", type=positive_int, default=8000)
+    p.add_argument("--token-file", help="bearer token file (created, mode 0600, if missing; default "
+                                        "~/.config/airdet/console.token)")
+    p.add_argument("--source", help="feed the live stream from any airdet detect source (video, camera, bag, ...)")
+    p.add_argument("--topic", help="image topic of a bag --source")
+    p.add_argument("--stride", type=positive_int, default=1)
+    p.add_argument("--max-fps", type=positive_float, default=10.0, help="rate at which --source frames are posted")
+    p.add_argument("--score", type=unit_float, default=0.3, help="initial score threshold")
+    p.add_argument("--device", default="cpu")
+    p.set_defaults(func=_serve)
     p = sub.add_parser("export", help="a finished training run -> release file (fp16 safetensors + JSON summary)")
     p.add_argument("run_dir")
     p.add_argument("out", help="e.g. airdet_lite0.safetensors")

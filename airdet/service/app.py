@@ -1,0 +1,256 @@
+"""The console's HTTP API (FastAPI). Every refusal is a 4xx with a JSON ``detail``; model work runs on the
+console's model thread, so ``/health`` answers while a ``/detect`` is running.
+
+Auth: every mutating call needs ``Authorization: Bearer <token>``; with ``auth_reads`` (any bind other than
+loopback) reads need it too. Browsers cannot put headers on a page load, an ``<img>`` or an ``EventSource``, so
+read calls also accept ``?token=`` (``airdet serve`` prints the page's address with it, as Jupyter does).
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from fastapi import Depends, FastAPI, HTTPException, Request
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response, StreamingResponse
+
+from ..bank_tools import contact_sheet
+from ..class_bank import ClassBankError
+from ..structures import check_score_threshold
+from .auth import token_matches
+from .state import Console, UploadError, decode_upload, detections_json
+
+STATIC = Path(__file__).parent / "static"
+IMAGE_TYPES = ("image/jpeg", "image/png", "image/bmp", "image/webp", "application/octet-stream")
+
+
+@dataclass
+class ServiceConfig:
+    """Limits and auth of the service (only the CLI reads user settings; this takes plain values)."""
+
+    token: str
+    auth_reads: bool = False
+    max_upload_bytes: int = 20 * 2**20
+    max_pixels: int = 40_000_000
+    max_shots: int = 10
+
+
+def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
+    """The FastAPI app serving ``console``."""
+    app = FastAPI(title="airdet console", version="1", description="Few-shot detection service: register classes "
+                  "from a few boxes, detect them in uploaded or streamed frames.")
+    app.state.console, app.state.cfg = console, cfg
+
+    def check_write(request: Request) -> None:
+        if not token_matches(request.headers.get("authorization"), cfg.token):
+            raise HTTPException(401, "this call needs the header 'Authorization: Bearer <token>' (airdet serve "
+                                     "prints the token, or see --token-file)")
+
+    def check_read(request: Request) -> None:
+        if not cfg.auth_reads:
+            return
+        query = request.query_params.get("token")
+        if token_matches(request.headers.get("authorization"), cfg.token) or (
+                query is not None and token_matches(f"Bearer {query}", cfg.token)):
+            return
+        raise HTTPException(401, "this service is not bound to loopback: every call needs the token "
+                                 "('Authorization: Bearer <token>' or ?token=)")
+
+    @app.exception_handler(UploadError)
+    async def _upload(request: Request, e: UploadError) -> JSONResponse:
+        return JSONResponse({"detail": str(e)}, status_code=e.status)
+
+    @app.exception_handler(ClassBankError)
+    async def _bank(request: Request, e: ClassBankError) -> JSONResponse:
+        return JSONResponse({"detail": str(e)}, status_code=422)
+
+    @app.exception_handler(ValueError)
+    async def _value(request: Request, e: ValueError) -> JSONResponse:
+        return JSONResponse({"detail": str(e)}, status_code=422)
+
+    @app.exception_handler(KeyError)
+    async def _key(request: Request, e: KeyError) -> JSONResponse:
+        return JSONResponse({"detail": e.args[0] if e.args else "not found"}, status_code=404)
+
+    async def run(fn, *args, **kwargs) -> Any:
+        return await asyncio.wrap_future(console.submit(fn, *args, **kwargs))
+
+    async def read_body(request: Request) -> bytes:
+        declared = request.headers.get("content-length")
+        if declared and declared.isdigit() and int(declared) > cfg.max_upload_bytes + 64 * 1024:
+            raise UploadError(f"request of {declared} bytes, over the upload limit of {cfg.max_upload_bytes}", 413)
+        chunks, size = [], 0
+        async for chunk in request.stream():
+            size += len(chunk)
+            if size > cfg.max_upload_bytes + 64 * 1024:
+                raise UploadError(f"request over the upload limit of {cfg.max_upload_bytes} bytes", 413)
+            chunks.append(chunk)
+        return b"".join(chunks)
+
+    async def image_from_request(request: Request, field: str = "image") -> Any:
+        ctype = request.headers.get("content-type", "")
+        if ctype.startswith("multipart/form-data"):
+            form = await request.form(max_part_size=cfg.max_upload_bytes + 1)
+            upload = form.get(field)
+            if upload is None or isinstance(upload, str):
+                raise UploadError(f"multipart upload without a file in field {field!r}")
+            data = await upload.read()
+        elif ctype.split(";")[0].strip() in IMAGE_TYPES:
+            data = await read_body(request)
+        else:
+            raise UploadError(f"send the image as multipart field {field!r} or as a raw body with Content-Type "
+                              f"image/jpeg or image/png (got {ctype or 'none'!r})", status=415)
+        return decode_upload(data, cfg.max_upload_bytes, cfg.max_pixels, "image")
+
+    def threshold(value: str | None) -> float | None:
+        if value is None:
+            return None
+        try:
+            return check_score_threshold(float(value))
+        except (TypeError, ValueError):
+            raise ValueError(f"score_threshold must be a number in [0, 1], got {value!r}") from None
+
+    @app.get("/health")
+    async def health() -> dict:
+        return {"status": "ok", "classes": len(console.detector.classes)}
+
+    @app.get("/metrics", dependencies=[Depends(check_read)])
+    async def metrics() -> dict:
+        return console.metrics()
+
+    @app.post("/detect", dependencies=[Depends(check_write)])
+    async def detect(request: Request, score_threshold: str | None = None) -> dict:
+        """Detect every registered class in one image (multipart field ``image`` or a raw JPEG/PNG body)."""
+        image = await image_from_request(request)
+        t = threshold(score_threshold)
+        if not console.detector.classes:
+            raise HTTPException(409, "no class registered: POST /classes first")
+        dets, ms = await run(console.detect, image, t)
+        return {"detections": detections_json(dets), "ms": round(ms, 2), "height": image.shape[0],
+                "width": image.shape[1]}
+
+    @app.get("/classes", dependencies=[Depends(check_read)])
+    async def list_classes() -> dict:
+        entries = console.detector.class_entries()
+        return {"classes": [{"name": e.name, "shots": e.shots} for e in entries]}
+
+    @app.post("/classes", status_code=201, dependencies=[Depends(check_write)])
+    async def add_class(request: Request) -> dict:
+        """Multipart: ``name``, ``boxes`` (JSON list of [x1, y1, x2, y2], one per image), ``images`` (1-K files),
+        optional ``replace`` ("true")."""
+        if not request.headers.get("content-type", "").startswith(("multipart/form-data",
+                                                                    "application/x-www-form-urlencoded")):
+            raise UploadError("POST /classes takes multipart/form-data: name, boxes (JSON), images (files)", 415)
+        form = await request.form(max_files=cfg.max_shots, max_part_size=cfg.max_upload_bytes + 1)
+        name = form.get("name")
+        if not isinstance(name, str) or not name.strip():
+            raise ValueError("field 'name': a non-empty class name is required")
+        try:
+            boxes = json.loads(form.get("boxes") or "")
+        except (TypeError, json.JSONDecodeError):
+            raise ValueError("field 'boxes': a JSON list of [x1, y1, x2, y2] boxes, one per image") from None
+        uploads = [f for f in form.getlist("images") if not isinstance(f, str)]
+        if not uploads:
+            raise ValueError("field 'images': at least one image file")
+        if not isinstance(boxes, list) or len(boxes) != len(uploads):
+            raise ValueError(f"field 'boxes': one box per image ({len(uploads)} images)")
+        images = [decode_upload(await f.read(), cfg.max_upload_bytes, cfg.max_pixels, f"images[{i}]")
+                  for i, f in enumerate(uploads)]
+        replace = str(form.get("replace", "false")).lower() == "true"
+        await run(console.add_class, name.strip(), images, boxes, replace)
+        return {"name": name.strip(), "shots": len(images), "classes": console.detector.classes}
+
+    @app.delete("/classes/{name}", dependencies=[Depends(check_write)])
+    async def remove_class(name: str) -> dict:
+        await run(console.remove_class, name)
+        return {"removed": name, "classes": console.detector.classes}
+
+    @app.get("/classes/{name}/supports", dependencies=[Depends(check_read)])
+    async def supports(name: str) -> Response:
+        entries = [e for e in console.detector.class_entries() if e.name == name]
+        if not entries:
+            raise KeyError(f"no class named {name!r}")
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            path = contact_sheet(entries, Path(tmp) / "s.png", thumb=96)
+            return Response(path.read_bytes(), media_type="image/png")
+
+    @app.get("/bank", dependencies=[Depends(check_read)])
+    async def download_bank() -> Response:
+        if not console.detector.classes:
+            raise HTTPException(404, "no class registered")
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            await run(console.detector.save_classes, Path(tmp) / "b.classes")
+            data = (Path(tmp) / "b.classes").read_bytes()
+        return Response(data, media_type="application/octet-stream",
+                        headers={"Content-Disposition": "attachment; filename=site.classes"})
+
+    @app.put("/settings", dependencies=[Depends(check_write)])
+    async def settings(request: Request) -> dict:
+        """JSON ``{"score_threshold": t}``: the default threshold of /detect and of the stream."""
+        try:
+            body = json.loads(await read_body(request) or b"{}")
+        except json.JSONDecodeError:
+            raise ValueError("PUT /settings takes a JSON object, e.g. {\"score_threshold\": 0.3}") from None
+        if not isinstance(body, dict) or set(body) - {"score_threshold"}:
+            raise ValueError("PUT /settings accepts only {\"score_threshold\": number}")
+        if "score_threshold" in body:
+            console.score_threshold = threshold(str(body["score_threshold"]))
+        return {"score_threshold": console.score_threshold}
+
+    @app.get("/settings", dependencies=[Depends(check_read)])
+    async def get_settings() -> dict:
+        return {"score_threshold": console.score_threshold}
+
+    @app.post("/frames", status_code=202, dependencies=[Depends(check_write)])
+    async def post_frame(request: Request) -> dict:
+        """A frame for the live stream (latest-frame policy: one waiting frame, replaced and counted as dropped)."""
+        image = await image_from_request(request)
+        return {"seq": console.post_frame(image)}
+
+    @app.get("/stream/latest", dependencies=[Depends(check_read)])
+    async def latest() -> dict:
+        with console.lock:
+            item = dict(console.latest)
+        return {k: v for k, v in item.items() if k not in ("jpeg", "raw_jpeg")}
+
+    @app.get("/stream/frame.jpg", dependencies=[Depends(check_read)])
+    async def frame(raw: bool = False) -> Response:
+        with console.lock:
+            data = console.latest["raw_jpeg" if raw else "jpeg"]
+        if data is None:
+            raise HTTPException(404, "no frame yet: POST /frames or start with --source")
+        return Response(data, media_type="image/jpeg", headers={"Cache-Control": "no-store"})
+
+    @app.get("/stream", dependencies=[Depends(check_read)])
+    async def stream(request: Request) -> StreamingResponse:
+        """Server-sent events: one ``data:`` line of JSON (seq, detections, ms) per processed frame."""
+        async def events():
+            last = -1
+            while not await request.is_disconnected():
+                with console.lock:
+                    item = console.latest
+                if item["seq"] != last and item["jpeg"] is not None:
+                    last = item["seq"]
+                    yield "data: " + json.dumps({k: v for k, v in item.items() if k not in ("jpeg", "raw_jpeg")}) \
+                          + "\n\n"
+                await asyncio.sleep(0.05)
+        return StreamingResponse(events(), media_type="text/event-stream", headers={"Cache-Control": "no-store"})
+
+    @app.get("/", response_class=HTMLResponse, dependencies=[Depends(check_read)])
+    async def page() -> HTMLResponse:
+        return HTMLResponse((STATIC / "index.html").read_text())
+
+    @app.get("/static/{name}", dependencies=[Depends(check_read)])
+    async def static(name: str) -> FileResponse:
+        path = (STATIC / name).resolve()
+        if path.parent != STATIC.resolve() or not path.is_file():
+            raise HTTPException(404, f"no static file {name!r}")
+        return FileResponse(path)
+
+    return app

@@ -1,0 +1,65 @@
+"""``airdet serve``: the console service under uvicorn, optionally fed by any ``airdet detect`` source."""
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from pathlib import Path
+
+from .app import ServiceConfig, create_app
+from .auth import is_loopback, load_or_create_token
+from .state import Console
+
+
+def feed(console: Console, spec: str, stride: int = 1, topic: str | None = None, max_fps: float | None = None,
+         stop: threading.Event | None = None) -> threading.Thread:
+    """A thread that posts every frame of an ``airdet detect`` source to the console's stream (videos and bags at
+    most at ``max_fps``; the stream's latest-frame policy drops what the detector cannot keep up with)."""
+    from ..sources import open_source
+
+    source = open_source(spec, stride=stride, topic=topic)
+    stop = stop or threading.Event()
+
+    def run() -> None:
+        try:
+            for frame in source:
+                if stop.is_set():
+                    break
+                t0 = time.perf_counter()
+                console.post_frame(frame.image)
+                if max_fps:
+                    time.sleep(max(0.0, 1.0 / max_fps - (time.perf_counter() - t0)))
+        finally:
+            source.close()
+
+    thread = threading.Thread(target=run, name="airdet-feed", daemon=True)
+    thread.start()
+    return thread
+
+
+def serve(detector, bank: str | None, host: str = "127.0.0.1", port: int = 8000, token_file: str | None = None,
+          source: str | None = None, topic: str | None = None, stride: int = 1, max_fps: float | None = 10.0,
+          score_threshold: float = 0.3) -> None:
+    import uvicorn
+
+    token_path = Path(token_file) if token_file else Path.home() / ".config" / "airdet" / "console.token"
+    token, created = load_or_create_token(token_path)
+    loopback = is_loopback(host)
+    console = Console(detector, bank, score_threshold=score_threshold)
+    app = create_app(console, ServiceConfig(token=token, auth_reads=not loopback))
+    if created:
+        print(f"airdet serve: new token written to {token_path} (mode 0600)", file=sys.stderr)
+    shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
+    print(f"airdet console: http://{shown}:{port}/?token={token}\n"
+          f"  {len(detector.classes)} classes{f' from {bank}' if bank else ''}; changes are saved "
+          f"{f'to {bank}' if bank else 'nowhere (no --bank)'}", file=sys.stderr)
+    if not loopback:
+        print("  bound beyond loopback: every call needs the token", file=sys.stderr)
+    stop = threading.Event()
+    if source:
+        feed(console, source, stride=stride, topic=topic, max_fps=max_fps, stop=stop)
+    try:
+        uvicorn.run(app, host=host, port=port, log_level="warning")
+    finally:
+        stop.set()
+        console.close()

@@ -1,0 +1,174 @@
+"""The console's state outside the web framework: the detector behind one model thread, the persisted class bank,
+and the live stream (latest-frame slot, annotated result, counters)."""
+from __future__ import annotations
+
+import io
+import threading
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+from PIL import Image
+
+from ..api import Detector
+from ..io import load_image
+from ..visualize import draw_detections
+
+
+class UploadError(ValueError):
+    """An upload refused before decoding: too large, too many pixels, or not an image. ``status`` is the HTTP code."""
+
+    def __init__(self, message: str, status: int = 422) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+def decode_upload(data: bytes, max_bytes: int, max_pixels: int, what: str = "image") -> np.ndarray:
+    """JPEG/PNG/... bytes -> [H, W, 3] uint8 RGB, refusing oversize files and pixel bombs from the header."""
+    if len(data) > max_bytes:
+        raise UploadError(f"{what}: {len(data)} bytes, over the upload limit of {max_bytes}", status=413)
+    if not data:
+        raise UploadError(f"{what}: empty upload")
+    try:
+        img = Image.open(io.BytesIO(data))
+        w, h = img.size
+    except Exception as e:  # Pillow raises several types for undecodable headers
+        raise UploadError(f"{what}: not a decodable image ({type(e).__name__})", status=415) from e
+    if w * h > max_pixels:
+        raise UploadError(f"{what}: {w}x{h} pixels, over the limit of {max_pixels} (decompression bomb?)", status=413)
+    try:
+        img.load()
+    except Exception as e:
+        raise UploadError(f"{what}: the image data is damaged ({type(e).__name__}: {e})", status=415) from e
+    return load_image(img, what)
+
+
+def encode_jpeg(rgb: np.ndarray, quality: int = 85) -> bytes:
+    buf = io.BytesIO()
+    Image.fromarray(rgb).save(buf, format="JPEG", quality=quality)
+    return buf.getvalue()
+
+
+def detections_json(dets: Any) -> list[dict]:
+    return [{"box": [round(float(v), 1) for v in b], "score": round(float(s), 4), "name": n}
+            for b, s, n in zip(dets.boxes_xyxy, dets.scores, dets.names)]
+
+
+class Console:
+    """Everything the endpoints act on. Model work (detect, add class) runs in order on one thread, so the event
+    loop never blocks on it and the model is never used by two threads at once.
+
+    Args:
+        detector: the detector (its bank is loaded from ``bank_path`` if that file exists).
+        bank_path: where the class bank is persisted after every change (None: not persisted).
+        score_threshold: default threshold of ``/detect`` and the stream.
+    """
+
+    def __init__(self, detector: Detector, bank_path: str | Path | None = None, score_threshold: float = 0.3) -> None:
+        self.detector = detector
+        self.bank_path = Path(bank_path) if bank_path else None
+        self.score_threshold = score_threshold
+        self.model_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="airdet-model")
+        self.lock = threading.Lock()  # counters and the stream slot
+        self.started = time.time()
+        self.detect_calls = 0
+        self.detect_ms_total = 0.0
+        # stream: frames posted go to one slot; the stream thread takes the newest
+        self._slot: tuple[int, np.ndarray] | None = None
+        self._slot_cond = threading.Condition(self.lock)
+        self.frames_posted = 0
+        self.frames_done = 0
+        self.frames_dropped = 0
+        self.latest: dict[str, Any] = {"seq": 0, "jpeg": None, "raw_jpeg": None, "detections": [], "ms": 0.0}
+        self._stop = threading.Event()
+        self._stream_thread = threading.Thread(target=self._stream_loop, name="airdet-stream", daemon=True)
+        if self.bank_path and self.bank_path.exists():
+            detector.load_classes(self.bank_path)
+        self._stream_thread.start()
+
+    # -- model work, in order on the model thread ------------------------------------------------------------------
+    def submit(self, fn: Callable, *args: Any, **kwargs: Any) -> Future:
+        return self.model_thread.submit(fn, *args, **kwargs)
+
+    def detect(self, image: np.ndarray, score_threshold: float | None = None) -> tuple[Any, float]:
+        t0 = time.perf_counter()
+        dets = self.detector.detect(image, score_threshold=self.score_threshold if score_threshold is None
+                                    else score_threshold)
+        ms = (time.perf_counter() - t0) * 1000
+        with self.lock:
+            self.detect_calls += 1
+            self.detect_ms_total += ms
+        return dets, ms
+
+    def add_class(self, name: str, images: list[np.ndarray], boxes: list[list[float]], replace: bool = False) -> None:
+        """Register and persist; on a failed save the class is taken out again (memory and disk agree)."""
+        existed = name in self.detector.classes
+        self.detector.add_class(name, images, boxes, replace=replace)
+        try:
+            self._persist()
+        except BaseException:
+            if not existed:
+                self.detector.remove_class(name)
+            raise
+
+    def remove_class(self, name: str) -> None:
+        self.detector.remove_class(name)
+        self._persist()
+
+    def _persist(self) -> None:
+        if self.bank_path is None:
+            return
+        if self.detector.classes:
+            self.detector.save_classes(self.bank_path)
+        elif self.bank_path.exists():
+            self.bank_path.unlink()  # an empty bank is no file
+
+    # -- the stream ------------------------------------------------------------------------------------------------
+    def post_frame(self, image: np.ndarray) -> int:
+        """Put a frame in the slot (replacing, and counting as dropped, one not yet processed). Returns its number."""
+        with self._slot_cond:
+            self.frames_posted += 1
+            if self._slot is not None:
+                self.frames_dropped += 1
+            self._slot = (self.frames_posted, image)
+            self._slot_cond.notify()
+            return self.frames_posted
+
+    def _stream_loop(self) -> None:
+        while not self._stop.is_set():
+            with self._slot_cond:
+                while self._slot is None and not self._stop.is_set():
+                    self._slot_cond.wait(timeout=0.2)
+                if self._slot is None:
+                    return
+                seq, image = self._slot
+                self._slot = None
+            if not self.detector.classes:
+                dets, ms = None, 0.0
+            else:
+                try:
+                    dets, ms = self.submit(self.detect, image).result()
+                except Exception:  # a frame that fails is skipped; the stream goes on
+                    continue
+            jpeg = encode_jpeg(image if dets is None else np.asarray(draw_detections(image, dets)))
+            with self.lock:
+                self.frames_done += 1
+                self.latest = {"seq": seq, "jpeg": jpeg, "raw_jpeg": encode_jpeg(image, 92),
+                               "detections": [] if dets is None else detections_json(dets), "ms": round(ms, 1)}
+
+    def metrics(self) -> dict[str, Any]:
+        with self.lock:
+            return {"uptime_s": round(time.time() - self.started, 1), "classes": len(self.detector.classes),
+                    "detect_calls": self.detect_calls,
+                    "detect_ms_mean": round(self.detect_ms_total / self.detect_calls, 2) if self.detect_calls else 0.0,
+                    "frames_posted": self.frames_posted, "frames_done": self.frames_done,
+                    "frames_dropped": self.frames_dropped}
+
+    def close(self) -> None:
+        self._stop.set()
+        with self._slot_cond:
+            self._slot_cond.notify_all()
+        self._stream_thread.join(timeout=2)
+        self.model_thread.shutdown(wait=True)

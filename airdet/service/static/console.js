@@ -1,0 +1,155 @@
+// airdet console: the live stream, boxing new classes on paused frames, the class list. No external assets.
+"use strict";
+const params = new URLSearchParams(location.search);
+const token = params.get("token") || "";
+// a same-origin URL with the token (when the page was opened with one) and any extra query parameters
+const q = (url, extra = {}) => {
+  const u = new URL(url, location.href);
+  if (token) u.searchParams.set("token", token);
+  for (const [k, v] of Object.entries(extra)) u.searchParams.set(k, v);
+  return u.toString();
+};
+const auth = token ? { Authorization: "Bearer " + token } : {};
+const $ = (id) => document.getElementById(id);
+
+let paused = false, frameBlob = null, box = null, drag = null, shots = [];
+
+function message(text) { $("message").textContent = text || ""; }
+
+async function call(method, url, body) {
+  const r = await fetch(q(url), { method, headers: auth, body });
+  const data = r.headers.get("content-type")?.includes("json") ? await r.json() : null;
+  if (!r.ok) throw new Error((data && data.detail) || r.statusText);
+  return data;
+}
+
+async function refreshClasses() {
+  const { classes } = await call("GET", "classes");
+  const list = $("classes");
+  list.innerHTML = "";
+  for (const c of classes) {
+    const li = document.createElement("li");
+    li.dataset.name = c.name;
+    li.innerHTML = `<b></b> (${c.shots} shot${c.shots > 1 ? "s" : ""}) <button>remove</button>`;
+    li.querySelector("b").textContent = c.name;
+    li.querySelector("button").onclick = async () => {
+      try { await call("DELETE", "classes/" + encodeURIComponent(c.name)); refreshClasses(); }
+      catch (e) { message(e.message); }
+    };
+    const img = document.createElement("img");
+    img.src = q("classes/" + encodeURIComponent(c.name) + "/supports", { t: Date.now() });
+    img.alt = "support crops of " + c.name;
+    li.appendChild(img);
+    list.appendChild(li);
+  }
+  $("download").href = q("bank");
+}
+
+function showDetections(dets, ms) {
+  const list = $("detections");
+  list.innerHTML = "";
+  for (const d of dets) {
+    const li = document.createElement("li");
+    li.textContent = `${d.name} ${d.score.toFixed(2)} [${d.box.map((v) => Math.round(v)).join(", ")}]`;
+    list.appendChild(li);
+  }
+  $("status").textContent = `live: ${dets.length} detections, ${ms} ms`;
+}
+
+function connect() {
+  const events = new EventSource(q("stream"));
+  events.onmessage = (e) => {
+    const item = JSON.parse(e.data);
+    if (!paused) { $("live").src = q("stream/frame.jpg", { seq: item.seq }); showDetections(item.detections, item.ms); }
+  };
+  events.onerror = () => { $("status").textContent = "stream disconnected, retrying..."; };
+}
+
+async function freeze(blob) {
+  paused = true;
+  frameBlob = blob;
+  const url = URL.createObjectURL(blob);
+  await new Promise((ok) => { $("live").onload = ok; $("live").src = url; });
+  const c = $("draw"), img = $("live");
+  c.width = img.naturalWidth; c.height = img.naturalHeight;
+  c.style.width = img.clientWidth + "px"; c.style.height = img.clientHeight + "px";
+  c.hidden = false; $("adding").hidden = false; box = null; redraw();
+}
+
+function redraw() {
+  const c = $("draw"), g = c.getContext("2d");
+  g.clearRect(0, 0, c.width, c.height);
+  if (box) { g.strokeStyle = "#00e000"; g.lineWidth = Math.max(2, c.width / 300); g.strokeRect(box[0], box[1], box[2] - box[0], box[3] - box[1]); }
+  $("add-shot").disabled = !box || !$("class-name").value.trim();
+}
+
+function toImage(e) {
+  const c = $("draw"), r = c.getBoundingClientRect();
+  return [(e.clientX - r.left) * c.width / r.width, (e.clientY - r.top) * c.height / r.height];
+}
+
+$("draw").addEventListener("mousedown", (e) => { drag = toImage(e); box = null; });
+$("draw").addEventListener("mousemove", (e) => {
+  if (!drag) return;
+  const [x, y] = toImage(e);
+  box = [Math.min(drag[0], x), Math.min(drag[1], y), Math.max(drag[0], x), Math.max(drag[1], y)];
+  redraw();
+});
+window.addEventListener("mouseup", () => { drag = null; if (box && (box[2] - box[0] < 4 || box[3] - box[1] < 4)) box = null; redraw(); });
+$("class-name").addEventListener("input", redraw);
+
+$("pause").onclick = async () => {
+  try { const r = await fetch(q("stream/frame.jpg", { raw: "true" })); if (!r.ok) throw new Error("no frame yet"); freeze(await r.blob()); }
+  catch (e) { message(e.message); }
+};
+$("upload").onchange = (e) => { if (e.target.files[0]) freeze(e.target.files[0]); };
+$("resume").onclick = () => { paused = false; $("draw").hidden = true; };
+$("cancel").onclick = () => { shots = []; paused = false; $("draw").hidden = true; $("adding").hidden = true; updateShots(); };
+
+function updateShots() {
+  $("shots").textContent = `${shots.length} shot${shots.length === 1 ? "" : "s"}`;
+  $("submit").disabled = shots.length === 0;
+  const t = $("shot-thumbs"); t.innerHTML = "";
+  for (const s of shots) { const i = document.createElement("img"); i.src = URL.createObjectURL(s.blob); t.appendChild(i); }
+}
+
+$("add-shot").onclick = () => {
+  shots.push({ blob: frameBlob, box: box.map((v) => Math.round(v * 10) / 10) });
+  box = null; redraw(); updateShots(); message("shot added: box the object in another frame, or Add class");
+};
+
+$("submit").onclick = async () => {
+  const form = new FormData();
+  form.append("name", $("class-name").value.trim());
+  form.append("boxes", JSON.stringify(shots.map((s) => s.box)));
+  shots.forEach((s, i) => form.append("images", s.blob, `shot${i}.jpg`));
+  try {
+    await call("POST", "classes", form);
+    message(""); shots = []; updateShots(); $("adding").hidden = true; $("draw").hidden = true; paused = false;
+    refreshClasses();
+  } catch (e) { message(e.message); }
+};
+
+$("threshold").oninput = (e) => { $("threshold-value").textContent = Number(e.target.value).toFixed(2); };
+$("threshold").onchange = async (e) => {
+  try { await call("PUT", "settings", JSON.stringify({ score_threshold: Number(e.target.value) })); }
+  catch (err) { message(err.message); }
+};
+
+async function pollMetrics() {
+  try {
+    const m = await call("GET", "metrics");
+    $("metrics").textContent = `frames ${m.frames_done}/${m.frames_posted}, dropped ${m.frames_dropped}, ` +
+      `${m.detect_ms_mean} ms per detect`;
+  } catch (e) { /* the status line shows disconnects */ }
+}
+
+(async () => {
+  try {
+    const s = await call("GET", "settings");
+    $("threshold").value = s.score_threshold; $("threshold-value").textContent = s.score_threshold.toFixed(2);
+    await refreshClasses();
+  } catch (e) { message(e.message); }
+  connect();
+  setInterval(pollMetrics, 2000);
+})();

@@ -1,0 +1,160 @@
+"""The console service over real HTTP semantics (FastAPI's TestClient): auth, limits, persistence, the stream."""
+from __future__ import annotations
+
+import io
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+from PIL import Image
+
+pytest.importorskip("fastapi")
+from fastapi.testclient import TestClient  # noqa: E402
+
+from airdet.api import Detector  # noqa: E402
+from airdet.service import ServiceConfig, create_app  # noqa: E402
+from airdet.service.state import Console  # noqa: E402
+from tests.robot.helpers import scene_frames, tiny_detector  # noqa: E402
+
+TOKEN = "t" * 24
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+
+
+def png(rgb: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    Image.fromarray(rgb).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    _, ckpt, _ = tiny_detector(tmp_path_factory.mktemp("svc"))
+    return ckpt
+
+
+@pytest.fixture
+def service(model, tmp_path):
+    console = Console(Detector.from_checkpoint(model), tmp_path / "site.classes")
+    client = TestClient(create_app(console, ServiceConfig(token=TOKEN, max_upload_bytes=2**20, max_pixels=10**6)))
+    yield client, console, tmp_path / "site.classes"
+    console.close()
+
+
+def add(client, name="star", frames=None, boxes=None, headers=AUTH):
+    frames = frames or scene_frames(2, seed=9)
+    boxes = boxes or [[10, 10, 60, 60], [20, 20, 90, 80]]
+    files = [("images", (f"{i}.png", png(f), "image/png")) for i, f in enumerate(frames)]
+    return client.post("/classes", data={"name": name, "boxes": json.dumps(boxes)}, files=files, headers=headers)
+
+
+def test_classes_detect_and_persistence(service, model):
+    client, console, bank = service
+    assert client.get("/health").json() == {"status": "ok", "classes": 0}
+    frame = scene_frames(1, seed=3)[0]
+    r = client.post("/detect", files={"image": ("q.png", png(frame), "image/png")}, headers=AUTH)
+    assert r.status_code == 409 and "no class registered" in r.json()["detail"]
+    r = add(client)
+    assert r.status_code == 201 and r.json()["classes"] == ["star"]
+    assert bank.is_file()
+    assert client.get("/classes").json() == {"classes": [{"name": "star", "shots": 2}]}
+    r = client.get("/classes/star/supports")
+    assert r.status_code == 200 and r.headers["content-type"] == "image/png"
+    ref = Detector.from_checkpoint(model)
+    ref.load_classes(bank)
+    want = ref.detect(frame, score_threshold=0.0)
+    for body in ({"files": {"image": ("q.png", png(frame), "image/png")}},
+                 {"content": png(frame), "headers": {"Content-Type": "image/png"}}):
+        headers = {**AUTH, **body.pop("headers", {})}
+        r = client.post("/detect", params={"score_threshold": 0}, headers=headers, **body)
+        assert r.status_code == 200, r.text
+        got = r.json()["detections"]
+        assert len(got) == len(want)
+        np.testing.assert_allclose([d["box"] for d in got], want.boxes_xyxy, atol=0.06)
+    # a restart reloads the bank; removing the last class removes the file
+    again = Console(Detector.from_checkpoint(model), bank)
+    assert again.detector.classes == ["star"]
+    again.close()
+    assert client.delete("/classes/star", headers=AUTH).status_code == 200
+    assert not bank.exists()
+    assert client.delete("/classes/star", headers=AUTH).status_code == 404
+    assert client.get("/bank").status_code == 404
+
+
+def test_auth(service, model, tmp_path):
+    client, _, _ = service
+    assert add(client, headers={}).status_code == 401
+    assert add(client, headers={"Authorization": "Bearer wrong-token-000000"}).status_code == 401
+    assert client.get("/classes").status_code == 200  # reads are open on loopback
+    console = Console(Detector.from_checkpoint(model), None)
+    remote = TestClient(create_app(console, ServiceConfig(token=TOKEN, auth_reads=True)))
+    assert remote.get("/classes").status_code == 401
+    assert remote.get("/classes", headers=AUTH).status_code == 200
+    assert remote.get("/classes", params={"token": TOKEN}).status_code == 200
+    assert remote.get("/health").status_code == 200
+    console.close()
+
+
+def test_limits_and_bad_input_are_4xx_with_a_message(service):
+    client, console, bank = service
+    big = np.zeros((1200, 1000, 3), np.uint8)  # 1.2 MP > the 1 MP limit, small as a PNG
+    cases = [
+        (client.post("/detect", content=png(big), headers={**AUTH, "Content-Type": "image/png"}), 413, "over the limit"),
+        (client.post("/detect", content=b"\x00" * (2**20 + 70_000), headers={**AUTH, "Content-Type": "image/png"}),
+         413, "upload limit"),
+        (client.post("/detect", content=b"not an image", headers={**AUTH, "Content-Type": "image/png"}), 415,
+         "not a decodable image"),
+        (client.post("/detect", content=b"x", headers={**AUTH, "Content-Type": "text/plain"}), 415, "multipart"),
+        (add(client, boxes=[[0, 0, 500, 500], [1, 1, 5, 5]]), 422, "outside"),
+        (add(client, boxes=[[0, 0, 10, 10]]), 422, "one box per image"),
+        (add(client, name=" "), 422, "non-empty class name"),
+        (client.post("/classes", data={"name": "a", "boxes": "[[0,0,5,5]]"}, headers=AUTH), 422, "at least one"),
+        (client.put("/settings", content=b'{"score_threshold": 3}', headers=AUTH), 422, "score_threshold"),
+        (client.get("/classes/nope/supports"), 404, "no class named"),
+        (client.get("/stream/frame.jpg"), 404, "no frame yet"),
+    ]
+    for r, status, text in cases:
+        assert r.status_code == status, (r.status_code, r.text)
+        assert text in r.json()["detail"]
+    assert console.detector.classes == [] and not bank.exists()
+
+
+def test_stream_keeps_the_latest_frame_and_counts_drops(service):
+    client, console, _ = service
+    assert add(client).status_code == 201
+    frames = scene_frames(4, seed=11)
+    for i in range(40):
+        assert client.post("/frames", content=png(frames[i % 4]), headers={**AUTH, "Content-Type": "image/png"}
+                           ).status_code == 202
+    deadline = time.time() + 30
+    while time.time() < deadline and client.get("/stream/latest").json()["seq"] != 40:
+        time.sleep(0.05)
+    m = client.get("/metrics").json()
+    assert client.get("/stream/latest").json()["seq"] == 40
+    assert m["frames_posted"] == 40 and m["frames_done"] + m["frames_dropped"] == 40 and m["frames_dropped"] > 0
+    r = client.get("/stream/frame.jpg")
+    assert r.status_code == 200 and r.content[:2] == b"\xff\xd8"
+
+
+def test_health_answers_while_a_detect_runs(service, monkeypatch):
+    client, console, _ = service
+    assert add(client).status_code == 201
+    real = console.detect
+
+    def slow(*args, **kwargs):
+        time.sleep(1.5)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(console, "detect", slow)
+    frame = png(scene_frames(1)[0])
+    done = []
+    t = threading.Thread(target=lambda: done.append(
+        client.post("/detect", content=frame, headers={**AUTH, "Content-Type": "image/png"}).status_code))
+    t.start()
+    time.sleep(0.3)
+    t0 = time.perf_counter()
+    assert client.get("/health").status_code == 200
+    assert time.perf_counter() - t0 < 0.5 and not done
+    t.join()
+    assert done == [200]
