@@ -107,10 +107,13 @@ def main() -> None:
                     source = BagSource(bag, "/camera/image_raw")
                     sinks.append(BagSink(bag, out / "with_dets", "/airdet/detections", True, det.classes))
                 loop_ms, det_ms = loop(det, source, sinks, args.score)
+                alone = (alone + detector_alone(det, same, args.score)) / 2
                 rows.append({"source": kind, "classes": n_classes, "frames": len(frames),
                              "detector_alone_ms": round(alone, 1), "detect_loop_ms": round(loop_ms, 1),
                              "detector_in_loop_ms": round(det_ms, 1), "loop_fps": round(1000 / loop_ms, 2),
-                             "overhead_pct": round((loop_ms / alone - 1) * 100, 1)})
+                             "overhead_pct": round((loop_ms / alone - 1) * 100, 1),
+                             "io_ms": round(loop_ms - det_ms, 1),
+                             "io_share_pct": round((loop_ms - det_ms) / loop_ms * 100, 1)})
                 print(rows[-1], flush=True)
     record = {"command": f"python benchmarks/detect_io.py --threads {args.threads} --frames {args.frames}",
               "threads": args.threads, "cpu": platform.processor() or platform.machine(),
@@ -123,11 +126,12 @@ def main() -> None:
              "shipped `airdet_lite0`. *Alone*: `Detector.detect` on the already-decoded frames; *loop*: `airdet "
              "detect`'s loop (read + decode + detect + JSONL + COCO results + annotated MP4, and for the bag the "
              "`--out-bag` copy), wall time per frame.", "",
-             "| source | classes | detector alone, ms | detect loop, ms | loop FPS | overhead |",
-             "|---|---|---|---|---|---|"]
+             "| source | classes | detector alone, ms | detect loop, ms | loop FPS | vs alone | detector in loop, ms | "
+             "I/O in loop, ms | I/O share |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['source']} | {r['classes']} | {r['detector_alone_ms']} | {r['detect_loop_ms']} | "
-                     f"{r['loop_fps']} | {r['overhead_pct']} % |")
+                     f"{r['loop_fps']} | {r['overhead_pct']:+} % | {r['detector_in_loop_ms']} | {r['io_ms']} | "
+                     f"{r['io_share_pct']} % |")
     (out / "detect_io.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

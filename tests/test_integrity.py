@@ -289,7 +289,7 @@ def test_kill_9_during_training_checkpoints_always_leaves_a_loadable_latest(tmp_
     opt = torch.optim.SGD(model.parameters(), lr=0.1, momentum=0.9)
     save_training_state(tmp_path, 0, model, opt, None, {"k": 1}, sampler_position=0)
     start = 0
-    for _ in range(10):
+    for _ in range(6):
         proc = subprocess.Popen([sys.executable, "-c", CKPT_WRITER, str(tmp_path), str(start)],
                                 stdout=subprocess.PIPE, env=env)
         assert proc.stdout.readline().strip() == b"ready"

@@ -100,7 +100,8 @@ def test_limits_and_bad_input_are_4xx_with_a_message(service):
     client, console, bank = service
     big = np.zeros((1200, 1000, 3), np.uint8)  # 1.2 MP > the 1 MP limit, small as a PNG
     cases = [
-        (client.post("/detect", content=png(big), headers={**AUTH, "Content-Type": "image/png"}), 413, "over the limit"),
+        (client.post("/detect", content=png(big), headers={**AUTH, "Content-Type": "image/png"}), 413,
+         "over the limit"),
         (client.post("/detect", content=b"\x00" * (2**20 + 70_000), headers={**AUTH, "Content-Type": "image/png"}),
          413, "upload limit"),
         (client.post("/detect", content=b"not an image", headers={**AUTH, "Content-Type": "image/png"}), 415,

@@ -1,0 +1,93 @@
+"""The console page in a real browser (Debian's Chromium driven by Playwright): box an object on a paused frame,
+name it, submit, and see a detection of that class on a later frame. Writes docs/img/console.png when asked
+(AIRDET_CONSOLE_SCREENSHOT=path)."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+ROOT = Path(__file__).parents[2]
+DEMO = ROOT / "airdet" / "assets" / "demo" / "queries"
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(CHROMIUM is None, reason="no Chromium on this machine (apt-get install chromium)")
+def test_box_a_class_in_the_browser_and_see_it_detected(tmp_path):
+    sync_api = pytest.importorskip("playwright.sync_api")
+    port = free_port()
+    token_file = tmp_path / "token"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    proc = subprocess.Popen([sys.executable, "-m", "airdet.cli", "serve", "--bank", str(tmp_path / "site.classes"),
+                             "--port", str(port), "--token-file", str(token_file), "--score", "0.25"],
+                            env=env, stderr=subprocess.PIPE, text=True)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline:
+            try:
+                if httpx.get(base + "/health", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                time.sleep(0.2)
+        token = token_file.read_text().strip()
+        auth = {"Authorization": f"Bearer {token}", "Content-Type": "image/jpeg"}
+
+        def post(name: str) -> None:
+            assert httpx.post(base + "/frames", content=(DEMO / name).read_bytes(), headers=auth,
+                              timeout=30).status_code == 202
+
+        post("00000.jpg")  # the satellite antenna at 189,205-409,445
+        with sync_api.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox", "--headless=new"])
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(f"{base}/?token={token}")
+            page.wait_for_function("document.getElementById('live').naturalWidth > 0", timeout=60_000)
+            page.click("#pause")
+            page.wait_for_selector("#draw:not([hidden])")
+            page.wait_for_timeout(300)
+            canvas = page.locator("#draw").bounding_box()
+            scale = canvas["width"] / 640
+
+            def to_page(x: float, y: float) -> tuple[float, float]:
+                return canvas["x"] + x * scale, canvas["y"] + y * scale
+
+            page.fill("#class-name", "satellite antenna")
+            page.mouse.move(*to_page(189, 205))
+            page.mouse.down()
+            page.mouse.move(*to_page(300, 330), steps=5)
+            page.mouse.move(*to_page(409, 445), steps=5)
+            page.mouse.up()
+            page.click("#add-shot")
+            page.click("#submit")
+            page.wait_for_selector("#classes li[data-name='satellite antenna'] img", timeout=60_000)
+            classes = httpx.get(base + "/classes", timeout=10).json()["classes"]
+            assert classes == [{"name": "satellite antenna", "shots": 1}]
+            # a later frame with the antenna (00003: at a different place and size)
+            post("00003.jpg")
+            page.wait_for_function("[...document.querySelectorAll('#detections li')]"
+                                   ".some((li) => li.textContent.startsWith('satellite antenna'))", timeout=120_000)
+            shot = os.environ.get("AIRDET_CONSOLE_SCREENSHOT")
+            page.screenshot(path=shot or str(tmp_path / "console.png"))
+            browser.close()
+        latest = httpx.get(base + "/stream/latest", timeout=10).json()
+        assert any(d["name"] == "satellite antenna" for d in latest["detections"]), json.dumps(latest)
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+    assert (tmp_path / "site.classes").is_file()
