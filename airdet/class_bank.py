@@ -5,6 +5,7 @@ encoded from, JPEG-coded, so that an operator can look at what the model was giv
 """
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import threading
@@ -50,6 +51,17 @@ class BankEntry:
     prototype: Any
     shots: int
     supports: SupportCrops | None = None
+
+
+def content_sha256(tensors: dict[str, torch.Tensor]) -> str:
+    """SHA-256 over every tensor's name, dtype, shape and bytes, in name order: what a bank file's header records,
+    so a changed byte anywhere in the tensors (not only a malformed file) is caught on load."""
+    h = hashlib.sha256()
+    for k in sorted(tensors):
+        t = tensors[k].contiguous()
+        h.update(f"{k}:{t.dtype}:{tuple(t.shape)}:".encode())
+        h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
 
 
 def _encode_jpeg(crop: np.ndarray) -> torch.Tensor:
@@ -141,7 +153,8 @@ class ClassBank:
                     tensors[f"support.{i}.{k}"] = _encode_jpeg(crop)
                 tensors[f"support_boxes.{i}"] = torch.from_numpy(np.asarray(e.supports.boxes, np.float32))
         meta = {"format": FORMAT, "model_fingerprint": fingerprint, "model_name": model_name,
-                "names": json.dumps(names), "shots": json.dumps([e.shots for e in entries])}
+                "names": json.dumps(names), "shots": json.dumps([e.shots for e in entries]),
+                "content_sha256": content_sha256(tensors)}
         atomic_write_bytes(path, save_safetensors(tensors, metadata=meta))
 
     @staticmethod
@@ -169,7 +182,8 @@ class ClassBank:
             raise ClassBankError(f"{path}: need one positive shot count per class ({len(names)} classes), got "
                                  f"{shots!r}")
         return {"format": meta["format"], "model_fingerprint": meta.get("model_fingerprint", ""),
-                "model_name": meta.get("model_name", ""), "names": names, "shots": shots}
+                "model_name": meta.get("model_name", ""), "names": names, "shots": shots,
+                "content_sha256": meta.get("content_sha256")}
 
     @staticmethod
     def read(path: str | Path, fingerprint: str, device: torch.device | str = "cpu", model_name: str = "",
@@ -196,6 +210,9 @@ class ClassBank:
             tensors = load_safetensors(path.read_bytes())
         except (SafetensorError, ValueError, OSError) as e:
             raise ClassBankError(f"{path} is not a readable class-bank file ({e})") from e
+        if meta["content_sha256"] is not None and content_sha256(tensors) != meta["content_sha256"]:
+            raise ClassBankError(f"{path}: its tensors do not match the SHA-256 in its header (the file was changed "
+                                 "or damaged); register the classes again or restore the file")
         names, shots = meta["names"], meta["shots"]
         kernels = {k.split(".", 1)[1]: v for k, v in tensors.items() if k.startswith("kernel.")}
         roi = tensors.get("roi")

@@ -351,6 +351,14 @@ def positive_float(text: str) -> float:
     return v
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, with a usage error as one line (``airdet <command>: error: ...``, exit 2) instead of the usage
+    block and the error; ``--help`` still prints the full usage."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def set_threads(n: int) -> None:
     """Use n CPU threads: the environment for OpenMP / MKL pools not yet started, and torch's own setting."""
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -361,12 +369,12 @@ def set_threads(n: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="airdet", description="Few-shot object detection without fine-tuning.")
+    parser = OneLineParser(prog="airdet", description="Few-shot object detection without fine-tuning.")
     parser.add_argument("--version", action="version", version=f"airdet {__version__}")
     parser.add_argument("--threads", type=positive_int, default=None,
                         help="CPU threads for torch and OpenMP (default: torch's choice, one per core). On a machine "
                              "shared with other work, fewer threads than cores is often faster")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     p = sub.add_parser("demo", help="the shipped model on the shipped demo set: register novel classes from 3 shots, "
                                     "detect, print per-class AP50 and time per image (offline)")
     p.add_argument("--checkpoint", help="model file (default: the shipped airdet_lite0)")
@@ -379,7 +387,7 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(func=_demo)
     p = sub.add_parser("classes", help="class banks: add classes from a few boxes or a COCO file, list, remove, "
                                        "show their support crops")
-    cls = p.add_subparsers(dest="classes_command", required=True)
+    cls = p.add_subparsers(dest="classes_command", required=True, metavar="{add,list,remove,show}")
     c = cls.add_parser("add", help="add a class from K (image, box) shots, or every category of a COCO file")
     c.add_argument("name", nargs="?", help="the class name (not with --from-coco)")
     c.add_argument("--image", action="append", help="a support image (repeat for more shots)")
@@ -496,7 +504,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_finetune)
     p = sub.add_parser("bench", help="the synthetic few-shot benchmark")
-    bench = p.add_subparsers(dest="bench_command", required=True)
+    bench = p.add_subparsers(dest="bench_command", required=True, metavar="{build,demo-set}")
     b = bench.add_parser("build", help="render the benchmark's stored test sets and write its manifest")
     b.add_argument("--preset", default="default", choices=("tiny", "default"))
     b.add_argument("--out", default="data/synth")
