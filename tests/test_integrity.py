@@ -24,7 +24,7 @@ from safetensors.torch import save as save_st
 from airdet import io as airdet_io
 from airdet.api import Detector
 from airdet.checkpoint import CheckpointError, config_path, load_checkpoint
-from airdet.class_bank import ClassBank, ClassBankError
+from airdet.class_bank import ClassBankError
 from airdet.io import load_image
 from airdet.structures import check_box, check_score_threshold
 from tests.conftest import build_tiny, tiny_config
