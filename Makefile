@@ -27,4 +27,12 @@ test: install
 test-quick: install
 	$(BIN)/python -m pytest -m "not slow"
 
-.PHONY: install demo test test-quick
+# The ROS 1 node's tests on Debian's ROS packages (as root): installs them, lets .venv see Debian's rospy, runs
+# tests/ros. `make test` skips the node test (with its reason) where rospy is not importable.
+ROS_DEBS := ros-core python3-rospy python3-sensor-msgs python3-std-msgs
+test-ros: install
+	command -v roscore >/dev/null || apt-get install -y --no-install-recommends $(ROS_DEBS)
+	$(BIN)/python -c "import site, pathlib; pathlib.Path(site.getsitepackages()[0], 'zz-debian-ros.pth').write_text('/usr/lib/python3/dist-packages\n')"
+	$(BIN)/python -m pytest tests/ros
+
+.PHONY: install demo test test-quick test-ros

@@ -78,8 +78,11 @@ def decode_image(msg: Any, msgtype: str, what: str = "image message") -> np.ndar
         SourceError: an encoding outside ``ENCODINGS`` (fatal: every message of a topic has the same one).
         ValueError: a message whose data does not match its header, or compressed data that does not decode.
     """
+    raw = msg.data
+    # rosbags gives numpy arrays, rospy gives bytes
+    data = np.frombuffer(raw, np.uint8) if isinstance(raw, (bytes, bytearray, memoryview)) else np.asarray(raw, np.uint8)
     if msgtype == COMPRESSED:
-        decoded = cv2.imdecode(np.asarray(msg.data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        decoded = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
         if decoded is None:
             raise ValueError(f"{what}: compressed data ({msg.format!r}) does not decode")
         if decoded.ndim == 3:
@@ -92,7 +95,6 @@ def decode_image(msg: Any, msgtype: str, what: str = "image message") -> np.ndar
     dt = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     row = w * channels * dt.itemsize
-    data = np.asarray(msg.data, dtype=np.uint8)
     if h < 1 or w < 1 or step < row or data.size < h * step:
         raise ValueError(f"{what}: {data.size} bytes do not hold a {w}x{h} {enc} image with step {step}")
     pixels = data[: h * step].reshape(h, step)[:, :row].copy().view(dt).reshape(h, w, channels)

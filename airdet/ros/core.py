@@ -1,0 +1,138 @@
+"""The ROS node's core without ROS: frames in (newest wins), detections out, classes added from the last frame or
+an image, the bank saved atomically after every change. The rospy wrapper (``node.py``) and any rclpy node only
+translate messages to these calls.
+
+Mapping to ROS 2 (rclpy): subscribe the image topic with a QoS depth of 1 and call ``submit``; run ``step`` in a
+timer or a thread and publish what it returns; the add / remove / list commands map to the same JSON topics (or to
+services) calling ``add_class`` / ``remove_class`` / ``classes``.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..api import Detector
+from ..io import load_image
+from ..structures import Detections
+from ..visualize import draw_detections
+
+
+@dataclass
+class Processed:
+    """One processed frame: the detections and the annotated image, with what came with the frame."""
+
+    detections: Detections
+    annotated: np.ndarray
+    stamp: Any
+    frame_id: str
+    ms: float
+
+
+@dataclass
+class Stats:
+    received: int = 0
+    processed: int = 0
+    dropped: int = 0
+    ms_total: float = 0.0
+    started: float = field(default_factory=time.time)
+
+    def as_dict(self, classes: list[str]) -> dict[str, Any]:
+        return {"received": self.received, "processed": self.processed, "dropped": self.dropped,
+                "ms_per_frame": round(self.ms_total / self.processed, 2) if self.processed else 0.0,
+                "classes": classes, "uptime_s": round(time.time() - self.started, 1)}
+
+
+class DetectorNode:
+    """Transport-free node.
+
+    Args:
+        detector: the detector (its classes are loaded from ``bank`` when that file exists).
+        bank: where the classes are saved after every change (None: not saved).
+        score_threshold: reported detections score at least this.
+    """
+
+    def __init__(self, detector: Detector, bank: str | Path | None = None, score_threshold: float = 0.3) -> None:
+        self.detector = detector
+        self.bank = Path(bank) if bank else None
+        self.score_threshold = score_threshold
+        self.stats = Stats()
+        self._cond = threading.Condition()
+        self._slot: tuple[np.ndarray, Any, str] | None = None
+        self._last_frame: np.ndarray | None = None
+        self._model = threading.Lock()  # detect and add_class never run at once
+        if self.bank and self.bank.exists():
+            detector.load_classes(self.bank)
+
+    def submit(self, image: np.ndarray, stamp: Any = None, frame_id: str = "") -> None:
+        """A new frame (from the subscriber's thread): replaces, and counts as dropped, one not yet processed."""
+        with self._cond:
+            self.stats.received += 1
+            if self._slot is not None:
+                self.stats.dropped += 1
+            self._slot = (image, stamp, frame_id)
+            self._last_frame = image
+            self._cond.notify()
+
+    def step(self, timeout: float = 0.5) -> Processed | None:
+        """Process the newest frame (waiting up to ``timeout`` s for one). None if no frame or no class."""
+        with self._cond:
+            if self._slot is None:
+                self._cond.wait(timeout)
+            if self._slot is None:
+                return None
+            image, stamp, frame_id = self._slot
+            self._slot = None
+        if not self.detector.classes:
+            return None
+        with self._model:
+            t0 = time.perf_counter()
+            dets = self.detector.detect(image, score_threshold=self.score_threshold)
+            ms = (time.perf_counter() - t0) * 1000
+        self.stats.processed += 1
+        self.stats.ms_total += ms
+        return Processed(dets, np.asarray(draw_detections(image, dets)), stamp, frame_id, ms)
+
+    def add_class(self, name: str, boxes: list[list[float]], images: list[Any] | None = None,
+                  replace: bool = False) -> list[str]:
+        """Register ``name`` from boxes on ``images`` (paths or arrays), or with no images, on the last received
+        frame (one box = one shot). Saved before returning; on a failed save the class is taken out again."""
+        if images is None:
+            if self._last_frame is None:
+                raise ValueError("no frame received yet: the boxes need a frame (or give image paths)")
+            images = [self._last_frame] * len(boxes)
+        images = [load_image(im, what=f"class {name!r} image {i}") for i, im in enumerate(images)]
+        existed = name in self.detector.classes
+        with self._model:
+            self.detector.add_class(name, images, boxes, replace=replace)
+            try:
+                self._save()
+            except BaseException:
+                if not existed:
+                    self.detector.remove_class(name)
+                raise
+        return self.detector.classes
+
+    def remove_class(self, name: str) -> list[str]:
+        with self._model:
+            self.detector.remove_class(name)
+            self._save()
+        return self.detector.classes
+
+    def classes(self) -> list[str]:
+        return self.detector.classes
+
+    def diagnostics(self) -> dict[str, Any]:
+        return self.stats.as_dict(self.detector.classes)
+
+    def _save(self) -> None:
+        if self.bank is None:
+            return
+        if self.detector.classes:
+            self.detector.save_classes(self.bank)
+        elif self.bank.exists():
+            self.bank.unlink()

@@ -1,0 +1,128 @@
+"""``airdet-ros``: the ROS 1 node (rospy). Subscribes an image topic (newest frame wins, drops counted), publishes
+``~detections`` (vision_msgs/Detection2DArray, Noetic's definition, generated at run time: no vision_msgs package
+is needed), ``~image_annotated`` (sensor_msgs/Image rgb8), ``~diagnostics`` (std_msgs/String, JSON, 1 Hz) and
+``~classes`` (latched std_msgs/String, JSON list). Commands, std_msgs/String JSON on:
+
+- ``~add_class``: ``{"name": "helmet", "boxes": [[x1, y1, x2, y2], ...], "images": [paths] (optional: without it
+  each box is on the last received frame), "replace": false}``
+- ``~remove_class``: ``{"name": "helmet"}``
+
+Each command's outcome goes to ``~events`` (JSON ``{"ok": true|false, "command", "name", "classes"|"error"}``).
+Parameters: ``~image_topic`` (default /camera/image_raw), ``~compressed`` (default: the topic ends in
+/compressed), ``~checkpoint`` (default: the shipped airdet_lite0), ``~bank``, ``~score_threshold`` (0.3),
+``~device`` (cpu), ``~threads`` (0: torch's default).
+"""
+from __future__ import annotations
+
+import json
+import threading
+
+import numpy as np
+import rospy
+from sensor_msgs.msg import CompressedImage, Image
+from std_msgs.msg import String
+
+from ..sinks.ros_messages import DETECTION_ARRAY, typestore
+from ..sources.rosbag import COMPRESSED, IMAGE, decode_image
+from .core import DetectorNode, Processed
+
+
+def detection_message_classes() -> dict:
+    """rospy-usable classes for vision_msgs/Detection2DArray and its parts, generated from the definition."""
+    import genpy.dynamic
+
+    text, _ = typestore(False).generate_msgdef(DETECTION_ARRAY, ros_version=1)
+    return genpy.dynamic.generate_dynamic("vision_msgs/Detection2DArray", text)
+
+
+def to_detection_array(classes: dict, p: Processed, names: list[str]):
+    T = classes
+    header = T["std_msgs/Header"](stamp=p.stamp or rospy.Time.now(), frame_id=p.frame_id)
+    pose = T["geometry_msgs/PoseWithCovariance"]()
+    pose.pose.orientation.w = 1.0
+    out = []
+    for (x1, y1, x2, y2), score, label in zip(p.detections.boxes_xyxy.tolist(), p.detections.scores.tolist(),
+                                              p.detections.labels.tolist()):
+        hyp = T["vision_msgs/ObjectHypothesisWithPose"](id=int(label), score=float(score), pose=pose)
+        center = T["geometry_msgs/Pose2D"](x=(x1 + x2) / 2, y=(y1 + y2) / 2, theta=0.0)
+        bbox = T["vision_msgs/BoundingBox2D"](center=center, size_x=x2 - x1, size_y=y2 - y1)
+        out.append(T["vision_msgs/Detection2D"](header=header, results=[hyp], bbox=bbox))
+    return T["vision_msgs/Detection2DArray"](header=header, detections=out)
+
+
+def to_image(rgb: np.ndarray, p: Processed) -> Image:
+    msg = Image()
+    msg.header.stamp = p.stamp or rospy.Time.now()
+    msg.header.frame_id = p.frame_id
+    msg.height, msg.width = rgb.shape[:2]
+    msg.encoding, msg.is_bigendian, msg.step = "rgb8", 0, rgb.shape[1] * 3
+    msg.data = np.ascontiguousarray(rgb).tobytes()
+    return msg
+
+
+def main() -> None:
+    rospy.init_node("airdet")
+    threads = int(rospy.get_param("~threads", 0))
+    if threads > 0:
+        import torch
+
+        torch.set_num_threads(threads)
+    from ..bank_tools import open_detector
+
+    topic = rospy.get_param("~image_topic", "/camera/image_raw")
+    compressed = bool(rospy.get_param("~compressed", topic.rstrip("/").endswith("compressed")))
+    det = open_detector(rospy.get_param("~checkpoint", "") or None, None, rospy.get_param("~device", "cpu"))
+    core = DetectorNode(det, rospy.get_param("~bank", "") or None, float(rospy.get_param("~score_threshold", 0.3)))
+    msg_classes = detection_message_classes()
+    pub_det = rospy.Publisher("~detections", msg_classes["vision_msgs/Detection2DArray"], queue_size=5)
+    pub_img = rospy.Publisher("~image_annotated", Image, queue_size=1)
+    pub_diag = rospy.Publisher("~diagnostics", String, queue_size=1)
+    pub_classes = rospy.Publisher("~classes", String, queue_size=1, latch=True)
+    pub_events = rospy.Publisher("~events", String, queue_size=10)
+    names = lambda: json.dumps(core.classes())  # noqa: E731
+    pub_classes.publish(String(names()))
+
+    def on_image(msg) -> None:
+        try:
+            rgb = decode_image(msg, COMPRESSED if compressed else IMAGE, f"{topic} message")
+        except ValueError as e:
+            rospy.logwarn_throttle(5, f"airdet: skipped a frame: {e}")
+            return
+        core.submit(rgb, msg.header.stamp, msg.header.frame_id)
+
+    def command(kind: str):
+        def handle(msg: String) -> None:
+            try:
+                req = json.loads(msg.data)
+                if not isinstance(req, dict) or not isinstance(req.get("name"), str):
+                    raise ValueError('expected JSON {"name": ..., ...}')
+                if kind == "add_class":
+                    classes = core.add_class(req["name"], req.get("boxes") or [], req.get("images"),
+                                             bool(req.get("replace", False)))
+                else:
+                    classes = core.remove_class(req["name"])
+                event = {"ok": True, "command": kind, "name": req["name"], "classes": classes}
+                pub_classes.publish(String(names()))
+            except (ValueError, KeyError, TypeError, OSError) as e:
+                event = {"ok": False, "command": kind, "error": str(e.args[0] if isinstance(e, KeyError) else e)}
+                rospy.logwarn(f"airdet: {kind} refused: {event['error']}")
+            pub_events.publish(String(json.dumps(event)))
+        return handle
+
+    rospy.Subscriber(topic, CompressedImage if compressed else Image, on_image, queue_size=1, buff_size=2**24)
+    rospy.Subscriber("~add_class", String, command("add_class"), queue_size=10)
+    rospy.Subscriber("~remove_class", String, command("remove_class"), queue_size=10)
+    rospy.Timer(rospy.Duration(1.0), lambda _: pub_diag.publish(String(json.dumps(core.diagnostics()))))
+    rospy.loginfo(f"airdet: {len(core.classes())} classes, listening on {topic}")
+    stop = threading.Event()
+    rospy.on_shutdown(stop.set)
+    while not stop.is_set():
+        p = core.step(timeout=0.2)
+        if p is None:
+            continue
+        pub_det.publish(to_detection_array(msg_classes, p, core.classes()))
+        pub_img.publish(to_image(p.annotated, p))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,44 @@
+"""The ROS node's transport-free core (what the rospy wrapper and an rclpy node call): no ROS needed."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from airdet.api import Detector
+from airdet.ros.core import DetectorNode
+from tests.robot.helpers import scene_frames, tiny_detector
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory):
+    return tiny_detector(tmp_path_factory.mktemp("roscore"))[1]
+
+
+def test_frames_in_detections_out_and_run_time_classes(ckpt, tmp_path):
+    bank = tmp_path / "node.classes"
+    node = DetectorNode(Detector.from_checkpoint(ckpt), bank, score_threshold=0.0)
+    with pytest.raises(ValueError, match="no frame received yet"):
+        node.add_class("star", [[10, 10, 60, 60]])
+    frames = scene_frames(3, seed=4)
+    node.submit(frames[0], stamp=1, frame_id="cam")
+    assert node.step(timeout=0.01) is None  # no class yet: nothing to detect
+    node.submit(frames[1], stamp=2, frame_id="cam")
+    assert node.add_class("star", [[10, 10, 60, 60], [20, 20, 90, 90]]) == ["star"]  # two shots on the last frame
+    assert bank.is_file()
+    for i, f in enumerate(frames):
+        node.submit(f, stamp=10 + i, frame_id="cam")
+    p = node.step(timeout=0.01)
+    assert p.stamp == 12 and p.frame_id == "cam"  # the newest frame; the three waiting before it were dropped
+    want = node.detector.detect(frames[2], score_threshold=0.0)
+    np.testing.assert_allclose(p.detections.boxes_xyxy, want.boxes_xyxy)
+    assert p.annotated.shape == frames[2].shape
+    d = node.diagnostics()
+    assert d["received"] == 5 and d["dropped"] == 3 and d["processed"] == 1 and d["classes"] == ["star"]
+    again = DetectorNode(Detector.from_checkpoint(ckpt), bank)  # a restart keeps the classes
+    assert again.classes() == ["star"]
+    with pytest.raises(KeyError):
+        again.remove_class("ring")
+    assert again.remove_class("star") == [] and not bank.exists()
+    with pytest.raises(ValueError, match="outside"):
+        node.add_class("bad", [[0, 0, 900, 900]])
+    assert node.classes() == ["star"]

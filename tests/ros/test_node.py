@@ -1,0 +1,121 @@
+"""The ROS 1 node against a real roscore on loopback (Debian's ROS packages; `make test-ros` installs them): frames
+published into the image topic, a class added from a box on a frame, its detections on ~detections, and the class
+still there after the node is killed and restarted."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+rospy = pytest.importorskip("rospy", reason="rospy not importable: `make test-ros` installs Debian's ROS 1 packages")
+if shutil.which("roscore") is None:
+    pytest.skip("no roscore: `make test-ros` installs Debian's ros-core", allow_module_level=True)
+
+from tests.robot.helpers import scene_frames, tiny_detector  # noqa: E402
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def master(tmp_path_factory):
+    port = free_port()
+    env = dict(os.environ, ROS_MASTER_URI=f"http://127.0.0.1:{port}", ROS_IP="127.0.0.1",
+               ROS_HOME=str(tmp_path_factory.mktemp("roshome")))
+    proc = subprocess.Popen(["roscore", "-p", str(port)], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    os.environ.update({k: env[k] for k in ("ROS_MASTER_URI", "ROS_IP", "ROS_HOME")})
+    import rosgraph
+
+    deadline = time.time() + 60
+    while not rosgraph.is_master_online() and time.time() < deadline:
+        time.sleep(0.2)
+    assert rosgraph.is_master_online(), "roscore did not start"
+    yield env
+    os.killpg(proc.pid, signal.SIGTERM)
+    proc.wait(timeout=30)
+
+
+def start_node(env, ckpt, bank):
+    return subprocess.Popen([sys.executable, "-m", "airdet.ros.node", "__name:=airdet", "_image_topic:=/cam/image",
+                             f"_checkpoint:={ckpt}", f"_bank:={bank}", "_score_threshold:=0.0", "_threads:=1"],
+                            env={**env, "PYTHONPATH": os.pathsep.join(sys.path)}, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+
+
+def to_image(rgb: np.ndarray, stamp):
+    from sensor_msgs.msg import Image
+
+    msg = Image()
+    msg.header.stamp, msg.header.frame_id = stamp, "cam"
+    msg.height, msg.width = rgb.shape[:2]
+    msg.encoding, msg.step, msg.data = "rgb8", rgb.shape[1] * 3, rgb.tobytes()
+    return msg
+
+
+@pytest.mark.slow
+def test_node_detects_a_class_added_at_run_time_and_keeps_it_across_a_restart(master, tmp_path):
+    from sensor_msgs.msg import Image
+    from std_msgs.msg import String
+
+    from airdet.ros.node import detection_message_classes
+
+    _, ckpt, _ = tiny_detector(tmp_path)
+    bank = tmp_path / "node.classes"
+    rospy.init_node("airdet_test", anonymous=True, disable_signals=True)
+    classes = detection_message_classes()
+    got = {"detections": [], "events": [], "classes": [], "image": 0}
+    rospy.Subscriber("/airdet/detections", classes["vision_msgs/Detection2DArray"],
+                     lambda m: got["detections"].append(m), queue_size=10)
+    rospy.Subscriber("/airdet/events", String, lambda m: got["events"].append(json.loads(m.data)), queue_size=10)
+    rospy.Subscriber("/airdet/classes", String, lambda m: got["classes"].append(json.loads(m.data)), queue_size=10)
+    rospy.Subscriber("/airdet/image_annotated", Image, lambda m: got.__setitem__("image", got["image"] + 1))
+    pub = rospy.Publisher("/cam/image", Image, queue_size=1)
+    add = rospy.Publisher("/airdet/add_class", String, queue_size=1, latch=True)
+    frames = scene_frames(4, seed=7)
+
+    def wait(cond, timeout=90, publish=True):
+        deadline = time.time() + timeout
+        i = 0
+        while time.time() < deadline and not cond():
+            if publish:
+                pub.publish(to_image(frames[i % 4], rospy.Time.from_sec(1000 + i)))
+                i += 1
+            time.sleep(0.2)
+        return cond()
+
+    node = start_node(master, ckpt, bank)
+    try:
+        assert wait(lambda: got["classes"] == [[]] or [] in got["classes"]), "the node did not come up"
+        add.publish(String(json.dumps({"name": "star", "boxes": [[10, 10, 60, 60]]})))  # on the last frame
+        assert wait(lambda: any(e.get("ok") for e in got["events"])), got["events"]
+        assert got["events"][-1]["classes"] == ["star"]
+        assert wait(lambda: any(len(m.detections) for m in got["detections"]))
+        m = next(m for m in got["detections"] if len(m.detections))
+        assert m.header.frame_id == "cam" and m.header.stamp.secs >= 1000
+        assert m.detections[0].results[0].id == 0 and m.detections[0].bbox.size_x > 0
+        assert got["image"] > 0
+        bad = rospy.Publisher("/airdet/remove_class", String, queue_size=1, latch=True)
+        bad.publish(String(json.dumps({"name": "ring"})))
+        assert wait(lambda: any(not e["ok"] for e in got["events"]), publish=False)
+    finally:
+        node.send_signal(signal.SIGKILL)
+        node.wait()
+    got["classes"].clear()
+    node = start_node(master, ckpt, bank)  # killed and restarted: the class is still there
+    try:
+        assert wait(lambda: ["star"] in got["classes"], publish=False), got["classes"]
+    finally:
+        node.terminate()
+        node.wait(timeout=30)
