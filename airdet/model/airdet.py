@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
+from torch.profiler import record_function
 from torchvision.ops import roi_align
 
 from ..structures import ClassPrototypes
@@ -123,16 +124,23 @@ class AirDet(nn.Module):
         """
         if self.training and gt_boxes is None:
             raise ValueError("training mode needs gt_boxes (one tensor per branch)")
-        batch, image_sizes, box_scales = self.transform(images)
-        feats = self.backbone(batch)
-        fused = self.fusion({lv: feats[lv][query_index] for lv in self.fusion.levels}, prototypes.rpn_kernels)
+        # The named stages show up in torch.profiler traces (benchmarks/speed.py reads them); outside a profiler
+        # record_function costs about a microsecond.
+        with record_function("airdet.backbone"):
+            batch, image_sizes, box_scales = self.transform(images)
+            feats = self.backbone(batch)
+        with record_function("airdet.fusion"):
+            fused = self.fusion({lv: feats[lv][query_index] for lv in self.fusion.levels}, prototypes.rpn_kernels)
         gt = None if gt_boxes is None else [g * box_scales[q] for g, q in zip(gt_boxes, query_index.tolist())]
-        proposals, rpn_losses = self.rpn(fused, image_sizes[query_index], gt)
-        boxes, roi_branch, targets = self.roi_heads.select(proposals, gt)
-        rois = torch.cat([query_index[roi_branch, None].to(boxes.dtype), boxes], dim=1)
-        roi_feats, query_terms = self.pool_query_rois(feats["res4"], rois)
-        detections, head_losses = self.roi_heads(roi_feats, query_terms, boxes, roi_branch, prototypes.roi,
-                                                 query_index, labels, image_sizes, targets, score_threshold)
+        with record_function("airdet.rpn"):
+            proposals, rpn_losses = self.rpn(fused, image_sizes[query_index], gt)
+        with record_function("airdet.pooling"):
+            boxes, roi_branch, targets = self.roi_heads.select(proposals, gt)
+            rois = torch.cat([query_index[roi_branch, None].to(boxes.dtype), boxes], dim=1)
+            roi_feats, query_terms = self.pool_query_rois(feats["res4"], rois)
+        with record_function("airdet.head"):
+            detections, head_losses = self.roi_heads(roi_feats, query_terms, boxes, roi_branch, prototypes.roi,
+                                                     query_index, labels, image_sizes, targets, score_threshold)
         for det, scale in zip(detections, box_scales):
             det["boxes"] = det["boxes"] / scale
         return detections, {**rpn_losses, **head_losses}

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
+from torch.profiler import record_function
 from torchvision.ops import batched_nms, box_iou
 
 from .box_coding import BalancedSampler, BoxCoder, Matcher
@@ -110,7 +111,8 @@ class RelationROIHeads(nn.Module):
             roi_labels, roi_targets, negative = targets
             return [], self.losses(logits, deltas, roi_labels, roi_targets, query_index[roi_branch], negative)
         threshold = self.score_threshold if score_threshold is None else score_threshold
-        return self.postprocess(logits, deltas, boxes, roi_branch, query_index, labels, image_sizes, threshold), {}
+        with record_function("airdet.postprocess"):
+            return self.postprocess(logits, deltas, boxes, roi_branch, query_index, labels, image_sizes, threshold), {}
 
     def losses(self, logits: Tensor, deltas: Tensor, labels: Tensor, targets: Tensor, roi_query: Tensor,
                negative: Tensor) -> dict[str, Tensor]:
