@@ -228,6 +228,16 @@ def _bench_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_validation(args: argparse.Namespace) -> int:
+    from .bench.validation import build_validation
+
+    r = build_validation(args.bench, seed=args.seed, group_fraction=args.group_fraction, progress=not args.no_progress)
+    print(f"validation split: {len(r['held_out_base'])} base classes of {len(r['held_out_groups'])} groups held out "
+          f"({r['base_remaining']} left for training); " + ", ".join(
+              f"{s}: {len(c)} classes" for s, c in r["splits"].items()) + f"; {r['build_seconds']} s")
+    return 0
+
+
 def _presets(args: argparse.Namespace) -> int:
     from .config import preset_names
 
@@ -504,7 +514,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_finetune)
     p = sub.add_parser("bench", help="the synthetic few-shot benchmark")
-    bench = p.add_subparsers(dest="bench_command", required=True, metavar="{build,demo-set}")
+    bench = p.add_subparsers(dest="bench_command", required=True, metavar="{build,demo-set,validation}")
     b = bench.add_parser("build", help="render the benchmark's stored test sets and write its manifest")
     b.add_argument("--preset", default="default", choices=("tiny", "default"))
     b.add_argument("--out", default="data/synth")
@@ -517,6 +527,13 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--classes", type=positive_int, default=5)
     b.add_argument("--queries", type=positive_int, default=20)
     b.set_defaults(func=_bench_demo_set)
+    b = bench.add_parser("validation", help="carve a validation novel split out of a built benchmark's base classes "
+                                            "(test sets untouched; training then excludes those classes)")
+    b.add_argument("--bench", required=True)
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--group-fraction", type=unit_float, default=0.05, help="share of base groups held out")
+    b.add_argument("--no-progress", action="store_true")
+    b.set_defaults(func=_bench_validation)
     p = sub.add_parser("presets", help="list the model presets")
     p.set_defaults(func=_presets)
     p = sub.add_parser("info", help="parameter counts of a preset or config")

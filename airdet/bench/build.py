@@ -127,8 +127,12 @@ def _jpeg(img: np.ndarray) -> bytes:
 
 def render_split(out: Path, split: str, classes: list[BenchClass], by_name: dict[str, ObjectAsset],
                  distractors: list[str], backgrounds: list, p: BenchPreset, seed: int, stats: dict, progress: bool,
-                 files: dict[str, str]) -> None:
+                 files: dict[str, str], split_index: int | None = None) -> None:
+    """Render one split's test scenes and support images (``split_index`` seeds its random streams; default its
+    position in SPLITS, so the stored test sets never depend on what else is rendered)."""
     from tqdm import tqdm
+
+    index = SPLITS.index(split) if split_index is None else split_index
 
     h, w = p.scene_size
     cats = [{"id": c.id, "name": c.name, "level": c.level} for c in classes]
@@ -136,7 +140,7 @@ def render_split(out: Path, split: str, classes: list[BenchClass], by_name: dict
         images, anns = [], []
         n = p.test_scenes if part == "test" else p.support_renders * len(classes)
         for i in tqdm(range(n), desc=f"{split}/{part}", disable=not progress, leave=False):
-            rng = np.random.default_rng([seed, SPLITS.index(split), 0 if part == "test" else 1, i])
+            rng = np.random.default_rng([seed, index, 0 if part == "test" else 1, i])
             if part == "test":
                 present = rng.choice(len(classes), size=int(rng.integers(1, min(3, len(classes)) + 1)), replace=False)
                 objs = []

@@ -34,7 +34,11 @@ class SyntheticEpisodes(Dataset):
                  context: int = 16, seed: int = 0, repeats: int = 10, scene_size: tuple[int, int] | None = None
                  ) -> None:
         meta = json.loads((Path(bench_dir) / "splits.json").read_text())
-        self.assets = [ObjectAsset(**meta["base_assets"][n]) for n in meta["base"]]
+        from .validation import held_out_classes
+
+        # classes held out for the validation split (airdet bench validation) are never trained on
+        self.held_out = held_out_classes(bench_dir)
+        self.assets = [ObjectAsset(**meta["base_assets"][n]) for n in meta["base"] if n not in self.held_out]
         if len(self.assets) < ways:
             raise ValueError(f"{bench_dir}: {len(self.assets)} base classes, fewer than ways={ways}")
         self.backgrounds = [tuple(b) for b in meta["backgrounds"]]

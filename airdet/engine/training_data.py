@@ -37,7 +37,9 @@ def build_episodes(cfg: AirDetConfig, info: DistInfo | None = None) -> tuple[Epi
                                f"run: airdet bench build --out {d.synthetic}")
         episodes = SyntheticEpisodes(d.synthetic, d.shots, d.ways, cfg.model.input.support_size,
                                      cfg.model.input.support_context, cfg.train.seed, d.synthetic_repeats)
-        return episodes, f"synthetic: {len(episodes.assets)} base classes from {d.synthetic}, rendered on the fly"
+        held = f" ({len(episodes.held_out)} held out for validation)" if episodes.held_out else ""
+        return episodes, (f"synthetic: {len(episodes.assets)} base classes{held} from {d.synthetic}, rendered on "
+                          "the fly")
     if not d.train_json:
         raise DatasetError("data.train_json is not set: give the COCO-format training annotations")
     ds = load_coco(d.train_json, d.train_images or None, name="train")

@@ -118,3 +118,40 @@ def test_source_loading_keeps_pils_decompression_bomb_limit(tmp_path):
     assert load_file_cutout(tmp_path / "cut.png") is not None
     assert load_background("file", str(tmp_path / "bg.png")).shape[2] == 3
     assert Image.MAX_IMAGE_PIXELS == limit
+
+
+def test_validation_split_is_disjoint_leaves_the_test_sets_identical_and_is_not_trained_on(tiny, tmp_path):
+    import hashlib
+    import shutil
+
+    from airdet.bench.validation import VAL_SPLITS, build_validation
+    from airdet.cli import main
+
+    src, manifest = tiny
+    out = tmp_path / "bench"
+    shutil.copytree(src, out)
+    before = SyntheticEpisodes(out, shots=1, ways=2)
+    assert main(["bench", "validation", "--bench", str(out), "--group-fraction", "0.5", "--no-progress"]) == 0
+    for rel, sha in manifest["files"].items():  # every stored test file is byte-identical
+        assert hashlib.sha256((out / rel).read_bytes()).hexdigest() == sha, rel
+    val = json.loads((out / "val_splits.json").read_text())
+    held = set(val["held_out_base"])
+    meta = json.loads((out / "splits.json").read_text())
+    novel = {a for cs in meta["novel"].values() for c in cs for a in c["query_assets"] + c["support_assets"]}
+    for split in VAL_SPLITS:
+        test = load_coco(out / split / "test" / "instances.json")
+        sup = load_coco(out / split / "supports" / "instances.json")
+        assert len(test.images) == 16 and len(test.categories) >= 2 and set(test.categories) == set(sup.categories)
+        for c in val["splits"][split]:
+            assets = set(c["query_assets"] + c["support_assets"])
+            assert assets <= held and not assets & novel
+    after = SyntheticEpisodes(out, shots=1, ways=2)
+    assert len(after.assets) == len(before.assets) - len(held)
+    assert not held & {a.name for a in after.assets}
+    with pytest.raises(FileExistsError):
+        build_validation(out, group_fraction=0.5, progress=False)
+    again = tmp_path / "again"
+    shutil.copytree(src, again)
+    build_validation(again, group_fraction=0.5, progress=False)
+    assert (again / "val_splits.json").read_bytes().split(b'"build_seconds"')[0] == \
+        (out / "val_splits.json").read_bytes().split(b'"build_seconds"')[0]  # same seed, same split and files
