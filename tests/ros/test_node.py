@@ -75,12 +75,13 @@ def test_node_detects_a_class_added_at_run_time_and_keeps_it_across_a_restart(ma
     bank = tmp_path / "node.classes"
     rospy.init_node("airdet_test", anonymous=True, disable_signals=True)
     classes = detection_message_classes()
-    got = {"detections": [], "events": [], "classes": [], "image": 0}
+    got = {"detections": [], "events": [], "classes": [], "image": 0, "diag": []}
     rospy.Subscriber("/airdet/detections", classes["vision_msgs/Detection2DArray"],
                      lambda m: got["detections"].append(m), queue_size=10)
     rospy.Subscriber("/airdet/events", String, lambda m: got["events"].append(json.loads(m.data)), queue_size=10)
     rospy.Subscriber("/airdet/classes", String, lambda m: got["classes"].append(json.loads(m.data)), queue_size=10)
     rospy.Subscriber("/airdet/image_annotated", Image, lambda m: got.__setitem__("image", got["image"] + 1))
+    rospy.Subscriber("/airdet/diagnostics", String, lambda m: got["diag"].append(json.loads(m.data)), queue_size=5)
     pub = rospy.Publisher("/cam/image", Image, queue_size=1)
     add = rospy.Publisher("/airdet/add_class", String, queue_size=1, latch=True)
     frames = scene_frames(4, seed=7)
@@ -98,6 +99,7 @@ def test_node_detects_a_class_added_at_run_time_and_keeps_it_across_a_restart(ma
     node = start_node(master, ckpt, bank)
     try:
         assert wait(lambda: got["classes"] == [[]] or [] in got["classes"]), "the node did not come up"
+        assert wait(lambda: got["diag"] and got["diag"][-1]["received"] > 0), "no frame reached the node"
         add.publish(String(json.dumps({"name": "star", "boxes": [[10, 10, 60, 60]]})))  # on the last frame
         assert wait(lambda: any(e.get("ok") for e in got["events"])), got["events"]
         assert got["events"][-1]["classes"] == ["star"]
@@ -112,6 +114,9 @@ def test_node_detects_a_class_added_at_run_time_and_keeps_it_across_a_restart(ma
     finally:
         node.send_signal(signal.SIGKILL)
         node.wait()
+    # latched commands would reach the next node too (and remove a class there): take them back first
+    add.unregister()
+    bad.unregister()
     got["classes"].clear()
     node = start_node(master, ckpt, bank)  # killed and restarted: the class is still there
     try:
@@ -119,3 +124,49 @@ def test_node_detects_a_class_added_at_run_time_and_keeps_it_across_a_restart(ma
     finally:
         node.terminate()
         node.wait(timeout=30)
+
+
+@pytest.mark.slow
+def test_a_bag_played_through_the_node_gives_what_airdet_detect_gives(master, tmp_path):
+    """The node and `airdet detect --source BAG` on the same recorded frames: the same boxes, scores and classes."""
+    from sensor_msgs.msg import Image
+
+    from airdet.cli import main
+    from airdet.ros.node import detection_message_classes
+    from airdet.sources import BagSource
+    from tests.robot.helpers import write_bag
+
+    _, ckpt, bank = tiny_detector(tmp_path)
+    bag = write_bag(tmp_path / "rec.bag", scene_frames(3, seed=13), ros2=False)
+    out = tmp_path / "out"
+    assert main(["detect", "--bank", str(bank), "--checkpoint", str(ckpt), "--source", str(bag), "--topic",
+                 "/camera/image_raw", "--score", "0", "--out", str(out), "--draw", "none", "--no-progress"]) == 0
+    lines = [json.loads(line) for line in (out / "detections.jsonl").read_text().splitlines()]
+    if not rospy.core.is_initialized():
+        rospy.init_node("airdet_test", anonymous=True, disable_signals=True)
+    got = {}
+    classes = detection_message_classes()
+    rospy.Subscriber("/airdet/detections", classes["vision_msgs/Detection2DArray"],
+                     lambda m: got.setdefault(m.header.stamp.to_nsec(), m), queue_size=10)
+    pub = rospy.Publisher("/cam/image", Image, queue_size=1)
+    node = start_node(master, ckpt, bank)
+    try:
+        frames = list(BagSource(bag, "/camera/image_raw"))
+        for f in frames:  # one at a time: the node processes every frame
+            stamp = rospy.Time(*f.stamp)
+            deadline = time.time() + 90
+            while stamp.to_nsec() not in got and time.time() < deadline:
+                pub.publish(to_image(f.image, stamp))
+                time.sleep(0.3)
+            assert stamp.to_nsec() in got, "no detections for a played frame"
+    finally:
+        node.terminate()
+        node.wait(timeout=30)
+    for f, line in zip(frames, lines):
+        m = got[rospy.Time(*f.stamp).to_nsec()]
+        assert len(m.detections) == len(line["boxes"])
+        for d, (x1, y1, x2, y2), score, name in zip(m.detections, line["boxes"], line["scores"], line["names"]):
+            assert (d.bbox.center.x, d.bbox.center.y, d.bbox.size_x, d.bbox.size_y) == pytest.approx(
+                ((x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1), abs=0.02)
+            assert d.results[0].score == pytest.approx(score, abs=1e-4)
+            assert ["star", "ring"][d.results[0].id] == name

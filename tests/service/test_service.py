@@ -159,3 +159,22 @@ def test_health_answers_while_a_detect_runs(service, monkeypatch):
     assert time.perf_counter() - t0 < 0.5 and not done
     t.join()
     assert done == [200]
+
+
+def test_a_source_feeds_the_stream(service, tmp_path):
+    from airdet.service.server import feed
+
+    client, console, _ = service
+    assert add(client).status_code == 201
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i, f in enumerate(scene_frames(5, seed=12)):
+        Image.fromarray(f).save(frames / f"{i}.png")
+    thread = feed(console, str(frames), max_fps=50)
+    thread.join(timeout=30)
+    deadline = time.time() + 30
+    while time.time() < deadline and console.metrics()["frames_done"] + console.metrics()["frames_dropped"] < 5:
+        time.sleep(0.05)
+    m = console.metrics()
+    assert m["frames_posted"] == 5 and m["frames_done"] + m["frames_dropped"] == 5 and m["frames_done"] >= 1
+    assert client.get("/stream/latest").json()["seq"] == 5  # the last frame is always processed
