@@ -27,7 +27,7 @@ train:
   seed: 0
   batch_size: 1                   # one 2-way 5-shot episode per iteration
   max_iter: 500
-  # docs/results.md (second session): with SGD, lr 0.002, head group x2 this recipe recovers the proposals
+  # docs/results.md (second session): measured on the AirDet twin: with SGD, lr 0.002, head group x2 it recovers the proposals
   # (recall 43.5 % vs 26.1 %) and demo AP50 7.5 vs 2.2: AdamW at 1e-4 was the main cause of its regression.
   # Kept as run, so that the runs above still match their recipe.
   optimizer: adamw
