@@ -39,6 +39,31 @@ def load_bank_into(det: Any, bank: str | Path, create: bool = False) -> None:
                                 f"X1,Y1,X2,Y2 --bank {bank}`)")
 
 
+def persist_bank(det: Any, bank: str | Path | None) -> None:
+    """Save ``det``'s classes to ``bank`` atomically (None: nowhere); with no class left, remove the file."""
+    if bank is None:
+        return
+    bank = Path(bank)
+    if det.classes:
+        det.save_classes(bank)
+    elif bank.exists():
+        bank.unlink()  # an empty bank is no file
+
+
+def add_and_persist(det: Any, bank: str | Path | None, name: str, images: list, boxes: list,
+                    replace: bool = False) -> None:
+    """``det.add_class`` then ``persist_bank``; if the save fails a new class is taken out again, so memory and disk
+    agree (the console and the ROS node both add classes this way)."""
+    existed = name in det.classes
+    det.add_class(name, images, boxes, replace=replace)
+    try:
+        persist_bank(det, bank)
+    except BaseException:
+        if not existed:
+            det.remove_class(name)
+        raise
+
+
 def parse_box(text: str) -> list[float]:
     """``"X1,Y1,X2,Y2"`` -> four floats (pixels)."""
     try:
@@ -142,5 +167,5 @@ def contact_sheet(entries: list[BankEntry], out: str | Path, thumb: int = 128, t
     return Path(out)
 
 
-__all__ = ["open_detector", "load_bank_into", "parse_box", "add_from_coco", "bank_entries", "remove_from_bank",
+__all__ = ["open_detector", "load_bank_into", "persist_bank", "add_and_persist", "parse_box", "add_from_coco", "bank_entries", "remove_from_bank",
            "contact_sheet", "ClassBankError"]

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..api import Detector
+from ..bank_tools import add_and_persist, persist_bank
 from ..io import load_image
 from ..structures import Detections
 from ..visualize import draw_detections
@@ -106,21 +107,14 @@ class DetectorNode:
                 raise ValueError("no frame received yet: the boxes need a frame (or give image paths)")
             images = [self._last_frame] * len(boxes)
         images = [load_image(im, what=f"class {name!r} image {i}") for i, im in enumerate(images)]
-        existed = name in self.detector.classes
         with self._model:
-            self.detector.add_class(name, images, boxes, replace=replace)
-            try:
-                self._save()
-            except BaseException:
-                if not existed:
-                    self.detector.remove_class(name)
-                raise
+            add_and_persist(self.detector, self.bank, name, images, boxes, replace)
         return self.detector.classes
 
     def remove_class(self, name: str) -> list[str]:
         with self._model:
             self.detector.remove_class(name)
-            self._save()
+            persist_bank(self.detector, self.bank)
         return self.detector.classes
 
     def classes(self) -> list[str]:
@@ -128,11 +122,3 @@ class DetectorNode:
 
     def diagnostics(self) -> dict[str, Any]:
         return self.stats.as_dict(self.detector.classes)
-
-    def _save(self) -> None:
-        if self.bank is None:
-            return
-        if self.detector.classes:
-            self.detector.save_classes(self.bank)
-        elif self.bank.exists():
-            self.bank.unlink()

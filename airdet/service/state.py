@@ -13,6 +13,7 @@ import numpy as np
 from PIL import Image
 
 from ..api import Detector
+from ..bank_tools import add_and_persist, persist_bank
 from ..io import load_image
 from ..visualize import draw_detections
 
@@ -104,26 +105,11 @@ class Console:
 
     def add_class(self, name: str, images: list[np.ndarray], boxes: list[list[float]], replace: bool = False) -> None:
         """Register and persist; on a failed save the class is taken out again (memory and disk agree)."""
-        existed = name in self.detector.classes
-        self.detector.add_class(name, images, boxes, replace=replace)
-        try:
-            self._persist()
-        except BaseException:
-            if not existed:
-                self.detector.remove_class(name)
-            raise
+        add_and_persist(self.detector, self.bank_path, name, images, boxes, replace)
 
     def remove_class(self, name: str) -> None:
         self.detector.remove_class(name)
-        self._persist()
-
-    def _persist(self) -> None:
-        if self.bank_path is None:
-            return
-        if self.detector.classes:
-            self.detector.save_classes(self.bank_path)
-        elif self.bank_path.exists():
-            self.bank_path.unlink()  # an empty bank is no file
+        persist_bank(self.detector, self.bank_path)
 
     # -- the stream ------------------------------------------------------------------------------------------------
     def post_frame(self, image: np.ndarray) -> int:
