@@ -297,8 +297,9 @@ def test_kill_9_during_training_checkpoints_always_leaves_a_loadable_latest(tmp_
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
         latest = latest_checkpoint(tmp_path)
-        assert latest is not None
-        meta = load_training_state(latest, model, opt, None, {"k": 1})
+        assert latest is not None, "the pointer names a checkpoint that is not there"
+        meta = load_training_state(latest, model, opt, None, {"k": 1})  # raises on a torn or corrupt checkpoint
+        assert meta["iteration"] >= start  # never an older state than the one the writer started from
         start = meta["iteration"]
     save_training_state(tmp_path, start + 1, model, opt, None, {"k": 1}, sampler_position=0)
     assert not list(tmp_path.glob(".*.tmp"))
