@@ -93,6 +93,16 @@ class ModelConfig:
 class DataConfig:
     synthetic: str = ""  # a built synthetic benchmark folder: train on its base classes, rendered on the fly
     synthetic_repeats: int = 10  # records per synthetic base class (one pass of the sampler)
+    # Heads-only training over cached backbone features (airdet/engine/feature_cache.py): a folder under which the
+    # cache of these settings is built once and reused ("" = render and run the backbone at every step).
+    feature_cache: str = ""
+    cache_scenes: int = 1200  # query scenes in the cache
+    cache_scene_shard: int = 50
+    cache_classes: int = 600  # base classes with cached support shots
+    cache_class_shard: int = 50
+    cache_shots: int = 8  # shots cached per class (an episode draws data.shots of them)
+    cache_seed: int = 0
+    cache_workers: int = 2  # processes building the cache
     train_json: str = ""  # COCO-format training annotations
     train_images: str = ""  # their image folder (default: the JSON's folder)
     base_classes: tuple[str, ...] = ()  # class names to train on; empty = all except novel_classes
@@ -139,6 +149,9 @@ class TrainConfig:
     checkpoint_period: int = 5000
     keep_last: int = 3
     log_period: int = 20  # losses are averaged over the period
+    # False: res5 runs on the support crops without its gradient (feature-cache training only; res5 still learns
+    # from the queries): most of a cached CPU step is the depth-wise convolutions' backward over the crops.
+    support_res5_grad: bool = True
     health: bool = True  # log per-module health at each log period (gradient / weight ratios, GLR, SCS, PRE)
     eval_period: int = 0  # 0 = no periodic evaluation
 
@@ -194,6 +207,8 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
 # dotted key -> (low, high), closed, None = unbounded; for lists, every element.
 RANGES: dict[str, tuple[float | None, float | None]] = {
     "model.backbone.frozen_stages": (0, 5),
+    "data.cache_scenes": (1, None), "data.cache_scene_shard": (1, None), "data.cache_classes": (2, None),
+    "data.cache_class_shard": (1, None), "data.cache_shots": (1, None), "data.cache_workers": (1, 64),
     "model.scs_fused_channels": (0, None), "model.scs_init_scale": (0, None),
     "model.input.min_size_train": (1, None), "model.input.min_size_test": (1, None), "model.input.max_size": (1, None),
     "model.input.support_size": (8, None), "model.input.support_context": (0, None),

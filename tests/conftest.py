@@ -60,3 +60,15 @@ def tiny_model():
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+@pytest.fixture(scope="session")
+def tiny_bench(tmp_path_factory):
+    """The tiny synthetic benchmark, built once per session through the CLI (`airdet bench build`), as a user would."""
+    import json
+
+    from airdet.cli import main
+
+    out = tmp_path_factory.mktemp("synth")
+    assert main(["bench", "build", "--preset", "tiny", "--out", str(out), "--no-progress"]) == 0
+    return out, json.loads((out / "manifest.json").read_text())

@@ -23,6 +23,7 @@ from ..data.episodes import EpisodeDataset, EpisodeSampler, collate_episodes, ep
 from ..model.airdet import AirDet
 from ..model.losses import LOSS_KEYS
 from .distributed import DistInfo, all_reduce_mean, barrier, cleanup, init_distributed
+from .feature_cache import CachedEpisodes, cache_spec, cached_inputs, collate_cached, ensure_cache
 from .health import ModuleHealth
 from .metrics_log import MetricsLog
 from .optim import build_optimizer, build_scheduler, schedule_steps
@@ -38,14 +39,22 @@ class TrainingError(RuntimeError):
 class EpisodeModel(nn.Module):
     """Support encoding + detection losses in one forward, so that DDP sees every parameter's use."""
 
-    def __init__(self, model: AirDet) -> None:
+    def __init__(self, model: AirDet, support_res5_grad: bool = True) -> None:
         super().__init__()
         self.model = model
+        self.support_res5_grad = support_res5_grad
 
     def forward(self, inputs: dict) -> dict[str, Tensor]:
-        prototypes = self.model.encode_supports(inputs["crops"], inputs["crop_boxes"])
-        _, losses = self.model(inputs["images"], prototypes, inputs["query_index"], inputs["labels"],
-                               inputs["gt_boxes"])
+        m = self.model
+        if "feats" in inputs:  # a feature-cache episode: the frozen backbone's outputs are given
+            kernels = {lv: inputs["kernels"][lv] for lv in m.fusion.levels}
+            prototypes = m.encode_support_features(kernels, inputs["support_res4"], inputs["crop_boxes"],
+                                                   self.support_res5_grad)
+            _, losses = m.forward_features(inputs["feats"], inputs["image_sizes"], inputs["box_scales"], prototypes,
+                                           inputs["query_index"], inputs["labels"], inputs["gt_boxes"])
+            return losses
+        prototypes = m.encode_supports(inputs["crops"], inputs["crop_boxes"])
+        _, losses = m(inputs["images"], prototypes, inputs["query_index"], inputs["labels"], inputs["gt_boxes"])
         return losses
 
 
@@ -91,10 +100,6 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
         raise ValueError(f"train.batch_size={t_cfg.batch_size} is not divisible by {info.world_size} ranks")
     per_rank = t_cfg.batch_size // info.world_size
     out = Path(t_cfg.output_dir)
-    if episodes is None:
-        episodes, prep_report = build_episodes(cfg, info)
-    else:
-        prep_report = f"{len(episodes.records)} given episode records"
     seed_everything(t_cfg.seed)
     # Each module from its own stream of the run's seed: the same initial weights on every rank (DDP also
     # broadcasts rank 0's), and presets that share a module start it identically.
@@ -104,7 +109,15 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
 
         source, _ = load_checkpoint(init_weights)
         model.load_state_dict(source.state_dict())
-    wrapper: nn.Module = EpisodeModel(model)
+    collate, to_inputs = collate_episodes, episode_inputs
+    if episodes is None and cfg.data.feature_cache:
+        episodes, prep_report = _cached_episodes(cfg, model, info, progress)
+        collate, to_inputs = collate_cached, cached_inputs
+    elif episodes is None:
+        episodes, prep_report = build_episodes(cfg, info)
+    else:
+        prep_report = f"{len(episodes.records)} given episode records"
+    wrapper: nn.Module = EpisodeModel(model, t_cfg.support_res5_grad)
     if info.enabled:
         wrapper = nn.parallel.DistributedDataParallel(
             wrapper, device_ids=[info.local_rank] if device.startswith("cuda") else None)
@@ -129,7 +142,7 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
     sampler = EpisodeSampler(len(episodes.records), t_cfg.seed, info.rank, info.world_size,
                              start=start_iter * t_cfg.batch_size, num_draws=t_cfg.max_iter * t_cfg.batch_size)
     loader = DataLoader(episodes, batch_size=per_rank, sampler=sampler, num_workers=cfg.data.num_workers,
-                        collate_fn=collate_episodes, persistent_workers=cfg.data.num_workers > 0)
+                        collate_fn=collate, persistent_workers=cfg.data.num_workers > 0)
     use_amp = t_cfg.amp and device.startswith("cuda")
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
     log = MetricsLog(out, info.is_main, start_iter)
@@ -148,7 +161,7 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
                                    or iteration == 0)
         if health is not None and logged:
             health.arm()
-        inputs = episode_inputs(batch, device)
+        inputs = to_inputs(batch, device)
         with torch.autocast("cuda", enabled=use_amp):
             losses = wrapper(inputs)
         total = sum(losses.values())
@@ -209,6 +222,24 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
         save_checkpoint(out / "model_final.safetensors", model, cfg, extra={"training": summary})
         (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def _cached_episodes(cfg: AirDetConfig, model: AirDet, info: DistInfo, progress: bool
+                     ) -> tuple[CachedEpisodes, str]:
+    """Build (rank 0) or wait for the feature cache of ``cfg.data``, and its episodes."""
+    d = cfg.data
+    spec = cache_spec(cfg, model.backbone)
+    t0 = time.perf_counter()
+    if info.is_main:
+        folder = ensure_cache(d.feature_cache, d.synthetic, model.backbone, cfg.model.backbone.name, spec,
+                              d.cache_workers, progress)
+    barrier(info)
+    folder = Path(d.feature_cache).expanduser() / spec.key()
+    episodes = CachedEpisodes(folder, d.shots, d.ways, cfg.train.seed)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    return episodes, (f"feature cache {folder}: {len(episodes.scenes)} scenes, {len(episodes.classes)} classes x "
+                      f"{spec.shots_per_class} shots, {manifest['bytes'] / 2**30:.2f} GiB, built in "
+                      f"{manifest['build_s']:.0f} s (ready after {time.perf_counter() - t0:.0f} s here)")
 
 
 def _rss_mb() -> float:

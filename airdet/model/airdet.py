@@ -10,15 +10,31 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 from torch.profiler import record_function
-from torchvision.ops import roi_align
 
 from ..structures import ClassPrototypes
 from .backbones.base import STRIDES, Backbone
 from .glr import MeanAggregator, ShotsAggregator
 from .roi_heads import RelationROIHeads
+from .roi_ops import roi_align_c4
 from .rpn import SupportGuidedRPN
 from .scs import CrossScaleFusion, SingleScaleAttention
 from .transform import ImageTransform
+
+
+def shot_kernels(feats: dict[str, Tensor], boxes: Tensor, levels: tuple[str, ...], pooler_size: int
+                 ) -> dict[str, Tensor]:
+    """Each support shot's RPN kernel per level: {level: [N, K, C_level]} from the crops' feature maps
+    ({level: [N * K, C, h, w]}) and the boxes in the crops [N, K, 4].
+
+    R_s with Conv and MLP fixed to 1, i.e. the spatial mean of a ROIAlign of the box (reference notes); the class's
+    kernel is the mean of its shots' kernels.
+    """
+    n, k = boxes.shape[:2]
+    idx = torch.arange(n * k, device=boxes.device, dtype=boxes.dtype)[:, None]
+    rois = torch.cat([idx, boxes.reshape(-1, 4)], dim=1)
+    s = pooler_size
+    return {level: roi_align_c4(feats[level], rois, (s, s), 1.0 / STRIDES[level])
+            .mean(dim=(2, 3)).unflatten(0, (n, k)) for level in levels}
 
 
 class AirDet(nn.Module):
@@ -63,9 +79,9 @@ class AirDet(nn.Module):
         """rois: [R, 5] (image index, XYXY in resized pixels) -> ROI features [R, C5, a, a]."""
         a = self.pooler_size
         if self.roi_pooling == "per_roi":
-            x = roi_align(source, rois, (2 * a, 2 * a), 1.0 / STRIDES["res4"], sampling_ratio=0, aligned=True)
+            x = roi_align_c4(source, rois, (2 * a, 2 * a), 1.0 / STRIDES["res4"])
             return self.backbone.roi_head(x)
-        return roi_align(source, rois, (a, a), 1.0 / STRIDES["res5"], sampling_ratio=0, aligned=True)
+        return roi_align_c4(source, rois, (a, a), 1.0 / STRIDES["res5"])
 
     def pool_query_rois(self, res4: Tensor, rois: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor] | None]:
         """rois [R, 5] of the query images -> (ROI features [R, C5, a, a], the classifier's query terms or None).
@@ -93,16 +109,34 @@ class AirDet(nn.Module):
         """
         n, k = crops.shape[:2]
         feats = self.backbone(self.transform.normalize(crops.flatten(0, 1)))
-        idx = torch.arange(n * k, device=crops.device, dtype=boxes.dtype)[:, None]
+        kernels = self.support_kernels(feats, boxes)
+        return self.encode_support_features(kernels, feats["res4"], boxes)
+
+    def support_kernels(self, feats: dict[str, Tensor], boxes: Tensor) -> dict[str, Tensor]:
+        """Each shot's RPN kernel per fusion level, {level: [N, K, C_level]}; see ``shot_kernels``."""
+        return shot_kernels(feats, boxes, self.fusion.levels, self.support_pooler_size)
+
+    def encode_support_features(self, kernels: dict[str, Tensor], res4: Tensor, boxes: Tensor,
+                                support_res5_grad: bool = True) -> ClassPrototypes:
+        """Prototypes from the shots' kernels ({level: [N, K, C]}, see ``support_kernels``), the crops' res4 maps
+        [N * K, C4, h, w] and boxes [N, K, 4]: what a training run over a feature cache starts from.
+
+        ``support_res5_grad=False`` runs res5 on the crops without recording its gradient (res5 still learns from
+        the queries; GLR and the rest of the head are unaffected): on a CPU the depth-wise convolutions' backward
+        over the K x N crops is most of a cached training step.
+        """
+        n, k = boxes.shape[:2]
+        idx = torch.arange(n * k, device=boxes.device, dtype=boxes.dtype)[:, None]
         rois = torch.cat([idx, boxes.reshape(-1, 4)], dim=1)
-        s = self.support_pooler_size
-        kernels = {}
-        for level in self.fusion.levels:
-            pooled = roi_align(feats[level], rois, (s, s), 1.0 / STRIDES[level], sampling_ratio=0, aligned=True)
-            # R_s with Conv and MLP fixed to 1 (spatial mean), then the mean over shots (reference notes).
-            kernels[level] = pooled.mean(dim=(2, 3)).unflatten(0, (n, k)).mean(dim=1)
-        shots = self.pool(self.roi_source(feats["res4"]), rois).unflatten(0, (n, k))  # [N, K, C5, a, a]
-        return ClassPrototypes(kernels, self.aggregator(shots))
+        if self.roi_pooling == "shared" and not support_res5_grad:
+            with torch.no_grad():
+                source = self.backbone.roi_head(res4)
+            shots = self.pool(source, rois)
+        else:
+            shots = self.pool(self.roi_source(res4), rois)
+        shots = shots.unflatten(0, (n, k))  # [N, K, C5, a, a]
+        # the mean over shots of each shot's kernel (reference notes)
+        return ClassPrototypes({lv: kv.mean(dim=1) for lv, kv in kernels.items()}, self.aggregator(shots))
 
     def forward(self, images: list[Tensor], prototypes: ClassPrototypes, query_index: Tensor, labels: Tensor,
                 gt_boxes: list[Tensor] | None = None, score_threshold: float | None = None
@@ -129,6 +163,18 @@ class AirDet(nn.Module):
         with record_function("airdet.backbone"):
             batch, image_sizes, box_scales = self.transform(images)
             feats = self.backbone(batch)
+        return self.forward_features(feats, image_sizes, box_scales, prototypes, query_index, labels, gt_boxes,
+                                     score_threshold)
+
+    def forward_features(self, feats: dict[str, Tensor], image_sizes: Tensor, box_scales: Tensor,
+                         prototypes: ClassPrototypes, query_index: Tensor, labels: Tensor,
+                         gt_boxes: list[Tensor] | None = None, score_threshold: float | None = None
+                         ) -> tuple[list[dict[str, Tensor]], dict[str, Tensor]]:
+        """``forward`` from the query images' backbone features on: {"res2", "res3", "res4"} -> [B, C, h, w],
+        image_sizes [B, 2] (resized h, w), box_scales [B, 4] (resized / input, per XYXY coordinate).
+
+        Training over a feature cache (a frozen backbone) enters here; ``forward`` is the backbone plus this.
+        """
         with record_function("airdet.fusion"):
             fused = self.fusion({lv: feats[lv][query_index] for lv in self.fusion.levels}, prototypes.rpn_kernels)
         gt = None if gt_boxes is None else [g * box_scales[q] for g, q in zip(gt_boxes, query_index.tolist())]

@@ -9,14 +9,9 @@ from airdet.data.dataset import load_coco
 from airdet.data.episodes import EpisodeSampler, collate_episodes, episode_inputs
 
 
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    """The tiny benchmark, built through the CLI (`airdet bench build`), as a user would."""
-    from airdet.cli import main
-
-    out = tmp_path_factory.mktemp("synth")
-    assert main(["bench", "build", "--preset", "tiny", "--out", str(out), "--no-progress"]) == 0
-    return out, json.loads((out / "manifest.json").read_text())
+@pytest.fixture
+def tiny(tiny_bench):
+    return tiny_bench
 
 
 def test_tiny_build_layout_and_stats(tiny):

@@ -1,0 +1,416 @@
+"""A feature cache for heads-only training on the synthetic benchmark: the frozen backbone's features of a fixed
+pool of rendered base-class query scenes and support shots, stored as fp16 memory maps, so that a training step
+runs only the modules that learn (SCS, RPN, res5, GLR, the relation head with PRE).
+
+With the backbone frozen up to res4 (``model.backbone.frozen_stages: 4``) a live step spends ~1.2 s rendering and
+~0.9 s in backbone forwards that never change the weights; the cache pays them once. What a step sees then:
+
+- a query: one cached scene (its res2/res3/res4 maps at the scene's training scale, its boxes, the classes in it);
+- its positive class and ``ways - 1`` cached classes absent from the scene, each with K of the class's cached shots
+  drawn at random (per shot: its RPN kernel per level and its crop's res4 map, from which res5 and GLR train).
+
+So a scene is reused with new supports and new negatives at every draw. What it gives up against live rendering:
+new scenes at every draw, flip augmentation and a per-draw training scale (shards cycle through
+``model.input.min_size_train`` instead), and the features are rounded to fp16.
+
+Layout: ``ROOT/<spec hash>/manifest.json`` plus one folder per shard (``scenes_0003/``, ``shots_0001/``). The
+spec (benchmark files' SHA-256, backbone weights' SHA-256, sizes, seed) names the folder, so a changed backbone or
+benchmark never reuses stale features. Shards are built in parallel, written under temporary names and renamed, and
+listed in the manifest with each file's SHA-256 as they finish: an interrupted build resumes, and a reused cache is
+checked file by file against its manifest.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import shutil
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch.utils.data import Dataset
+
+from ..io import atomic_write_bytes
+from ..model.airdet import shot_kernels
+from ..model.backbones.base import Backbone
+from ..model.transform import ImageTransform, to_unit_float
+
+CACHE_VERSION = 1
+LEVELS = ("res2", "res3", "res4")
+SCENE_TAG, SHOT_TAG, CLASS_TAG = 7, 11, 13  # random-stream tags: scenes, shots and the cached classes never share
+
+
+class CacheError(RuntimeError):
+    """A feature cache that cannot be used (a file that does not match its manifest, a backbone that is not frozen)."""
+
+
+@dataclass(frozen=True)
+class CacheSpec:
+    """Everything the cached features depend on; its hash names the cache folder."""
+
+    bench_sha256: str  # of the benchmark's splits.json (+ val_splits.json)
+    backbone: str
+    backbone_sha256: str  # of the frozen stages' weights (stem to res4)
+    pixel_mean: tuple[float, ...]
+    pixel_std: tuple[float, ...]
+    scenes: int
+    scene_shard: int
+    classes: int
+    class_shard: int
+    shots_per_class: int
+    min_sizes: tuple[int, ...]
+    max_size: int
+    support_size: int
+    support_context: int
+    support_pooler_size: int
+    seed: int
+    version: int = CACHE_VERSION
+
+    def key(self) -> str:
+        return hashlib.sha256(json.dumps(dataclasses.asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+
+    def scene_shards(self) -> list[str]:
+        return [f"scenes_{i:04d}" for i in range(math.ceil(self.scenes / self.scene_shard))]
+
+    def shot_shards(self) -> list[str]:
+        return [f"shots_{i:04d}" for i in range(math.ceil(self.classes / self.class_shard))]
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def bench_sha256(bench_dir: str | Path) -> str:
+    h = hashlib.sha256()
+    for name in ("splits.json", "val_splits.json"):
+        p = Path(bench_dir) / name
+        if p.is_file():
+            h.update(name.encode() + file_sha256(p).encode())
+    return h.hexdigest()
+
+
+def frozen_weights_sha256(backbone: Backbone) -> str:
+    """SHA-256 over the stem..res4 parameters and buffers (names, shapes and float32 bytes)."""
+    h = hashlib.sha256()
+    for stage in ("stem", "res2", "res3", "res4"):
+        for name, t in getattr(backbone, stage).state_dict().items():
+            h.update(f"{stage}.{name}{tuple(t.shape)}".encode())
+            h.update(t.detach().to(torch.float32).contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def cached_classes(spec: CacheSpec, num_assets: int) -> np.ndarray:
+    """Indices (into the benchmark's trainable base classes) of the classes the cache holds shots of."""
+    if spec.classes > num_assets:
+        raise CacheError(f"the cache asks for {spec.classes} classes; the benchmark has {num_assets} to train on")
+    return np.sort(np.random.default_rng([spec.seed, CLASS_TAG]).permutation(num_assets)[: spec.classes])
+
+
+# ----------------------------------------------------------------------------------------------------------- build
+_WORKER: dict = {}
+
+
+def _init_worker(bench_dir: str, spec: CacheSpec, backbone_file: str, backbone_name: str) -> None:
+    torch.set_num_threads(1)  # one core per worker: the workers are the parallelism
+    import warnings
+
+    from ..bench.synthetic import SyntheticEpisodes
+    from ..build import build_backbone
+
+    with warnings.catch_warnings():  # the weights are loaded just below
+        warnings.simplefilter("ignore", UserWarning)
+        backbone = build_backbone(backbone_name, None, 5)
+    backbone.load_state_dict(torch.load(backbone_file, weights_only=True))
+    backbone.eval()
+    episodes = SyntheticEpisodes(bench_dir, 1, 2, spec.support_size, spec.support_context, spec.seed)
+    _WORKER.update(backbone=backbone, episodes=episodes, spec=spec,
+                   classes=cached_classes(spec, len(episodes.assets)))
+
+
+def _save_arrays(folder: Path, arrays: dict[str, np.ndarray], meta: dict) -> dict[str, str]:
+    tmp = folder.with_name(f".{folder.name}.{os.getpid()}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for name, arr in arrays.items():
+        np.save(tmp / f"{name}.npy", arr)
+    (tmp / "meta.json").write_text(json.dumps(meta))
+    files = {p.name: file_sha256(p) for p in sorted(tmp.iterdir())}
+    shutil.rmtree(folder, ignore_errors=True)
+    os.replace(tmp, folder)
+    return files
+
+
+def render_cache_scene(episodes, classes: np.ndarray, spec: CacheSpec, i: int) -> tuple[np.ndarray, dict]:
+    """Query scene ``i`` of the cache: (scene [H, W, 3] uint8, its record: positive class, classes present, boxes).
+
+    Like ``SyntheticEpisodes.query_scene``: 1-2 instances of the positive class and 0-3 unannotated distractors;
+    the positive classes cycle through the cached classes so each has the same number of scenes.
+    """
+    from ..bench.scenes import compose
+
+    rng = np.random.default_rng([spec.seed, SCENE_TAG, i])
+    positive = int(classes[i % len(classes)])
+    distractors = [int(c) for c in rng.permutation(len(episodes.assets))[:4] if c != positive]
+    distractors = distractors[: int(rng.integers(0, 4))]
+    objs = [(episodes.assets[positive], 1) for _ in range(int(rng.integers(1, 3)))]
+    objs += [(episodes.assets[c], -1) for c in distractors]
+    objs = [objs[j] for j in rng.permutation(len(objs))]
+    scene, placed = compose(rng, objs, episodes.backgrounds, *episodes.scene_size)
+    boxes = [[float(v) for v in o.box_xyxy] for o in placed if o.label == 1 and o.visible >= 0.3]
+    return scene, {"scene": i, "positive": positive, "present": sorted({positive, *distractors}), "boxes": boxes}
+
+
+def render_cache_shot(episodes, spec: CacheSpec, cls: int, j: int) -> tuple[Tensor, Tensor]:
+    """Support shot ``j`` of class ``cls``: (crop [3, S, S] uint8, box [4] in crop pixels), rendered as
+    ``SyntheticEpisodes.render_supports`` does, from its own random stream."""
+    from ..bench.scenes import compose
+    from ..data.support import support_tensors
+
+    rng = np.random.default_rng([spec.seed, SHOT_TAG, int(cls), j])
+    scene, placed = compose(rng, [(episodes.assets[int(cls)], 0)], episodes.backgrounds, *episodes.scene_size,
+                            size_range=(48, 0.6), occluder_prob=0.0)
+    crop, box = support_tensors([(scene, placed[0].box_xyxy)], spec.support_size, spec.support_context)
+    return crop[0], box[0]
+
+
+def scene_transform(spec: CacheSpec, shard: int) -> ImageTransform:
+    """The resize + normalisation of a scene shard: its training scale is ``min_sizes[shard % len(min_sizes)]``."""
+    min_size = spec.min_sizes[shard % len(spec.min_sizes)]
+    return ImageTransform(spec.pixel_mean, spec.pixel_std, (min_size,), min_size, spec.max_size).eval()
+
+
+def _build_scene_shard(index: int, folder: str) -> tuple[str, dict[str, str], int]:
+    spec, episodes, backbone, classes = (_WORKER[k] for k in ("spec", "episodes", "backbone", "classes"))
+    transform = scene_transform(spec, index)
+    first = index * spec.scene_shard
+    feats: dict[str, list[np.ndarray]] = {lv: [] for lv in LEVELS}
+    records = []
+    for i in range(first, min(first + spec.scene_shard, spec.scenes)):
+        scene, rec = render_cache_scene(episodes, classes, spec, i)
+        with torch.no_grad():
+            batch, sizes, scales = transform([to_unit_float(torch.from_numpy(scene).permute(2, 0, 1))])
+            out = backbone(batch)
+        for lv in LEVELS:
+            feats[lv].append(out[lv][0].to(torch.float16).numpy())
+        records.append({**rec, "image_size": sizes[0].tolist(), "box_scale": scales[0].tolist()})
+    files = _save_arrays(Path(folder), {lv: np.stack(v) for lv, v in feats.items()},
+                         {"min_size": transform.min_size_test, "records": records})
+    return Path(folder).name, files, len(records)
+
+
+def _build_shot_shard(index: int, folder: str) -> tuple[str, dict[str, str], int]:
+    spec, episodes, backbone, classes = (_WORKER[k] for k in ("spec", "episodes", "backbone", "classes"))
+    first = index * spec.class_shard
+    block = classes[first: first + spec.class_shard]
+    s = spec.shots_per_class
+    crops, boxes = zip(*(render_cache_shot(episodes, spec, int(c), j) for c in block for j in range(s)))
+    norm = ImageTransform(spec.pixel_mean, spec.pixel_std, (1,), 1, 1)
+    kernels, res4 = {lv: [] for lv in LEVELS}, []
+    box_t = torch.stack(boxes)
+    with torch.no_grad():
+        for start in range(0, len(crops), 8):  # 8 crops a pass bounds the worker's memory
+            x = norm.normalize(to_unit_float(torch.stack(crops[start: start + 8])))
+            out = backbone(x)
+            k = shot_kernels(out, box_t[start: start + 8][None], LEVELS, spec.support_pooler_size)
+            for lv in LEVELS:
+                kernels[lv].append(k[lv][0])
+            res4.append(out["res4"].to(torch.float16))
+    arrays = {f"kernel_{lv}": torch.cat(v).reshape(len(block), s, -1).numpy() for lv, v in kernels.items()}
+    arrays["res4"] = torch.cat(res4).numpy()
+    arrays["boxes"] = box_t.reshape(len(block), s, 4).numpy()
+    files = _save_arrays(Path(folder), arrays, {"classes": [int(c) for c in block]})
+    return Path(folder).name, files, len(block)
+
+
+def _verified_shards(root: Path, spec: CacheSpec) -> dict[str, dict]:
+    """The manifest's shards whose every file exists with its recorded SHA-256 (the rest are rebuilt)."""
+    path = root / "manifest.json"
+    if not path.is_file():
+        return {}
+    manifest = json.loads(path.read_text())
+    if manifest.get("spec") != json.loads(json.dumps(dataclasses.asdict(spec))):
+        raise CacheError(f"{path}: its spec differs from the requested one; delete {root} to rebuild it")
+    good = {}
+    for name, entry in manifest.get("shards", {}).items():
+        if all((root / name / f).is_file() and file_sha256(root / name / f) == sha
+               for f, sha in entry["files"].items()):
+            good[name] = entry
+    return good
+
+
+def _write_manifest(root: Path, spec: CacheSpec, shards: dict[str, dict], build_s: float) -> None:
+    size = sum(p.stat().st_size for name in shards for p in (root / name).iterdir())
+    manifest = {"version": CACHE_VERSION, "spec": dataclasses.asdict(spec), "shards": dict(sorted(shards.items())),
+                "complete": len(shards) == len(spec.scene_shards()) + len(spec.shot_shards()),
+                "bytes": size, "build_s": build_s}
+    atomic_write_bytes(root / "manifest.json", json.dumps(manifest, indent=1).encode())
+
+
+def ensure_cache(root: str | Path, bench_dir: str | Path, backbone: Backbone, backbone_name: str, spec: CacheSpec,
+                 workers: int = 2, progress: bool = True) -> Path:
+    """Build (or finish building) the cache of ``spec`` under ``root`` and return its folder; a complete, verified
+    cache is reused as it is.
+
+    Raises:
+        CacheError: a manifest of another spec in the spec's folder (should not happen: the folder is its hash).
+    """
+    folder = Path(root).expanduser() / spec.key()
+    folder.mkdir(parents=True, exist_ok=True)
+    shards = _verified_shards(folder, spec)
+    todo = [(_build_scene_shard, i, n) for i, n in enumerate(spec.scene_shards()) if n not in shards]
+    todo += [(_build_shot_shard, i, n) for i, n in enumerate(spec.shot_shards()) if n not in shards]
+    if not todo:
+        return folder
+    prior = json.loads((folder / "manifest.json").read_text()).get("build_s", 0.0) if shards else 0.0
+    backbone_file = folder / f".backbone.{os.getpid()}.pt"
+    torch.save({k: v.detach().cpu() for k, v in backbone.state_dict().items()}, backbone_file)
+    t0 = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), desc=f"feature cache {folder.name}", unit="shard", dynamic_ncols=True)
+    try:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(max(1, workers), mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                 initargs=(str(bench_dir), spec, str(backbone_file), backbone_name)) as pool:
+            futures = [pool.submit(fn, i, str(folder / name)) for fn, i, name in todo]
+            for fut in as_completed(futures):
+                name, files, count = fut.result()
+                shards[name] = {"files": files, "count": count}
+                _write_manifest(folder, spec, shards, prior + time.perf_counter() - t0)
+                if bar is not None:
+                    bar.update(1)
+    finally:
+        backbone_file.unlink(missing_ok=True)
+        if bar is not None:
+            bar.close()
+    return folder
+
+
+def cache_spec(cfg, backbone: Backbone) -> CacheSpec:
+    """The spec of a training config's cache (``data.cache_*``) for the model's frozen backbone."""
+    m, d = cfg.model, cfg.data
+    if m.backbone.frozen_stages < 4:
+        raise CacheError(f"data.feature_cache needs a backbone frozen up to res4 (model.backbone.frozen_stages: 4), "
+                         f"got frozen_stages={m.backbone.frozen_stages}: cached features would go stale as it trains")
+    if not d.synthetic:
+        raise CacheError("data.feature_cache works on a synthetic benchmark (data.synthetic); COCO-format training "
+                         "reads its images as they are")
+    return CacheSpec(bench_sha256(d.synthetic), m.backbone.name, frozen_weights_sha256(backbone),
+                     tuple(backbone.pixel_mean), tuple(backbone.pixel_std), d.cache_scenes, d.cache_scene_shard,
+                     d.cache_classes, d.cache_class_shard, d.cache_shots, tuple(m.input.min_size_train),
+                     m.input.max_size, m.input.support_size, m.input.support_context, m.head.support_pooler_size,
+                     d.cache_seed)
+
+
+# -------------------------------------------------------------------------------------------------------- episodes
+class CachedEpisodes(Dataset):
+    """N-way K-shot episodes over a built feature cache; an episode is fixed by (seed, draw id), like
+    ``SyntheticEpisodes``, so the trainer's sampler, resume and ranks work unchanged.
+
+    Args:
+        folder: a cache folder from ``ensure_cache``.
+        shots, ways: K (at most the cache's shots per class) and N.
+        seed: base seed of the episode draws.
+    """
+
+    def __init__(self, folder: str | Path, shots: int, ways: int = 2, seed: int = 0) -> None:
+        self.folder = Path(folder)
+        manifest = json.loads((self.folder / "manifest.json").read_text())
+        if not manifest.get("complete"):
+            raise CacheError(f"{self.folder}: the cache is incomplete; build it with ensure_cache")
+        self.spec = CacheSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in manifest["spec"].items()})
+        if shots > self.spec.shots_per_class:
+            raise CacheError(f"data.shots={shots} but the cache holds {self.spec.shots_per_class} shots per class")
+        self.shots, self.ways, self.seed = shots, ways, seed
+        self._arrays: dict[str, dict[str, np.ndarray]] = {}
+        self.scenes: list[tuple[str, int, dict]] = []  # (shard, row, record)
+        for name in self.spec.scene_shards():
+            meta = json.loads((self.folder / name / "meta.json").read_text())
+            self.scenes += [(name, row, rec) for row, rec in enumerate(meta["records"])]
+        self.class_rows: dict[int, tuple[str, int]] = {}
+        for name in self.spec.shot_shards():
+            meta = json.loads((self.folder / name / "meta.json").read_text())
+            self.class_rows.update({c: (name, row) for row, c in enumerate(meta["classes"])})
+        self.classes = sorted(self.class_rows)
+        self.records = list(range(len(self.scenes)))  # the sampler only needs the count
+        self.dropped = 0
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def _array(self, shard: str, name: str) -> np.ndarray:
+        arrays = self._arrays.setdefault(shard, {})
+        if name not in arrays:  # opened lazily, once per process (DataLoader workers open their own)
+            arrays[name] = np.load(self.folder / shard / f"{name}.npy", mmap_mode="r")
+        return arrays[name]
+
+    def __getitem__(self, item: tuple[int, int]) -> dict:
+        index, draw = item
+        rng = np.random.default_rng([self.seed, draw])
+        shard, row, rec = self.scenes[index]
+        present = set(rec["present"])
+        options = [c for c in self.classes if c not in present]
+        negatives = [options[i] for i in rng.choice(len(options), size=self.ways - 1, replace=False)]
+        kernels: dict[str, list[Tensor]] = {lv: [] for lv in LEVELS}
+        res4, boxes = [], []
+        for c in [rec["positive"], *negatives]:
+            cshard, crow = self.class_rows[c]
+            pick = np.sort(rng.choice(self.spec.shots_per_class, size=self.shots, replace=False))
+            for lv in LEVELS:
+                kernels[lv].append(torch.from_numpy(np.array(self._array(cshard, f"kernel_{lv}")[crow, pick])))
+            first = crow * self.spec.shots_per_class
+            res4.append(torch.from_numpy(np.array(self._array(cshard, "res4")[first + pick])).float())
+            boxes.append(torch.from_numpy(np.array(self._array(cshard, "boxes")[crow, pick])))
+        return {"feats": {lv: torch.from_numpy(np.array(self._array(shard, lv)[row])).float() for lv in LEVELS},
+                "image_size": torch.tensor(rec["image_size"]), "box_scale": torch.tensor(rec["box_scale"]),
+                "boxes": torch.tensor(rec["boxes"], dtype=torch.float32).reshape(-1, 4),
+                "kernels": {lv: torch.stack(v) for lv, v in kernels.items()}, "support_res4": torch.cat(res4),
+                "support_boxes": torch.stack(boxes), "category_ids": [rec["positive"], *negatives], "draw": draw}
+
+
+def collate_cached(batch: list[dict]) -> dict:
+    """Stack a batch of cached episodes; query maps of different sizes are zero-padded to the largest (a batch of
+    one, the CPU recipe, pads nothing)."""
+    feats = {}
+    for lv in LEVELS:
+        maps = [b["feats"][lv] for b in batch]
+        h, w = max(m.shape[1] for m in maps), max(m.shape[2] for m in maps)
+        out = maps[0].new_zeros(len(maps), maps[0].shape[0], h, w)
+        for i, m in enumerate(maps):
+            out[i, :, : m.shape[1], : m.shape[2]] = m
+        feats[lv] = out
+    return {"feats": feats, "image_sizes": torch.stack([b["image_size"] for b in batch]),
+            "box_scales": torch.stack([b["box_scale"] for b in batch]), "boxes": [b["boxes"] for b in batch],
+            "kernels": {lv: torch.cat([b["kernels"][lv] for b in batch]) for lv in LEVELS},
+            "support_res4": torch.cat([b["support_res4"] for b in batch]),
+            "support_boxes": torch.stack([b["support_boxes"] for b in batch]),
+            "category_ids": [b["category_ids"] for b in batch], "draws": [b["draw"] for b in batch]}
+
+
+def cached_inputs(batch: dict, device: torch.device | str = "cpu") -> dict:
+    """Model inputs of a collated cached batch, laid out as ``episode_inputs`` (positive branch first per query)."""
+    b, ways = batch["support_boxes"].shape[:2]
+    gt = []
+    for boxes in batch["boxes"]:
+        gt += [boxes.to(device)] + [torch.zeros(0, 4, device=device)] * (ways - 1)
+    return {"feats": {lv: v.to(device) for lv, v in batch["feats"].items()},
+            "image_sizes": batch["image_sizes"].to(device), "box_scales": batch["box_scales"].to(device),
+            "kernels": {lv: v.to(device) for lv, v in batch["kernels"].items()},
+            "support_res4": batch["support_res4"].to(device),
+            "crop_boxes": batch["support_boxes"].flatten(0, 1).to(device),
+            "query_index": torch.arange(b, device=device).repeat_interleave(ways),
+            "labels": torch.arange(ways, device=device).repeat(b), "gt_boxes": gt}

@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Issue 11, third session: AirDet and A-RPN trained heads-only over one feature cache (configs/*_cached.yaml), one
+# process and one thread each, side by side; then exported and evaluated (3 shots, 5 support groups, 100 test
+# images) on the validation sets (model selection) and the instance-level test sets, plus the demo. docs/results.md.
+#   bash benchmarks/ab_cached.sh [BENCH_DIR] [RUN_DIR] [SEED] [MAX_ITER]
+# BENCH_DIR: a default benchmark with its validation split (airdet bench build --preset default; airdet bench
+# validation). RUN_DIR: outside the repository. The chain survives a lost machine: the cache is rebuilt (or its
+# missing shards are) from its manifest's spec, and a run with a checkpoint is resumed, not restarted.
+set -euo pipefail
+B=${1:-$HOME/.cache/airdet/synth_default_val}
+R=${2:-$HOME/.cache/airdet/runs/cached}
+S=${3:-0}
+N=${4:-10000}
+[ -f "$B/manifest.json" ] || airdet bench build --preset default --out "$B"
+[ -f "$B/val_splits.json" ] || airdet bench validation --bench "$B"
+mkdir -p "$R"
+train() {  # $1 = airdet | arpn
+  local out="$R/$1_s$S" resume=""
+  [ -f "$out/last_checkpoint" ] && resume="--resume"
+  [ -f "$out/model_final.safetensors" ] || airdet --threads 1 train "configs/synthetic_$1_lite0_cached.yaml" \
+    "data.synthetic=$B" "train.output_dir=$out" "train.seed=$S" "train.max_iter=$N" $resume --no-progress \
+    >> "$R/$1_s$S.log" 2>&1
+}
+train airdet &   # builds the cache (2 processes) before it trains
+first=$!
+# the twin waits for a complete cache, then verifies and reuses it
+until grep -q '"complete": true' "$HOME"/.cache/airdet/features/*/manifest.json 2>/dev/null; do sleep 30; done
+train arpn
+wait $first
+for m in airdet arpn; do
+  airdet export "$R/${m}_s$S" "$R/${m}_s$S.safetensors" --recipe "configs/synthetic_${m}_lite0_cached.yaml"
+done

@@ -1,0 +1,30 @@
+# The A-RPN twin of configs/synthetic_airdet_lite0_cached.yaml: SCS, GLR and PRE off, everything else equal
+# (recipe, cache, seed, so the shared modules start bit-identically).
+#   OMP_NUM_THREADS=1 airdet train configs/synthetic_arpn_lite0_cached.yaml data.synthetic=DIR
+base: arpn_lite0
+model:
+  backbone: {frozen_stages: 4}
+  head:
+    batch_size_per_image: 64      # ROIs sampled per branch (128 as released)
+data:
+  synthetic: outputs/synth_default  # or data.synthetic=DIR (a benchmark with a validation split: airdet bench validation)
+  feature_cache: ~/.cache/airdet/features
+  shots: 5
+  num_workers: 0                  # episodes are read from memory maps in the training process
+train:
+  output_dir: outputs/synthetic_arpn_lite0_cached
+  seed: 0
+  batch_size: 1                   # one 2-way 5-shot episode per iteration
+  max_iter: 10000
+  optimizer: sgd
+  lr: 0.002
+  head_lr_mult: 2.0
+  head_modules: [fusion, rpn, aggregator, roi_heads]
+  weight_decay: 0.0001
+  warmup_iters: 200
+  warmup_factor: 0.1
+  step_fractions: [0.8]
+  clip_grad_norm: 10.0
+  support_res5_grad: false        # res5 learns from the queries only: the crops' backward was most of a step
+  checkpoint_period: 500
+  log_period: 50

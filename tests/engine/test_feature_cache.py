@@ -1,0 +1,203 @@
+"""The feature cache for heads-only training, and the sparse ROIAlign backward it relies on."""
+import json
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from torchvision.ops import roi_align
+
+from airdet.bench.synthetic import SyntheticEpisodes
+from airdet.build import build_model
+from airdet.config import load_config
+from airdet.engine.feature_cache import (
+    LEVELS,
+    CachedEpisodes,
+    CacheError,
+    cache_spec,
+    cached_classes,
+    cached_inputs,
+    collate_cached,
+    ensure_cache,
+    render_cache_scene,
+    render_cache_shot,
+    scene_transform,
+)
+from airdet.engine.train import EpisodeModel
+from airdet.model.airdet import shot_kernels
+from airdet.model.roi_ops import roi_align_c4
+from airdet.model.transform import to_unit_float
+from tests.conftest import TINY
+
+CACHE = ["model.backbone.frozen_stages=4", "data.cache_scenes=5", "data.cache_scene_shard=2", "data.cache_classes=3",
+         "data.cache_class_shard=2", "data.cache_shots=3", "data.shots=2", "data.num_workers=0",
+         "model.input.min_size_train=[96,128]"]
+
+
+def _model(cfg):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return build_model(cfg.model, seed=0)
+
+
+@pytest.fixture(scope="module")
+def cache(tiny_bench, tmp_path_factory):
+    bench, _ = tiny_bench
+    root = tmp_path_factory.mktemp("features")
+    cfg = load_config("airdet_lite0", TINY + CACHE + [f"data.synthetic={bench}", f"data.feature_cache={root}"])
+    model = _model(cfg)
+    spec = cache_spec(cfg, model.backbone)
+    folder = ensure_cache(root, bench, model.backbone, cfg.model.backbone.name, spec, workers=1, progress=False)
+    return cfg, model, spec, folder
+
+
+@pytest.mark.parametrize("shape,size,scale", [((1, 24, 15, 20), 7, 1 / 32), ((3, 16, 8, 8), 7, 1 / 32),
+                                              ((2, 8, 30, 40), 14, 1 / 16)])
+def test_sparse_roi_align_backward_equals_torchvision(shape, size, scale):
+    g = torch.Generator().manual_seed(0)
+    b, c, h, w = shape
+    x = torch.randn(shape, generator=g, requires_grad=True)
+    r = 40
+    xy = torch.rand(r, 2, generator=g) * torch.tensor([w, h]) / scale * 1.2 - 30  # some ROIs leave the map
+    wh = torch.rand(r, 2, generator=g) * torch.tensor([w, h]) / scale * 0.8
+    rois = torch.cat([torch.randint(0, b, (r, 1), generator=g).float(), xy, xy + wh], 1)
+    rois[0, 3:] = rois[0, 1:3]  # empty
+    rois[1, 1:] = torch.tensor([-500.0, -500.0, -400.0, -400.0])  # wholly outside
+    grad = torch.randn(r, c, size, size, generator=g)
+    ref = roi_align(x, rois, (size, size), scale, sampling_ratio=0, aligned=True)
+    ref.backward(grad)
+    ref_grad, x.grad = x.grad.clone(), None
+    out = roi_align_c4(x, rois, (size, size), scale)
+    out.backward(grad)
+    assert torch.equal(out, ref)
+    torch.testing.assert_close(x.grad, ref_grad, rtol=0, atol=1e-5)
+
+
+def test_cached_features_are_the_backbones_on_the_same_renderings(cache, tiny_bench):
+    cfg, model, spec, folder = cache
+    episodes = SyntheticEpisodes(tiny_bench[0], 1, 2, spec.support_size, spec.support_context, spec.seed)
+    classes = cached_classes(spec, len(episodes.assets))
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["complete"] and len(manifest["shards"]) == 3 + 2
+    for i, shard in ((0, "scenes_0000"), (3, "scenes_0001")):
+        scene, rec = render_cache_scene(episodes, classes, spec, i)
+        batch, sizes, _ = scene_transform(spec, int(shard[-1]))([to_unit_float(torch.from_numpy(scene).permute(2, 0, 1))])
+        with torch.no_grad():
+            live = model.backbone(batch)
+        meta = json.loads((folder / shard / "meta.json").read_text())
+        row = [r["scene"] for r in meta["records"]].index(i)
+        assert meta["records"][row]["boxes"] == rec["boxes"] and meta["records"][row]["image_size"] == sizes[0].tolist()
+        for lv in LEVELS:
+            stored = torch.from_numpy(np.load(folder / shard / f"{lv}.npy")[row]).float()
+            torch.testing.assert_close(stored, live[lv][0], rtol=2e-3, atol=2e-3)  # fp16 rounding
+    c = int(classes[2])
+    crop, box = render_cache_shot(episodes, spec, c, 1)
+    with torch.no_grad():
+        feats = model.backbone(model.transform.normalize(to_unit_float(crop[None])))
+        kernels = shot_kernels(feats, box[None, None], LEVELS, spec.support_pooler_size)
+    meta = json.loads((folder / "shots_0001" / "meta.json").read_text())
+    row = meta["classes"].index(c)
+    for lv in LEVELS:
+        stored = torch.from_numpy(np.load(folder / "shots_0001" / f"kernel_{lv}.npy")[row, 1])
+        torch.testing.assert_close(stored, kernels[lv][0, 0], rtol=1e-5, atol=1e-5)
+
+
+def test_cached_step_computes_what_the_live_step_does():
+    """Given the same float32 backbone outputs, the cache's entry points (forward_features,
+    encode_support_features) give the live forward's losses exactly."""
+    cfg = load_config("airdet_lite0", TINY + CACHE)
+    model = _model(cfg).train()
+    g = torch.Generator().manual_seed(1)
+    images = [torch.rand(3, 96, 128, generator=g)]
+    crops = torch.rand(2, 2, 3, 64, 64, generator=g)
+    crop_boxes = torch.tensor([[8.0, 8.0, 50.0, 40.0]]).expand(2, 2, 4).contiguous()
+    gt = [torch.tensor([[10.0, 20.0, 60.0, 70.0]]), torch.zeros(0, 4)]
+    q, labels = torch.tensor([0, 0]), torch.tensor([0, 1])
+    model.transform.eval()  # one deterministic scale for both paths
+    torch.manual_seed(5)
+    live = EpisodeModel(model)({"images": images, "crops": crops, "crop_boxes": crop_boxes, "query_index": q,
+                                "labels": labels, "gt_boxes": gt})
+    with torch.no_grad():
+        batch, sizes, scales = model.transform(images)
+        feats = model.backbone(batch)
+        sfeats = model.backbone(model.transform.normalize(crops.flatten(0, 1)))
+    kernels = shot_kernels(sfeats, crop_boxes, LEVELS, model.support_pooler_size)
+    torch.manual_seed(5)
+    cached = EpisodeModel(model)({"feats": feats, "image_sizes": sizes, "box_scales": scales, "kernels": kernels,
+                                  "support_res4": sfeats["res4"], "crop_boxes": crop_boxes, "query_index": q,
+                                  "labels": labels, "gt_boxes": gt})
+    assert live.keys() == cached.keys()
+    for k in live:
+        torch.testing.assert_close(cached[k], live[k], rtol=1e-6, atol=1e-6)
+
+
+def test_cached_episodes_are_deterministic_and_contrastive(cache):
+    _, _, spec, folder = cache
+    ds = CachedEpisodes(folder, shots=2, ways=2, seed=3)
+    assert len(ds) == spec.scenes and len(ds.classes) == spec.classes
+    a, b = ds[(4, 17)], ds[(4, 17)]
+    for lv in LEVELS:
+        assert torch.equal(a["feats"][lv], b["feats"][lv]) and torch.equal(a["kernels"][lv], b["kernels"][lv])
+    assert a["category_ids"] == b["category_ids"]
+    for draw in range(20):
+        e = ds[(draw % len(ds), draw)]
+        _, _, rec = ds.scenes[draw % len(ds)]
+        assert e["category_ids"][0] == rec["positive"] and e["category_ids"][1] not in rec["present"]
+        assert e["support_res4"].shape[0] == 2 * 2 and e["kernels"]["res2"].shape[:2] == (2, 2)
+    inputs = cached_inputs(collate_cached([a, ds[(1, 2)]]))
+    assert inputs["query_index"].tolist() == [0, 0, 1, 1] and inputs["crop_boxes"].shape == (4, 2, 4)
+    assert [len(g) for g in inputs["gt_boxes"][1::2]] == [0, 0]
+    with pytest.raises(CacheError, match="shots"):
+        CachedEpisodes(folder, shots=spec.shots_per_class + 1)
+
+
+def test_cache_is_reused_resumed_and_checked_against_its_manifest(cache, tiny_bench):
+    cfg, model, spec, folder = cache
+    bench = tiny_bench[0]
+    mtimes = {p: p.stat().st_mtime_ns for p in folder.rglob("*.npy")}
+    assert ensure_cache(folder.parent, bench, model.backbone, "efficientnet_lite0", spec, 1, False) == folder
+    assert {p: p.stat().st_mtime_ns for p in folder.rglob("*.npy")} == mtimes  # nothing rebuilt
+    # a lost shard and a corrupted file are rebuilt, the same bytes again; the rest is untouched
+    import shutil
+
+    shutil.rmtree(folder / "scenes_0002")
+    victim = folder / "shots_0000" / "res4.npy"
+    original = victim.read_bytes()
+    victim.write_bytes(original[:-4] + b"\0\0\0\0")
+    ensure_cache(folder.parent, bench, model.backbone, "efficientnet_lite0", spec, 1, False)
+    assert victim.read_bytes() == original and (folder / "scenes_0002" / "res2.npy").is_file()
+    assert (folder / "scenes_0000" / "res2.npy").stat().st_mtime_ns == mtimes[folder / "scenes_0000" / "res2.npy"]
+    # other backbone weights: another cache folder, never the stale one
+    other = _model(cfg)
+    with torch.no_grad():
+        other.backbone.res4[0].parameters().__next__().add_(1.0)
+    assert cache_spec(cfg, other.backbone).key() != spec.key()
+
+
+def test_cache_needs_a_frozen_backbone_and_a_synthetic_benchmark(tiny_bench):
+    cfg = load_config("airdet_lite0", TINY + [f"data.synthetic={tiny_bench[0]}"])
+    with pytest.raises(CacheError, match="frozen_stages: 4"):
+        cache_spec(cfg, _model(cfg).backbone)
+    cfg = load_config("airdet_lite0", TINY + ["model.backbone.frozen_stages=4"])
+    with pytest.raises(CacheError, match="synthetic"):
+        cache_spec(cfg, _model(cfg).backbone)
+
+
+def test_training_over_the_cache_runs_and_resumes(cache, tmp_path):
+    from airdet.engine.train import train
+
+    cfg, _, _, folder = cache
+    run = tmp_path / "run"
+    over = TINY + CACHE + [f"data.synthetic={cfg.data.synthetic}", f"data.feature_cache={folder.parent}",
+                           "train.batch_size=1", "train.max_iter=4", "train.checkpoint_period=2", "train.device=cpu",
+                           f"train.output_dir={run}", "train.log_period=1", "train.support_res5_grad=false"]
+    summary = train(load_config("airdet_lite0", over[:-1] + ["train.log_period=1"]), progress=False)
+    assert summary["iterations"] == 4 and (run / "model_final.safetensors").is_file()
+    assert "feature cache" in (run / "data_preparation.txt").read_text()
+    log = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert all(np.isfinite(r["total_loss"]) for r in log) and "scs_share" in log[-1]
+    # resume from the iteration-2 checkpoint continues the same episode stream
+    again = tmp_path / "again"
+    train(load_config("airdet_lite0", over + [f"train.output_dir={again}", "train.max_iter=2"]), progress=False)
+    cfg4 = load_config("airdet_lite0", over + [f"train.output_dir={again}"])
+    assert train(cfg4, resume=True, progress=False)["start_iteration"] == 2
