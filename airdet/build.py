@@ -28,11 +28,13 @@ from .model.transform import ImageTransform
 BACKBONES = ("resnet50_c4", "resnet101_c4", *VARIANTS)
 
 
-def build_backbone(name: str, weights: str | None, frozen_stages: int) -> Backbone:
+def build_backbone(name: str, weights: str | None, frozen_stages: int, stride_in_1x1: bool = False) -> Backbone:
     if name.startswith("resnet"):
         if name not in ("resnet50_c4", "resnet101_c4"):
             raise ValueError(f"unknown backbone {name!r}; choose from {', '.join(BACKBONES)}")
-        return ResNetC4(name, weights, frozen_stages)
+        return ResNetC4(name, weights, frozen_stages, stride_in_1x1)
+    if stride_in_1x1:
+        raise ValueError(f"model.backbone.stride_in_1x1 applies to the ResNets only, not {name!r}")
     if name in VARIANTS:
         return EfficientNetLiteC4(name, weights, frozen_stages)
     raise ValueError(f"unknown backbone {name!r}; choose from {', '.join(BACKBONES)}")
@@ -68,13 +70,15 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
         raise ValueError(f"model.module_init must be 'active' or 'release', got {m.module_init!r}")
     seed = torch.initial_seed() if seed is None else seed
     active = m.module_init == "active"
+    release = m.release_numerics
     with module_stream(seed, "backbone"):
-        b = build_backbone(m.backbone.name, m.backbone.weights, m.backbone.frozen_stages)
+        b = build_backbone(m.backbone.name, m.backbone.weights, m.backbone.frozen_stages, m.backbone.stride_in_1x1)
     ch = b.channels
     with module_stream(seed, "fusion"):
         if m.scs:
             fused = m.scs_fused_channels or 2 * ch["res2"]
-            fusion = CrossScaleFusion((ch["res2"], ch["res3"], ch["res4"]), fused, m.scs_init_scale)
+            fusion = CrossScaleFusion((ch["res2"], ch["res3"], ch["res4"]), fused, m.scs_init_scale,
+                                      "bicubic" if release else "area")
         else:
             fusion = SingleScaleAttention()
     r, h = m.rpn, m.head
@@ -83,13 +87,15 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
             ch["res4"], r.anchor_sizes, r.aspect_ratios, STRIDES["res4"], r.fg_iou, r.bg_iou, r.batch_size_per_image,
             r.positive_fraction, {"train": r.pre_nms_top_n_train, "test": r.pre_nms_top_n_test},
             {"train": r.post_nms_top_n_train, "test": r.post_nms_top_n_test}, r.nms_thresh, r.anchor_offset,
+            round_anchors=not release,
         )
     c5 = ch["res5"]
     with module_stream(seed, "aggregator"):
         aggregator = (ShotsAggregator(c5, h.glr_conv_channels, h.glr_relation_channels, h.glr_mlp_channels,
-                                      zero_init=active) if m.glr else MeanAggregator())
+                                      zero_init=active, logit_relu=release) if m.glr else MeanAggregator())
     with module_stream(seed, "classifier"):
-        classifier = MultiRelationClassifier(c5, h.global_hidden, h.patch_channels, h.patch_out_channels)
+        classifier = MultiRelationClassifier(c5, h.global_hidden, h.patch_channels, h.patch_out_channels,
+                                             "sum" if release else "mean")
     with module_stream(seed, "pre"):
         pre = PrototypeRelationEmbedding(c5, h.pooler_size, h.pre_hidden, zero_init=active) if m.pre else None
     with module_stream(seed, "box_branch"):
@@ -99,8 +105,12 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
         h.fg_iou, h.batch_size_per_image, h.positive_fraction, h.bbox_reg_weights, h.score_threshold, h.nms_thresh,
         h.detections_per_image, h.max_background,
     )
-    transform = ImageTransform(b.pixel_mean, b.pixel_std, m.input.min_size_train, m.input.min_size_test,
-                               m.input.max_size)
+    bb = m.backbone
+    for key, value in (("pixel_mean", bb.pixel_mean), ("pixel_std", bb.pixel_std)):
+        if value and len(value) != 3:
+            raise ValueError(f"model.backbone.{key} needs 3 values (one per channel), got {list(value)}")
+    transform = ImageTransform(bb.pixel_mean or b.pixel_mean, bb.pixel_std or b.pixel_std, m.input.min_size_train,
+                               m.input.min_size_test, m.input.max_size, channel_order=bb.pixel_order)
     return AirDet(b, fusion, rpn, aggregator, heads, transform, h.roi_pooling, h.pooler_size, h.support_pooler_size)
 
 
@@ -122,6 +132,12 @@ def airdet_r50(overrides: list[str] | None = None) -> AirDet:
     return _preset("airdet_r50", overrides)
 
 
+def airdet_r101_release(overrides: list[str] | None = None) -> AirDet:
+    """airdet_r101 computing what the authors' release computes (BGR MSRA backbone, ``release_numerics``), for
+    weights converted with ``airdet convert release``."""
+    return _preset("airdet_r101_release", overrides)
+
+
 def arpn_r101(overrides: list[str] | None = None) -> AirDet:
     """The A-RPN baseline: airdet_r101 with SCS, GLR and PRE off (untrained heads)."""
     return _preset("arpn_r101", overrides)
@@ -138,4 +154,5 @@ def arpn_lite0(overrides: list[str] | None = None) -> AirDet:
     return _preset("arpn_lite0", overrides)
 
 
-MODEL_REGISTRY = {f.__name__: f for f in (airdet_r101, airdet_r50, arpn_r101, airdet_lite0, arpn_lite0)}
+MODEL_REGISTRY = {f.__name__: f for f in (airdet_r101, airdet_r101_release, airdet_r50, arpn_r101, airdet_lite0,
+                                           arpn_lite0)}

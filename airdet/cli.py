@@ -185,6 +185,26 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _convert(args: argparse.Namespace) -> int:
+    from .convert.files import convert_msra, convert_release
+
+    if args.kind == "release":
+        r = convert_release(args.file, args.out, args.overrides)
+        print(f"mapped {r['mapped']} of {r['total']} release keys ({len(r['non_parameters'])} non-parameter keys: "
+              f"{', '.join(r['non_parameters']) or 'none'}); unmapped: {', '.join(r['unmapped']) or 'none'}")
+        print(f"zero-filled (no release tensor): {', '.join(r['zero_filled']) or 'none'}; left at init: "
+              f"{', '.join(r['left_at_init']) or 'none'}; ResNet-{r['depth']}, {r['seconds']:.1f} s")
+        print(f"wrote {args.out} (+ its JSON); use it like any checkpoint: airdet eval --checkpoint {args.out} ...")
+    else:
+        if args.overrides:
+            raise ValueError("airdet convert msra takes no config overrides")
+        r = convert_msra(args.file, args.out)
+        print(f"mapped {r['mapped']} of {r['total']} blobs (ResNet-{r['depth']}, {r['dropped_momentum']} momentum "
+              f"blobs dropped), {r['seconds']:.1f} s; wrote {args.out}")
+        print("use it with: " + " ".join(f"{k}={v}".replace(" ", "") for k, v in r["config_overrides"].items()))
+    return 0
+
+
 def _bench_demo_set(args: argparse.Namespace) -> int:
     from .bench.demo_set import build_demo_set
 
@@ -519,6 +539,13 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--group-fraction", type=unit_float, default=0.05, help="share of base groups held out")
     b.add_argument("--no-progress", action="store_true")
     b.set_defaults(func=_bench_validation)
+    p = sub.add_parser("convert", help="the authors' released files -> this package's: the AirDet checkpoint "
+                                       "(release) or detectron2's MSRA ImageNet backbone (msra)")
+    p.add_argument("kind", choices=("release", "msra"))
+    p.add_argument("file", help="model_final.pth (release) or R-101.pkl / R-50.pkl (msra)")
+    p.add_argument("--out", required=True, help="the .safetensors to write (a JSON is written beside it)")
+    p.add_argument("overrides", nargs="*", help="release only: config overrides, e.g. model.head.score_threshold=0.5")
+    p.set_defaults(func=_convert)
     p = sub.add_parser("presets", help="list the model presets")
     p.set_defaults(func=_presets)
     p = sub.add_parser("info", help="parameter counts of a preset or config")

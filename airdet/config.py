@@ -23,6 +23,10 @@ class BackboneConfig:
     name: str = "efficientnet_lite0"  # resnet50_c4 | resnet101_c4 | efficientnet_lite0 | _lite1 | _lite2
     weights: str | None = "imagenet"  # "imagenet", a local state-dict path, or null for random init
     frozen_stages: int = 1  # 0 none, 1 stem, 2 stem + res2, 3 stem + res2 + res3
+    stride_in_1x1: bool = False  # ResNets: stride in the first 1x1 conv (MSRA / detectron2 weights), not the 3x3
+    pixel_order: str = "rgb"  # rgb | bgr (the release's MSRA ResNets read BGR)
+    pixel_mean: tuple[float, ...] = ()  # in pixel_order, for inputs in [0, 1]; empty = the backbone's own
+    pixel_std: tuple[float, ...] = ()
 
 
 @dataclass
@@ -83,6 +87,10 @@ class ModelConfig:
     # first layer, zero last layer); "release": the release's two std-0.01 layers, which barely learn.
     module_init: str = "active"
     scs_init_scale: float = 1.0  # initial scale of the SCS term in the RPN input (the release leaves it unset)
+    # Compute what the authors' release computes where this package deliberately differs (docs/design.md): SCS's
+    # bicubic downsampling, the local relation's sum, GLR's ReLU before its softmax, unrounded anchors. For
+    # converted release weights (airdet convert release); the preset airdet_r101_release sets it.
+    release_numerics: bool = False
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     input: InputConfig = field(default_factory=InputConfig)
     rpn: RPNConfig = field(default_factory=RPNConfig)
@@ -237,6 +245,7 @@ RANGES: dict[str, tuple[float | None, float | None]] = {
 }
 CHOICES: dict[str, tuple[str, ...]] = {
     "model.module_init": ("active", "release"),
+    "model.backbone.pixel_order": ("rgb", "bgr"),
     "model.head.roi_pooling": ("per_roi", "shared"),
     "train.optimizer": ("sgd", "adamw"),
 }

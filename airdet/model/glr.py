@@ -28,11 +28,14 @@ class ShotsAggregator(nn.Module):
         mlp_channels: hidden width of the per-location MLP (1024 in the release).
         zero_init: start as the exact mean of the shots with a learnable path (Kaiming first layer, zero last
             layer) instead of the release's two std-0.01 layers, whose logits barely move (weights stay ~1/K).
+        logit_relu: a ReLU on the MLP's output before the softmax, as released (it clips every negative logit
+            to 0, so a shot can be weighted down only relative to others' positive logits); off by default.
     """
 
     def __init__(self, channels: int, conv_channels: int, relation_channels: int, mlp_channels: int,
-                 zero_init: bool = False) -> None:
+                 zero_init: bool = False, logit_relu: bool = False) -> None:
         super().__init__()
+        self.logit_relu = logit_relu
         self.conv = conv_bn_relu(channels, conv_channels)
         self.relation = ChannelRelation(conv_channels, relation_channels)
         self.mlp = nn.Sequential(
@@ -53,6 +56,8 @@ class ShotsAggregator(nn.Module):
         mean = x.mean(dim=1, keepdim=True).expand_as(x)
         f = self.relation(x.flatten(0, 1), mean.flatten(0, 1))  # [N*K, C_r, h, w]
         logits = self.mlp(f).unflatten(0, (n, k))  # [N, K, 1, h, w]
+        if self.logit_relu:
+            logits = torch.relu(logits)
         return torch.softmax(logits, dim=1)
 
     def forward(self, shots: Tensor) -> Tensor:

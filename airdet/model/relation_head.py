@@ -20,10 +20,15 @@ class MultiRelationClassifier(nn.Module):
         global_hidden: width of the global relation's MLP (2048 in the release).
         patch_channels: width of the patch relation's convs (512 in the release).
         patch_out_channels: output of the patch relation's last 1x1 conv (2048 in the release).
+        local_reduce: "mean" over the a x a positions of the local relation (default), or "sum" as released.
     """
 
-    def __init__(self, channels: int, global_hidden: int, patch_channels: int, patch_out_channels: int) -> None:
+    def __init__(self, channels: int, global_hidden: int, patch_channels: int, patch_out_channels: int,
+                 local_reduce: str = "mean") -> None:
         super().__init__()
+        if local_reduce not in ("mean", "sum"):
+            raise ValueError(f"local_reduce must be 'mean' or 'sum', got {local_reduce!r}")
+        self.local_reduce = local_reduce
         self.global_mlp = nn.Sequential(
             nn.Linear(2 * channels, global_hidden), nn.ReLU(inplace=True),
             nn.Linear(global_hidden, global_hidden), nn.ReLU(inplace=True),
@@ -77,7 +82,9 @@ class MultiRelationClassifier(nn.Module):
         # Averaged rather than summed over the a*a positions: the same function up to a constant, but this
         # quadratic term then does not dominate the gradients early in training (it made the loss diverge).
         p = self.local_conv(prototypes)[roi_branch]
-        return self.local_logits(F.relu((local_q * p).mean(dim=(2, 3))))
+        corr = local_q * p
+        corr = corr.mean(dim=(2, 3)) if self.local_reduce == "mean" else corr.sum(dim=(2, 3))
+        return self.local_logits(F.relu(corr))
 
     def patch_relation(self, patch_q: Tensor, prototypes: Tensor, roi_branch: Tensor) -> Tensor:
         c, b = self.channels, self.patch_in.bias[None, :, None, None]

@@ -24,6 +24,18 @@ def anchor_grid(base_anchors: Tensor, stride: int, height: int, width: int, offs
     return (shifts + base_anchors[None]).reshape(-1, 4)
 
 
+def cell_anchors(sizes: tuple[int, ...], aspect_ratios: tuple[float, ...], rounded: bool = True) -> Tensor:
+    """The A = len(aspect_ratios) * len(sizes) anchors of one cell, centred on 0: [A, 4] XYXY, ratio-major
+    (anchor a = ratio_index * len(sizes) + size_index; height / width = the ratio, area = size ** 2)."""
+    if rounded:
+        return AnchorGenerator().generate_anchors(list(sizes), list(aspect_ratios))
+    s = torch.as_tensor(sizes, dtype=torch.float32)
+    h_ratio = torch.as_tensor(aspect_ratios, dtype=torch.float32).sqrt()
+    ws = (s[None, :] / h_ratio[:, None]).reshape(-1)
+    hs = (s[None, :] * h_ratio[:, None]).reshape(-1)
+    return torch.stack([-ws, -hs, ws, hs], dim=1) / 2
+
+
 def rank_within_groups(groups: Tensor) -> tuple[Tensor, Tensor]:
     """For rows already sorted by score, the order that groups them and each row's rank inside its group.
 
@@ -52,6 +64,8 @@ class SupportGuidedRPN(nn.Module):
         anchor_offset: pixels from a cell's corner (stride * index) to its anchors' centre; 0 as in torchvision,
             but a backbone whose receptive fields are centred elsewhere (TF "SAME" padding) fits better with its
             own centre.
+        round_anchors: round the cell anchors to whole pixels (torchvision's generator) or keep them exact
+            (detectron2's, the release's).
     """
 
     def __init__(
@@ -69,9 +83,10 @@ class SupportGuidedRPN(nn.Module):
         nms_thresh: float,
         anchor_offset: float = 0.0,
         min_box_size: float = 1e-3,
+        round_anchors: bool = True,
     ) -> None:
         super().__init__()
-        base = AnchorGenerator().generate_anchors(list(anchor_sizes), list(aspect_ratios))
+        base = cell_anchors(anchor_sizes, aspect_ratios, round_anchors)
         self.register_buffer("base_anchors", base, persistent=False)
         num_anchors = base.shape[0]
         self.stride = stride

@@ -34,12 +34,17 @@ class CrossScaleFusion(nn.Module):
         channels: (C2, C3, C4) channels of res2, res3, res4.
         fused_channels: output channels of R_c at stride 4 (512 in the release, 2 x C2).
         init_scale: initial value of the learned scale on the fused branch (uninitialised in the release).
+        downsample: "area" (averaging, this package's default) or "bicubic" (the release's resize, for its weights).
     """
 
     levels = ("res2", "res3", "res4")
 
-    def __init__(self, channels: tuple[int, int, int], fused_channels: int, init_scale: float = 1.0) -> None:
+    def __init__(self, channels: tuple[int, int, int], fused_channels: int, init_scale: float = 1.0,
+                 downsample: str = "area") -> None:
         super().__init__()
+        if downsample not in ("area", "bicubic"):
+            raise ValueError(f"downsample must be 'area' or 'bicubic', got {downsample!r}")
+        self.downsample = downsample
         c2, c3, c4 = channels
         self.project3 = conv_bn_relu(c3, c2)
         self.channel_relation = ChannelRelation(c2, fused_channels)
@@ -55,5 +60,8 @@ class CrossScaleFusion(nn.Module):
         r4 = depthwise_correlate(query["res4"], kernels["res4"])
         # Area averaging, not the release's bicubic resize: a 4x bicubic downsample without antialiasing reads
         # only a sixteenth of the fused map and aliases small objects, which SCS exists to help.
-        fused = F.adaptive_avg_pool2d(fused, r4.shape[-2:])
+        if self.downsample == "area":
+            fused = F.adaptive_avg_pool2d(fused, r4.shape[-2:])
+        else:
+            fused = F.interpolate(fused, size=r4.shape[-2:], mode="bicubic", align_corners=False)
         return r4 + self.scale * self.project4(fused)

@@ -19,15 +19,20 @@ class ImageTransform(nn.Module):
     """Resize each query so its short side is ``min_size`` (long side at most ``max_size``), normalise, pad.
 
     Args:
-        pixel_mean, pixel_std: RGB statistics for inputs in [0, 1].
+        pixel_mean, pixel_std: statistics for inputs in [0, 1], in the backbone's channel order.
         min_size_train: short sides drawn at random in training (multi-scale augmentation).
         min_size_test, max_size: short side at test time, and the cap on the long side.
         size_divisible: padding multiple (32 keeps res2 exactly 4x res4).
+        channel_order: "rgb", or "bgr" for backbones trained on BGR input (detectron2's MSRA ResNets): inputs stay
+            RGB everywhere else and are flipped here, right before the normalisation.
     """
 
     def __init__(self, pixel_mean: tuple[float, ...], pixel_std: tuple[float, ...], min_size_train: tuple[int, ...],
-                 min_size_test: int, max_size: int, size_divisible: int = 32) -> None:
+                 min_size_test: int, max_size: int, size_divisible: int = 32, channel_order: str = "rgb") -> None:
         super().__init__()
+        if channel_order not in ("rgb", "bgr"):
+            raise ValueError(f"channel_order must be 'rgb' or 'bgr', got {channel_order!r}")
+        self.channel_order = channel_order
         self.register_buffer("mean", torch.tensor(pixel_mean).view(3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(pixel_std).view(3, 1, 1), persistent=False)
         self.min_size_train = tuple(min_size_train)
@@ -36,7 +41,9 @@ class ImageTransform(nn.Module):
         self.size_divisible = size_divisible
 
     def normalize(self, images: Tensor) -> Tensor:
-        """[..., 3, H, W] in [0, 1] -> normalised."""
+        """[..., 3, H, W] RGB in [0, 1] -> normalised, in the backbone's channel order."""
+        if self.channel_order == "bgr":
+            images = images.flip(-3)
         return (images - self.mean) / self.std
 
     def scale_for(self, height: int, width: int, min_size: int) -> float:

@@ -24,12 +24,15 @@ class ResNetC4(Backbone):
             ResNet state dict (safetensors or a plain tensor file, loaded without unpickling objects), or None for
             random init (with a warning).
         frozen_stages: how many stages get no gradient: 0 none, 1 the stem, 2 stem + res2, 3 also res3.
+        stride_in_1x1: put each stage's stride 2 in its first block's 1x1 conv (MSRA / detectron2 weights, the
+            release) instead of its 3x3 conv (torchvision's ResNet v1.5). Same parameters, other features.
     """
 
     pixel_mean = (0.485, 0.456, 0.406)
     pixel_std = (0.229, 0.224, 0.225)
 
-    def __init__(self, name: str, weights: str | None = "imagenet", frozen_stages: int = 1) -> None:
+    def __init__(self, name: str, weights: str | None = "imagenet", frozen_stages: int = 1,
+                 stride_in_1x1: bool = False) -> None:
         super().__init__()
         builder, enum = _BUILDERS[name]
         # zero_init_residual: each block starts as the identity, so a randomly initialised network with frozen
@@ -38,9 +41,17 @@ class ResNetC4(Backbone):
         if weights == "imagenet":
             net.load_state_dict(enum.get_state_dict(progress=True))
         elif weights:
-            net.load_state_dict(load_state_dict_file(weights))
+            missing, unexpected = net.load_state_dict(load_state_dict_file(weights), strict=False)
+            # the ImageNet classifier is never used; a backbone file without it (a converted MSRA .pkl) is whole
+            missing = [k for k in missing if not k.startswith("fc.")]
+            if missing or unexpected:
+                raise ValueError(f"{weights}: not a {name} state dict; missing {missing[:5]}, unexpected "
+                                 f"{unexpected[:5]}")
         else:
             warnings.warn(f"{name}: no weights given, the backbone is randomly initialised", stacklevel=2)
+        if stride_in_1x1:
+            for layer in (net.layer2, net.layer3, net.layer4):
+                layer[0].conv1.stride, layer[0].conv2.stride = (2, 2), (1, 1)
         self.stem = nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool)
         self.res2, self.res3, self.res4, self.res5 = net.layer1, net.layer2, net.layer3, net.layer4
         self.channels = {"res2": 256, "res3": 512, "res4": 1024, "res5": 2048}
