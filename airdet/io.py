@@ -1,6 +1,7 @@
 """Turning user images (paths, PIL images, arrays of any common depth and channel count) into HWC uint8 RGB."""
 from __future__ import annotations
 
+import hashlib
 import os
 import secrets
 import warnings
@@ -153,3 +154,12 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes, mode: int = 0o666) 
             os.unlink(tmp)
         raise
     _sweep_stale_temporaries(path)
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """SHA-256 of a file's bytes, read in 4 MiB blocks (large caches and weight files stay out of memory)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()

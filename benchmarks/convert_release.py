@@ -68,18 +68,15 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        n = release_file(tmp / "model_final.pth")
-        size = (tmp / "model_final.pth").stat().st_size / 2**20
-        wall, out = timed([sys.executable, "-m", "airdet.cli", "--threads", "2", "convert", "release",
-                           str(tmp / "model_final.pth"), "--out", str(tmp / "release.safetensors")])
-        rows.append({"file": "model_final.pth (release layout, ResNet-101)", "keys": n, "mb": size, "wall_s": wall,
-                     "report": out.strip().splitlines()[:2]})
-        m = msra_file(tmp / "R-101.pkl")
-        size = (tmp / "R-101.pkl").stat().st_size / 2**20
-        wall, out = timed([sys.executable, "-m", "airdet.cli", "--threads", "2", "convert", "msra",
-                           str(tmp / "R-101.pkl"), "--out", str(tmp / "r101_msra.safetensors")])
-        rows.append({"file": "R-101.pkl (MSRA layout, with momentum blobs)", "keys": m, "mb": size, "wall_s": wall,
-                     "report": out.strip().splitlines()[:1]})
+        for kind, name, make, what, lines in (
+                ("release", "model_final.pth", release_file, "release layout, ResNet-101", 2),
+                ("msra", "R-101.pkl", msra_file, "MSRA layout, with momentum blobs", 1)):
+            n = make(tmp / name)
+            size = (tmp / name).stat().st_size / 2**20
+            wall, out = timed([sys.executable, "-m", "airdet.cli", "--threads", "2", "convert", kind,
+                               str(tmp / name), "--out", str(tmp / f"{kind}.safetensors")])
+            rows.append({"file": f"{name} ({what})", "keys": n, "mb": size, "wall_s": wall,
+                         "report": out.strip().splitlines()[:lines]})
     for r in rows:
         print(json.dumps(r))
     out_dir = Path(args.out)

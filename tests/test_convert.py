@@ -381,3 +381,27 @@ def test_msra_conversion_refuses_missing_and_reshaped_blobs(tmp_path):
     with pytest.raises(ConversionError, match=r"missing blobs, first: res3_1_branch2b_w.*res4_0_branch1_w \(10,"):
         convert_msra(tmp_path / "bad.pkl", tmp_path / "x.safetensors")
     assert load_array_pickle(tmp_path / "bad.pkl")["conv1_w"].shape == (64, 3, 7, 7)
+
+
+def test_release_switches_reach_the_modules_and_bad_values_are_named():
+    from airdet.config import ConfigError
+    from airdet.model.transform import ImageTransform
+    from tests.conftest import TINY
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        m = build_model(load_config("airdet_lite0", TINY + ["model.release_numerics=true"]).model, seed=0)
+        plain = build_model(load_config("airdet_lite0", TINY).model, seed=0)
+    assert m.fusion.downsample == "bicubic" and plain.fusion.downsample == "area"
+    assert m.roi_heads.classifier.local_reduce == "sum" and m.aggregator.logit_relu and not plain.aggregator.logit_relu
+    assert not torch.equal(m.rpn.base_anchors, m.rpn.base_anchors.round())
+    assert torch.equal(plain.rpn.base_anchors, plain.rpn.base_anchors.round())
+    t = ImageTransform((0.1, 0.2, 0.3), (0.5, 0.5, 0.5), (8,), 8, 8, channel_order="bgr")
+    x = torch.rand(3, 4, 4)
+    torch.testing.assert_close(t.normalize(x), (x.flip(0) - torch.tensor([0.1, 0.2, 0.3])[:, None, None]) / 0.5)
+    with pytest.raises(ValueError, match="stride_in_1x1 applies to the ResNets"):
+        build_model(load_config("airdet_lite0", TINY + ["model.backbone.stride_in_1x1=true"]).model)
+    with pytest.raises(ValueError, match="pixel_mean needs 3 values"):
+        build_model(load_config("airdet_lite0", TINY + ["model.backbone.pixel_mean=[0.5,0.5]"]).model)
+    with pytest.raises(ConfigError, match="pixel_order"):
+        load_config("airdet_lite0", ["model.backbone.pixel_order=rbg"])

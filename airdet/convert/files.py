@@ -5,7 +5,6 @@
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 import warnings
@@ -18,7 +17,7 @@ from torch import Tensor
 from ..build import build_model
 from ..checkpoint import save_checkpoint
 from ..config import load_config
-from ..io import atomic_write_bytes
+from ..io import atomic_write_bytes, file_sha256
 from . import release as rel
 from .safe_pickle import load_array_pickle
 
@@ -67,14 +66,6 @@ def read_release_state(path: str | Path) -> dict[str, Tensor]:
     return _tensors(data, str(path))
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 22), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _release_depth(state: dict[str, Tensor], what: str) -> int:
     if "backbone.res4.22.conv1.weight" in state:
         return 101
@@ -106,12 +97,12 @@ def convert_release(path: str | Path, out: str | Path, overrides: list[str] | No
         extra += [f"model.backbone.pixel_mean=[{','.join(repr(v / 255) for v in mean)}]",
                   f"model.backbone.pixel_std=[{','.join(repr(v / 255) for v in std)}]"]
     cfg = load_config(RELEASE_PRESET, extra + (overrides or []))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # "randomly initialised": every weight is loaded below
-        model = build_model(cfg.model, seed=0)
-    template = model.state_dict()
+    with warnings.catch_warnings(), torch.device("meta"):  # shapes only, no memory: a refusal comes at once
+        warnings.simplefilter("ignore", UserWarning)
+        shapes = build_model(cfg.model, seed=0)
+    template = shapes.state_dict()
     r = cfg.model.rpn
-    c2 = model.backbone.channels["res2"]
+    c2 = shapes.backbone.channels["res2"]
     links = rel.release_links(depth, c2, cfg.model.scs_fused_channels or 2 * c2, len(r.anchor_sizes),
                               len(r.aspect_ratios))
     expected = {k: tuple(v.shape) for k, v in rel.to_release(template, links).items()}
@@ -123,9 +114,12 @@ def convert_release(path: str | Path, out: str | Path, overrides: list[str] | No
     if report["left_at_init"]:
         raise ConversionError(f"{path}: {len(report['left_at_init'])} parameters would stay at init, e.g. "
                               f"{report['left_at_init'][:5]}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "randomly initialised": every weight is loaded below
+        model = build_model(cfg.model, seed=0)
     model.load_state_dict(ours, strict=True)
     report.update(depth=depth, seconds=round(time.perf_counter() - t0, 2), source=path.name,
-                  source_sha256=_sha256(path))
+                  source_sha256=file_sha256(path))
     save_checkpoint(out, model, cfg, extra={"converted_from_release": report})
     return report
 
@@ -204,6 +198,6 @@ def convert_msra(path: str | Path, out: str | Path) -> dict:
                  "model.backbone.pixel_std": [v / 255 for v in D2_PIXEL_STD]}
     report = {"depth": depth, "mapped": sum(1 for b in names if b in blobs),
               "total": len(blobs), "dropped_momentum": len(data) - len(blobs), "config_overrides": overrides,
-              "source": path.name, "source_sha256": _sha256(path), "seconds": round(time.perf_counter() - t0, 2)}
+              "source": path.name, "source_sha256": file_sha256(path), "seconds": round(time.perf_counter() - t0, 2)}
     atomic_write_bytes(out.with_suffix(".json"), json.dumps(report, indent=2).encode())
     return report

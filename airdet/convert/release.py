@@ -225,7 +225,7 @@ def from_release(release: dict[str, Tensor], links: list[Link], ours_template: d
         used.update(link.release)
     for key in ZERO_FILLED:
         if key in ours_template:
-            out[key] = torch.zeros_like(ours_template[key])
+            out[key] = torch.zeros(ours_template[key].shape, dtype=ours_template[key].dtype)
     left = sorted(k for k in ours_template if k not in out)
     unmapped = sorted(k for k in release if k not in used and k not in NON_PARAMETERS)
     return out, {"mapped": len(used), "total": len(release), "unmapped": unmapped,

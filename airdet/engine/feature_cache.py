@@ -37,7 +37,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import Dataset
 
-from ..io import atomic_write_bytes
+from ..io import atomic_write_bytes, file_sha256
 from ..model.airdet import shot_kernels
 from ..model.backbones.base import Backbone
 from ..model.transform import ImageTransform, to_unit_float
@@ -81,14 +81,6 @@ class CacheSpec:
 
     def shot_shards(self) -> list[str]:
         return [f"shots_{i:04d}" for i in range(math.ceil(self.classes / self.class_shard))]
-
-
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 22), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def bench_sha256(bench_dir: str | Path) -> str:
