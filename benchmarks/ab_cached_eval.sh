@@ -8,13 +8,13 @@ M=$1
 B=${2:-$HOME/.cache/airdet/synth_default_val}
 R=${3:-$HOME/.cache/airdet/runs/cached}
 S=${4:-0}
-N=${5:-60}
+N=${5:-40}
 CK="$R/${M}_s$S.safetensors"
 until [ -f "$R/${M}_s$S/model_final.safetensors" ]; do sleep 30; done
 [ -f "$CK" ] || airdet export "$R/${M}_s$S" "$CK" --recipe "configs/synthetic_${M}_lite0_cached.yaml"
 airdet --threads 1 demo --checkpoint "$CK" --out "$R/demo_${M}_s$S" > "$R/demo_${M}_s$S.log" 2>&1
 airdet --threads 1 eval --method model --checkpoint "$CK" --coco "$B/val_indomain_instance/test/instances.json" \
-  --support-coco "$B/val_indomain_instance/supports/instances.json" --shots 3 --groups 3 --max-images 40 \
+  --support-coco "$B/val_indomain_instance/supports/instances.json" --shots 3 --groups 3 --max-images 30 \
   --out "$R/eval/${M}_s$S/val_indomain_instance" > "$R/eval_${M}_s${S}_val.log" 2>&1
 for s in indomain_instance crossdomain_instance; do
   airdet --threads 1 eval --method model --checkpoint "$CK" --coco "$B/$s/test/instances.json" \

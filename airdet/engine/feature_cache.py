@@ -298,6 +298,9 @@ def cache_spec(cfg, backbone: Backbone) -> CacheSpec:
     if m.backbone.frozen_stages < 4:
         raise CacheError(f"data.feature_cache needs a backbone frozen up to res4 (model.backbone.frozen_stages: 4), "
                          f"got frozen_stages={m.backbone.frozen_stages}: cached features would go stale as it trains")
+    if m.backbone.pixel_order != "rgb" or m.backbone.pixel_mean or m.backbone.pixel_std:
+        raise CacheError("data.feature_cache uses the backbone's own RGB pixel statistics; unset "
+                         "model.backbone.pixel_order/pixel_mean/pixel_std or train without the cache")
     if not d.synthetic:
         raise CacheError("data.feature_cache works on a synthetic benchmark (data.synthetic); COCO-format training "
                          "reads its images as they are")

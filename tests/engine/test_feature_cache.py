@@ -181,6 +181,10 @@ def test_cache_needs_a_frozen_backbone_and_a_synthetic_benchmark(tiny_bench):
     cfg = load_config("airdet_lite0", TINY + ["model.backbone.frozen_stages=4"])
     with pytest.raises(CacheError, match="synthetic"):
         cache_spec(cfg, _model(cfg).backbone)
+    cfg = load_config("airdet_lite0", TINY + ["model.backbone.frozen_stages=4", f"data.synthetic={tiny_bench[0]}",
+                                              "model.backbone.pixel_order=bgr"])
+    with pytest.raises(CacheError, match="pixel statistics"):
+        cache_spec(cfg, _model(cfg).backbone)
 
 
 def test_training_over_the_cache_runs_and_resumes(cache, tmp_path):
