@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Issue 11, third session: AirDet and A-RPN trained heads-only over one feature cache (configs/*_cached.yaml), one
-# process and one thread each, side by side; then exported and evaluated (3 shots, 5 support groups, 100 test
-# images) on the validation sets (model selection) and the instance-level test sets, plus the demo. docs/results.md.
+# process and one thread each, side by side, then exported; benchmarks/ab_cached_eval.sh evaluates them.
+# docs/results.md.
 #   bash benchmarks/ab_cached.sh [BENCH_DIR] [RUN_DIR] [SEED] [MAX_ITER]
 # BENCH_DIR: a default benchmark with its validation split (airdet bench build --preset default; airdet bench
 # validation). RUN_DIR: outside the repository. The chain survives a lost machine: the cache is rebuilt (or its
@@ -27,6 +27,9 @@ first=$!
 until grep -q '"complete": true' "$HOME"/.cache/airdet/features/*/manifest.json 2>/dev/null; do sleep 30; done
 train arpn
 wait $first
-for m in airdet arpn; do
-  airdet export "$R/${m}_s$S" "$R/${m}_s$S.safetensors" --recipe "configs/synthetic_${m}_lite0_cached.yaml"
+for m in airdet arpn; do  # (benchmarks/ab_cached_eval.sh may have exported it already)
+  [ -f "$R/${m}_s$S.safetensors" ] || airdet export "$R/${m}_s$S" "$R/${m}_s$S.safetensors" \
+    --recipe "configs/synthetic_${m}_lite0_cached.yaml"
 done
+# then, one per core: bash benchmarks/ab_cached_eval.sh airdet demo val indomain_instance crossdomain_instance
+#                     bash benchmarks/ab_cached_eval.sh arpn demo indomain_instance crossdomain_instance

@@ -1,23 +1,28 @@
 #!/usr/bin/env bash
-# Evaluation stage of benchmarks/ab_cached.sh for one exported model: 3 shots, 5 support groups, the first
-# MAX_IMAGES test images of the two instance-level novel sets; the validation instance set (selection, never
-# reported as a test figure); the demo. One thread; run one per model side by side.
-#   bash benchmarks/ab_cached_eval.sh MODEL(airdet|arpn) [BENCH_DIR] [RUN_DIR] [SEED] [MAX_IMAGES]
+# Evaluation stage of benchmarks/ab_cached.sh for one model: waits for its run to finish and exports it, then runs
+# the given stages, one thread: demo (the shipped demo set), val (the validation instance set: 3 shots, 3 groups,
+# 30 images; for selection, never a test figure), or a test set name (3 shots, 5 support groups, the first
+# MAX_IMAGES images). Run several side by side, one per core.
+#   MAX_IMAGES=40 bash benchmarks/ab_cached_eval.sh MODEL(airdet|arpn) STAGE... (env: BENCH, RUNS, SEED)
 set -euo pipefail
-M=$1
-B=${2:-$HOME/.cache/airdet/synth_default_val}
-R=${3:-$HOME/.cache/airdet/runs/cached}
-S=${4:-0}
-N=${5:-40}
+M=$1; shift
+B=${BENCH:-$HOME/.cache/airdet/synth_default_val}
+R=${RUNS:-$HOME/.cache/airdet/runs/cached}
+S=${SEED:-0}
+N=${MAX_IMAGES:-40}
 CK="$R/${M}_s$S.safetensors"
-until [ -f "$R/${M}_s$S/model_final.safetensors" ]; do sleep 30; done
-[ -f "$CK" ] || airdet export "$R/${M}_s$S" "$CK" --recipe "configs/synthetic_${M}_lite0_cached.yaml"
-airdet --threads 1 demo --checkpoint "$CK" --out "$R/demo_${M}_s$S" > "$R/demo_${M}_s$S.log" 2>&1
-airdet --threads 1 eval --method model --checkpoint "$CK" --coco "$B/val_indomain_instance/test/instances.json" \
-  --support-coco "$B/val_indomain_instance/supports/instances.json" --shots 3 --groups 3 --max-images 30 \
-  --out "$R/eval/${M}_s$S/val_indomain_instance" > "$R/eval_${M}_s${S}_val.log" 2>&1
-for s in indomain_instance crossdomain_instance; do
-  airdet --threads 1 eval --method model --checkpoint "$CK" --coco "$B/$s/test/instances.json" \
-    --support-coco "$B/$s/supports/instances.json" --shots 3 --groups 5 --max-images "$N" \
-    --out "$R/eval/${M}_s$S/$s" > "$R/eval_${M}_s${S}_$s.log" 2>&1
+until [ -f "$R/${M}_s$S/model_final.safetensors" ]; do sleep 20; done
+[ -f "$CK" ] || airdet export "$R/${M}_s$S" "$CK" --recipe "configs/synthetic_${M}_lite0_cached.yaml" \
+  > "$R/export_${M}_s$S.log" 2>&1 || [ -f "$CK" ]
+for stage in "$@"; do
+  case $stage in
+    demo) airdet --threads 1 demo --checkpoint "$CK" --out "$R/demo_${M}_s$S" > "$R/demo_${M}_s$S.log" 2>&1 ;;
+    val) airdet --threads 1 eval --method model --checkpoint "$CK" \
+           --coco "$B/val_indomain_instance/test/instances.json" \
+           --support-coco "$B/val_indomain_instance/supports/instances.json" --shots 3 --groups 3 --max-images 30 \
+           --out "$R/eval/${M}_s$S/val_indomain_instance" > "$R/eval_${M}_s${S}_val.log" 2>&1 ;;
+    *) airdet --threads 1 eval --method model --checkpoint "$CK" --coco "$B/$stage/test/instances.json" \
+         --support-coco "$B/$stage/supports/instances.json" --shots 3 --groups 5 --max-images "$N" \
+         --out "$R/eval/${M}_s$S/$stage" > "$R/eval_${M}_s${S}_$stage.log" 2>&1 ;;
+  esac
 done
