@@ -10,7 +10,7 @@ set -euo pipefail
 B=${1:-$HOME/.cache/airdet/synth_default_val}
 R=${2:-$HOME/.cache/airdet/runs/cached}
 S=${3:-0}
-N=${4:-10000}
+N=${4:-7000}
 [ -f "$B/manifest.json" ] || airdet bench build --preset default --out "$B"
 [ -f "$B/val_splits.json" ] || airdet bench validation --bench "$B"
 mkdir -p "$R"

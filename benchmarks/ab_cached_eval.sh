@@ -12,8 +12,10 @@ S=${SEED:-0}
 N=${MAX_IMAGES:-40}
 CK="$R/${M}_s$S.safetensors"
 until [ -f "$R/${M}_s$S/model_final.safetensors" ]; do sleep 20; done
+# (a twin chain may be exporting the same run: atomic writes, the first file to land is used)
 [ -f "$CK" ] || airdet export "$R/${M}_s$S" "$CK" --recipe "configs/synthetic_${M}_lite0_cached.yaml" \
-  > "$R/export_${M}_s$S.log" 2>&1 || [ -f "$CK" ]
+  > "$R/export_${M}_s$S.log" 2>&1 || true
+[ -f "$CK" ] || { echo "export of $R/${M}_s$S failed: $R/export_${M}_s$S.log"; exit 1; }
 for stage in "$@"; do
   case $stage in
     demo) airdet --threads 1 demo --checkpoint "$CK" --out "$R/demo_${M}_s$S" > "$R/demo_${M}_s$S.log" 2>&1 ;;

@@ -15,7 +15,7 @@ train:
   output_dir: outputs/synthetic_arpn_lite0_cached
   seed: 0
   batch_size: 1                   # one 2-way 5-shot episode per iteration
-  max_iter: 10000
+  max_iter: 7000                  # (the 2026-12-13 A/B; 10,000 did not fit one session with its evaluation)
   optimizer: sgd
   lr: 0.002
   head_lr_mult: 2.0
