@@ -160,14 +160,21 @@ def episode_inputs(batch: dict, device: torch.device | str = "cpu") -> dict:
     and ``gt_boxes`` (the query's boxes for its positive branch, empty for negatives).
     """
     b, ways = batch["support_crops"].shape[:2]
-    gt = []
-    for boxes in batch["boxes"]:
-        gt += [boxes.to(device)] + [torch.zeros(0, 4, device=device)] * (ways - 1)
     return {
         "images": [to_unit_float(im, device) for im in batch["images"]],
         "crops": to_unit_float(batch["support_crops"].flatten(0, 1), device),
         "crop_boxes": batch["support_boxes"].flatten(0, 1).to(device),
-        "query_index": torch.arange(b, device=device).repeat_interleave(ways),
-        "labels": torch.arange(ways, device=device).repeat(b),
-        "gt_boxes": gt,
+        **branch_targets(batch["boxes"], ways, device),
     }
+
+
+def branch_targets(boxes: list[Tensor], ways: int, device: torch.device | str = "cpu") -> dict:
+    """The branches of B queries x ``ways`` classes, positive class first: ``query_index`` [B * ways],
+    ``labels`` [B * ways] (0 = the query's class) and ``gt_boxes`` (each query's boxes for its positive branch,
+    empty for the negatives)."""
+    gt = []
+    for q in boxes:
+        gt += [q.to(device)] + [torch.zeros(0, 4, device=device)] * (ways - 1)
+    b = len(boxes)
+    return {"query_index": torch.arange(b, device=device).repeat_interleave(ways),
+            "labels": torch.arange(ways, device=device).repeat(b), "gt_boxes": gt}

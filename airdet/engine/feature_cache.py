@@ -37,6 +37,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import Dataset
 
+from ..data.episodes import branch_targets
 from ..io import atomic_write_bytes, file_sha256
 from ..model.airdet import shot_kernels
 from ..model.backbones.base import Backbone
@@ -398,14 +399,10 @@ def collate_cached(batch: list[dict]) -> dict:
 
 def cached_inputs(batch: dict, device: torch.device | str = "cpu") -> dict:
     """Model inputs of a collated cached batch, laid out as ``episode_inputs`` (positive branch first per query)."""
-    b, ways = batch["support_boxes"].shape[:2]
-    gt = []
-    for boxes in batch["boxes"]:
-        gt += [boxes.to(device)] + [torch.zeros(0, 4, device=device)] * (ways - 1)
+    ways = batch["support_boxes"].shape[1]
     return {"feats": {lv: v.to(device) for lv, v in batch["feats"].items()},
             "image_sizes": batch["image_sizes"].to(device), "box_scales": batch["box_scales"].to(device),
             "kernels": {lv: v.to(device) for lv, v in batch["kernels"].items()},
             "support_res4": batch["support_res4"].to(device),
             "crop_boxes": batch["support_boxes"].flatten(0, 1).to(device),
-            "query_index": torch.arange(b, device=device).repeat_interleave(ways),
-            "labels": torch.arange(ways, device=device).repeat(b), "gt_boxes": gt}
+            **branch_targets(batch["boxes"], ways, device)}

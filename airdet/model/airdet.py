@@ -7,6 +7,8 @@ is N branches of the same image, run as batched tensor ops; a 2-way training epi
 """
 from __future__ import annotations
 
+import contextlib
+
 import torch
 from torch import Tensor, nn
 from torch.profiler import record_function
@@ -128,13 +130,9 @@ class AirDet(nn.Module):
         n, k = boxes.shape[:2]
         idx = torch.arange(n * k, device=boxes.device, dtype=boxes.dtype)[:, None]
         rois = torch.cat([idx, boxes.reshape(-1, 4)], dim=1)
-        if self.roi_pooling == "shared" and not support_res5_grad:
-            with torch.no_grad():
-                source = self.backbone.roi_head(res4)
-            shots = self.pool(source, rois)
-        else:
-            shots = self.pool(self.roi_source(res4), rois)
-        shots = shots.unflatten(0, (n, k))  # [N, K, C5, a, a]
+        with torch.no_grad() if self.roi_pooling == "shared" and not support_res5_grad else contextlib.nullcontext():
+            source = self.roi_source(res4)
+        shots = self.pool(source, rois).unflatten(0, (n, k))  # [N, K, C5, a, a]
         # the mean over shots of each shot's kernel (reference notes)
         return ClassPrototypes({lv: kv.mean(dim=1) for lv, kv in kernels.items()}, self.aggregator(shots))
 
