@@ -50,9 +50,17 @@ class Detector:
         model: an AirDet model (put in eval mode here).
         config: its resolved config.
         device: where to run.
+        engine: what runs ``detect``: "torch" (this model), or "onnxruntime" (the model exported as two ONNX graphs
+            that take the class bank's prototypes as inputs, see ``airdet.runtime``; CPU only). Supports are
+            encoded by the PyTorch model either way, so a class bank serves both engines.
+        onnx_dir: the folder ``airdet export-onnx`` wrote for this model; with engine="onnxruntime" and no folder,
+            the model is exported once into ``~/.cache/airdet/onnx/<fingerprint>/`` and reused from there.
     """
 
-    def __init__(self, model: AirDet, config: AirDetConfig, device: str | torch.device = "cpu") -> None:
+    ENGINES = ("torch", "onnxruntime")
+
+    def __init__(self, model: AirDet, config: AirDetConfig, device: str | torch.device = "cpu",
+                 engine: str = "torch", onnx_dir: str | Path | None = None) -> None:
         self.device = torch.device(device)
         self.model = model.eval().to(self.device)
         self.config = config
@@ -60,28 +68,59 @@ class Detector:
         self.model_name = config.name  # named in class-bank files and in the errors about them
         self._bank = ClassBank()
         self._layout: dict[str, tuple[int, ...]] | None = None
+        self.engine = "torch"
+        self._runner = None
+        self.set_engine(engine, onnx_dir)
+
+    def set_engine(self, engine: str, onnx_dir: str | Path | None = None) -> None:
+        """Switch what runs ``detect`` (see the class's ``engine`` argument); the class bank is kept."""
+        if engine not in self.ENGINES:
+            raise ValueError(f"engine must be one of {self.ENGINES}, got {engine!r}")
+        if engine == "torch":
+            self.engine, self._runner = engine, None
+            return
+        if self.device.type != "cpu":
+            raise ValueError(f"the onnxruntime engine runs on the CPU; this detector is on {self.device}")
+        # Loaded only when asked for: the runtime package builds on the model, not the other way round.
+        from .runtime import OnnxRuntimeEngine, export_onnx, read_manifest
+        from .runtime.onnx_engine import OnnxEngineError, code_hash
+
+        if onnx_dir is None:
+            onnx_dir = Path.home() / ".cache" / "airdet" / "onnx" / self.fingerprint
+            # (re-)exported when missing, damaged, or traced from other code than this package's
+            try:
+                stale = read_manifest(onnx_dir).get("code") != code_hash()
+            except OnnxEngineError:
+                stale = True
+            if stale:
+                export_onnx(self.model, onnx_dir)
+        self._runner = OnnxRuntimeEngine(self.model, onnx_dir)
+        self.engine = engine
 
     @classmethod
     def from_preset(cls, name: str = "airdet_lite0", device: str | torch.device = "cpu",
-                    overrides: list[str] | None = None) -> Detector:
+                    overrides: list[str] | None = None, engine: str = "torch",
+                    onnx_dir: str | Path | None = None) -> Detector:
         """A detector built from a preset (ImageNet backbone where available; heads untrained)."""
         cfg = load_config(name, overrides)
-        return cls(build_model(cfg.model), cfg, device)
+        return cls(build_model(cfg.model), cfg, device, engine, onnx_dir)
 
     @classmethod
-    def from_pretrained(cls, name: str = "airdet_lite0", device: str | torch.device = "cpu") -> Detector:
+    def from_pretrained(cls, name: str = "airdet_lite0", device: str | torch.device = "cpu", engine: str = "torch",
+                        onnx_dir: str | Path | None = None) -> Detector:
         """The trained model that ships with the package (``airdet_lite0``: trained on the synthetic benchmark's
         base classes, see docs/results.md). Works offline."""
         from .pretrained import pretrained_path
 
-        return cls.from_checkpoint(pretrained_path(name), device)
+        return cls.from_checkpoint(pretrained_path(name), device, engine=engine, onnx_dir=onnx_dir)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", verify: bool = True) -> Detector:
+    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", verify: bool = True,
+                        engine: str = "torch", onnx_dir: str | Path | None = None) -> Detector:
         """A detector from a safetensors checkpoint and the JSON config beside it (whose SHA-256 of the weights is
         checked; ``verify=False`` loads changed weights anyway, with a warning). Raises CheckpointError."""
         model, cfg = load_checkpoint(path, device, verify=verify)
-        det = cls(model, cfg, device)
+        det = cls(model, cfg, device, engine, onnx_dir)
         det.model_name = f"{cfg.name} ({Path(path).name})"
         return det
 
@@ -226,6 +265,7 @@ class Detector:
         if not images:
             return []
         images = [im.to(self.device) for im in images]
-        results = self.model.detect(images, prototypes, score_threshold=float(score_threshold))
+        runner = self.model if self._runner is None else self._runner
+        results = runner.detect(images, prototypes, score_threshold=float(score_threshold))
         return [Detections(d["boxes"].cpu().numpy().astype(np.float32), d["scores"].cpu().numpy().astype(np.float32),
                            d["labels"].cpu().numpy().astype(np.int64), list(names)) for d in results]

@@ -113,7 +113,7 @@ def _detect(args: argparse.Namespace) -> int:
         return 0
     if args.out_bag and kind != "bag":
         raise ValueError("--out-bag needs a ROS bag --source")
-    det = open_detector(args.checkpoint, args.preset, args.device)
+    det = open_detector(args.checkpoint, args.preset, args.device, args.engine, args.onnx_dir)
     load_bank_into(det, args.bank)
     tracker = None
     if args.track:
@@ -168,7 +168,7 @@ def _serve(args: argparse.Namespace) -> int:
     from .bank_tools import open_detector
     from .service.server import serve
 
-    det = open_detector(args.checkpoint, args.preset, args.device)
+    det = open_detector(args.checkpoint, args.preset, args.device, args.engine, args.onnx_dir)
     serve(det, args.bank, host=args.host, port=args.port, token_file=args.token_file, source=args.source,
           topic=args.topic, stride=args.stride, max_fps=args.max_fps, score_threshold=args.score)
     return 0
@@ -182,6 +182,22 @@ def _export(args: argparse.Namespace) -> int:
     summary = export_run(args.run_dir, args.out, half=not args.fp32, recipe=args.recipe, command=args.command)
     print(json.dumps(summary, indent=2))
     print(f"wrote {args.out}")
+    return 0
+
+
+def _export_onnx(args: argparse.Namespace) -> int:
+    import json
+
+    from .bank_tools import open_detector
+    from .runtime import export_onnx
+
+    det = open_detector(args.checkpoint, args.preset, "cpu")
+    manifest = export_onnx(det.model, args.out)
+    for name, rec in manifest["files"].items():
+        print(f"wrote {Path(args.out) / name} ({rec['bytes'] / 2**20:.1f} MiB)")
+    print(json.dumps({k: manifest[k] for k in ("fingerprint", "opset")}))
+    print(f"use it: airdet detect --engine onnxruntime --onnx-dir {args.out} --bank BANK --source SRC "
+          f"(the bank's classes are fed at run time; adding one needs no re-export)")
     return 0
 
 
@@ -326,8 +342,11 @@ def _eval(args: argparse.Namespace) -> int:
     if args.method == "model":
         from .api import Detector
 
-        method = Detector.from_checkpoint(args.checkpoint, args.device) if args.checkpoint else \
-            Detector.from_preset(args.preset, args.device)
+        if args.onnx_dir and args.engine != "onnxruntime":
+            raise ValueError("--onnx-dir goes with --engine onnxruntime")
+        method = Detector.from_checkpoint(args.checkpoint, args.device, engine=args.engine, onnx_dir=args.onnx_dir) \
+            if args.checkpoint else Detector.from_preset(args.preset, args.device, engine=args.engine,
+                                                         onnx_dir=args.onnx_dir)
         if not args.checkpoint:
             print(f"airdet eval: WARNING: preset {args.preset!r} without --checkpoint has untrained heads", file=sys.stderr)
     elif args.method == "template":
@@ -449,6 +468,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="link detections across frames (ByteTrack; pip install 'airdet[track]')")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--engine", choices=("torch", "onnxruntime"), default="torch",
+                   help="what runs detection: PyTorch, or ONNX Runtime (CPU; pip install 'airdet[onnx]')")
+    p.add_argument("--onnx-dir", help="the --engine onnxruntime graphs (airdet export-onnx); default: exported once "
+                                      "into ~/.cache/airdet/onnx/")
     p.set_defaults(func=_detect)
     p = sub.add_parser("serve", help="the operator console: a local service and page to box new classes and watch "
                                      "detections")
@@ -465,7 +488,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-fps", type=positive_float, default=10.0, help="rate at which --source frames are posted")
     p.add_argument("--score", type=unit_float, default=0.3, help="initial score threshold")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--engine", choices=("torch", "onnxruntime"), default="torch",
+                   help="what runs detection: PyTorch, or ONNX Runtime (CPU; pip install 'airdet[onnx]')")
+    p.add_argument("--onnx-dir", help="the --engine onnxruntime graphs (airdet export-onnx); default: exported once "
+                                      "into ~/.cache/airdet/onnx/")
     p.set_defaults(func=_serve)
+    p = sub.add_parser("export-onnx", help="a model -> two ONNX graphs (query image; classes as inputs) for --engine "
+                                           "onnxruntime")
+    p.add_argument("--checkpoint", help="model file (default: the shipped airdet_lite0)")
+    p.add_argument("--preset", help="a preset instead of a checkpoint (untrained heads: for tests)")
+    p.add_argument("--out", required=True, help="output folder (query.onnx, classes.onnx, manifest.json)")
+    p.set_defaults(func=_export_onnx)
     p = sub.add_parser("export", help="a finished training run -> release file (fp16 safetensors + JSON summary)")
     p.add_argument("run_dir")
     p.add_argument("out", help="e.g. airdet_lite0.safetensors")
@@ -499,6 +532,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-images", type=positive_int, help="evaluate on the first N test images only")
     p.add_argument("--out", default="outputs/eval")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--engine", choices=("torch", "onnxruntime"), default="torch", help="what runs --method model")
+    p.add_argument("--onnx-dir", help="the --engine onnxruntime graphs (default: exported into ~/.cache/airdet/onnx/)")
     p.set_defaults(func=_eval)
     p = sub.add_parser("train", help="episodic base training (one process, or many under torchrun)")
     p.add_argument("config", help="YAML config or preset name")

@@ -12,6 +12,17 @@ from torch import Tensor, nn
 from .relations import ChannelRelation, conv_bn_relu, depthwise_correlate
 
 
+def area_downsample(x: Tensor, size: tuple[int, int]) -> Tensor:
+    """Average x [N, C, H, W] down to ``size``: a plain stride-r average pool where H and W are r times the size (the
+    padded maps always are, with the same r), which the ONNX exporter can write for any input size; adaptive
+    pooling otherwise. The two give the same averages."""
+    h, w = x.shape[-2:]
+    r = h // size[0]
+    if r >= 1 and h == r * size[0] and w == r * size[1]:
+        return F.avg_pool2d(x, kernel_size=r, stride=r)
+    return F.adaptive_avg_pool2d(x, size)
+
+
 class SingleScaleAttention(nn.Module):
     """A-RPN's support attention: depth-wise correlation of res4 with the support's res4 kernel, nothing else."""
 
@@ -61,7 +72,7 @@ class CrossScaleFusion(nn.Module):
         # Area averaging, not the release's bicubic resize: a 4x bicubic downsample without antialiasing reads
         # only a sixteenth of the fused map and aliases small objects, which SCS exists to help.
         if self.downsample == "area":
-            fused = F.adaptive_avg_pool2d(fused, r4.shape[-2:])
+            fused = area_downsample(fused, r4.shape[-2:])
         else:
             fused = F.interpolate(fused, size=r4.shape[-2:], mode="bicubic", align_corners=False)
         return r4 + self.scale * self.project4(fused)

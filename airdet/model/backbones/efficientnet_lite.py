@@ -39,7 +39,11 @@ class SameConv2d(nn.Conv2d):
     def forward(self, x: Tensor) -> Tensor:
         pads = []
         for size, k, s in zip(reversed(x.shape[-2:]), reversed(self.kernel_size), reversed(self.stride)):
-            total = max((math.ceil(size / s) - 1) * s + k - size, 0)
+            # (ceil(size / s) - 1) * s + k - size, written through size % s: a traced graph (ONNX export) then keeps
+            # constant pads for every input whose sizes leave the same remainders (all multiples of 32 here)
+            # instead of freezing the traced size into them.
+            r = size % s
+            total = max(k - (s if r == 0 else r), 0)
             pads += [total // 2, total - total // 2]
         return F.conv2d(F.pad(x, pads), self.weight, self.bias, self.stride, 0, self.dilation, self.groups)
 

@@ -1,0 +1,224 @@
+"""The ONNX Runtime engine: AirDet exported as two graphs, the class bank fed to the second at run time.
+
+    export_onnx(model, "airdet_onnx/")                 # query.onnx, classes.onnx, manifest.json
+    engine = OnnxRuntimeEngine(model, "airdet_onnx/")  # or Detector(..., engine="onnxruntime")
+    engine.detect([image], prototypes, 0.3)
+
+``query.onnx``: the normalised, padded query [1, 3, H, W] (H, W dynamic) -> the fusion's maps and the ROI source.
+``classes.onnx``: those maps, the resized image size, the prototypes (N dynamic) and the score threshold -> boxes,
+scores, labels. The image resizing and normalisation stay in PyTorch (``ImageTransform``), so both engines see
+the same input tensors.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .. import __version__
+from ..checkpoint import model_fingerprint
+from ..io import atomic_write_bytes, file_sha256
+from ..model.airdet import AirDet
+from ..structures import ClassPrototypes
+from .graphs import ClassGraph, QueryGraph, class_input_names, query_output_names
+
+FORMAT = "airdet-onnx/1"
+OPSET = 17
+QUERY_FILE, CLASSES_FILE, MANIFEST_FILE = "query.onnx", "classes.onnx", "manifest.json"
+
+
+def code_hash() -> str:
+    """SHA-256 (16 hex) of the source the graphs are traced from (``airdet/model`` and ``airdet/runtime``): an engine
+    cached by an older revision of that code is re-exported, not reused."""
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for f in sorted([*(root / "model").rglob("*.py"), *(root / "runtime").rglob("*.py")]):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+class OnnxEngineError(RuntimeError):
+    """An exported engine that is missing, damaged, or made from another model."""
+
+
+def _export(module: torch.nn.Module, args: tuple, path: Path, input_names: list[str], output_names: list[str],
+            dynamic_axes: dict) -> None:
+    """Trace ``module`` into an ONNX file, written under a temporary name and renamed (a crash leaves no half file)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        with warnings.catch_warnings():
+            # The tracer warns about every Python int it reads from a shape; the graphs were written so that the
+            # ones it freezes are constants of the model (pre_nms_top_n, the SCS pooling ratio).
+            warnings.simplefilter("ignore")
+            torch.onnx.export(module, args, tmp, input_names=input_names, output_names=output_names,
+                              dynamic_axes=dynamic_axes, opset_version=OPSET, do_constant_folding=True, dynamo=False)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _sample_prototypes(model: AirDet, n: int, feats: tuple[Tensor, ...]) -> list[Tensor]:
+    """Prototype tensors of the right shapes for tracing (values do not matter to the graph)."""
+    gen = torch.Generator().manual_seed(0)
+    kernels = [torch.rand(n, f.shape[1], generator=gen) for f in feats[:-1]]
+    a = model.pooler_size
+    c5 = model.roi_heads.classifier.channels
+    return kernels + [torch.rand(n, c5, a, a, generator=gen)]
+
+
+@torch.no_grad()
+def export_onnx(model: AirDet, out_dir: str | Path, sample_size: tuple[int, int] = (480, 640)) -> dict:
+    """Write ``query.onnx``, ``classes.onnx`` and ``manifest.json`` for ``model`` (fp32) into ``out_dir``.
+
+    Args:
+        model: the model to export (its weights are baked into the graphs; its prototypes are not).
+        out_dir: created if needed; files are replaced atomically.
+        sample_size: (h, w) of the tracing input; the graphs accept any size.
+
+    Returns:
+        The manifest (also written): format, model fingerprint, opset, input / output names, file sizes and SHA-256.
+    """
+    model = model.eval().float()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    h, w = (int(np.ceil(s / 32) * 32) for s in sample_size)
+    batch = torch.zeros(1, 3, h, w)
+    qnames = query_output_names(model)
+    query = QueryGraph(model)
+    feats = query(batch)
+    level_axes = {name: {2: f"{name}_h", 3: f"{name}_w"} for name in qnames}
+    _export(query, (batch,), out / QUERY_FILE, ["image"], qnames,
+            {"image": {2: "height", 3: "width"}, **level_axes})
+    pnames = class_input_names(model)
+    protos = _sample_prototypes(model, 2, feats)
+    args = (*feats, torch.tensor([float(h), float(w)]), *protos, torch.tensor(0.05))
+    in_names = [*qnames, "image_size", *pnames, "score_threshold"]
+    axes = {**level_axes, **{name: {0: "classes"} for name in pnames},
+            "boxes": {0: "detections"}, "scores": {0: "detections"}, "labels": {0: "detections"}}
+    _export(ClassGraph(model), args, out / CLASSES_FILE, in_names, ["boxes", "scores", "labels"], axes)
+    manifest = {
+        "format": FORMAT, "fingerprint": model_fingerprint(model), "opset": OPSET, "torch": torch.__version__,
+        "airdet": __version__, "code": code_hash(),
+        "query": {"file": QUERY_FILE, "inputs": ["image"], "outputs": qnames},
+        "classes": {"file": CLASSES_FILE, "inputs": in_names, "outputs": ["boxes", "scores", "labels"]},
+        "pre_nms_top_n": model.rpn.pre_nms_top_n["test"], "num_anchors": int(model.rpn.base_anchors.shape[0]),
+        "files": {f: {"bytes": (out / f).stat().st_size, "sha256": file_sha256(out / f)}
+                  for f in (QUERY_FILE, CLASSES_FILE)},
+    }
+    atomic_write_bytes(out / MANIFEST_FILE, (json.dumps(manifest, indent=2) + "\n").encode())
+    return manifest
+
+
+def read_manifest(onnx_dir: str | Path) -> dict:
+    """The manifest of an exported engine; OnnxEngineError naming what is wrong if the folder is not one."""
+    path = Path(onnx_dir) / MANIFEST_FILE
+    if not path.is_file():
+        raise OnnxEngineError(f"{onnx_dir}: no {MANIFEST_FILE}; write the engine with "
+                              f"`airdet export-onnx --checkpoint MODEL --out {onnx_dir}`")
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise OnnxEngineError(f"{path}: unreadable manifest ({e})") from e
+    if manifest.get("format") != FORMAT:
+        raise OnnxEngineError(f"{path}: format {manifest.get('format')!r}, expected {FORMAT!r}")
+    return manifest
+
+
+class OnnxRuntimeEngine:
+    """Runs an exported AirDet with ONNX Runtime; ``detect`` has ``AirDet.detect``'s contract.
+
+    Args:
+        model: the PyTorch model the graphs were exported from (its ``transform`` prepares the inputs, and its
+            fingerprint must match the manifest's: an engine of another model would pair prototypes with weights
+            that did not make them).
+        onnx_dir: the folder ``export_onnx`` wrote.
+        threads: intra-op threads for ONNX Runtime (default: torch's current setting).
+        optimization: ONNX Runtime's graph optimisation level: "disable", "basic", "extended" or "all".
+        verify: check each graph file's SHA-256 against the manifest before loading it.
+    """
+
+    LEVELS = ("disable", "basic", "extended", "all")
+
+    def __init__(self, model: AirDet, onnx_dir: str | Path, threads: int | None = None, optimization: str = "all",
+                 verify: bool = True) -> None:
+        try:
+            import onnxruntime as ort
+        except ImportError as e:
+            raise OnnxEngineError("the onnxruntime engine needs the onnxruntime package: pip install 'airdet[onnx]'"
+                                  ) from e
+        if optimization not in self.LEVELS:
+            raise ValueError(f"optimization must be one of {self.LEVELS}, got {optimization!r}")
+        self.model = model.eval()
+        self.onnx_dir = Path(onnx_dir)
+        self.manifest = read_manifest(onnx_dir)
+        fingerprint = model_fingerprint(model)
+        if self.manifest["fingerprint"] != fingerprint:
+            raise OnnxEngineError(f"{onnx_dir} was exported from another model (fingerprint "
+                                  f"{self.manifest['fingerprint']}, this model's is {fingerprint}); re-export it")
+        if verify:
+            for name, rec in self.manifest["files"].items():
+                path = self.onnx_dir / name
+                if not path.is_file() or file_sha256(path) != rec["sha256"]:
+                    raise OnnxEngineError(f"{path}: missing or changed since export (SHA-256 differs from the "
+                                          f"manifest); re-export the engine")
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads if threads is not None else torch.get_num_threads()
+        opts.inter_op_num_threads = 1
+        opts.graph_optimization_level = {
+            "disable": ort.GraphOptimizationLevel.ORT_DISABLE_ALL, "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
+            "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED, "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL,
+        }[optimization]
+        providers = ["CPUExecutionProvider"]
+        self.query = ort.InferenceSession(str(self.onnx_dir / QUERY_FILE), opts, providers=providers)
+        self.classes = ort.InferenceSession(str(self.onnx_dir / CLASSES_FILE), opts, providers=providers)
+        self.query_outputs = self.manifest["query"]["outputs"]
+        self.levels = [name for name in self.query_outputs if name != "roi_map"]
+
+    def check_size(self, height: int, width: int) -> None:
+        """The class graph takes the top pre_nms_top_n anchors of each branch: the res4 map must have that many."""
+        stride = self.model.rpn.stride
+        anchors = (height // stride) * (width // stride) * self.manifest["num_anchors"]
+        if anchors < self.manifest["pre_nms_top_n"]:
+            raise ValueError(f"query resized to {height}x{width} has {anchors} anchors, fewer than the exported "
+                             f"pre_nms_top_n {self.manifest['pre_nms_top_n']}: use a larger image")
+
+    def run_query(self, batch: Tensor) -> dict[str, np.ndarray]:
+        """[1, 3, H, W] normalised, padded -> the query graph's outputs by name."""
+        outs = self.query.run(None, {"image": batch.numpy()})
+        return dict(zip(self.query_outputs, outs))
+
+    def run_classes(self, maps: dict[str, np.ndarray], image_size: tuple[int, int], prototypes: ClassPrototypes,
+                    score_threshold: float) -> list[np.ndarray]:
+        """The class graph on one image's maps: [boxes [D, 4] resized pixels, scores [D], labels [D]]."""
+        feeds = dict(maps)
+        feeds["image_size"] = np.asarray(image_size, dtype=np.float32)
+        for lv in self.levels:
+            feeds[f"kernel_{lv}"] = prototypes.rpn_kernels[lv].float().cpu().numpy()
+        feeds["prototypes"] = prototypes.roi.float().cpu().numpy()
+        feeds["score_threshold"] = np.asarray(score_threshold, dtype=np.float32)
+        return self.classes.run(None, feeds)
+
+    @torch.no_grad()
+    def detect(self, images: list[Tensor], prototypes: ClassPrototypes, score_threshold: float | None = None
+               ) -> list[dict]:
+        """Detect all N classes of ``prototypes`` in every image ([3, H, W] RGB in [0, 1]); labels index them."""
+        threshold = self.model.roi_heads.score_threshold if score_threshold is None else float(score_threshold)
+        out = []
+        for image in images:
+            batch, sizes, scales = self.model.transform([image.cpu().float()])
+            h, w = (int(v) for v in sizes[0])
+            self.check_size(h, w)
+            maps = self.run_query(batch)
+            boxes, scores, labels = self.run_classes(maps, (h, w), prototypes, threshold)
+            out.append({"boxes": torch.from_numpy(boxes) / scales[0], "scores": torch.from_numpy(scores),
+                        "labels": torch.from_numpy(labels.astype(np.int64))})
+        return out

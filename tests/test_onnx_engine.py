@@ -1,0 +1,195 @@
+"""The ONNX Runtime engine against the PyTorch engine: same detections on real scenes, dynamic class count and image
+size, the engine switch through the public API, banks shared by both engines, refusals."""
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("onnxruntime")
+
+from airdet import Detector  # noqa: E402
+from airdet.cli import main  # noqa: E402
+from airdet.io import load_image  # noqa: E402
+from airdet.pretrained import DEMO_SET  # noqa: E402
+from airdet.runtime import OnnxEngineError, OnnxRuntimeEngine, export_onnx  # noqa: E402
+
+from .conftest import build_tiny  # noqa: E402
+
+
+def demo_shots() -> list[tuple[str, list[Path], list[list[float]]]]:
+    """(name, 3 support images, their boxes) for each class of the shipped demo set."""
+    coco = json.loads((DEMO_SET / "supports" / "instances.json").read_text())
+    files = {im["id"]: DEMO_SET / "supports" / im["file_name"] for im in coco["images"]}
+    names = {c["id"]: c["name"] for c in coco["categories"]}
+    by_cat: dict[int, list] = {}
+    for a in coco["annotations"]:
+        by_cat.setdefault(a["category_id"], []).append(a)
+    out = []
+    for cat, anns in sorted(by_cat.items()):
+        anns = anns[:3]
+        out.append((names[cat], [files[a["image_id"]] for a in anns],
+                    [[a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2], a["bbox"][1] + a["bbox"][3]]
+                     for a in anns]))
+    return out
+
+
+def query_tensor(path: Path) -> torch.Tensor:
+    return torch.from_numpy(load_image(path)).permute(2, 0, 1).float() / 255
+
+
+def assert_same_detections(ref: dict, got: dict) -> None:
+    """Same detections after NMS: count, labels and order; boxes within 1 px, scores within 1e-3."""
+    assert len(got["scores"]) == len(ref["scores"])
+    assert torch.equal(got["labels"], ref["labels"])
+    if len(ref["scores"]):
+        assert (got["boxes"] - ref["boxes"]).abs().max() <= 1.0
+        assert (got["scores"] - ref["scores"]).abs().max() <= 1e-3
+
+
+@pytest.fixture(scope="module")
+def shipped(tmp_path_factory):
+    """The shipped model with the demo set's classes, and its exported engine."""
+    det = Detector.from_pretrained()
+    for name, images, boxes in demo_shots():
+        det.add_class(name, images, boxes)
+    out = tmp_path_factory.mktemp("onnx") / "lite0"
+    manifest = export_onnx(det.model, out)
+    return det, out, manifest
+
+
+@pytest.mark.slow
+def test_onnx_engine_gives_the_torch_detections_on_every_demo_query(shipped):
+    det, onnx_dir, _ = shipped
+    engine = OnnxRuntimeEngine(det.model, onnx_dir)
+    _, protos = det._bank.snapshot()
+    queries = sorted((DEMO_SET / "queries").glob("*.jpg"))
+    assert len(queries) == 20 and len(protos) >= 5
+    total = 0
+    for q in queries:
+        x = query_tensor(q)
+        ref = det.model.detect([x], protos, score_threshold=0.05)[0]
+        assert_same_detections(ref, engine.detect([x], protos, score_threshold=0.05)[0])
+        total += len(ref["scores"])
+    assert total > 100  # the comparison covered real detections, not empty outputs
+
+
+def test_class_count_is_a_run_time_input(shipped):
+    """One export serves 1 class and 37 classes (traced with 2): adding classes never re-exports."""
+    det, onnx_dir, _ = shipped
+    engine = OnnxRuntimeEngine(det.model, onnx_dir)
+    _, protos = det._bank.snapshot()
+    x = query_tensor(DEMO_SET / "queries" / "00003.jpg")
+    for idx in ([2], [i % len(protos) for i in range(37)]):
+        p = protos.index(idx)
+        # distinct classes (repeats would tie exactly, and ties may come out in either order)
+        p.roi = p.roi * (1 + 0.02 * torch.arange(len(idx), dtype=torch.float32))[:, None, None, None]
+        ref = det.model.detect([x], p, score_threshold=0.05)[0]
+        got = engine.detect([x], p, score_threshold=0.05)[0]
+        assert_same_detections(ref, got)
+        assert int(got["labels"].max()) < len(idx)
+    # a threshold nothing reaches: empty outputs, not an error
+    empty = engine.detect([x], protos.index([0]), score_threshold=1.0)[0]
+    assert empty["boxes"].shape == (0, 4) and len(empty["scores"]) == 0
+
+
+def test_image_size_is_dynamic(shipped):
+    det, onnx_dir, _ = shipped
+    engine = OnnxRuntimeEngine(det.model, onnx_dir)
+    _, protos = det._bank.snapshot()
+    x = query_tensor(DEMO_SET / "queries" / "00005.jpg")
+    for crop in (x[:, :300, :], x[:, :, :350]):  # landscape and portrait sizes unlike the traced 480x640
+        ref = det.model.detect([crop], protos, score_threshold=0.05)[0]
+        assert_same_detections(ref, engine.detect([crop], protos, score_threshold=0.05)[0])
+
+
+def test_engine_switch_through_the_api_and_banks_shared_by_both(shipped, tmp_path):
+    det, onnx_dir, _ = shipped
+    bank = tmp_path / "bank.safetensors"
+    det.save_classes(bank)
+    ort = Detector.from_pretrained(engine="onnxruntime", onnx_dir=onnx_dir)
+    assert ort.engine == "onnxruntime"
+    ort.load_classes(bank)  # saved by the torch detector
+    frame = DEMO_SET / "queries" / "00001.jpg"
+    a, b = det.detect(frame, score_threshold=0.1), ort.detect(frame, score_threshold=0.1)
+    assert a.names == b.names and np.array_equal(a.labels, b.labels) and len(a.scores) > 0
+    assert np.abs(a.boxes_xyxy - b.boxes_xyxy).max() <= 1.0 and np.abs(a.scores - b.scores).max() <= 1e-3
+    # a class added under the onnxruntime engine, saved, loaded by a torch detector: same detections
+    name, images, boxes = demo_shots()[0]
+    ort.add_class("again", images, boxes)
+    ort.save_classes(tmp_path / "bank2.safetensors")
+    torch_det = Detector.from_pretrained()
+    torch_det.load_classes(tmp_path / "bank2.safetensors")
+    c, d = ort.detect(frame, score_threshold=0.1), torch_det.detect(frame, score_threshold=0.1)
+    assert c.names == d.names and np.array_equal(c.labels, d.labels)
+    ort.set_engine("torch")
+    assert ort.engine == "torch" and np.array_equal(ort.detect(frame, score_threshold=0.1).labels, d.labels)
+    with pytest.raises(ValueError, match="engine must be one of"):
+        ort.set_engine("tensorrt")
+    assert ort.engine == "torch"
+
+
+def test_refuses_another_models_graphs_and_changed_files(shipped, tmp_path):
+    det, onnx_dir, manifest = shipped
+    other = build_tiny()
+    with pytest.raises(OnnxEngineError, match="another model"):
+        OnnxRuntimeEngine(other, onnx_dir)
+    with pytest.raises(OnnxEngineError, match="airdet export-onnx"):
+        OnnxRuntimeEngine(det.model, tmp_path / "nothing")
+    copy = tmp_path / "copy"
+    shutil.copytree(onnx_dir, copy)
+    with open(copy / "classes.onnx", "r+b") as f:
+        f.seek(1000)
+        f.write(b"\x00\x01\x02\x03")
+    with pytest.raises(OnnxEngineError, match="changed since export"):
+        OnnxRuntimeEngine(det.model, copy)
+    assert manifest["files"]["classes.onnx"]["bytes"] > 0
+
+
+@pytest.mark.parametrize("preset,extra", [("arpn_lite0", []), ("airdet_lite0", ["model.head.roi_pooling=per_roi"])])
+def test_other_model_variants_export_equal(preset, extra, tmp_path):
+    """A-RPN (single-scale attention, mean of shots) and per-ROI pooling (the ResNet presets' design)."""
+    torch.manual_seed(0)
+    model = build_tiny(preset, extra=extra).eval()
+    gen = torch.Generator().manual_seed(1)
+    crops = torch.rand(3, 2, 3, 64, 64, generator=gen)
+    boxes = torch.tensor([[8.0, 8.0, 56.0, 56.0]]).expand(3, 2, 4)
+    with torch.no_grad():
+        protos = model.encode_supports(crops, boxes)
+    x = torch.rand(3, 240, 320, generator=gen)
+    export_onnx(model, tmp_path / "g", sample_size=(240, 320))
+    engine = OnnxRuntimeEngine(model, tmp_path / "g")
+    ref = model.detect([x], protos, score_threshold=0.0)[0]
+    assert len(ref["scores"]) > 0
+    assert_same_detections(ref, engine.detect([x], protos, score_threshold=0.0)[0])
+
+
+@pytest.mark.slow
+def test_cli_export_onnx_and_detect_with_the_onnxruntime_engine(tmp_path, capsys):
+    bank = tmp_path / "bank.safetensors"
+    name, images, boxes = demo_shots()[1]
+    args = ["classes", "add", name, "--bank", str(bank)]
+    for im, b in zip(images, boxes):
+        args += ["--image", str(im), "--box", ",".join(f"{v:.1f}" for v in b)]
+    assert main(args) == 0
+    assert main(["export-onnx", "--out", str(tmp_path / "g")]) == 0
+    src = tmp_path / "frames"
+    src.mkdir()
+    for q in sorted((DEMO_SET / "queries").glob("*.jpg"))[:3]:
+        shutil.copy(q, src / q.name)
+    outs = {}
+    for engine in ("torch", "onnxruntime"):
+        extra = ["--onnx-dir", str(tmp_path / "g")] if engine == "onnxruntime" else []
+        out = tmp_path / engine
+        assert main(["detect", "--bank", str(bank), "--source", str(src), "--out", str(out), "--draw", "none",
+                     "--score", "0.1", "--engine", engine, "--no-progress", *extra]) == 0
+        outs[engine] = [json.loads(line) for line in (out / "detections.jsonl").read_text().splitlines()]
+    assert len(outs["torch"]) == len(outs["onnxruntime"]) == 3
+    for a, b in zip(outs["torch"], outs["onnxruntime"]):
+        assert a["names"] == b["names"] and len(a["names"]) > 0
+        assert np.abs(np.array(a["boxes"]) - np.array(b["boxes"])).max() <= 1.0
+    capsys.readouterr()
+    assert main(["detect", "--bank", str(bank), "--source", str(src), "--onnx-dir", str(tmp_path / "g")]) != 0
+    assert "--onnx-dir goes with --engine onnxruntime" in capsys.readouterr().err
