@@ -214,7 +214,13 @@ class Detector:
         Raises:
             ClassBankError: a corrupt file or one made by a different model (the bank is then unchanged).
         """
-        entries = ClassBank.read(path, self.fingerprint, self.device, self.model_name, layout=self.prototype_layout())
+        fingerprint = self.fingerprint
+        try:
+            if ClassBank.read_metadata(path).get("model_fingerprint") == model_fingerprint(self.model, legacy=True):
+                fingerprint = ClassBank.read_metadata(path)["model_fingerprint"]  # a bank written before float64 sums
+        except (OSError, ValueError):
+            pass  # ClassBank.read names the problem
+        entries = ClassBank.read(path, fingerprint, self.device, self.model_name, layout=self.prototype_layout())
         if merge:
             for e in entries:
                 self._bank.add(e.name, e.prototype, e.shots, replace=True, supports=e.supports)

@@ -48,16 +48,19 @@ def read_sidecar(path: str | Path) -> dict:
     return data
 
 
-def model_fingerprint(model: nn.Module) -> str:
+def model_fingerprint(model: nn.Module, legacy: bool = False) -> str:
     """A short hash of the architecture and weights (names, shapes, dtypes, sums and a sample of each tensor).
 
-    Class banks store it so that prototypes are never used with a model that did not make them.
+    Class banks and exported engines store it so that prototypes are never used with a model that did not make them.
+    The sums accumulate in float64: a float32 sum's last digits depend on how many threads reduce it, and the
+    fingerprint must not (``legacy=True`` gives the float32 form that bank files written before carry).
     """
     h = hashlib.sha256()
     for name, t in sorted(model.state_dict().items()):
         flat = t.detach().flatten().float().cpu()
         sample = flat[:: max(1, len(flat) // 16)][:16]
-        h.update(f"{name}:{tuple(t.shape)}:{t.dtype}:{flat.sum().item():.6e}:".encode())
+        total = flat.sum() if legacy else flat.double().sum()
+        h.update(f"{name}:{tuple(t.shape)}:{t.dtype}:{total.item():.6e}:".encode())
         h.update(sample.numpy().round(6).tobytes())
     return h.hexdigest()[:16]
 

@@ -1,16 +1,22 @@
-"""Speed and size of the presets: parameters, ms per frame against the number of classes, add_class time.
+"""Speed and size: parameters of every preset, and ms per frame on real scenes against the number of classes, per
+engine (PyTorch, ONNX Runtime), threads and shots, with the stage profile and the ratio to the backbone alone.
 
-    python benchmarks/speed.py --threads 2 --out docs/benchmarks
+    python benchmarks/speed.py --out docs/benchmarks                      # the full table (about 10 minutes)
+    python benchmarks/speed.py --classes 1 5 --threads 2 --engines torch  # a quick look
 
-Timings use random weights where no pretrained file is available (the ResNets here): the cost of a forward pass
-does not depend on the weight values. Each query is a 640x480 frame, resized by the preset's test-time rule.
+Scenes: the shipped demo set's queries and, where a built default benchmark is found (``--bench``), images of its
+in-domain and cross-domain instance test sets, all 640x480, resized by the model's test rule. Classes: registered
+from the benchmark's support sets (distinct classes), else from subsets of the demo set's shots. Time it on an idle
+machine: every other process on these cores changes the figures.
 """
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import platform
 import statistics
+import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -21,19 +27,59 @@ import torch
 from airdet import Detector
 from airdet.build import build_model
 from airdet.config import load_config, preset_names
+from airdet.io import load_image
+from airdet.pretrained import DEMO_SET
+
+STAGES = ("backbone", "fusion", "rpn", "pooling", "head", "postprocess")
 
 
-def build(preset: str) -> Detector:
-    cfg = load_config(preset)
-    if not cfg.model.backbone.name.startswith("efficientnet"):
-        cfg.model.backbone.weights = None  # no ResNet weights offline; timing does not depend on values
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        return Detector(build_model(cfg.model), cfg)
+def coco_shots(folder: Path, max_shots: int) -> list[tuple[str, list[np.ndarray], list[list[float]]]]:
+    """(name, images, XYXY boxes) of every category of a COCO support set, up to max_shots each."""
+    coco = json.loads((folder / "instances.json").read_text())
+    files = {im["id"]: folder / im["file_name"] for im in coco["images"]}
+    names = {c["id"]: c["name"] for c in coco["categories"]}
+    by_cat: dict[int, list] = {}
+    for a in coco["annotations"]:
+        by_cat.setdefault(a["category_id"], []).append(a)
+    out = []
+    for cat, anns in sorted(by_cat.items()):
+        anns = anns[:max_shots]
+        out.append((names[cat], [load_image(files[a["image_id"]]) for a in anns],
+                    [[a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2], a["bbox"][1] + a["bbox"][3]]
+                     for a in anns]))
+    return out
+
+
+def class_pool(bench: Path | None, count: int, shots: int) -> list[tuple[str, list, list]]:
+    """``count`` classes of ``shots`` shots: the benchmark's support sets (distinct classes) where available, then
+    shot subsets of the demo set's classes (different subsets give different prototypes)."""
+    pool = []
+    if bench is not None:
+        for name in ("indomain_instance", "crossdomain_instance", "indomain_category", "crossdomain_category"):
+            if (bench / name / "supports" / "instances.json").is_file():
+                pool += [(f"{name}/{n}", im[:shots], bx[:shots])
+                         for n, im, bx in coco_shots(bench / name / "supports", shots)]
+    demo = coco_shots(DEMO_SET / "supports", 5)
+    for subset in itertools.combinations(range(5), shots):
+        pool += [(f"demo/{n}/{subset}", [im[i] for i in subset], [bx[i] for i in subset]) for n, im, bx in demo]
+    return pool[:count]
+
+
+def scenes(bench: Path | None, count: int) -> list[np.ndarray]:
+    files = sorted((DEMO_SET / "queries").glob("*.jpg"))
+    picked = files[:: max(1, len(files) // count)][:count]
+    if bench is not None:
+        per = max(1, count // 3)
+        picked = picked[: count - 2 * per]
+        for name in ("indomain_instance", "crossdomain_instance"):
+            test = sorted((bench / name / "test").glob("*.jpg"))
+            picked += test[:: max(1, len(test) // per)][:per]
+    return [load_image(f) for f in picked]
 
 
 def timed(fn, repeats: int) -> float:
-    fn()  # warm-up
+    """Median ms of ``repeats`` calls after one warm-up call."""
+    fn()
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -42,35 +88,80 @@ def timed(fn, repeats: int) -> float:
     return 1000 * statistics.median(times)
 
 
-def bench_preset(preset: str, classes: list[int], repeats: int, rng: np.random.Generator) -> dict:
-    det = build(preset)
-    frame = rng.integers(0, 255, (480, 640, 3), dtype=np.uint8)
-    supports = [rng.integers(0, 255, (480, 640, 3), dtype=np.uint8) for _ in range(5)]
-    boxes = [[100, 80, 300, 320]] * 5
-    row: dict = {"preset": preset}
-    row["add_class_5shot_ms"] = timed(lambda: det.add_class("tmp", supports, boxes, replace=True), repeats)
-    det.remove_class("tmp")
-    x = torch.from_numpy(frame).permute(2, 0, 1).float()[None] / 255
+def stage_profile(det: Detector, frame: np.ndarray) -> dict[str, float]:
+    """ms per named stage of one torch-engine detect (torch.profiler over the model's record_function ranges)."""
+    from torch.profiler import ProfilerActivity, profile
 
-    @torch.no_grad()
-    def backbone_only():
-        batch, _, _ = det.model.transform([x[0]])
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        det.detect(frame, score_threshold=0.05)
+    totals = {e.key: e.cpu_time_total / 1000 for e in prof.key_averages() if e.key.startswith("airdet.")}
+    out = {s: totals.get(f"airdet.{s}", 0.0) for s in STAGES}
+    out["head"] -= out["postprocess"]  # postprocess runs inside the head's range
+    return out
+
+
+def peak_rss_mb(fn) -> float:
+    """Peak resident memory (MB) of this process while ``fn`` runs (Linux: VmHWM, reset before)."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+    except OSError:
+        return float("nan")
+    fn()
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def bench_detector(args: argparse.Namespace, frames: list[np.ndarray], onnx_dir: Path) -> dict:
+    rows = []
+    shots_list = sorted(set(args.shots))
+    for threads in args.threads:
+        torch.set_num_threads(threads)
+        for engine in args.engines:
+            det = Detector.from_pretrained(args.model, engine=engine,
+                                           onnx_dir=onnx_dir if engine == "onnxruntime" else None)
+            backbone = timed(lambda: [backbone_only(det, f) for f in frames], args.repeats) / len(frames)
+            for shots in shots_list:
+                pool = class_pool(args.bench, max(args.classes), shots)
+                counts = args.classes if shots == 3 else [c for c in args.classes if c == 5]
+                for n in counts:
+                    if len(pool) < n:
+                        print(f"  only {len(pool)} classes of {shots} shots available; skipping {n}")
+                        continue
+                    for name in list(det.classes):
+                        det.remove_class(name)
+                    for name, ims, bxs in pool[:n]:
+                        det.add_class(name, ims, bxs)
+                    ms = timed(lambda: [det.detect(f, score_threshold=0.05) for f in frames], args.repeats) / len(frames)
+                    row = {"engine": engine, "threads": threads, "shots": shots, "classes": n, "ms": ms,
+                           "backbone_ms": backbone, "ratio": ms / backbone}
+                    if engine == "torch":
+                        row["stages"] = stage_profile(det, frames[0])
+                    if n == max(args.classes) and shots == 3:
+                        row["peak_rss_mb"] = peak_rss_mb(lambda: det.detect(frames[0], score_threshold=0.05))
+                    rows.append(row)
+                    print(json.dumps({k: (round(v, 1) if isinstance(v, float) else v) for k, v in row.items()
+                                      if k != "stages"}), flush=True)
+            if engine == "torch":
+                name, ims, bxs = class_pool(args.bench, 1, 5)[0]
+                rows.append({"engine": "torch", "threads": threads, "add_class_5shot_ms": timed(
+                    lambda: det.add_class("tmp", ims, bxs, replace=True), args.repeats)})
+    return {"rows": rows}
+
+
+@torch.no_grad()
+def backbone_only(det: Detector, frame: np.ndarray) -> None:
+    """The query's backbone in the detector's engine (ONNX Runtime: its query graph; preprocessing included)."""
+    x = torch.from_numpy(frame).permute(2, 0, 1).float() / 255
+    batch, _, _ = det.model.transform([x])
+    if det.engine == "onnxruntime":
+        det._runner.run_query(batch)
+    else:
         det.model.backbone(batch)
 
-    row["backbone_ms"] = timed(backbone_only, repeats)
-    for n in classes:
-        for i in range(len(det.classes), n):
-            det.add_class(f"c{i}", supports[:3], boxes[:3])
-        row[f"detect_{n}_classes_ms"] = timed(lambda: det.detect(frame, score_threshold=0.05), repeats)
-    # The per-class loop of the release, for comparison, at the largest class count.
-    _, protos = det._bank.snapshot()
-    row[f"loop_{classes[-1]}_classes_ms"] = timed(
-        lambda: det.model.detect([x[0]], protos, batched=False), max(1, repeats // 2))
-    row["input_size"] = list(det.model.transform([x[0]])[1][0].tolist())
-    return row
 
-
-def count_parameters() -> dict[str, float]:
+def count_parameters() -> dict[str, dict[str, float]]:
     out = {}
     for preset in preset_names():
         cfg = load_config(preset)
@@ -83,53 +174,100 @@ def count_parameters() -> dict[str, float]:
     return out
 
 
+def plot(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for (engine, threads), group in itertools.groupby(
+            sorted((r for r in rows if "ms" in r and r["shots"] == 3), key=lambda r: (r["engine"], r["threads"])),
+            key=lambda r: (r["engine"], r["threads"])):
+        group = sorted(group, key=lambda r: r["classes"])
+        line, = ax.plot([r["classes"] for r in group], [r["ms"] for r in group], "o-",
+                        label=f"{engine}, {threads} thread{'s' * (threads > 1)}")
+        ax.axhline(group[0]["backbone_ms"], color=line.get_color(), ls=":", lw=1)
+    ax.set_xlabel("registered classes (3 shots each)")
+    ax.set_ylabel("ms per frame (640x480)")
+    ax.set_title("airdet_lite0 on real scenes (dotted: backbone alone)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
 def write_markdown(result: dict, path: Path, command: str) -> None:
-    classes = result["classes"]
+    rows = [r for r in result["timings"]["rows"] if "ms" in r]
     lines = [
         "# Speed and size", "",
-        f"Measured with `{command}` on {result['machine']} ({result['threads']} threads), "
-        f"torch {result['torch']}, {result['date']}.",
-        "Query: one 640x480 frame, resized by each preset's test rule (input size column); classes registered "
-        "from 3 shots each; median of the timed runs after one warm-up.", "",
-        "## Parameters", "", "| preset | total | backbone | fusion | rpn | aggregator | roi_heads |",
-        "|---|---|---|---|---|---|---|",
+        f"Measured with `{command}` on {result['machine']}, torch {result['torch']}, onnxruntime "
+        f"{result['onnxruntime']}, {result['date']}; {result['scenes']} real scenes (demo set and benchmark test "
+        "images, 640x480, resized to 480x640), classes from the benchmark's support sets; median of the timed runs "
+        "after one warm-up; score threshold 0.05.", "",
+        "## Milliseconds per frame", "",
+        "| engine | threads | shots | classes | ms per frame | backbone alone | ratio to backbone | peak RSS |",
+        "|---|---|---|---|---|---|---|---|",
     ]
+    for r in sorted(rows, key=lambda r: (r["threads"], r["shots"], r["classes"], r["engine"])):
+        rss = f"{r['peak_rss_mb']:.0f} MB" if "peak_rss_mb" in r else ""
+        lines.append(f"| {r['engine']} | {r['threads']} | {r['shots']} | {r['classes']} | {r['ms']:.0f} | "
+                     f"{r['backbone_ms']:.0f} | {r['ratio']:.2f}x | {rss} |")
+    adds = [r for r in result["timings"]["rows"] if "add_class_5shot_ms" in r]
+    lines += ["", "`add_class` with 5 shots (PyTorch; the bank serves both engines): " + ", ".join(
+        f"{r['add_class_5shot_ms']:.0f} ms at {r['threads']} thread{'s' * (r['threads'] > 1)}" for r in adds) + ".",
+        "", "![ms per frame against classes](speed_classes.png)", "",
+        "## Where the PyTorch engine's time goes (ms, first scene, torch.profiler ranges)", "",
+        "| threads | shots | classes | " + " | ".join(STAGES) + " |", "|---|---|---|" + "---|" * len(STAGES)]
+    for r in sorted((r for r in rows if "stages" in r), key=lambda r: (r["threads"], r["shots"], r["classes"])):
+        lines.append(f"| {r['threads']} | {r['shots']} | {r['classes']} | "
+                     + " | ".join(f"{r['stages'][s]:.0f}" for s in STAGES) + " |")
+    lines += ["", "## Parameters", "", "| preset | total | backbone | fusion | rpn | aggregator | roi_heads |",
+              "|---|---|---|---|---|---|---|"]
     for preset, p in result["parameters"].items():
         lines.append(f"| {preset} | {p['total'] / 1e6:.2f}M | " + " | ".join(
             f"{p.get(k, 0) / 1e6:.2f}M" for k in ("backbone", "fusion", "rpn", "aggregator", "roi_heads")) + " |")
-    lines += ["", "## Milliseconds per frame", "",
-              "| preset | input (h, w) | backbone only | " + " | ".join(f"{n} class{'es' * (n > 1)}" for n in classes)
-              + f" | per-class loop, {classes[-1]} classes | add_class, 5 shots |",
-              "|---|---|---|" + "---|" * len(classes) + "---|---|"]
-    for row in result["timings"]:
-        lines.append(f"| {row['preset']} | {tuple(row['input_size'])} | {row['backbone_ms']:.0f} | " + " | ".join(
-            f"{row[f'detect_{n}_classes_ms']:.0f}" for n in classes)
-            + f" | {row[f'loop_{classes[-1]}_classes_ms']:.0f} | {row['add_class_5shot_ms']:.0f} |")
+    lines += ["", f"Exported ONNX graphs: " + ", ".join(f"{k} {v / 2**20:.1f} MiB"
+                                                        for k, v in result["onnx_bytes"].items()) + "."]
     path.write_text("\n".join(lines) + "\n")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--presets", nargs="+", default=["airdet_lite0", "airdet_r101"])
-    parser.add_argument("--classes", type=int, nargs="+", default=[1, 5, 20])
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--model", default="airdet_lite0", help="shipped model name")
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--engines", nargs="+", default=["torch", "onnxruntime"], choices=Detector.ENGINES)
+    parser.add_argument("--classes", type=int, nargs="+", default=[1, 5, 20, 50])
+    parser.add_argument("--shots", type=int, nargs="+", default=[1, 3, 5],
+                        help="3 shots at every class count; the others at 5 classes")
+    parser.add_argument("--scenes", type=int, default=4)
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--bench", type=Path, default=Path.home() / ".cache/airdet/synth_default_val",
+                        help="a built default benchmark (real test images and distinct classes); skipped if absent")
     parser.add_argument("--out", default="docs/benchmarks")
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    rng = np.random.default_rng(0)
-    result = {"threads": args.threads, "torch": torch.__version__, "machine": platform.processor() or platform.machine(),
-              "date": time.strftime("%Y-%m-%d"), "classes": args.classes, "parameters": count_parameters(),
-              "timings": []}
-    for preset in args.presets:
-        print(f"timing {preset} ...", flush=True)
-        result["timings"].append(bench_preset(preset, args.classes, args.repeats, rng))
-        print(json.dumps(result["timings"][-1]), flush=True)
+    if not (args.bench / "manifest.json").is_file():
+        print(f"no benchmark at {args.bench}: demo scenes and classes only")
+        args.bench = None
+    import onnxruntime
+
+    from airdet.runtime import export_onnx
+
+    frames = scenes(args.bench, args.scenes)
+    with tempfile.TemporaryDirectory() as tmp:
+        manifest = export_onnx(Detector.from_pretrained(args.model).model, tmp)
+        result = {"torch": torch.__version__, "onnxruntime": onnxruntime.__version__,
+                  "machine": platform.processor() or platform.machine(), "date": time.strftime("%Y-%m-%d"),
+                  "scenes": len(frames), "parameters": count_parameters(),
+                  "onnx_bytes": {k: v["bytes"] for k, v in manifest["files"].items()},
+                  "timings": bench_detector(args, frames, Path(tmp))}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "speed.json").write_text(json.dumps(result, indent=2))
     command = "python benchmarks/speed.py " + " ".join(
-        f"--{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in vars(args).items())
+        f"--{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}"
+        for k, v in vars(args).items() if k not in ("bench", "model"))
+    plot(result["timings"]["rows"], out / "speed_classes.png")
     write_markdown(result, out / "speed.md", command)
     print(f"wrote {out / 'speed.md'}")
 

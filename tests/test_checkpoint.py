@@ -53,3 +53,36 @@ def test_pickle_files_are_never_loaded(tmp_path):
     torch.save({"x": torch.zeros(1)}, path)  # a pickle with a safetensors name
     with pytest.raises(CheckpointError):
         load_checkpoint(path)
+
+
+def test_fingerprint_does_not_depend_on_the_thread_count(tmp_path):
+    """A bank saved under `airdet --threads 2` must load under `--threads 1` (a float32 sum's last digits moved with
+    the threads and, with them, the fingerprint of the shipped model)."""
+    from airdet import Detector
+
+    det = Detector.from_pretrained()
+    before = torch.get_num_threads()
+    try:
+        prints = set()
+        for threads in (1, 2, 3):
+            torch.set_num_threads(threads)
+            prints.add(model_fingerprint(det.model))
+    finally:
+        torch.set_num_threads(before)
+    assert len(prints) == 1
+
+
+def test_bank_with_the_legacy_fingerprint_still_loads(tmp_path):
+    from airdet import Detector
+    from airdet.class_bank import ClassBank
+
+    det = Detector.from_pretrained()
+    gen = torch.Generator().manual_seed(0)
+    crops = (torch.rand(2, 64, 64, 3, generator=gen) * 255).to(torch.uint8).numpy()
+    det.add_class("thing", list(crops), [[8, 8, 56, 56]] * 2)
+    # a bank written by a release whose fingerprint summed in float32
+    det._bank.save(tmp_path / "old.safetensors", model_fingerprint(det.model, legacy=True), det.model_name)
+    other = Detector.from_pretrained()
+    other.load_classes(tmp_path / "old.safetensors")
+    assert other.classes == ["thing"]
+    assert ClassBank.read_metadata(tmp_path / "old.safetensors")["model_fingerprint"] != other.fingerprint

@@ -14,16 +14,50 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
-from torchvision.ops import batched_nms, remove_small_boxes, roi_align
+from torchvision.ops import batched_nms, nms, roi_align
 
 from ..model.airdet import AirDet
 from ..model.backbones.base import STRIDES
 from ..model.rpn import anchor_grid
 
+# A score below every objectness logit: ONNX's NonMaxSuppression drops boxes under its score_threshold input.
+_DROPPED, _FLOOR = -3.0e38, -1.0e38
+
+
+class _BranchNMS(torch.autograd.Function):
+    """NMS inside each branch: boxes [N, k, 4], scores [N, k] -> [M, 3] int64 rows (branch, 0, index in branch).
+
+    Exported as one ONNX NonMaxSuppression with the branches as its batch axis. The generic route (torchvision's
+    ``batched_nms``, which the exporter writes as one NMS over all N * k boxes offset apart) costs ONNX Runtime
+    time quadratic in N * k; per branch it is N times k. Boxes scored ``_DROPPED`` take no part, as in the export.
+    """
+
+    @staticmethod
+    def forward(ctx, boxes: Tensor, scores: Tensor, iou_threshold: float) -> Tensor:
+        rows = []
+        for b in range(boxes.shape[0]):
+            idx = (scores[b] > _FLOOR).nonzero().squeeze(1)
+            keep = idx[nms(boxes[b, idx], scores[b, idx], iou_threshold)]
+            rows.append(torch.stack([torch.full_like(keep, b), torch.zeros_like(keep), keep], dim=1))
+        return torch.cat(rows)
+
+    @staticmethod
+    def symbolic(g, boxes, scores, iou_threshold: float):
+        axis = g.op("Constant", value_t=torch.tensor([1], dtype=torch.long))
+        return g.op("NonMaxSuppression", boxes, g.op("Unsqueeze", scores, axis),
+                    g.op("Constant", value_t=torch.tensor([2 ** 62], dtype=torch.long)),
+                    g.op("Constant", value_t=torch.tensor([iou_threshold], dtype=torch.float)),
+                    g.op("Constant", value_t=torch.tensor([_FLOOR], dtype=torch.float)))
+
+
+def roi_source_names(model: AirDet) -> list[str]:
+    """The maps ROIs are pooled from: res5 and the classifier's query-side maps (shared pooling), or res4."""
+    return ["roi_res5", "roi_local", "roi_patch"] if model.roi_pooling == "shared" else ["roi_res4"]
+
 
 def query_output_names(model: AirDet) -> list[str]:
-    """Names of ``QueryGraph``'s outputs: the fusion's levels, then the map ROIs are pooled from."""
-    return [*model.fusion.levels, "roi_map"]
+    """Names of ``QueryGraph``'s outputs: the fusion's levels, then the maps ROIs are pooled from."""
+    return [*model.fusion.levels, *roi_source_names(model)]
 
 
 def class_input_names(model: AirDet) -> list[str]:
@@ -33,11 +67,12 @@ def class_input_names(model: AirDet) -> list[str]:
 
 
 class QueryGraph(nn.Module):
-    """One normalised, padded query [1, 3, H, W] -> the fusion's feature maps and the ROI pooling source.
+    """One normalised, padded query [1, 3, H, W] -> the fusion's feature maps and the ROI pooling sources.
 
-    With shared pooling the source is res5 with the classifier's query-side 1x1 convs concatenated on it
-    ([1, C5 + C5 + C_patch, H/32, W/32], see ``AirDet.pool_query_rois``): all class-independent, so computed once.
-    With per-ROI pooling it is res4 itself.
+    With shared pooling the sources are res5 and the classifier's query-side 1x1 convs on it (see
+    ``AirDet.pool_query_rois``), all class-independent, so computed once; they stay three maps (the eager model
+    concatenates them and pools once) because ONNX Runtime copies a split of the pooled ROIs. With per-ROI pooling
+    the source is res4 itself.
     """
 
     def __init__(self, model: AirDet) -> None:
@@ -49,11 +84,10 @@ class QueryGraph(nn.Module):
         feats = m.backbone(batch)
         if m.roi_pooling == "shared":
             res5 = m.backbone.roi_head(feats["res4"])
-            local, patch = m.roi_heads.classifier.query_maps(res5)
-            source = torch.cat([res5, local, patch], dim=1)
+            sources = (res5, *m.roi_heads.classifier.query_maps(res5))
         else:
-            source = feats["res4"]
-        return (*[feats[lv] for lv in m.fusion.levels], source)
+            sources = (feats["res4"],)
+        return (*[feats[lv] for lv in m.fusion.levels], *sources)
 
 
 class ClassGraph(nn.Module):
@@ -71,14 +105,15 @@ class ClassGraph(nn.Module):
         self.levels = tuple(model.fusion.levels)
 
     def forward(self, *inputs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        m, nl = self.model, len(self.levels)
-        maps, source, image_size = inputs[:nl], inputs[nl], inputs[nl + 1]
-        kernels, prototypes, score_threshold = inputs[nl + 2: 2 * nl + 2], inputs[2 * nl + 2], inputs[2 * nl + 3]
+        m, nl, ns = self.model, len(self.levels), len(roi_source_names(self.model))
+        maps, sources, image_size = inputs[:nl], inputs[nl: nl + ns], inputs[nl + ns]
+        kernels = inputs[nl + ns + 1: 2 * nl + ns + 1]
+        prototypes, score_threshold = inputs[2 * nl + ns + 1], inputs[2 * nl + ns + 2]
         # Query maps have batch 1 and the kernels N rows: the fusion's depth-wise products broadcast to N branches.
         fused = m.fusion(dict(zip(self.levels, maps)), dict(zip(self.levels, kernels)))
         boxes, roi_branch = self.proposals(fused, image_size)
         rois = torch.cat([torch.zeros_like(boxes[:, :1]), boxes], dim=1)
-        feats, query_terms = self.pool(source, rois)
+        feats, query_terms = self.pool(sources, rois)
         heads = m.roi_heads
         logits = heads.classifier(feats, prototypes, roi_branch, query_terms)
         deltas = heads.box_branch(feats, prototypes, roi_branch)
@@ -100,27 +135,28 @@ class ClassGraph(nn.Module):
         boxes = rpn.box_coder.decode_single(deltas.gather(1, idx[..., None].expand(-1, -1, 4)).reshape(-1, 4),
                                             anchors[idx.reshape(-1)])
         boxes = self.clip(boxes, image_size)
-        scores = scores.reshape(-1)
+        # remove_small_boxes' rule; a dropped box suppresses nothing, as when it is removed before the NMS
+        wh = boxes[:, 2:] - boxes[:, :2]
+        small = ((wh[:, 0] < rpn.min_box_size) | (wh[:, 1] < rpn.min_box_size)).reshape(n, k)
+        scores = torch.where(small, torch.full_like(scores, _DROPPED), scores)
+        selected = _BranchNMS.apply(boxes.reshape(n, k, 4), scores, float(rpn.nms_thresh))
+        keep = selected[:, 0] * k + selected[:, 2]
         branch = torch.arange(boxes.shape[0], device=boxes.device) // k
-        keep = remove_small_boxes(boxes, rpn.min_box_size)
-        keep = keep[batched_nms(boxes[keep], scores[keep], branch[keep], rpn.nms_thresh)]
         # The per-branch cap without a loop: survivors marked in the [N, k] score-sorted layout, ranked by a running
         # count along each row; reading the mask row by row gives the eager RPN's order (branch, then score).
-        mask = torch.zeros_like(scores).index_fill(0, keep, 1.0).reshape(n, k)
+        mask = torch.zeros(n * k, dtype=boxes.dtype, device=boxes.device).index_fill(0, keep, 1.0).reshape(n, k)
         rank = torch.cumsum(mask, dim=1) - 1
         chosen = ((mask > 0) & (rank < rpn.post_nms_top_n["test"])).reshape(-1).nonzero().squeeze(1)
         return boxes[chosen], branch[chosen]
 
-    def pool(self, source: Tensor, rois: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor] | None]:
-        """``AirDet.pool_query_rois`` on the precomputed source map (ROIAlign as ``roi_align_c4`` at inference)."""
+    def pool(self, sources: tuple[Tensor, ...], rois: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor] | None]:
+        """``AirDet.pool_query_rois`` on the precomputed sources (ROIAlign as ``roi_align_c4`` at inference)."""
         m, a = self.model, self.model.pooler_size
         if m.roi_pooling == "per_roi":
-            x = roi_align(source, rois, (2 * a, 2 * a), 1.0 / STRIDES["res4"], sampling_ratio=0, aligned=True)
+            x = roi_align(sources[0], rois, (2 * a, 2 * a), 1.0 / STRIDES["res4"], sampling_ratio=0, aligned=True)
             return m.backbone.roi_head(x), None
-        pooled = roi_align(source, rois, (a, a), 1.0 / STRIDES["res5"], sampling_ratio=0, aligned=True)
-        c5 = m.roi_heads.classifier.channels
-        cp = m.roi_heads.classifier.patch_in.out_channels
-        feats, local_q, patch_q = pooled.split([c5, c5, cp], dim=1)
+        feats, local_q, patch_q = (roi_align(x, rois, (a, a), 1.0 / STRIDES["res5"], sampling_ratio=0, aligned=True)
+                                   for x in sources)
         return feats, (local_q, patch_q)
 
     def detections(self, logits: Tensor, deltas: Tensor, proposals: Tensor, roi_branch: Tensor, image_size: Tensor,

@@ -69,7 +69,7 @@ def _export(module: torch.nn.Module, args: tuple, path: Path, input_names: list[
 def _sample_prototypes(model: AirDet, n: int, feats: tuple[Tensor, ...]) -> list[Tensor]:
     """Prototype tensors of the right shapes for tracing (values do not matter to the graph)."""
     gen = torch.Generator().manual_seed(0)
-    kernels = [torch.rand(n, f.shape[1], generator=gen) for f in feats[:-1]]
+    kernels = [torch.rand(n, f.shape[1], generator=gen) for f in feats[: len(model.fusion.levels)]]
     a = model.pooler_size
     c5 = model.roi_heads.classifier.channels
     return kernels + [torch.rand(n, c5, a, a, generator=gen)]
@@ -181,7 +181,7 @@ class OnnxRuntimeEngine:
         self.query = ort.InferenceSession(str(self.onnx_dir / QUERY_FILE), opts, providers=providers)
         self.classes = ort.InferenceSession(str(self.onnx_dir / CLASSES_FILE), opts, providers=providers)
         self.query_outputs = self.manifest["query"]["outputs"]
-        self.levels = [name for name in self.query_outputs if name != "roi_map"]
+        self.levels = [name for name in self.query_outputs if not name.startswith("roi_")]
 
     def check_size(self, height: int, width: int) -> None:
         """The class graph takes the top pre_nms_top_n anchors of each branch: the res4 map must have that many."""
