@@ -50,14 +50,16 @@ class Detector:
         model: an AirDet model (put in eval mode here).
         config: its resolved config.
         device: where to run.
-        engine: what runs ``detect``: "torch" (this model), or "onnxruntime" (the model exported as two ONNX graphs
-            that take the class bank's prototypes as inputs, see ``airdet.runtime``; CPU only). Supports are
-            encoded by the PyTorch model either way, so a class bank serves both engines.
+        engine: what runs ``detect``: "torch" (this model), "torch-compile" (this model with its query backbone
+            compiled by ``torch.compile``: the first frame of each image size compiles, about a minute and a half),
+            or "onnxruntime" (the model exported as two ONNX graphs that take the class bank's prototypes as
+            inputs, CPU only); see ``airdet.runtime``. Supports are encoded by the PyTorch model in every engine, so
+            a class bank serves them all.
         onnx_dir: the folder ``airdet export-onnx`` wrote for this model; with engine="onnxruntime" and no folder,
             the model is exported once into ``~/.cache/airdet/onnx/<fingerprint>/`` and reused from there.
     """
 
-    ENGINES = ("torch", "onnxruntime")
+    ENGINES = ("torch", "torch-compile", "onnxruntime")
 
     def __init__(self, model: AirDet, config: AirDetConfig, device: str | torch.device = "cpu",
                  engine: str = "torch", onnx_dir: str | Path | None = None) -> None:
@@ -76,8 +78,15 @@ class Detector:
         """Switch what runs ``detect`` (see the class's ``engine`` argument); the class bank is kept."""
         if engine not in self.ENGINES:
             raise ValueError(f"engine must be one of {self.ENGINES}, got {engine!r}")
+        if onnx_dir is not None and engine != "onnxruntime":
+            raise ValueError(f"onnx_dir goes with engine='onnxruntime', not {engine!r}")
         if engine == "torch":
             self.engine, self._runner = engine, None
+            return
+        if engine == "torch-compile":
+            from .runtime.compiled import CompiledTorchEngine
+
+            self._runner, self.engine = CompiledTorchEngine(self.model), engine
             return
         if self.device.type != "cpu":
             raise ValueError(f"the onnxruntime engine runs on the CPU; this detector is on {self.device}")

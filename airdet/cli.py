@@ -468,8 +468,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="link detections across frames (ByteTrack; pip install 'airdet[track]')")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--engine", choices=("torch", "onnxruntime"), default="torch",
-                   help="what runs detection: PyTorch, or ONNX Runtime (CPU; pip install 'airdet[onnx]')")
+    p.add_argument("--engine", choices=("torch", "torch-compile", "onnxruntime"), default="torch",
+                   help="what runs detection: PyTorch, PyTorch with a compiled backbone (the first frame compiles, "
+                        "~1.5 min), or ONNX Runtime (CPU; pip install 'airdet[onnx]')")
     p.add_argument("--onnx-dir", help="the --engine onnxruntime graphs (airdet export-onnx); default: exported once "
                                       "into ~/.cache/airdet/onnx/")
     p.set_defaults(func=_detect)
@@ -488,8 +489,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-fps", type=positive_float, default=10.0, help="rate at which --source frames are posted")
     p.add_argument("--score", type=unit_float, default=0.3, help="initial score threshold")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--engine", choices=("torch", "onnxruntime"), default="torch",
-                   help="what runs detection: PyTorch, or ONNX Runtime (CPU; pip install 'airdet[onnx]')")
+    p.add_argument("--engine", choices=("torch", "torch-compile", "onnxruntime"), default="torch",
+                   help="what runs detection: PyTorch, PyTorch with a compiled backbone (the first frame compiles, "
+                        "~1.5 min), or ONNX Runtime (CPU; pip install 'airdet[onnx]')")
     p.add_argument("--onnx-dir", help="the --engine onnxruntime graphs (airdet export-onnx); default: exported once "
                                       "into ~/.cache/airdet/onnx/")
     p.set_defaults(func=_serve)
@@ -532,7 +534,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-images", type=positive_int, help="evaluate on the first N test images only")
     p.add_argument("--out", default="outputs/eval")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--engine", choices=("torch", "onnxruntime"), default="torch", help="what runs --method model")
+    p.add_argument("--engine", choices=("torch", "torch-compile", "onnxruntime"), default="torch",
+                   help="what runs --method model")
     p.add_argument("--onnx-dir", help="the --engine onnxruntime graphs (default: exported into ~/.cache/airdet/onnx/)")
     p.set_defaults(func=_eval)
     p = sub.add_parser("train", help="episodic base training (one process, or many under torchrun)")

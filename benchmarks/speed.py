@@ -227,7 +227,7 @@ def write_markdown(result: dict, path: Path, command: str) -> None:
     for preset, p in result["parameters"].items():
         lines.append(f"| {preset} | {p['total'] / 1e6:.2f}M | " + " | ".join(
             f"{p.get(k, 0) / 1e6:.2f}M" for k in ("backbone", "fusion", "rpn", "aggregator", "roi_heads")) + " |")
-    lines += ["", f"Exported ONNX graphs: " + ", ".join(f"{k} {v / 2**20:.1f} MiB"
+    lines += ["", "Exported ONNX graphs: " + ", ".join(f"{k} {v / 2**20:.1f} MiB"
                                                         for k, v in result["onnx_bytes"].items()) + "."]
     path.write_text("\n".join(lines) + "\n")
 

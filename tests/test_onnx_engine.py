@@ -193,3 +193,16 @@ def test_cli_export_onnx_and_detect_with_the_onnxruntime_engine(tmp_path, capsys
     capsys.readouterr()
     assert main(["detect", "--bank", str(bank), "--source", str(src), "--onnx-dir", str(tmp_path / "g")]) != 0
     assert "--onnx-dir goes with --engine onnxruntime" in capsys.readouterr().err
+
+
+def test_torch_compile_engine_is_selected_without_touching_the_model(tmp_path):
+    """(Its speed and equality with eager are measured by benchmarks/torch_compile.py: compiling takes minutes.)"""
+    from airdet.runtime import CompiledTorchEngine
+
+    det = Detector.from_pretrained(engine="torch-compile")
+    assert det.engine == "torch-compile" and isinstance(det._runner, CompiledTorchEngine)
+    assert det.fingerprint == Detector.from_pretrained().fingerprint  # same weights, same banks
+    assert sorted(det.model.state_dict()) == sorted(Detector.from_pretrained().model.state_dict())
+    with pytest.raises(ValueError, match="onnx_dir goes with"):
+        det.set_engine("torch", onnx_dir=tmp_path)
+    assert det.engine == "torch-compile"
