@@ -31,6 +31,7 @@ from airdet.io import load_image
 from airdet.pretrained import DEMO_SET
 
 STAGES = ("backbone", "fusion", "rpn", "pooling", "head", "postprocess")
+ORT_STAGES = ("backbone", "fusion", "pooling", "head", "rpn + selection")
 
 
 def coco_shots(folder: Path, max_shots: int) -> list[tuple[str, list[np.ndarray], list[list[float]]]]:
@@ -100,6 +101,51 @@ def stage_profile(det: Detector, frame: np.ndarray) -> dict[str, float]:
     return out
 
 
+def ort_stage_profile(det: Detector, frame: np.ndarray) -> dict[str, float]:
+    """ms per stage of one onnxruntime-engine detect, from ONNX Runtime's own node profile: the query graph is the
+    backbone; class-graph nodes are attributed by the module they were traced from (fusion; classifier and box
+    branch = head), RoiAlign is pooling, and the rest is "rpn + selection" (the RPN's convs, whose fused nodes lose
+    their module names, top-k, NMS, gathers)."""
+    import onnxruntime as ort
+
+    engine = det._runner
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = torch.get_num_threads()
+    opts.inter_op_num_threads = 1
+    opts.enable_profiling = True
+    opts.profile_file_prefix = str(Path(tempfile.gettempdir()) / "airdet_ort_profile")
+    saved = engine.query, engine.classes
+    engine.query = ort.InferenceSession(str(engine.onnx_dir / "query.onnx"), opts, providers=["CPUExecutionProvider"])
+    engine.classes = ort.InferenceSession(str(engine.onnx_dir / "classes.onnx"), opts,
+                                          providers=["CPUExecutionProvider"])
+    try:
+        det.detect(frame, score_threshold=0.05)
+        det.detect(frame, score_threshold=0.05)
+        files = [engine.query.end_profiling(), engine.classes.end_profiling()]
+    finally:
+        engine.query, engine.classes = saved
+    out = dict.fromkeys(ORT_STAGES, 0.0)
+    for graph, f in zip(("query", "classes"), files):
+        for ev in json.loads(Path(f).read_text()):
+            if ev.get("cat") != "Node" or not ev["name"].endswith("_kernel_time"):
+                continue
+            ms = ev["dur"] / 1000 / 2  # two runs
+            name, op = ev["name"], ev["args"].get("op_name", "")
+            if graph == "query":
+                stage = "backbone"
+            elif op == "RoiAlign":
+                stage = "pooling"
+            elif "/fusion/" in name or name.startswith("fusion/"):
+                stage = "fusion"
+            elif any(k in name for k in ("classifier/", "box_branch/")):
+                stage = "head"
+            else:
+                stage = "rpn + selection"
+            out[stage] += ms
+        Path(f).unlink(missing_ok=True)
+    return out
+
+
 def peak_rss_mb(fn) -> float:
     """Peak resident memory (MB) of this process while ``fn`` runs (Linux: VmHWM, reset before)."""
     try:
@@ -136,8 +182,7 @@ def bench_detector(args: argparse.Namespace, frames: list[np.ndarray], onnx_dir:
                     ms = timed(lambda: [det.detect(f, score_threshold=0.05) for f in frames], args.repeats) / len(frames)
                     row = {"engine": engine, "threads": threads, "shots": shots, "classes": n, "ms": ms,
                            "backbone_ms": backbone, "ratio": ms / backbone}
-                    if engine == "torch":
-                        row["stages"] = stage_profile(det, frames[0])
+                    row["stages"] = (stage_profile if engine == "torch" else ort_stage_profile)(det, frames[0])
                     if n == max(args.classes) and shots == 3:
                         row["peak_rss_mb"] = peak_rss_mb(lambda: det.detect(frames[0], score_threshold=0.05))
                     rows.append(row)
@@ -217,11 +262,18 @@ def write_markdown(result: dict, path: Path, command: str) -> None:
     lines += ["", "`add_class` with 5 shots (PyTorch; the bank serves both engines): " + ", ".join(
         f"{r['add_class_5shot_ms']:.0f} ms at {r['threads']} thread{'s' * (r['threads'] > 1)}" for r in adds) + ".",
         "", "![ms per frame against classes](speed_classes.png)", "",
-        "## Where the PyTorch engine's time goes (ms, first scene, torch.profiler ranges)", "",
-        "| threads | shots | classes | " + " | ".join(STAGES) + " |", "|---|---|---|" + "---|" * len(STAGES)]
-    for r in sorted((r for r in rows if "stages" in r), key=lambda r: (r["threads"], r["shots"], r["classes"])):
-        lines.append(f"| {r['threads']} | {r['shots']} | {r['classes']} | "
-                     + " | ".join(f"{r['stages'][s]:.0f}" for s in STAGES) + " |")
+        "## Where the time goes (ms, first scene)", "",
+        "PyTorch: torch.profiler over the model's `airdet.*` ranges. ONNX Runtime: its node profile (query graph = "
+        "backbone; RoiAlign = pooling; class-graph nodes by the module they were traced from; the rest, the RPN's "
+        "fused convs with top-k, NMS and gathers, is 'rpn + selection').", ""]
+    for engine, stages in (("torch", STAGES), ("onnxruntime", ORT_STAGES)):
+        lines += [f"**{engine}**", "", "| threads | shots | classes | " + " | ".join(stages) + " |",
+                  "|---|---|---|" + "---|" * len(stages)]
+        for r in sorted((r for r in rows if "stages" in r and r["engine"] == engine),
+                        key=lambda r: (r["threads"], r["shots"], r["classes"])):
+            lines.append(f"| {r['threads']} | {r['shots']} | {r['classes']} | "
+                         + " | ".join(f"{r['stages'][s]:.0f}" for s in stages) + " |")
+        lines.append("")
     lines += ["", "## Parameters", "", "| preset | total | backbone | fusion | rpn | aggregator | roi_heads |",
               "|---|---|---|---|---|---|---|"]
     for preset, p in result["parameters"].items():
