@@ -92,13 +92,15 @@ class Detector:
             raise ValueError(f"the onnxruntime engine runs on the CPU; this detector is on {self.device}")
         # Loaded only when asked for: the runtime package builds on the model, not the other way round.
         from .runtime import OnnxRuntimeEngine, export_onnx, read_manifest
-        from .runtime.onnx_engine import OnnxEngineError, code_hash
+        from .runtime.onnx_engine import OnnxEngineError, code_hash, inference_settings
 
         if onnx_dir is None:
             onnx_dir = Path.home() / ".cache" / "airdet" / "onnx" / self.fingerprint
             # (re-)exported when missing, damaged, or traced from other code than this package's
             try:
-                stale = read_manifest(onnx_dir).get("code") != code_hash()
+                manifest = read_manifest(onnx_dir)
+                stale = (manifest.get("code") != code_hash()
+                         or manifest.get("settings") != inference_settings(self.model))
             except OnnxEngineError:
                 stale = True
             if stale:

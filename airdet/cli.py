@@ -344,9 +344,12 @@ def _eval(args: argparse.Namespace) -> int:
 
         if args.onnx_dir and args.engine != "onnxruntime":
             raise ValueError("--onnx-dir goes with --engine onnxruntime")
-        method = Detector.from_checkpoint(args.checkpoint, args.device, engine=args.engine, onnx_dir=args.onnx_dir) \
-            if args.checkpoint else Detector.from_preset(args.preset, args.device, engine=args.engine,
-                                                         onnx_dir=args.onnx_dir)
+        method = Detector.from_checkpoint(args.checkpoint, args.device) if args.checkpoint else \
+            Detector.from_preset(args.preset, args.device)
+        if args.proposals:
+            # an inference setting (not a weight): set before the engine, which bakes it into an ONNX export
+            method.model.rpn.post_nms_top_n["test"] = args.proposals
+        method.set_engine(args.engine, args.onnx_dir)
         if not args.checkpoint:
             print(f"airdet eval: WARNING: preset {args.preset!r} without --checkpoint has untrained heads", file=sys.stderr)
     elif args.method == "template":
@@ -537,6 +540,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--engine", choices=("torch", "torch-compile", "onnxruntime"), default="torch",
                    help="what runs --method model")
     p.add_argument("--onnx-dir", help="the --engine onnxruntime graphs (default: exported into ~/.cache/airdet/onnx/)")
+    p.add_argument("--proposals", type=positive_int,
+                   help="proposals kept per class at inference (model.rpn.post_nms_top_n_test; default: the model's)")
     p.set_defaults(func=_eval)
     p = sub.add_parser("train", help="episodic base training (one process, or many under torchrun)")
     p.add_argument("config", help="YAML config or preset name")

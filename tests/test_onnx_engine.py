@@ -57,6 +57,7 @@ def shipped(tmp_path_factory):
         det.add_class(name, images, boxes)
     out = tmp_path_factory.mktemp("onnx") / "lite0"
     manifest = export_onnx(det.model, out)
+    assert not det.model.training  # the export leaves the caller's model in eval mode
     return det, out, manifest
 
 
@@ -146,6 +147,14 @@ def test_refuses_another_models_graphs_and_changed_files(shipped, tmp_path):
     with pytest.raises(OnnxEngineError, match="changed since export"):
         OnnxRuntimeEngine(det.model, copy)
     assert manifest["files"]["classes.onnx"]["bytes"] > 0
+    # inference settings are baked into the graphs, and not in the fingerprint: a changed cap is refused
+    before = det.model.rpn.post_nms_top_n["test"]
+    det.model.rpn.post_nms_top_n["test"] = 50
+    try:
+        with pytest.raises(OnnxEngineError, match="post_nms_top_n 100 vs 50"):
+            OnnxRuntimeEngine(det.model, onnx_dir)
+    finally:
+        det.model.rpn.post_nms_top_n["test"] = before
 
 
 @pytest.mark.parametrize("preset,extra", [("arpn_lite0", []), ("airdet_lite0", ["model.head.roi_pooling=per_roi"])])

@@ -44,6 +44,16 @@ def code_hash() -> str:
     return h.hexdigest()[:16]
 
 
+def inference_settings(model: AirDet) -> dict:
+    """The model's inference settings that the export bakes into its graphs (they are not weights, so the
+    fingerprint does not see them): an engine exported under other settings is refused."""
+    rpn, heads = model.rpn, model.roi_heads
+    return {"pre_nms_top_n": rpn.pre_nms_top_n["test"], "post_nms_top_n": rpn.post_nms_top_n["test"],
+            "rpn_nms_thresh": rpn.nms_thresh, "min_box_size": rpn.min_box_size, "nms_thresh": heads.nms_thresh,
+            "detections_per_image": heads.detections_per_image, "roi_pooling": model.roi_pooling,
+            "pooler_size": model.pooler_size}
+
+
 class OnnxEngineError(RuntimeError):
     """An exported engine that is missing, damaged, or made from another model."""
 
@@ -87,13 +97,15 @@ def export_onnx(model: AirDet, out_dir: str | Path, sample_size: tuple[int, int]
     Returns:
         The manifest (also written): format, model fingerprint, opset, input / output names, file sizes and SHA-256.
     """
+    # The wrappers must be in eval mode: the exporter puts a module back in the mode it found it in, and a wrapper
+    # built in training mode would leave the caller's model in training mode after the export.
     model = model.eval().float()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     h, w = (int(np.ceil(s / 32) * 32) for s in sample_size)
     batch = torch.zeros(1, 3, h, w)
     qnames = query_output_names(model)
-    query = QueryGraph(model)
+    query = QueryGraph(model).eval()
     feats = query(batch)
     level_axes = {name: {2: f"{name}_h", 3: f"{name}_w"} for name in qnames}
     _export(query, (batch,), out / QUERY_FILE, ["image"], qnames,
@@ -104,10 +116,10 @@ def export_onnx(model: AirDet, out_dir: str | Path, sample_size: tuple[int, int]
     in_names = [*qnames, "image_size", *pnames, "score_threshold"]
     axes = {**level_axes, **{name: {0: "classes"} for name in pnames},
             "boxes": {0: "detections"}, "scores": {0: "detections"}, "labels": {0: "detections"}}
-    _export(ClassGraph(model), args, out / CLASSES_FILE, in_names, ["boxes", "scores", "labels"], axes)
+    _export(ClassGraph(model).eval(), args, out / CLASSES_FILE, in_names, ["boxes", "scores", "labels"], axes)
     manifest = {
         "format": FORMAT, "fingerprint": model_fingerprint(model), "opset": OPSET, "torch": torch.__version__,
-        "airdet": __version__, "code": code_hash(),
+        "airdet": __version__, "code": code_hash(), "settings": inference_settings(model),
         "query": {"file": QUERY_FILE, "inputs": ["image"], "outputs": qnames},
         "classes": {"file": CLASSES_FILE, "inputs": in_names, "outputs": ["boxes", "scores", "labels"]},
         "pre_nms_top_n": model.rpn.pre_nms_top_n["test"], "num_anchors": int(model.rpn.base_anchors.shape[0]),
@@ -164,6 +176,12 @@ class OnnxRuntimeEngine:
         if self.manifest["fingerprint"] != fingerprint:
             raise OnnxEngineError(f"{onnx_dir} was exported from another model (fingerprint "
                                   f"{self.manifest['fingerprint']}, this model's is {fingerprint}); re-export it")
+        settings = inference_settings(model)
+        if self.manifest.get("settings") != settings:
+            theirs = self.manifest.get("settings") or {}
+            diff = ", ".join(f"{k} {theirs.get(k)!r} vs {v!r}" for k, v in settings.items() if theirs.get(k) != v)
+            raise OnnxEngineError(f"{onnx_dir} was exported with other inference settings ({diff}: the graph's vs "
+                                  f"this model's); re-export it")
         if verify:
             for name, rec in self.manifest["files"].items():
                 path = self.onnx_dir / name
