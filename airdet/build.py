@@ -111,7 +111,8 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
             raise ValueError(f"model.backbone.{key} needs 3 values (one per channel), got {list(value)}")
     transform = ImageTransform(bb.pixel_mean or b.pixel_mean, bb.pixel_std or b.pixel_std, m.input.min_size_train,
                                m.input.min_size_test, m.input.max_size, channel_order=bb.pixel_order)
-    return AirDet(b, fusion, rpn, aggregator, heads, transform, h.roi_pooling, h.pooler_size, h.support_pooler_size)
+    return AirDet(b, fusion, rpn, aggregator, heads, transform, h.roi_pooling, h.pooler_size, h.support_pooler_size,
+                  h.branch_chunk, h.roi_chunk)
 
 
 # Trained weights shipped inside the package (preset name -> file); the other presets have ImageNet backbones only.

@@ -67,6 +67,10 @@ class HeadConfig:
     score_threshold: float = 0.05  # default of AirDet.detect; Detector.detect passes its own
     nms_thresh: float = 0.5
     detections_per_image: int = 100
+    # Inference works through the classes and ROIs in chunks of these sizes (0: all at once). The same numbers
+    # (every step is per branch or per ROI); peak memory then stops growing with the class count.
+    branch_chunk: int = 8
+    roi_chunk: int = 1024
     global_hidden: int = 2048
     patch_channels: int = 512
     patch_out_channels: int = 2048

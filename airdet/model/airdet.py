@@ -54,13 +54,21 @@ class AirDet(nn.Module):
             what makes the light presets fast on a CPU).
         pooler_size: a, the side of the ROI features given to the head (7).
         support_pooler_size: side of the support ROIAlign on res2-res4 for the RPN kernels (14 as released).
+        branch_chunk, roi_chunk: at inference, run fusion and RPN for this many branches at a time, and pooling and
+            head for this many ROIs at a time (0: all at once). Every step is per branch or per ROI, so the detections
+            are the same; the temporaries (about 30 MB per class at stride 4, 150 kB per ROI) stop growing with
+            the number of classes.
     """
 
     def __init__(self, backbone: Backbone, fusion: CrossScaleFusion | SingleScaleAttention, rpn: SupportGuidedRPN,
                  aggregator: ShotsAggregator | MeanAggregator, roi_heads: RelationROIHeads,
                  transform: ImageTransform, roi_pooling: str = "per_roi", pooler_size: int = 7,
-                 support_pooler_size: int = 14) -> None:
+                 support_pooler_size: int = 14, branch_chunk: int = 0, roi_chunk: int = 0) -> None:
         super().__init__()
+        if branch_chunk < 0 or roi_chunk < 0:
+            raise ValueError(f"branch_chunk and roi_chunk must be >= 0, got {branch_chunk} and {roi_chunk}")
+        self.branch_chunk = branch_chunk
+        self.roi_chunk = roi_chunk
         if roi_pooling not in ("per_roi", "shared"):
             raise ValueError(f"roi_pooling must be 'per_roi' or 'shared', got {roi_pooling!r}")
         self.backbone = backbone
@@ -91,12 +99,24 @@ class AirDet(nn.Module):
         With shared pooling, the classifier's query-side 1x1 convs run once on the res5 map and are pooled with the
         features (exact: both maps are linear, see MultiRelationClassifier.query_maps).
         """
+        return self.pool_sources(self.query_sources(res4), rois)
+
+    def query_sources(self, res4: Tensor) -> tuple[Tensor, list[int] | None]:
+        """What query ROIs are pooled from: res4 (per_roi), or res5 with the classifier's query-side maps
+        concatenated on it (shared) and their channel sizes."""
         if self.roi_pooling == "per_roi":
-            return self.pool(res4, rois), None
+            return res4, None
         res5 = self.backbone.roi_head(res4)
         local, patch = self.roi_heads.classifier.query_maps(res5)
-        sizes = [res5.shape[1], local.shape[1], patch.shape[1]]
-        feats, local_q, patch_q = self.pool(torch.cat([res5, local, patch], dim=1), rois).split(sizes, dim=1)
+        return torch.cat([res5, local, patch], dim=1), [res5.shape[1], local.shape[1], patch.shape[1]]
+
+    def pool_sources(self, sources: tuple[Tensor, list[int] | None], rois: Tensor
+                     ) -> tuple[Tensor, tuple[Tensor, Tensor] | None]:
+        """``pool_query_rois`` on ``query_sources`` computed once (inference pools them chunk by chunk)."""
+        source, sizes = sources
+        if sizes is None:
+            return self.pool(source, rois), None
+        feats, local_q, patch_q = self.pool(source, rois).split(sizes, dim=1)
         return feats, (local_q, patch_q)
 
     def encode_supports(self, crops: Tensor, boxes: Tensor) -> ClassPrototypes:
@@ -173,6 +193,9 @@ class AirDet(nn.Module):
 
         Training over a feature cache (a frozen backbone) enters here; ``forward`` is the backbone plus this.
         """
+        if not self.training and gt_boxes is None and (self.branch_chunk or self.roi_chunk):
+            return self.infer_in_chunks(feats, image_sizes, box_scales, prototypes, query_index, labels,
+                                        score_threshold), {}
         with record_function("airdet.fusion"):
             fused = self.fusion({lv: feats[lv][query_index] for lv in self.fusion.levels}, prototypes.rpn_kernels)
         gt = None if gt_boxes is None else [g * box_scales[q] for g, q in zip(gt_boxes, query_index.tolist())]
@@ -188,6 +211,45 @@ class AirDet(nn.Module):
         for det, scale in zip(detections, box_scales):
             det["boxes"] = det["boxes"] / scale
         return detections, {**rpn_losses, **head_losses}
+
+    def infer_in_chunks(self, feats: dict[str, Tensor], image_sizes: Tensor, box_scales: Tensor,
+                        prototypes: ClassPrototypes, query_index: Tensor, labels: Tensor,
+                        score_threshold: float | None = None) -> list[dict[str, Tensor]]:
+        """``forward_features`` at inference, ``branch_chunk`` branches and ``roi_chunk`` ROIs at a time."""
+        n = len(query_index)
+        bc = self.branch_chunk or n
+        proposals: list[Tensor] = []
+        for s in range(0, n, bc):
+            qi = query_index[s: s + bc]
+            with record_function("airdet.fusion"):
+                fused = self.fusion({lv: feats[lv][qi] for lv in self.fusion.levels},
+                                    {lv: k[s: s + bc] for lv, k in prototypes.rpn_kernels.items()})
+            with record_function("airdet.rpn"):
+                proposals += self.rpn(fused, image_sizes[qi])[0]
+            del fused
+        heads = self.roi_heads
+        with record_function("airdet.pooling"):
+            boxes, roi_branch, _ = heads.select(proposals, None)
+            rois = torch.cat([query_index[roi_branch, None].to(boxes.dtype), boxes], dim=1)
+            sources = self.query_sources(feats["res4"])
+        rc = self.roi_chunk or max(1, len(rois))
+        logits, deltas = [], []
+        for s in range(0, len(rois), rc):
+            with record_function("airdet.pooling"):
+                roi_feats, query_terms = self.pool_sources(sources, rois[s: s + rc])
+            with record_function("airdet.head"):
+                branch = roi_branch[s: s + rc]
+                logits.append(heads.classifier(roi_feats, prototypes.roi, branch, query_terms))
+                deltas.append(heads.box_branch(roi_feats, prototypes.roi, branch))
+        if not logits:  # no proposal at all (empty or degenerate images)
+            logits, deltas = [boxes.new_zeros(0, 2)], [boxes.new_zeros(0, 4)]
+        threshold = heads.score_threshold if score_threshold is None else score_threshold
+        with record_function("airdet.head"), record_function("airdet.postprocess"):
+            detections = heads.postprocess(torch.cat(logits), torch.cat(deltas), boxes, roi_branch, query_index,
+                                           labels, image_sizes, threshold)
+        for det, scale in zip(detections, box_scales):
+            det["boxes"] = det["boxes"] / scale
+        return detections
 
     @torch.no_grad()
     def detect(self, images: list[Tensor], prototypes: ClassPrototypes, batched: bool = True,

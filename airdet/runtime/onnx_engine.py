@@ -156,12 +156,15 @@ class OnnxRuntimeEngine:
         threads: intra-op threads for ONNX Runtime (default: torch's current setting).
         optimization: ONNX Runtime's graph optimisation level: "disable", "basic", "extended" or "all".
         verify: check each graph file's SHA-256 against the manifest before loading it.
+        class_chunk: run the class graph for this many classes at a time (0: all at once) and merge: NMS is per
+            class and each call keeps its best ``detections_per_image``, which contain the image's best, so the
+            detections are the same while the memory stops growing with the class count.
     """
 
     LEVELS = ("disable", "basic", "extended", "all")
 
     def __init__(self, model: AirDet, onnx_dir: str | Path, threads: int | None = None, optimization: str = "all",
-                 verify: bool = True) -> None:
+                 verify: bool = True, class_chunk: int = 8) -> None:
         try:
             import onnxruntime as ort
         except ImportError as e:
@@ -169,6 +172,9 @@ class OnnxRuntimeEngine:
                                   ) from e
         if optimization not in self.LEVELS:
             raise ValueError(f"optimization must be one of {self.LEVELS}, got {optimization!r}")
+        if class_chunk < 0:
+            raise ValueError(f"class_chunk must be >= 0, got {class_chunk}")
+        self.class_chunk = class_chunk
         self.model = model.eval()
         self.onnx_dir = Path(onnx_dir)
         self.manifest = read_manifest(onnx_dir)
@@ -216,14 +222,26 @@ class OnnxRuntimeEngine:
 
     def run_classes(self, maps: dict[str, np.ndarray], image_size: tuple[int, int], prototypes: ClassPrototypes,
                     score_threshold: float) -> list[np.ndarray]:
-        """The class graph on one image's maps: [boxes [D, 4] resized pixels, scores [D], labels [D]]."""
+        """The class graph on one image's maps: [boxes [D, 4] resized pixels, scores [D], labels [D]], by score."""
         feeds = dict(maps)
         feeds["image_size"] = np.asarray(image_size, dtype=np.float32)
-        for lv in self.levels:
-            feeds[f"kernel_{lv}"] = prototypes.rpn_kernels[lv].float().cpu().numpy()
-        feeds["prototypes"] = prototypes.roi.float().cpu().numpy()
         feeds["score_threshold"] = np.asarray(score_threshold, dtype=np.float32)
-        return self.classes.run(None, feeds)
+        kernels = {lv: prototypes.rpn_kernels[lv].float().cpu().numpy() for lv in self.levels}
+        protos = prototypes.roi.float().cpu().numpy()
+        n = len(protos)
+        step = self.class_chunk or n
+        parts = []
+        for s in range(0, n, step):
+            for lv in self.levels:
+                feeds[f"kernel_{lv}"] = kernels[lv][s: s + step]
+            feeds["prototypes"] = protos[s: s + step]
+            boxes, scores, labels = self.classes.run(None, feeds)
+            parts.append((boxes, scores, labels.astype(np.int64) + s))
+        if len(parts) == 1:
+            return list(parts[0])
+        boxes, scores, labels = (np.concatenate(x) for x in zip(*parts))
+        top = np.argsort(-scores, kind="stable")[: self.model.roi_heads.detections_per_image]
+        return [boxes[top], scores[top], labels[top]]
 
     @torch.no_grad()
     def detect(self, images: list[Tensor], prototypes: ClassPrototypes, score_threshold: float | None = None

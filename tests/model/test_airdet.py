@@ -86,6 +86,24 @@ def test_batched_inference_equals_per_class_loop(num_classes):
         assert (looped["scores"][same] - score).abs().min() < 1e-5
 
 
+@pytest.mark.parametrize("chunks", [(1, 7), (3, 50), (8, 1024)])
+def test_chunked_inference_gives_the_same_detections(chunks):
+    """Classes and ROIs worked through in chunks (bounded memory) give the all-at-once detections, 2 images."""
+    model = build_tiny(extra=["model.head.score_threshold=0.0", "model.head.branch_chunk=0",
+                              "model.head.roi_chunk=0"]).eval()
+    torch.manual_seed(5)
+    protos = model.encode_supports(torch.rand(7, 2, 3, 64, 64), torch.tensor([4.0, 4, 60, 60]).expand(7, 2, 4))
+    images = [torch.rand(3, 128, 160), torch.rand(3, 96, 128)]
+    with torch.no_grad():
+        whole = model.detect(images, protos)
+        model.branch_chunk, model.roi_chunk = chunks
+        parts = model.detect(images, protos)
+    for a, b in zip(whole, parts):
+        assert len(a["scores"]) > 0 and torch.equal(a["labels"], b["labels"])
+        torch.testing.assert_close(a["boxes"], b["boxes"], atol=1e-3, rtol=0)  # pixels; GEMM blocking differs
+        torch.testing.assert_close(a["scores"], b["scores"], atol=1e-5, rtol=0)
+
+
 def test_query_without_a_box_of_the_class_and_one_shot():
     model = build_tiny().train()
     images, crops, boxes, qi, labels, _ = episode(k=1)
