@@ -53,8 +53,9 @@ class Detector:
         engine: what runs ``detect``: "torch" (this model), "torch-compile" (this model with its query backbone
             compiled by ``torch.compile``: the first frame of each image size compiles, about a minute and a half),
             or "onnxruntime" (the model exported as two ONNX graphs that take the class bank's prototypes as
-            inputs, CPU only); see ``airdet.runtime``. Supports are encoded by the PyTorch model in every engine, so
-            a class bank serves them all.
+            inputs, CPU only; it also runs the support crops' backbone in add_class); see ``airdet.runtime``. The
+            prototypes are the same network's in every engine (within float rounding), so a class bank serves them
+            all.
         onnx_dir: the folder ``airdet export-onnx`` wrote for this model; with engine="onnxruntime" and no folder,
             the model is exported once into ``~/.cache/airdet/onnx/<fingerprint>/`` and reused from there.
     """
@@ -180,8 +181,10 @@ class Detector:
             arr = load_image(img, what=f"class {name!r} support {i}")
             shots.append((arr, check_box(box, arr.shape[0], arr.shape[1], f"class {name!r} support {i}")))
         crops, crop_boxes = support_tensors(shots, size, context)  # [K, 3, S, S] uint8, [K, 4]
+        # an engine may run the support backbone itself (the same network, faster)
+        backbone = getattr(self._runner, "support_backbone", None)
         prototype = self.model.encode_supports(to_unit_float(crops[None], self.device),
-                                               crop_boxes[None].to(self.device)).detach()
+                                               crop_boxes[None].to(self.device), backbone=backbone).detach()
         supports = SupportCrops(crops.permute(0, 2, 3, 1).numpy(), crop_boxes.numpy())
         self._bank.add(name, prototype, shots=len(images), replace=replace, supports=supports)
 

@@ -188,10 +188,9 @@ def bench_detector(args: argparse.Namespace, frames: list[np.ndarray], onnx_dir:
                     rows.append(row)
                     print(json.dumps({k: (round(v, 1) if isinstance(v, float) else v) for k, v in row.items()
                                       if k != "stages"}), flush=True)
-            if engine == "torch":
-                name, ims, bxs = class_pool(args.bench, 1, 5)[0]
-                rows.append({"engine": "torch", "threads": threads, "add_class_5shot_ms": timed(
-                    lambda: det.add_class("tmp", ims, bxs, replace=True), args.repeats)})
+            name, ims, bxs = class_pool(args.bench, 1, 5)[0]
+            rows.append({"engine": engine, "threads": threads, "add_class_5shot_ms": timed(
+                lambda: det.add_class("tmp", ims, bxs, replace=True), args.repeats)})
     return {"rows": rows}
 
 
@@ -259,8 +258,9 @@ def write_markdown(result: dict, path: Path, command: str) -> None:
         lines.append(f"| {r['engine']} | {r['threads']} | {r['shots']} | {r['classes']} | {r['ms']:.0f} | "
                      f"{r['backbone_ms']:.0f} | {r['ratio']:.2f}x | {rss} |")
     adds = [r for r in result["timings"]["rows"] if "add_class_5shot_ms" in r]
-    lines += ["", "`add_class` with 5 shots (PyTorch; the bank serves both engines): " + ", ".join(
-        f"{r['add_class_5shot_ms']:.0f} ms at {r['threads']} thread{'s' * (r['threads'] > 1)}" for r in adds) + ".",
+    lines += ["", "`add_class` with 5 shots (the onnxruntime engine runs the support crops through its query "
+              "graph): " + ", ".join(f"{r['engine']} {r['add_class_5shot_ms']:.0f} ms at {r['threads']} "
+                                    f"thread{'s' * (r['threads'] > 1)}" for r in adds) + ".",
         "", "![ms per frame against classes](speed_classes.png)", "",
         "## Where the time goes (ms, first scene)", "",
         "PyTorch: torch.profiler over the model's `airdet.*` ranges. ONNX Runtime: its node profile (query graph = "

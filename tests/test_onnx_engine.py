@@ -119,7 +119,11 @@ def test_engine_switch_through_the_api_and_banks_shared_by_both(shipped, tmp_pat
     assert np.abs(a.boxes_xyxy - b.boxes_xyxy).max() <= 1.0 and np.abs(a.scores - b.scores).max() <= 1e-3
     # a class added under the onnxruntime engine, saved, loaded by a torch detector: same detections
     name, images, boxes = demo_shots()[0]
-    ort.add_class("again", images, boxes)
+    ort.add_class("again", images, boxes)  # support crops through the query graph: the same prototypes
+    ours = ort._bank.snapshot()[1].index([len(ort.classes) - 1])
+    theirs = det._bank.snapshot()[1].index([0])
+    assert (ours.roi - theirs.roi).abs().max() < 1e-4
+    assert all((ours.rpn_kernels[k] - theirs.rpn_kernels[k]).abs().max() < 1e-4 for k in ours.rpn_kernels)
     ort.save_classes(tmp_path / "bank2.safetensors")
     torch_det = Detector.from_pretrained()
     torch_det.load_classes(tmp_path / "bank2.safetensors")

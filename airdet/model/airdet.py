@@ -8,6 +8,7 @@ is N branches of the same image, run as batched tensor ops; a 2-way training epi
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Callable
 
 import torch
 from torch import Tensor, nn
@@ -119,18 +120,21 @@ class AirDet(nn.Module):
         feats, local_q, patch_q = self.pool(source, rois).split(sizes, dim=1)
         return feats, (local_q, patch_q)
 
-    def encode_supports(self, crops: Tensor, boxes: Tensor) -> ClassPrototypes:
+    def encode_supports(self, crops: Tensor, boxes: Tensor,
+                        backbone: Callable[[Tensor], dict[str, Tensor]] | None = None) -> ClassPrototypes:
         """Encode K shots of each of N classes into their prototypes.
 
         Args:
             crops: [N, K, 3, S, S] support crops, RGB in [0, 1].
             boxes: [N, K, 4] the object box in each crop, XYXY in crop pixels.
+            backbone: what computes the crops' {"res2", "res3", "res4"} maps from the normalised [N * K, 3, S, S]
+                crops (default: this model's backbone; an inference engine may pass its own run of the same one).
 
         Returns:
             ClassPrototypes with N entries.
         """
         n, k = crops.shape[:2]
-        feats = self.backbone(self.transform.normalize(crops.flatten(0, 1)))
+        feats = (backbone or self.backbone)(self.transform.normalize(crops.flatten(0, 1)))
         kernels = self.support_kernels(feats, boxes)
         return self.encode_support_features(kernels, feats["res4"], boxes)
 

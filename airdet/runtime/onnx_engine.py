@@ -220,6 +220,14 @@ class OnnxRuntimeEngine:
         outs = self.query.run(None, {"image": batch.numpy()})
         return dict(zip(self.query_outputs, outs))
 
+    def support_backbone(self, crops: Tensor) -> dict[str, Tensor]:
+        """The query graph as the support crops' backbone: normalised [M, 3, S, S] -> {level: [M, C, h, w]} for the
+        fusion's levels and res4 (``AirDet.encode_supports``' ``backbone``). One crop per run: the graph's batch is 1.
+        """
+        runs = [self.run_query(crop[None].float().contiguous()) for crop in crops.cpu()]
+        levels = dict.fromkeys([*self.levels, "res4"])
+        return {lv: torch.from_numpy(np.concatenate([r[lv] for r in runs])) for lv in levels}
+
     def run_classes(self, maps: dict[str, np.ndarray], image_size: tuple[int, int], prototypes: ClassPrototypes,
                     score_threshold: float) -> list[np.ndarray]:
         """The class graph on one image's maps: [boxes [D, 4] resized pixels, scores [D], labels [D]], by score."""
