@@ -29,6 +29,13 @@ def test_export_writes_fp16_with_the_training_summary_and_checks_the_recipe(tmp_
     with pytest.raises(ValueError, match="data.shots"):
         export_run(run, tmp_path / "other.safetensors", recipe="airdet_lite0")
     assert not (tmp_path / "other.safetensors").exists()
+    # The run's own recipe with another training seed is still its recipe; the export keeps the run's seed.
+    cfg = json.loads((run / "config.json").read_text())
+    seed = cfg["train"]["seed"]
+    cfg["train"]["seed"] = seed + 7
+    (tmp_path / "recipe.yaml").write_text(json.dumps(cfg))
+    export_run(run, tmp_path / "seeded.safetensors", recipe=str(tmp_path / "recipe.yaml"))
+    assert json.loads((tmp_path / "seeded.json").read_text())["config"]["train"]["seed"] == seed
 
 
 def test_final_losses_average_the_last_records(tmp_path):
