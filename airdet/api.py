@@ -230,10 +230,11 @@ class Detector:
         """
         fingerprint = self.fingerprint
         try:
-            if ClassBank.read_metadata(path).get("model_fingerprint") == model_fingerprint(self.model, legacy=True):
-                fingerprint = ClassBank.read_metadata(path)["model_fingerprint"]  # a bank written before float64 sums
+            theirs = ClassBank.read_metadata(path).get("model_fingerprint")
         except (OSError, ValueError):
-            pass  # ClassBank.read names the problem
+            theirs = None  # ClassBank.read below names the problem
+        if theirs not in (None, fingerprint) and theirs == model_fingerprint(self.model, legacy=True):
+            fingerprint = theirs  # a bank written before the fingerprint summed in float64
         entries = ClassBank.read(path, fingerprint, self.device, self.model_name, layout=self.prototype_layout())
         if merge:
             for e in entries:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-pytest.importorskip("onnxruntime")
+pytest.importorskip("onnxruntime", reason="onnxruntime not installed: pip install 'airdet[onnx]' (make test installs it)")
 
 from airdet import Detector  # noqa: E402
 from airdet.cli import main  # noqa: E402
