@@ -78,6 +78,24 @@ def parse_box(text: str) -> list[float]:
     return box
 
 
+def coco_shots(coco_json: str | Path, images: str | Path | None = None, shots: int = 5
+               ) -> list[tuple[str, list[Path], list[list[float]]]]:
+    """(name, image paths, XYXY boxes) of every category of a COCO file, its first ``shots`` non-crowd boxes by
+    annotation id, in category-id order. Raises ValueError for a category with no usable box."""
+    from .data.dataset import load_coco
+
+    if shots < 1:
+        raise ValueError(f"--shots must be at least 1, got {shots}")
+    data = load_coco(coco_json, images)
+    plan = []
+    for cid, name in sorted(data.categories.items()):
+        anns = [a for a in sorted(data.annotations_of_category(cid), key=lambda a: a.id) if not a.iscrowd][:shots]
+        if not anns:
+            raise ValueError(f"{coco_json}: category {name!r} has no (non-crowd) box to register it from")
+        plan.append((name, [data.image_path(a.image_id) for a in anns], [list(a.bbox_xyxy) for a in anns]))
+    return plan
+
+
 def add_from_coco(det: Any, coco_json: str | Path, images: str | Path | None = None, shots: int = 5,
                   progress: bool = True, replace: bool = False) -> list[tuple[str, int]]:
     """Register every category of a COCO file from its first ``shots`` boxes (file order, crowd boxes skipped).
@@ -91,24 +109,13 @@ def add_from_coco(det: Any, coco_json: str | Path, images: str | Path | None = N
     """
     from tqdm import tqdm
 
-    from .data.dataset import load_coco
-
-    if shots < 1:
-        raise ValueError(f"--shots must be at least 1, got {shots}")
-    data = load_coco(coco_json, images)
-    plan = []
-    for cid, name in sorted(data.categories.items()):
-        anns = [a for a in sorted(data.annotations_of_category(cid), key=lambda a: a.id) if not a.iscrowd][:shots]
-        if not anns:
-            raise ValueError(f"{coco_json}: category {name!r} has no (non-crowd) box to register it from")
-        plan.append((name, anns))
+    plan = coco_shots(coco_json, images, shots)
     before = det.classes
     added = []
     try:
-        for name, anns in tqdm(plan, desc="registering classes", unit="class", disable=not progress):
-            det.add_class(name, [data.image_path(a.image_id) for a in anns], [a.bbox_xyxy for a in anns],
-                          replace=replace)
-            added.append((name, len(anns)))
+        for name, paths, boxes in tqdm(plan, desc="registering classes", unit="class", disable=not progress):
+            det.add_class(name, paths, boxes, replace=replace)
+            added.append((name, len(paths)))
     except BaseException:
         for name, _ in added:  # undo: the bank is either fully extended or unchanged
             if name not in before:

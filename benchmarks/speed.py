@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from airdet import Detector
+from airdet.bank_tools import coco_shots as bank_shots
 from airdet.build import build_model
 from airdet.config import load_config, preset_names
 from airdet.io import load_image
@@ -35,20 +36,10 @@ ORT_STAGES = ("backbone", "fusion", "pooling", "head", "rpn + selection")
 
 
 def coco_shots(folder: Path, max_shots: int) -> list[tuple[str, list[np.ndarray], list[list[float]]]]:
-    """(name, images, XYXY boxes) of every category of a COCO support set, up to max_shots each."""
-    coco = json.loads((folder / "instances.json").read_text())
-    files = {im["id"]: folder / im["file_name"] for im in coco["images"]}
-    names = {c["id"]: c["name"] for c in coco["categories"]}
-    by_cat: dict[int, list] = {}
-    for a in coco["annotations"]:
-        by_cat.setdefault(a["category_id"], []).append(a)
-    out = []
-    for cat, anns in sorted(by_cat.items()):
-        anns = anns[:max_shots]
-        out.append((names[cat], [load_image(files[a["image_id"]]) for a in anns],
-                    [[a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2], a["bbox"][1] + a["bbox"][3]]
-                     for a in anns]))
-    return out
+    """(name, decoded images, XYXY boxes) of every category of a COCO support set, up to max_shots each (decoded
+    here, so that add_class timings do not include reading JPEGs)."""
+    return [(name, [load_image(p) for p in paths], boxes)
+            for name, paths, boxes in bank_shots(folder / "instances.json", folder, max_shots)]
 
 
 def class_pool(bench: Path | None, count: int, shots: int) -> list[tuple[str, list, list]]:

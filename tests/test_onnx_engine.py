@@ -11,6 +11,7 @@ import torch
 pytest.importorskip("onnxruntime", reason="onnxruntime not installed: pip install 'airdet[onnx]' (make test installs it)")
 
 from airdet import Detector  # noqa: E402
+from airdet.bank_tools import coco_shots  # noqa: E402
 from airdet.cli import main  # noqa: E402
 from airdet.io import load_image  # noqa: E402
 from airdet.pretrained import DEMO_SET  # noqa: E402
@@ -21,19 +22,7 @@ from .conftest import build_tiny  # noqa: E402
 
 def demo_shots() -> list[tuple[str, list[Path], list[list[float]]]]:
     """(name, 3 support images, their boxes) for each class of the shipped demo set."""
-    coco = json.loads((DEMO_SET / "supports" / "instances.json").read_text())
-    files = {im["id"]: DEMO_SET / "supports" / im["file_name"] for im in coco["images"]}
-    names = {c["id"]: c["name"] for c in coco["categories"]}
-    by_cat: dict[int, list] = {}
-    for a in coco["annotations"]:
-        by_cat.setdefault(a["category_id"], []).append(a)
-    out = []
-    for cat, anns in sorted(by_cat.items()):
-        anns = anns[:3]
-        out.append((names[cat], [files[a["image_id"]] for a in anns],
-                    [[a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2], a["bbox"][1] + a["bbox"][3]]
-                     for a in anns]))
-    return out
+    return coco_shots(DEMO_SET / "supports" / "instances.json", DEMO_SET / "supports", 3)
 
 
 def query_tensor(path: Path) -> torch.Tensor:
