@@ -4,11 +4,17 @@
 # then each exported and evaluated like the A/B (benchmarks/ab_cached_eval.sh's protocol).
 #   bash benchmarks/ablation_cached.sh [BENCH_DIR] [RUN_DIR] [MAX_ITER] [MAX_IMAGES]
 # Runs with a checkpoint are resumed; finished ones are skipped. The rows must each be >= the row before.
+# A new machine rebuilds the benchmark, its validation split and the feature cache (the first run builds the cache
+# with 2 processes; its twin waits for the complete manifest, then verifies and reuses it). ENGINE=onnxruntime
+# evaluates through the ONNX Runtime engine (same detections as torch within 1e-3 in score).
 set -euo pipefail
 B=${1:-$HOME/.cache/airdet/synth_default_val}
 R=${2:-$HOME/.cache/airdet/runs/ablation}
 N=${3:-3000}
-I=${4:-40}
+I=${4:-100}
+E=${ENGINE:-torch}
+[ -f "$B/manifest.json" ] || airdet bench build --preset default --out "$B" --no-progress
+[ -f "$B/val_splits.json" ] || airdet bench validation --bench "$B"
 mkdir -p "$R"
 declare -A ROWS=(
   [arpn]="model.scs=false model.glr=false model.pre=false"
@@ -26,13 +32,14 @@ run() {  # $1 = row name
   fi
   [ -f "$R/$1.safetensors" ] || airdet export "$out" "$R/$1.safetensors"
   for s in indomain_instance crossdomain_instance; do
-    [ -f "$R/eval/$1/$s/report.json" ] || airdet --threads 1 eval --method model --checkpoint "$R/$1.safetensors" \
+    [ -f "$R/eval/$1/$s/report.json" ] || airdet --threads 1 eval --method model --engine "$E" --checkpoint "$R/$1.safetensors" \
       --coco "$B/$s/test/instances.json" --support-coco "$B/$s/supports/instances.json" --shots 3 --groups 5 \
       --max-images "$I" --out "$R/eval/$1/$s" > "$R/eval_$1_$s.log" 2>&1
   done
 }
-{ run arpn; run pre_glr; } &
-{ run pre; run pre_glr_scs; } &
+cache_complete() { grep -q '"complete": true' "$HOME"/.cache/airdet/features/*/manifest.json 2>/dev/null; }
+{ run pre_glr_scs; run arpn; } &
+{ until cache_complete; do sleep 30; done; run pre; run pre_glr; } &
 wait
 python benchmarks/ab_summary.py --baseline arpn --eval arpn="$R/eval/arpn" pre="$R/eval/pre" \
   pre_glr="$R/eval/pre_glr" pre_glr_scs="$R/eval/pre_glr_scs" \
