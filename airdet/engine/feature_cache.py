@@ -84,12 +84,23 @@ class CacheSpec:
         return [f"shots_{i:04d}" for i in range(math.ceil(self.classes / self.class_shard))]
 
 
+# Fields of the split files that record how a build went, not what it holds: two builds of the same benchmark
+# differ in them, and a cache keyed on them would be rebuilt for identical data on every new machine.
+VOLATILE_SPLIT_FIELDS = ("build_seconds",)
+
+
 def bench_sha256(bench_dir: str | Path) -> str:
+    """SHA-256 over the content of the benchmark's splits.json and val_splits.json (canonical JSON, without the
+    build-time fields), so a rebuild of the same benchmark keys the same cache."""
     h = hashlib.sha256()
     for name in ("splits.json", "val_splits.json"):
         p = Path(bench_dir) / name
         if p.is_file():
-            h.update(name.encode() + file_sha256(p).encode())
+            content = json.loads(p.read_text())
+            for field in VOLATILE_SPLIT_FIELDS:
+                content.pop(field, None)
+            digest = hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()
+            h.update(name.encode() + digest.encode())
     return h.hexdigest()
 
 

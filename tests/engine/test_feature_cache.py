@@ -205,3 +205,17 @@ def test_training_over_the_cache_runs_and_resumes(cache, tmp_path):
     train(load_config("airdet_lite0", over + [f"train.output_dir={again}", "train.max_iter=2"]), progress=False)
     cfg4 = load_config("airdet_lite0", over + [f"train.output_dir={again}"])
     assert train(cfg4, resume=True, progress=False)["start_iteration"] == 2
+
+
+def test_cache_key_ignores_build_times_but_not_the_splits(tmp_path):
+    from airdet.engine.feature_cache import bench_sha256
+
+    def write(build_seconds: float, held_out: list[str]) -> str:
+        (tmp_path / "splits.json").write_text(json.dumps({"seed": 0, "base": ["a", "b", "c"]}))
+        (tmp_path / "val_splits.json").write_text(
+            json.dumps({"held_out_base": held_out, "build_seconds": build_seconds}))
+        return bench_sha256(tmp_path)
+
+    first = write(96.1, ["a"])
+    assert write(283.0, ["a"]) == first  # a rebuild of the same split on another machine: the same cache
+    assert write(96.1, ["b"]) != first   # another split: another cache
