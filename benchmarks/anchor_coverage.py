@@ -5,7 +5,11 @@
 Boxes are taken in the model's input pixels (after the test-time resize of the preset, min_size_test / max_size),
 as the RPN sees them; training boxes come from freshly rendered base-class query scenes (the trainer's renderer,
 without the supports), test boxes from the four stored test sets. Each anchor set (sizes, offset) is scored by the
-best IoU any anchor on the stride-16 grid reaches with each box. Writes anchor_coverage.md and .json.
+best IoU any anchor reaches with each box. The first candidates are single-level (AirDet's RPN runs on the
+stride-16 res4 map only); the last ones add anchor levels on denser grids (stride 8 and 4, as an FPN-style RPN on
+res3 / res2 would), to show what a coverage of 99 % at IoU 0.5 would take: a box of side s can be missed by
+up to stride / 2 in each axis, and IoU 0.5 allows an offset of only about s / 6 per axis at equal size.
+Writes anchor_coverage.md and .json.
 """
 from __future__ import annotations
 
@@ -25,18 +29,30 @@ from airdet.config import load_config
 from airdet.data.dataset import load_coco
 from airdet.model.rpn import anchor_grid
 
-CANDIDATES = {  # name -> (anchor sizes, aspect ratios, centre offset in pixels)
-    "current (32-512, offset 0)": ((32, 64, 128, 256, 512), (0.5, 1.0, 2.0), 0.0),
-    "16-256, offset 0": ((16, 32, 64, 128, 256), (0.5, 1.0, 2.0), 0.0),
-    "16-256, offset 8": ((16, 32, 64, 128, 256), (0.5, 1.0, 2.0), 8.0),
-    "16-362 (x sqrt2), offset 8": ((16, 23, 32, 45, 64, 91, 128, 181, 256, 362), (0.5, 1.0, 2.0), 8.0),
+R3 = (0.5, 1.0, 2.0)
+R5 = (1 / 3, 0.5, 1.0, 2.0, 3.0)
+S2 = (16, 23, 32, 45, 64, 91, 128, 181, 256, 362)  # sqrt(2) steps
+# name -> anchor levels, each (sizes, aspect ratios, centre offset in pixels, stride)
+CANDIDATES = {
+    "current (32-512, offset 0)": [((32, 64, 128, 256, 512), R3, 0.0, 16)],
+    "16-256, offset 0": [((16, 32, 64, 128, 256), R3, 0.0, 16)],
+    "16-256, offset 8": [((16, 32, 64, 128, 256), R3, 8.0, 16)],
+    "16-362 (x sqrt2), offset 8": [(S2, R3, 8.0, 16)],
+    "+ stride 8 (8-23 px), stride 16 (32-362)": [((8, 11, 16, 23), R3, 4.0, 8), (S2[2:], R3, 8.0, 16)],
+    "+ stride 4 (6-11 px), stride 8 (16-23), stride 16 (32-362)": [
+        ((6, 8, 11), R3, 2.0, 4), ((16, 23), R3, 4.0, 8), (S2[2:], R3, 8.0, 16)],
+    "the same, ratios 1/3-3 (5)": [
+        ((6, 8, 11), R5, 2.0, 4), ((16, 23), R5, 4.0, 8), (S2[2:], R5, 8.0, 16)],
 }
 
 
-def best_iou(boxes: torch.Tensor, h: int, w: int, sizes, ratios, offset: float, stride: int = 16) -> torch.Tensor:
-    base = AnchorGenerator().generate_anchors(list(sizes), list(ratios))
-    anchors = anchor_grid(base, stride, (h + stride - 1) // stride, (w + stride - 1) // stride, offset)
-    return box_iou(boxes, anchors).amax(dim=1)
+def best_iou(boxes: torch.Tensor, h: int, w: int, levels) -> torch.Tensor:
+    best = torch.zeros(len(boxes))
+    for sizes, ratios, offset, stride in levels:
+        base = AnchorGenerator().generate_anchors(list(sizes), list(ratios))
+        anchors = anchor_grid(base, stride, (h + stride - 1) // stride, (w + stride - 1) // stride, offset)
+        best = torch.maximum(best, box_iou(boxes, anchors).amax(dim=1))
+    return best
 
 
 def main() -> None:
@@ -69,8 +85,8 @@ def main() -> None:
         row = {"set": set_name, "boxes": len(scaled), "side_p5": float(np.percentile(sides, 5)),
                "side_median": float(np.median(sides)), "side_p95": float(np.percentile(sides, 95)),
                "under_32px": float((sides < 32).mean())}
-        for name, (sizes, ratios, offset) in CANDIDATES.items():
-            ious = torch.cat([best_iou(b, h, w, sizes, ratios, offset) for b, h, w in scaled])
+        for name, levels in CANDIDATES.items():
+            ious = torch.cat([best_iou(b, h, w, levels) for b, h, w in scaled])
             row[name] = {"iou50": float((ious >= 0.5).float().mean()), "iou30": float((ious >= 0.3).float().mean())}
         rows.append(row)
         print(json.dumps(row), flush=True)
@@ -81,7 +97,8 @@ def main() -> None:
            f"--out {args.out}")
     lines = ["# Anchor coverage", "", f"Measured with `{cmd}` ({time.strftime('%Y-%m-%d')}, "
              f"{time.perf_counter() - t0:.0f} s): boxes in `{args.preset}`'s input pixels (test-time resize), "
-             "fraction reached by some stride-16 anchor at IoU >= 0.5 (IoU >= 0.3 in brackets).", "",
+             "fraction reached by some anchor at IoU >= 0.5 (IoU >= 0.3 in brackets). Single-level candidates "
+             "are on AirDet's stride-16 map; the last columns add denser anchor levels.", "",
              "| boxes | n | side p5 / median / p95 (px) | < 32 px | " + " | ".join(CANDIDATES) + " |",
              "|---|---|---|---|" + "---|" * len(CANDIDATES)]
     for r in rows:
