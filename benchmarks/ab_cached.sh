@@ -28,8 +28,10 @@ until grep -q '"complete": true' "$HOME"/.cache/airdet/features/*/manifest.json 
 train arpn
 wait $first
 for m in airdet arpn; do  # (benchmarks/ab_cached_eval.sh may have exported it already)
-  [ -f "$R/${m}_s$S.safetensors" ] || airdet export "$R/${m}_s$S" "$R/${m}_s$S.safetensors" \
-    --recipe "configs/synthetic_${m}_lite0_cached.yaml"
+  # --recipe certifies the committed recipe, 7,000 iterations; a run of another length is exported without it
+  recipe=(--recipe "configs/synthetic_${m}_lite0_cached.yaml")
+  [ "$N" = 7000 ] || recipe=()
+  [ -f "$R/${m}_s$S.safetensors" ] || airdet export "$R/${m}_s$S" "$R/${m}_s$S.safetensors" "${recipe[@]}"
 done
 # then, one per core: bash benchmarks/ab_cached_eval.sh airdet demo val indomain_instance crossdomain_instance
 #                     bash benchmarks/ab_cached_eval.sh arpn demo indomain_instance crossdomain_instance

@@ -3,7 +3,7 @@
 # the given stages, one thread: demo (the shipped demo set), val (the validation instance set: 3 shots, 3 groups,
 # 30 images; for selection, never a test figure), or a test set name (3 shots, 5 support groups, the first
 # MAX_IMAGES images). Run several side by side, one per core.
-#   MAX_IMAGES=40 bash benchmarks/ab_cached_eval.sh MODEL(airdet|arpn) STAGE... (env: BENCH, RUNS, SEED, ENGINE)
+#   MAX_IMAGES=40 bash benchmarks/ab_cached_eval.sh MODEL(airdet|arpn) STAGE... (env: BENCH, RUNS, SEED, ENGINE, MAX_ITER)
 # ENGINE=onnxruntime evaluates through the ONNX Runtime engine (same detections as torch within 1e-3 in score,
 # tests/test_onnx_engine.py; about 1.5x faster on one core at 20 classes).
 set -euo pipefail
@@ -16,8 +16,10 @@ E=${ENGINE:-torch}
 CK="$R/${M}_s$S.safetensors"
 until [ -f "$R/${M}_s$S/model_final.safetensors" ]; do sleep 20; done
 # (a twin chain may be exporting the same run: atomic writes, the first file to land is used)
-[ -f "$CK" ] || airdet export "$R/${M}_s$S" "$CK" --recipe "configs/synthetic_${M}_lite0_cached.yaml" \
-  > "$R/export_${M}_s$S.log" 2>&1 || true
+# --recipe certifies the committed recipe (7,000 iterations); MAX_ITER=N for a run of another length
+recipe=(--recipe "configs/synthetic_${M}_lite0_cached.yaml")
+[ "${MAX_ITER:-7000}" = 7000 ] || recipe=()
+[ -f "$CK" ] || airdet export "$R/${M}_s$S" "$CK" "${recipe[@]}" > "$R/export_${M}_s$S.log" 2>&1 || true
 [ -f "$CK" ] || { echo "export of $R/${M}_s$S failed: $R/export_${M}_s$S.log"; exit 1; }
 for stage in "$@"; do
   case $stage in
