@@ -21,10 +21,10 @@ train() {  # $1 = airdet | arpn
     "data.synthetic=$B" "train.output_dir=$out" "train.seed=$S" "train.max_iter=$N" $resume --no-progress \
     >> "$R/$1_s$S.log" 2>&1
 }
-train airdet &   # builds the cache (2 processes) before it trains
+# whichever run takes the cache's build lock first builds it (2 processes); the twin waits on the lock, then
+# verifies and reuses it
+train airdet &
 first=$!
-# the twin waits for a complete cache, then verifies and reuses it
-until grep -q '"complete": true' "$HOME"/.cache/airdet/features/*/manifest.json 2>/dev/null; do sleep 30; done
 train arpn
 wait $first
 for m in airdet arpn; do  # (benchmarks/ab_cached_eval.sh may have exported it already)

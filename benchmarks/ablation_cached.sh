@@ -5,7 +5,7 @@
 #   bash benchmarks/ablation_cached.sh [BENCH_DIR] [RUN_DIR] [MAX_ITER] [MAX_IMAGES]
 # Runs with a checkpoint are resumed; finished ones are skipped. The rows must each be >= the row before.
 # A new machine rebuilds the benchmark, its validation split and the feature cache (the first run builds the cache
-# with 2 processes; its twin waits for the complete manifest, then verifies and reuses it). ENGINE=onnxruntime
+# with 2 processes; its twin waits on the cache's build lock, then verifies and reuses it). ENGINE=onnxruntime
 # evaluates through the ONNX Runtime engine (same detections as torch within 1e-3 in score).
 set -euo pipefail
 B=${1:-$HOME/.cache/airdet/synth_default_val}
@@ -37,9 +37,8 @@ run() {  # $1 = row name
       --max-images "$I" --out "$R/eval/$1/$s" > "$R/eval_$1_$s.log" 2>&1
   done
 }
-cache_complete() { grep -q '"complete": true' "$HOME"/.cache/airdet/features/*/manifest.json 2>/dev/null; }
 { run pre_glr_scs; run arpn; } &
-{ until cache_complete; do sleep 30; done; run pre; run pre_glr; } &
+{ run pre; run pre_glr; } &  # (one of the two builds the cache; the other waits on its build lock)
 wait
 python benchmarks/ab_summary.py --baseline arpn --eval arpn="$R/eval/arpn" pre="$R/eval/pre" \
   pre_glr="$R/eval/pre_glr" pre_glr_scs="$R/eval/pre_glr_scs" \

@@ -28,7 +28,9 @@ import math
 import os
 import shutil
 import time
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -271,6 +273,35 @@ def ensure_cache(root: str | Path, bench_dir: str | Path, backbone: Backbone, ba
     """
     folder = Path(root).expanduser() / spec.key()
     folder.mkdir(parents=True, exist_ok=True)
+    with build_lock(folder, progress):
+        return _build(folder, bench_dir, backbone, backbone_name, spec, workers, progress)
+
+
+@contextmanager
+def build_lock(folder: Path, progress: bool = True) -> Iterator[None]:
+    """Hold ``folder/.build.lock`` exclusively: two trainings started side by side on one new cache would otherwise
+    both build every shard. The second waits here, then finds the shards verified and builds nothing. (An advisory
+    ``flock``, released by the kernel when its holder dies; where ``fcntl`` is missing, no lock.)"""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX
+        yield
+        return
+    with open(folder / ".build.lock", "a+b") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if progress:
+                print(f"feature cache {folder.name}: another process is building it; waiting", flush=True)
+            fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _build(folder: Path, bench_dir: str | Path, backbone: Backbone, backbone_name: str, spec: CacheSpec,
+           workers: int, progress: bool) -> Path:
     shards = _verified_shards(folder, spec)
     todo = [(_build_scene_shard, i, n) for i, n in enumerate(spec.scene_shards()) if n not in shards]
     todo += [(_build_shot_shard, i, n) for i, n in enumerate(spec.shot_shards()) if n not in shards]

@@ -1,5 +1,6 @@
 """The feature cache for heads-only training, and the sparse ROIAlign backward it relies on."""
 import json
+import threading
 import warnings
 
 import numpy as np
@@ -18,6 +19,7 @@ from airdet.engine.feature_cache import (
     cached_classes,
     cached_inputs,
     collate_cached,
+    build_lock,
     ensure_cache,
     render_cache_scene,
     render_cache_shot,
@@ -219,3 +221,19 @@ def test_cache_key_ignores_build_times_but_not_the_splits(tmp_path):
     first = write(96.1, ["a"])
     assert write(283.0, ["a"]) == first  # a rebuild of the same split on another machine: the same cache
     assert write(96.1, ["b"]) != first   # another split: another cache
+
+
+def test_a_second_builder_waits_for_the_first_and_builds_nothing(cache, tiny_bench):
+    # two trainings started side by side on one new cache: the second must not build the shards a second time
+    cfg, model, spec, folder = cache
+    mtimes = {p: p.stat().st_mtime_ns for p in folder.rglob("*.npy")}
+    result = []
+    twin = threading.Thread(target=lambda: result.append(
+        ensure_cache(folder.parent, tiny_bench[0], model.backbone, "efficientnet_lite0", spec, 1, False)))
+    with build_lock(folder, progress=False):  # the first builder, still at work
+        twin.start()
+        twin.join(timeout=1.0)
+        assert twin.is_alive() and not result  # waiting on the lock, not building
+    twin.join(timeout=60)
+    assert result == [folder]
+    assert {p: p.stat().st_mtime_ns for p in folder.rglob("*.npy")} == mtimes
