@@ -235,7 +235,7 @@ def _train(args: argparse.Namespace) -> int:
     from .engine.train import train
 
     cfg = load_config(args.config, args.overrides)
-    summary = train(cfg, resume=args.resume, progress=not args.no_progress)
+    summary = train(cfg, resume=args.resume, progress=not args.no_progress, init_weights=args.init_weights)
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -547,6 +547,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("config", help="YAML config or preset name")
     p.add_argument("overrides", nargs="*", help="dotted key=value overrides, e.g. train.max_iter=100")
     p.add_argument("--resume", action="store_true", help="continue the run in train.output_dir exactly")
+    p.add_argument("--init-weights", metavar="CKPT",
+                   help="start from this checkpoint's weights (a .safetensors of the same preset), e.g. the "
+                        "end-to-end stage from a heads-only run (configs/synthetic_airdet_lite0_e2e.yaml)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_train)
     p = sub.add_parser("finetune", help="fine-tune a trained model on K shots of novel classes (the comparison row)")

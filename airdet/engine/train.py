@@ -104,11 +104,9 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
     # Each module from its own stream of the run's seed: the same initial weights on every rank (DDP also
     # broadcasts rank 0's), and presets that share a module start it identically.
     model = build_model(cfg.model, seed=t_cfg.seed).to(device)
-    if init_weights is not None:
-        from ..checkpoint import load_checkpoint
-
-        source, _ = load_checkpoint(init_weights)
-        model.load_state_dict(source.state_dict())
+    init_note = ""
+    if init_weights is not None and not resume:  # (a resumed run restores its own weights)
+        init_note = _load_initial_weights(model, init_weights)
     collate, to_inputs = collate_episodes, episode_inputs
     if episodes is None and cfg.data.feature_cache:
         episodes, prep_report = _cached_episodes(cfg, model, info, progress)
@@ -138,7 +136,7 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
     if info.is_main:
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.json").write_text(json.dumps(config_dict, indent=2))
-        (out / "data_preparation.txt").write_text(prep_report + "\n")
+        (out / "data_preparation.txt").write_text(prep_report + "\n" + init_note)
     sampler = EpisodeSampler(len(episodes.records), t_cfg.seed, info.rank, info.world_size,
                              start=start_iter * t_cfg.batch_size, num_draws=t_cfg.max_iter * t_cfg.batch_size)
     loader = DataLoader(episodes, batch_size=per_rank, sampler=sampler, num_workers=cfg.data.num_workers,
@@ -222,6 +220,36 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
         save_checkpoint(out / "model_final.safetensors", model, cfg, extra={"training": summary})
         (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def _load_initial_weights(model: AirDet, path: str | Path) -> str:
+    """Copy a checkpoint's weights into ``model`` (a second stage, e.g. end to end after heads-only training);
+    returns the line ``data_preparation.txt`` records for provenance.
+
+    Raises:
+        FileNotFoundError: no such checkpoint.
+        ValueError: its parameters are not this model's (another preset, other module switches), named.
+    """
+    from ..checkpoint import load_checkpoint
+    from ..io import file_sha256
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"initial weights {path}: no such checkpoint file")
+    source, _ = load_checkpoint(path)
+    theirs, ours = source.state_dict(), model.state_dict()
+    missing, extra = sorted(set(ours) - set(theirs)), sorted(set(theirs) - set(ours))
+    reshaped = sorted(k for k in set(ours) & set(theirs) if ours[k].shape != theirs[k].shape)
+    if missing or extra or reshaped:
+        def some(keys: list[str]) -> str:
+            return ", ".join(keys[:4]) + (f" (+{len(keys) - 4} more)" if len(keys) > 4 else "")
+
+        parts = [f"{what}: {some(keys)}" for what, keys in (("missing from it", missing), ("not in this model", extra),
+                                                             ("other shapes", reshaped)) if keys]
+        raise ValueError(f"initial weights {path} do not fit this config's model ({'; '.join(parts)}); start a "
+                         "stage from a checkpoint of the same preset and module switches (model.scs/glr/pre)")
+    model.load_state_dict(theirs)
+    return f"initial weights: {path} (sha256 {file_sha256(path)})\n"
 
 
 def _cached_episodes(cfg: AirDetConfig, model: AirDet, info: DistInfo, progress: bool

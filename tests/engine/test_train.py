@@ -1,6 +1,8 @@
 import json
+from pathlib import Path
 
 import pytest
+import torch
 
 from airdet.config import load_config
 from airdet.engine.train import train
@@ -91,6 +93,36 @@ def test_paper_recipe_runs_five_iterations_on_a_fixture(tmp_path):
     prep = (tmp_path / "out" / "data_preparation.txt").read_text()
     assert "keep base-class" in prep  # the novel class (COCO id 1) was removed
     assert len(losses(tmp_path / "out")) == 5
+
+
+def test_a_stage_starts_from_given_weights_and_refuses_another_models(tmp_path):
+    # the end-to-end stage after heads-only training: at lr 0 the stage's final parameters are its initial ones
+    # (the heads' BatchNorm statistics still move, so buffers are not compared)
+    from airdet.checkpoint import load_checkpoint
+
+    first = tmp_path / "first"
+    train(load_config("airdet_lite0", train_overrides(tmp_path, first, 1)), progress=False)
+    ckpt = first / "model_final.safetensors"
+    second = tmp_path / "second"
+    train(load_config("airdet_lite0", train_overrides(tmp_path, second, 1, ["train.lr=0", "train.weight_decay=0"])),
+          progress=False, init_weights=ckpt)
+    a = dict(load_checkpoint(ckpt)[0].named_parameters())
+    b = dict(load_checkpoint(second / "model_final.safetensors")[0].named_parameters())
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert f"initial weights: {ckpt}" in (second / "data_preparation.txt").read_text()
+    with pytest.raises(ValueError, match=r"do not fit this config's model \(not in this model: aggregator"):
+        train(load_config("arpn_lite0", train_overrides(tmp_path, tmp_path / "third", 1)), progress=False,
+              init_weights=ckpt)
+    with pytest.raises(FileNotFoundError, match="no such checkpoint"):
+        train(load_config("airdet_lite0", train_overrides(tmp_path, tmp_path / "fourth", 1)), progress=False,
+              init_weights=tmp_path / "nope.safetensors")
+    assert not (tmp_path / "third").exists() and not (tmp_path / "fourth").exists()  # refused before writing
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (Path(__file__).parents[2] / "configs").glob("*.yaml")))
+def test_every_shipped_config_loads(name):
+    cfg = load_config(Path(__file__).parents[2] / "configs" / name)
+    assert cfg.train.max_iter > 0
 
 
 def test_periodic_evaluation_lands_in_the_metrics_log(tmp_path):
