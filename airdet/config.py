@@ -137,7 +137,10 @@ class DataConfig:
 class TrainConfig:
     output_dir: str = "outputs/train"
     device: str = "auto"  # auto = cuda if available
-    seed: int = 0
+    seed: int = 0  # the modules' initial weights (and, unless data_seed is set, everything else random)
+    # The episode stream (sampler, episodes, ROI sampling) from its own seed; None = train.seed. Two runs that differ
+    # only here share initial weights, so a seed spread splits into its initialisation and data parts.
+    data_seed: int | None = None
     batch_size: int = 8  # queries per iteration, over all ranks
     max_iter: int = 80000
     optimizer: str = "sgd"  # sgd (as released) | adamw
@@ -166,6 +169,12 @@ class TrainConfig:
     support_res5_grad: bool = True
     health: bool = True  # log per-module health at each log period (gradient / weight ratios, GLR, SCS, PRE)
     eval_period: int = 0  # 0 = no periodic evaluation
+
+
+    @property
+    def episode_seed(self) -> int:
+        """The seed of everything random in training but the initial weights."""
+        return self.seed if self.data_seed is None else self.data_seed
 
 
 @dataclass

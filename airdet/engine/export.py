@@ -13,7 +13,7 @@ from ..model.losses import LOSS_KEYS
 # Where the data and outputs lived does not change the model.
 NOT_PART_OF_THE_RECIPE = ("name", "data.synthetic", "train.output_dir", "model.backbone.weights")
 # what a run may vary without leaving its recipe: kept from the run in the exported config
-RUN_CHOICES = ("train.seed",)
+RUN_CHOICES = ("train.seed", "train.data_seed")
 
 
 def final_losses(metrics_path: str | Path, last: int = 5) -> dict[str, float]:
@@ -46,7 +46,8 @@ def export_run(run_dir: str | Path, out: str | Path, half: bool = True, recipe: 
                                   ignore=NOT_PART_OF_THE_RECIPE + RUN_CHOICES)
         if diff:
             raise ValueError(f"{run} was not trained with {recipe}: {', '.join(diff[:8])} differ")
-        rcfg.train.seed = cfg.train.seed  # a second seed of a recipe is still that recipe
+        # a second seed of a recipe is still that recipe
+        rcfg.train.seed, rcfg.train.data_seed = cfg.train.seed, cfg.train.data_seed
         cfg = rcfg
     training = read_sidecar(run / "model_final.safetensors").get("training", {})
     summary = {**training, "final_losses_last5_logs": final_losses(run / "metrics.jsonl")}

@@ -100,7 +100,7 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
         raise ValueError(f"train.batch_size={t_cfg.batch_size} is not divisible by {info.world_size} ranks")
     per_rank = t_cfg.batch_size // info.world_size
     out = Path(t_cfg.output_dir)
-    seed_everything(t_cfg.seed)
+    seed_everything(t_cfg.episode_seed)
     # Each module from its own stream of the run's seed: the same initial weights on every rank (DDP also
     # broadcasts rank 0's), and presets that share a module start it identically.
     model = build_model(cfg.model, seed=t_cfg.seed).to(device)
@@ -137,7 +137,7 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.json").write_text(json.dumps(config_dict, indent=2))
         (out / "data_preparation.txt").write_text(prep_report + "\n" + init_note)
-    sampler = EpisodeSampler(len(episodes.records), t_cfg.seed, info.rank, info.world_size,
+    sampler = EpisodeSampler(len(episodes.records), t_cfg.episode_seed, info.rank, info.world_size,
                              start=start_iter * t_cfg.batch_size, num_draws=t_cfg.max_iter * t_cfg.batch_size)
     loader = DataLoader(episodes, batch_size=per_rank, sampler=sampler, num_workers=cfg.data.num_workers,
                         collate_fn=collate, persistent_workers=cfg.data.num_workers > 0)
@@ -263,7 +263,7 @@ def _cached_episodes(cfg: AirDetConfig, model: AirDet, info: DistInfo, progress:
                               d.cache_workers, progress)
     barrier(info)
     folder = Path(d.feature_cache).expanduser() / spec.key()
-    episodes = CachedEpisodes(folder, d.shots, d.ways, cfg.train.seed)
+    episodes = CachedEpisodes(folder, d.shots, d.ways, cfg.train.episode_seed)
     manifest = json.loads((folder / "manifest.json").read_text())
     return episodes, (f"feature cache {folder}: {len(episodes.scenes)} scenes, {len(episodes.classes)} classes x "
                       f"{spec.shots_per_class} shots, {manifest['bytes'] / 2**30:.2f} GiB, built in "

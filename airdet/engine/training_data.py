@@ -36,7 +36,7 @@ def build_episodes(cfg: AirDetConfig, info: DistInfo | None = None) -> tuple[Epi
             raise DatasetError(f"data.synthetic={d.synthetic!r} is not a built benchmark (no splits.json); "
                                f"run: airdet bench build --out {d.synthetic}")
         episodes = SyntheticEpisodes(d.synthetic, d.shots, d.ways, cfg.model.input.support_size,
-                                     cfg.model.input.support_context, cfg.train.seed, d.synthetic_repeats)
+                                     cfg.model.input.support_context, cfg.train.episode_seed, d.synthetic_repeats)
         held = f" ({len(episodes.held_out)} held out for validation)" if episodes.held_out else ""
         return episodes, (f"synthetic: {len(episodes.assets)} base classes{held} from {d.synthetic}, rendered on "
                           "the fly")
@@ -49,7 +49,7 @@ def build_episodes(cfg: AirDetConfig, info: DistInfo | None = None) -> tuple[Epi
         raise DatasetError(f"no training records left after preparation:\n{report}")
     pool = SupportPool(ds, base, min_area=d.min_area)
     episodes = EpisodeDataset(ds, records, pool, d.shots, d.ways, cfg.model.input.support_size,
-                              cfg.model.input.support_context, cfg.train.seed, d.flip)
+                              cfg.model.input.support_context, cfg.train.episode_seed, d.flip)
     report.add(f"drop records without {d.shots} supports of their class and {d.ways - 1} absent classes",
                0, episodes.dropped)
     if not episodes.records:

@@ -119,6 +119,25 @@ def test_a_stage_starts_from_given_weights_and_refuses_another_models(tmp_path):
     assert not (tmp_path / "third").exists() and not (tmp_path / "fourth").exists()  # refused before writing
 
 
+def test_data_seed_moves_the_episodes_and_not_the_initial_weights(tmp_path):
+    from airdet.checkpoint import load_checkpoint
+
+    def run(name, *seeds):
+        out = tmp_path / name
+        train(load_config("airdet_lite0", train_overrides(tmp_path, out, 2, ["train.lr=0", "train.weight_decay=0",
+                                                                             *seeds])), progress=False)
+        params = dict(load_checkpoint(out / "model_final.safetensors")[0].named_parameters())
+        return [r["loss_cls"] for r in losses(out)], params
+
+    same, p_same = run("default", "train.seed=3")
+    explicit, _ = run("explicit", "train.seed=3", "train.data_seed=3")
+    other_data, p_other = run("other_data", "train.seed=3", "train.data_seed=4")
+    other_init, p_init = run("other_init", "train.seed=4", "train.data_seed=3")
+    assert explicit == same  # None means train.seed
+    assert other_data != same and all(torch.equal(p_same[k], p_other[k]) for k in p_same)
+    assert any(not torch.equal(p_same[k], p_init[k]) for k in p_same)
+
+
 @pytest.mark.parametrize("name", sorted(p.name for p in (Path(__file__).parents[2] / "configs").glob("*.yaml")))
 def test_every_shipped_config_loads(name):
     cfg = load_config(Path(__file__).parents[2] / "configs" / name)
