@@ -78,7 +78,7 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
         if m.scs:
             fused = m.scs_fused_channels or 2 * ch["res2"]
             fusion = CrossScaleFusion((ch["res2"], ch["res3"], ch["res4"]), fused, m.scs_init_scale,
-                                      "bicubic" if release else "area")
+                                      "bicubic" if release else "area", m.module_norm)
         else:
             fusion = SingleScaleAttention()
     r, h = m.rpn, m.head
@@ -92,12 +92,14 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
     c5 = ch["res5"]
     with module_stream(seed, "aggregator"):
         aggregator = (ShotsAggregator(c5, h.glr_conv_channels, h.glr_relation_channels, h.glr_mlp_channels,
-                                      zero_init=active, logit_relu=release) if m.glr else MeanAggregator())
+                                      zero_init=active, logit_relu=release, norm=m.module_norm)
+                      if m.glr else MeanAggregator())
     with module_stream(seed, "classifier"):
         classifier = MultiRelationClassifier(c5, h.global_hidden, h.patch_channels, h.patch_out_channels,
                                              "sum" if release else "mean")
     with module_stream(seed, "pre"):
-        pre = PrototypeRelationEmbedding(c5, h.pooler_size, h.pre_hidden, zero_init=active) if m.pre else None
+        pre = (PrototypeRelationEmbedding(c5, h.pooler_size, h.pre_hidden, zero_init=active, norm=m.module_norm)
+               if m.pre else None)
     with module_stream(seed, "box_branch"):
         box_branch = BoxBranch(c5, h.pooler_size, h.box_hidden, pre)
     heads = RelationROIHeads(

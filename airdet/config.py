@@ -91,6 +91,10 @@ class ModelConfig:
     # first layer, zero last layer); "release": the release's two std-0.01 layers, which barely learn.
     module_init: str = "active"
     scs_init_scale: float = 1.0  # initial scale of the SCS term in the RPN input (the release leaves it unset)
+    # Normalisation in SCS, GLR and PRE: "batch" as released, whose statistics come from the few maps that share a
+    # training forward (2 branches, 2 prototypes) and from running averages at inference; "group" normalises each
+    # map alone, the same in training and inference (A-RPN has neither: its modules carry no normalisation).
+    module_norm: str = "batch"
     # Compute what the authors' release computes where this package deliberately differs (docs/design.md): SCS's
     # bicubic downsampling, the local relation's sum, GLR's ReLU before its softmax, unrounded anchors. For
     # converted release weights (airdet convert release); the preset airdet_r101_release sets it.
@@ -258,6 +262,7 @@ RANGES: dict[str, tuple[float | None, float | None]] = {
 }
 CHOICES: dict[str, tuple[str, ...]] = {
     "model.module_init": ("active", "release"),
+    "model.module_norm": ("batch", "group"),
     "model.backbone.pixel_order": ("rgb", "bgr"),
     "model.head.roi_pooling": ("per_roi", "shared"),
     "train.optimizer": ("sgd", "adamw"),

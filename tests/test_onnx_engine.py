@@ -150,9 +150,11 @@ def test_refuses_another_models_graphs_and_changed_files(shipped, tmp_path):
         det.model.rpn.post_nms_top_n["test"] = before
 
 
-@pytest.mark.parametrize("preset,extra", [("arpn_lite0", []), ("airdet_lite0", ["model.head.roi_pooling=per_roi"])])
+@pytest.mark.parametrize("preset,extra", [("arpn_lite0", []), ("airdet_lite0", ["model.head.roi_pooling=per_roi"]),
+                                          ("airdet_lite0", ["model.module_norm=group"])])
 def test_other_model_variants_export_equal(preset, extra, tmp_path):
-    """A-RPN (single-scale attention, mean of shots) and per-ROI pooling (the ResNet presets' design)."""
+    """A-RPN (single-scale attention, mean of shots), per-ROI pooling (the ResNet presets' design), and GroupNorm in
+    SCS, GLR and PRE."""
     torch.manual_seed(0)
     model = build_tiny(preset, extra=extra).eval()
     gen = torch.Generator().manual_seed(1)

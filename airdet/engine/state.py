@@ -16,7 +16,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load as load_safetensors
 from safetensors.torch import save as save_safetensors
 
-from ..config import config_differences
+from ..config import ConfigError, config_differences, config_to_dict, load_config
 from ..io import atomic_write_bytes
 
 POINTER = "last_checkpoint"
@@ -78,6 +78,15 @@ def latest_checkpoint(out_dir: Path) -> Path | None:
     return path if path.is_file() else None
 
 
+def _with_defaults(saved: dict) -> dict:
+    """A saved run's config with the keys added to the schema since filled with their defaults (each new key's
+    default computes what the code did before it existed), so that a run resumes across such a version."""
+    try:
+        return config_to_dict(load_config(saved))
+    except ConfigError:  # a key since removed or renamed: compare as saved, and name it
+        return saved
+
+
 def load_training_state(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer, scheduler,
                         config: dict) -> dict:
     """Restore everything ``save_training_state`` wrote; returns its JSON metadata.
@@ -90,7 +99,7 @@ def load_training_state(path: Path, model: torch.nn.Module, optimizer: torch.opt
         meta = json.loads(path.with_suffix(".json").read_text())
     except (SafetensorError, OSError, json.JSONDecodeError, ValueError) as e:
         raise ResumeError(f"cannot read training checkpoint {path} ({e})") from e
-    diffs = config_differences(meta["config"], config, ignore=RESUMABLE_CHANGES)
+    diffs = config_differences(_with_defaults(meta["config"]), config, ignore=RESUMABLE_CHANGES)
     if diffs:
         raise ResumeError(f"{path} was made with a different config; differing keys: {', '.join(diffs[:8])}. "
                           "Resume with the same config, or start a new output_dir")

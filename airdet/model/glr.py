@@ -30,14 +30,15 @@ class ShotsAggregator(nn.Module):
             layer) instead of the release's two std-0.01 layers, whose logits barely move (weights stay ~1/K).
         logit_relu: a ReLU on the MLP's output before the softmax, as released (it clips every negative logit
             to 0, so a shot can be weighted down only relative to others' positive logits); off by default.
+        norm: its convs' normalisation, "batch" (as released) or "group" (``relations.norm_layer``).
     """
 
     def __init__(self, channels: int, conv_channels: int, relation_channels: int, mlp_channels: int,
-                 zero_init: bool = False, logit_relu: bool = False) -> None:
+                 zero_init: bool = False, logit_relu: bool = False, norm: str = "batch") -> None:
         super().__init__()
         self.logit_relu = logit_relu
-        self.conv = conv_bn_relu(channels, conv_channels)
-        self.relation = ChannelRelation(conv_channels, relation_channels)
+        self.conv = conv_bn_relu(channels, conv_channels, norm=norm)
+        self.relation = ChannelRelation(conv_channels, relation_channels, norm)
         self.mlp = nn.Sequential(
             nn.Conv2d(relation_channels, mlp_channels, 1), nn.ReLU(inplace=True), nn.Conv2d(mlp_channels, 1, 1)
         )

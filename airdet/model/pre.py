@@ -14,11 +14,13 @@ class PrototypeRelationEmbedding(nn.Module):
         spatial_size: a, the prototype's side (7).
         hidden: the R_s MLP's hidden width (2048 in the release).
         zero_init: start exactly at the identity with a learnable path (see SpatialRelation).
+        norm: "batch" (as released) or "group" (``relations.norm_layer``).
     """
 
-    def __init__(self, channels: int, spatial_size: int, hidden: int, zero_init: bool = False) -> None:
+    def __init__(self, channels: int, spatial_size: int, hidden: int, zero_init: bool = False,
+                 norm: str = "batch") -> None:
         super().__init__()
-        self.relation = SpatialRelation(channels, spatial_size, hidden, kernel_size=3, zero_init=zero_init)
+        self.relation = SpatialRelation(channels, spatial_size, hidden, kernel_size=3, zero_init=zero_init, norm=norm)
 
     def kernel(self, prototypes: Tensor) -> Tensor:
         """[N, C, a, a] prototypes -> [N, C] depth-wise kernels (computed once per class, not per ROI)."""

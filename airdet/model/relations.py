@@ -4,18 +4,43 @@ Both are the building blocks of SCS, GLR and PRE. Shapes use N for a batch of fe
 """
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor, nn
 
+NORMS = ("batch", "group")
 
-def conv_bn_relu(in_channels: int, out_channels: int, kernel_size: int = 1, groups: int = 1) -> nn.Sequential:
-    """Conv + BatchNorm + ReLU, initialised explicitly (Kaiming conv, unit BN)."""
+
+def norm_layer(kind: str, channels: int, conv_groups: int = 1) -> nn.Module:
+    """BatchNorm (as released) or GroupNorm over ``channels``, unit scale and zero shift.
+
+    BatchNorm's statistics here are over whatever shares a forward: the 2 branches of a training episode in SCS, the
+    2 classes' prototypes in PRE, the 10 crops in GLR; at inference the running averages stand in for them. GroupNorm
+    normalises each map on its own, so training and inference compute the same function. Its groups (gcd with 32)
+    never straddle the halves of a grouped conv's output.
+    """
+    if kind == "batch":
+        layer: nn.Module = nn.BatchNorm2d(channels)
+    elif kind == "group":
+        groups = math.gcd(channels, 32)
+        if groups % conv_groups:
+            groups = conv_groups
+        layer = nn.GroupNorm(groups, channels)
+    else:
+        raise ValueError(f"norm must be one of {NORMS}, got {kind!r}")
+    nn.init.ones_(layer.weight)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+def conv_bn_relu(in_channels: int, out_channels: int, kernel_size: int = 1, groups: int = 1,
+                 norm: str = "batch") -> nn.Sequential:
+    """Conv + norm (BatchNorm as released, or GroupNorm: ``norm_layer``) + ReLU, initialised explicitly (Kaiming
+    conv, unit norm)."""
     conv = nn.Conv2d(in_channels, out_channels, kernel_size, padding=kernel_size // 2, groups=groups, bias=False)
     nn.init.kaiming_normal_(conv.weight, mode="fan_out", nonlinearity="relu")
-    bn = nn.BatchNorm2d(out_channels)
-    nn.init.ones_(bn.weight)
-    nn.init.zeros_(bn.bias)
-    return nn.Sequential(conv, bn, nn.ReLU(inplace=True))
+    return nn.Sequential(conv, norm_layer(norm, out_channels, groups), nn.ReLU(inplace=True))
 
 
 def init_linear(layer: nn.Linear | nn.Conv2d, std: float = 0.01) -> None:
@@ -52,12 +77,13 @@ class SpatialRelation(nn.Module):
         kernel_size: the Conv's kernel (3 in PRE).
         zero_init: start the kernel at exactly 0 with a learnable path (first layer at unit gain, last layer 0)
             instead of the release's two std-0.01 layers, whose product is ~1e-4 and barely receives gradient.
+        norm: the Conv's normalisation, "batch" (as released) or "group" (see ``norm_layer``).
     """
 
     def __init__(self, channels: int, spatial_size: int, hidden: int, kernel_size: int = 3,
-                 zero_init: bool = False) -> None:
+                 zero_init: bool = False, norm: str = "batch") -> None:
         super().__init__()
-        self.conv = conv_bn_relu(channels, channels, kernel_size)
+        self.conv = conv_bn_relu(channels, channels, kernel_size, norm=norm)
         self.mlp = nn.Sequential(nn.Linear(spatial_size * spatial_size, hidden), nn.Linear(hidden, 1))
         # Either way the kernel starts at (or near) 0, so PRE's residual l = p + R_s(p, e) starts as the identity.
         if zero_init:
@@ -86,14 +112,15 @@ class ChannelRelation(nn.Module):
     Args:
         in_channels: channels of A and of B (each).
         out_channels: output channels (even, split between the two halves of the grouped term).
+        norm: "batch" (as released) or "group" (see ``norm_layer``).
     """
 
-    def __init__(self, in_channels: int, out_channels: int) -> None:
+    def __init__(self, in_channels: int, out_channels: int, norm: str = "batch") -> None:
         super().__init__()
         if out_channels % 2:
             raise ValueError(f"ChannelRelation needs an even out_channels, got {out_channels}")
-        self.joint = conv_bn_relu(2 * in_channels, out_channels)
-        self.separate = conv_bn_relu(2 * in_channels, out_channels, groups=2)
+        self.joint = conv_bn_relu(2 * in_channels, out_channels, norm=norm)
+        self.separate = conv_bn_relu(2 * in_channels, out_channels, groups=2, norm=norm)
 
     def forward(self, a: Tensor, b: Tensor) -> Tensor:
         """A, B: [N, C_in, H, W] -> [N, C_out, H, W]."""

@@ -46,20 +46,21 @@ class CrossScaleFusion(nn.Module):
         fused_channels: output channels of R_c at stride 4 (512 in the release, 2 x C2).
         init_scale: initial value of the learned scale on the fused branch (uninitialised in the release).
         downsample: "area" (averaging, this package's default) or "bicubic" (the release's resize, for its weights).
+        norm: its convs' normalisation, "batch" (as released) or "group" (``relations.norm_layer``).
     """
 
     levels = ("res2", "res3", "res4")
 
     def __init__(self, channels: tuple[int, int, int], fused_channels: int, init_scale: float = 1.0,
-                 downsample: str = "area") -> None:
+                 downsample: str = "area", norm: str = "batch") -> None:
         super().__init__()
         if downsample not in ("area", "bicubic"):
             raise ValueError(f"downsample must be 'area' or 'bicubic', got {downsample!r}")
         self.downsample = downsample
         c2, c3, c4 = channels
-        self.project3 = conv_bn_relu(c3, c2)
-        self.channel_relation = ChannelRelation(c2, fused_channels)
-        self.project4 = conv_bn_relu(fused_channels, c4)
+        self.project3 = conv_bn_relu(c3, c2, norm=norm)
+        self.channel_relation = ChannelRelation(c2, fused_channels, norm)
+        self.project4 = conv_bn_relu(fused_channels, c4, norm=norm)
         self.scale = nn.Parameter(torch.tensor(float(init_scale)))
 
     def forward(self, query: dict[str, Tensor], kernels: dict[str, Tensor]) -> Tensor:

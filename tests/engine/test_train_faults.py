@@ -88,7 +88,14 @@ def test_resume_with_another_config_is_refused(tmp_path):
               progress=False)
     with pytest.raises(FileExistsError, match="--resume"):
         train(load_config("airdet_lite0", train_overrides(tmp_path, out, 4)), progress=False)
-    # A longer run is a legitimate resume.
+    with pytest.raises(ResumeError, match="model.module_norm"):
+        train(load_config("airdet_lite0", train_overrides(tmp_path, out, 4, ["model.module_norm=group"])),
+              resume=True, progress=False)
+    # A run saved before a key existed (its default computes what the code did then) resumes; so does a longer run.
+    meta_file = latest_checkpoint(out).with_suffix(".json")
+    meta = json.loads(meta_file.read_text())
+    del meta["config"]["model"]["module_norm"], meta["config"]["train"]["data_seed"]
+    meta_file.write_text(json.dumps(meta))
     summary = train(load_config("airdet_lite0", train_overrides(tmp_path, out, 3)), resume=True, progress=False)
     assert summary["start_iteration"] == 2 and summary["iterations"] == 3
 

@@ -99,3 +99,31 @@ def test_active_init_starts_glr_as_the_mean_and_pre_as_the_identity_and_both_lea
     # The release's init: the last layer's gradient is ~1e-2 x smaller, the first layer's ~1e-2 x too.
     release = ShotsAggregator(8, 6, 4, 4, zero_init=False)
     assert not torch.allclose(release(shots), MeanAggregator()(shots), atol=1e-7)
+
+
+def test_group_norm_makes_each_branch_independent_of_the_others_in_training():
+    # BatchNorm's training statistics mix the branches, prototypes and crops that share a forward, and inference
+    # replaces them with running averages; GroupNorm gives every map the same result alone, batched, or in eval.
+    torch.manual_seed(0)
+    q = {"res2": torch.randn(3, 4, 16, 16), "res3": torch.randn(3, 6, 8, 8), "res4": torch.randn(3, 8, 4, 4)}
+    k = {lv: torch.randn(3, v.shape[1]) for lv, v in q.items()}
+    one = ({lv: v[:1] for lv, v in q.items()}, {lv: v[:1] for lv, v in k.items()})
+    shots = torch.randn(3, 4, 8, 7, 7)
+    for norm, independent in (("group", True), ("batch", False)):
+        torch.manual_seed(1)
+        scs = CrossScaleFusion((4, 6, 8), fused_channels=8, norm=norm).train()
+        glr = ShotsAggregator(8, 6, 4, 4, zero_init=False, norm=norm).train()
+        pre = PrototypeRelationEmbedding(8, 7, 4, norm=norm).train()
+        with torch.no_grad():  # outputs far from their initial mean / zero, so that a difference shows
+            glr.mlp[2].weight.normal_(std=3.0)
+            for layer in pre.relation.mlp:
+                layer.weight.normal_(std=1.0)
+            outs = [(scs(q, k)[:1], scs(*one)), (glr.shot_weights(shots)[:1], glr.shot_weights(shots[:1])),
+                    (pre.kernel(shots[:, 0])[:1], pre.kernel(shots[:1, 0]))]
+            scs.eval()
+            outs.append((scs(q, k)[:1], scs(*one)))
+        for batched, alone in outs[:3]:
+            assert torch.allclose(batched, alone, atol=1e-5) == independent, norm
+        if independent:  # and training computes what inference computes
+            torch.testing.assert_close(outs[3][0], outs[0][1], atol=1e-5, rtol=1e-5)
+    assert not [m for m in scs.modules() if isinstance(m, torch.nn.GroupNorm)]  # (the last built was "batch")
