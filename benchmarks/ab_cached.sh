@@ -10,7 +10,7 @@ set -euo pipefail
 B=${1:-$HOME/.cache/airdet/synth_default_val}
 R=${2:-$HOME/.cache/airdet/runs/cached}
 S=${3:-0}
-N=${4:-7000}
+N=${4:-15000}
 [ -f "$B/manifest.json" ] || airdet bench build --preset default --out "$B"
 [ -f "$B/val_splits.json" ] || airdet bench validation --bench "$B"
 mkdir -p "$R"
@@ -28,9 +28,9 @@ first=$!
 train arpn
 wait $first
 for m in airdet arpn; do  # (benchmarks/ab_cached_eval.sh may have exported it already)
-  # --recipe certifies the committed recipe, 7,000 iterations; a run of another length is exported without it
+  # --recipe certifies the committed recipe, 15,000 iterations; a run of another length is exported without it
   recipe=(--recipe "configs/synthetic_${m}_lite0_cached.yaml")
-  [ "$N" = 7000 ] || recipe=()
+  [ "$N" = 15000 ] || recipe=()
   [ -f "$R/${m}_s$S.safetensors" ] || airdet export "$R/${m}_s$S" "$R/${m}_s$S.safetensors" "${recipe[@]}"
 done
 # then, one per core: bash benchmarks/ab_cached_eval.sh airdet demo val indomain_instance crossdomain_instance

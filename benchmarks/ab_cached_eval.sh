@@ -16,9 +16,9 @@ E=${ENGINE:-torch}
 CK="$R/${M}_s$S.safetensors"
 until [ -f "$R/${M}_s$S/model_final.safetensors" ]; do sleep 20; done
 # (a twin chain may be exporting the same run: atomic writes, the first file to land is used)
-# --recipe certifies the committed recipe (7,000 iterations); MAX_ITER=N for a run of another length
+# --recipe certifies the committed recipe (15,000 iterations); MAX_ITER=N for a run of another length
 recipe=(--recipe "configs/synthetic_${M}_lite0_cached.yaml")
-[ "${MAX_ITER:-7000}" = 7000 ] || recipe=()
+[ "${MAX_ITER:-15000}" = 15000 ] || recipe=()
 [ -f "$CK" ] || airdet export "$R/${M}_s$S" "$CK" "${recipe[@]}" > "$R/export_${M}_s$S.log" 2>&1 || true
 [ -f "$CK" ] || { echo "export of $R/${M}_s$S failed: $R/export_${M}_s$S.log"; exit 1; }
 for stage in "$@"; do

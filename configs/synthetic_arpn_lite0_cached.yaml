@@ -15,7 +15,7 @@ train:
   output_dir: outputs/synthetic_arpn_lite0_cached
   seed: 0
   batch_size: 1                   # one 2-way 5-shot episode per iteration
-  max_iter: 7000                  # (the 2026-12-13 A/B; 10,000 did not fit one session with its evaluation)
+  max_iter: 15000                 # (7,000 in the 2026-12-13 A/B; 15,000 since 2026-12-14, issue 11)
   optimizer: sgd
   lr: 0.002
   head_lr_mult: 2.0

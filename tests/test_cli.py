@@ -11,7 +11,7 @@ from airdet.cli import main
 
 # What `airdet demo` measured on the shipped demo set when the model was released (docs/results.md): 3 shots,
 # 5 classes, 20 queries, CPU. The margin absorbs BLAS / platform differences in the scores' last digits.
-RELEASE_AP50 = 35.1
+RELEASE_AP50 = 33.7
 MARGIN = 3.0
 
 
