@@ -20,3 +20,21 @@ def test_benchmark_script_imports(script, monkeypatch):
     spec.loader.exec_module(module)
     assert callable(getattr(module, "main", None)), f"{script.name} has no main()"
     monkeypatch.delitem(sys.modules, "eval_overhead", raising=False)
+
+
+def test_demo_picture_tiles_scenes_two_per_row(tmp_path, monkeypatch):
+    from PIL import Image
+
+    monkeypatch.syspath_prepend(str(BENCHMARKS[0].parent))
+    spec = importlib.util.spec_from_file_location("bench_demo_picture", BENCHMARKS[0].parent / "demo_picture.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    paths = []
+    for i, (w, h, color) in enumerate([(640, 480, "red"), (320, 240, "green"), (400, 400, "blue")]):
+        paths.append(tmp_path / f"{i}.png")
+        Image.new("RGB", (w, h), color).save(paths[-1])
+    sheet = module.tile(paths, width=100)
+    # row 1: two 4:3 scenes scaled to 100x75; row 2: the square one, 100x100, white beside it
+    assert sheet.size == (200, 175)
+    assert sheet.getpixel((50, 30)) == (255, 0, 0) and sheet.getpixel((150, 30)) == (0, 128, 0)
+    assert sheet.getpixel((50, 120)) == (0, 0, 255) and sheet.getpixel((150, 120)) == (255, 255, 255)
