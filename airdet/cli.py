@@ -405,6 +405,15 @@ def set_threads(n: int) -> None:
     torch.set_num_threads(n)
 
 
+def _add_engine_args(p: argparse.ArgumentParser, what: str = "detection") -> None:
+    """``--engine`` and ``--onnx-dir``, the same for every command that detects."""
+    p.add_argument("--engine", choices=("torch", "torch-compile", "onnxruntime"), default="torch",
+                   help=f"what runs {what}: PyTorch, PyTorch with a compiled backbone (the first frame compiles, "
+                        "~1.5 min), or ONNX Runtime (CPU; pip install 'airdet[onnx]')")
+    p.add_argument("--onnx-dir", help="the --engine onnxruntime graphs (airdet export-onnx); default: exported once "
+                                      "into ~/.cache/airdet/onnx/")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = OneLineParser(prog="airdet", description="Few-shot object detection without fine-tuning.")
     parser.add_argument("--version", action="version", version=f"airdet {__version__}")
@@ -471,11 +480,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="link detections across frames (ByteTrack; pip install 'airdet[track]')")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--engine", choices=("torch", "torch-compile", "onnxruntime"), default="torch",
-                   help="what runs detection: PyTorch, PyTorch with a compiled backbone (the first frame compiles, "
-                        "~1.5 min), or ONNX Runtime (CPU; pip install 'airdet[onnx]')")
-    p.add_argument("--onnx-dir", help="the --engine onnxruntime graphs (airdet export-onnx); default: exported once "
-                                      "into ~/.cache/airdet/onnx/")
+    _add_engine_args(p)
     p.set_defaults(func=_detect)
     p = sub.add_parser("serve", help="the operator console: a local service and page to box new classes and watch "
                                      "detections")
@@ -492,11 +497,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-fps", type=positive_float, default=10.0, help="rate at which --source frames are posted")
     p.add_argument("--score", type=unit_float, default=0.3, help="initial score threshold")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--engine", choices=("torch", "torch-compile", "onnxruntime"), default="torch",
-                   help="what runs detection: PyTorch, PyTorch with a compiled backbone (the first frame compiles, "
-                        "~1.5 min), or ONNX Runtime (CPU; pip install 'airdet[onnx]')")
-    p.add_argument("--onnx-dir", help="the --engine onnxruntime graphs (airdet export-onnx); default: exported once "
-                                      "into ~/.cache/airdet/onnx/")
+    _add_engine_args(p)
     p.set_defaults(func=_serve)
     p = sub.add_parser("export-onnx", help="a model -> two ONNX graphs (query image; classes as inputs) for --engine "
                                            "onnxruntime")
@@ -537,9 +538,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-images", type=positive_int, help="evaluate on the first N test images only")
     p.add_argument("--out", default="outputs/eval")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--engine", choices=("torch", "torch-compile", "onnxruntime"), default="torch",
-                   help="what runs --method model")
-    p.add_argument("--onnx-dir", help="the --engine onnxruntime graphs (default: exported into ~/.cache/airdet/onnx/)")
+    _add_engine_args(p, what="--method model")
     p.add_argument("--proposals", type=positive_int,
                    help="proposals kept per class at inference (model.rpn.post_nms_top_n_test; default: the model's)")
     p.set_defaults(func=_eval)
