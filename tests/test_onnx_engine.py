@@ -30,12 +30,21 @@ def query_tensor(path: Path) -> torch.Tensor:
 
 
 def assert_same_detections(ref: dict, got: dict) -> None:
-    """Same detections after NMS: count, labels and order; boxes within 1 px, scores within 1e-3."""
+    """Same detections after NMS: count and labels; each detection's twin within 1 px and 1e-3 in score.
+
+    Detections are paired one to one rather than by position: two of one class whose scores differ by less than
+    the engines' float noise may come out of the sort in either order (seen on one machine, not another).
+    """
     assert len(got["scores"]) == len(ref["scores"])
-    assert torch.equal(got["labels"], ref["labels"])
-    if len(ref["scores"]):
-        assert (got["boxes"] - ref["boxes"]).abs().max() <= 1.0
-        assert (got["scores"] - ref["scores"]).abs().max() <= 1e-3
+    assert sorted(got["labels"].tolist()) == sorted(ref["labels"].tolist())
+    free = set(range(len(got["scores"])))
+    for i in range(len(ref["scores"])):
+        twins = [j for j in free if got["labels"][j] == ref["labels"][i]
+                 and abs(float(got["scores"][j] - ref["scores"][i])) <= 1e-3]
+        assert twins, f"detection {i} (score {float(ref['scores'][i]):.4f}) has no twin within 1e-3 in score"
+        j = min(twins, key=lambda j: float((got["boxes"][j] - ref["boxes"][i]).abs().max()))
+        assert float((got["boxes"][j] - ref["boxes"][i]).abs().max()) <= 1.0, f"detection {i}: boxes differ"
+        free.remove(j)
 
 
 @pytest.fixture(scope="module")
