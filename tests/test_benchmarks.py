@@ -12,12 +12,17 @@ def test_there_are_benchmark_scripts():
     assert len(BENCHMARKS) >= 5
 
 
-@pytest.mark.parametrize("script", BENCHMARKS, ids=lambda p: p.name)
-def test_benchmark_script_imports(script, monkeypatch):
+def load_script(script: Path, monkeypatch):
     monkeypatch.syspath_prepend(str(script.parent))  # scripts import their siblings, as when run from the shell
     spec = importlib.util.spec_from_file_location(f"bench_{script.stem}", script)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("script", BENCHMARKS, ids=lambda p: p.name)
+def test_benchmark_script_imports(script, monkeypatch):
+    module = load_script(script, monkeypatch)
     assert callable(getattr(module, "main", None)), f"{script.name} has no main()"
     monkeypatch.delitem(sys.modules, "eval_overhead", raising=False)
 
@@ -25,10 +30,7 @@ def test_benchmark_script_imports(script, monkeypatch):
 def test_demo_picture_tiles_scenes_two_per_row(tmp_path, monkeypatch):
     from PIL import Image
 
-    monkeypatch.syspath_prepend(str(BENCHMARKS[0].parent))
-    spec = importlib.util.spec_from_file_location("bench_demo_picture", BENCHMARKS[0].parent / "demo_picture.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_script(BENCHMARKS[0].parent / "demo_picture.py", monkeypatch)
     paths = []
     for i, (w, h, color) in enumerate([(640, 480, "red"), (320, 240, "green"), (400, 400, "blue")]):
         paths.append(tmp_path / f"{i}.png")
