@@ -5,7 +5,7 @@
 
 For each of the first N test images of a split and each class present in it, the RPN runs with that class's
 prototype (the first K support images of the class in the split's support pool); recall is the fraction of that
-class's boxes that one of the top-P proposals covers at IoU >= 0.5. ``--bn-batch`` runs SCS's BatchNorm layers on
+class's boxes that one of the top-P proposals covers at IoU >= 0.5, overall and per COCO size bucket (small < 32^2 px of area, medium < 96^2, large). ``--bn-batch`` runs SCS's BatchNorm layers on
 each forward's own statistics instead of the running ones (a diagnostic of the train / test gap of BatchNorm).
 """
 from __future__ import annotations
@@ -21,10 +21,20 @@ from airdet.data.dataset import load_coco
 from airdet.io import load_image
 from airdet.model.transform import to_unit_float
 
+BUCKETS = (("small", 0.0, 32.0 ** 2), ("medium", 32.0 ** 2, 96.0 ** 2), ("large", 96.0 ** 2, float("inf")))
 
-def proposal_recall(det: Detector, test, supports, images: int, shots: int, top: int) -> tuple[int, int]:
+
+def size_bucket(ann) -> str:
+    """COCO's size bucket of an annotation: it reads the annotation's area (its box's area when none is given)."""
+    area = ann.area or ann.bbox_xywh[2] * ann.bbox_xywh[3]
+    return next(name for name, lo, hi in BUCKETS if lo <= area < hi)
+
+
+def proposal_recall(det: Detector, test, supports, images: int, shots: int, top: int
+                    ) -> dict[str, tuple[int, int]]:
+    """(boxes covered, boxes) for "all" and each size bucket."""
     model = det.model
-    hits = total = 0
+    counts = {name: [0, 0] for name in ("all", *(b[0] for b in BUCKETS))}
     for image_id in sorted(test.images)[:images]:
         anns = test.annotations_of_image(image_id)
         img = to_unit_float(torch.from_numpy(load_image(test.image_path(image_id))).permute(2, 0, 1))
@@ -44,10 +54,13 @@ def proposal_recall(det: Detector, test, supports, images: int, shots: int, top:
                 fused = model.fusion({lv: feats[lv] for lv in model.fusion.levels}, proto.rpn_kernels)
                 proposals, _ = model.rpn(fused, sizes)
             boxes = proposals[0][:top] / scales[0]
-            gt = torch.tensor([a.bbox_xyxy for a in anns if a.category_id == c])
-            hits += int((box_iou(gt, boxes).amax(1) >= 0.5).sum())
-            total += len(gt)
-    return hits, total
+            mine = [a for a in anns if a.category_id == c]
+            covered = box_iou(torch.tensor([a.bbox_xyxy for a in mine]), boxes).amax(1) >= 0.5
+            for a, hit in zip(mine, covered.tolist()):
+                for name in ("all", size_bucket(a)):
+                    counts[name][0] += int(hit)
+                    counts[name][1] += 1
+    return {name: (h, t) for name, (h, t) in counts.items()}
 
 
 def main() -> None:
@@ -71,10 +84,13 @@ def main() -> None:
                 if isinstance(m, torch.nn.BatchNorm2d):
                     m.train()
                     m.momentum = 0.0  # batch statistics; the running ones stay as trained
-        hits, total = proposal_recall(det, test, supports, args.images, args.shots, args.top)
+        counts = proposal_recall(det, test, supports, args.images, args.shots, args.top)
+        hits, total = counts["all"]
+        sizes = ", ".join(f"{name} {h}/{t} = {100 * h / max(t, 1):.1f} %" for name, (h, t) in counts.items()
+                          if name != "all")
         print(f"{Path(path).name}: proposal recall@{args.top} at IoU 0.5 on {args.split} (first {args.images} images,"
               f" {args.shots} shots{', SCS BN on batch statistics' if args.bn_batch else ''}): {hits}/{total} = "
-              f"{100 * hits / max(total, 1):.1f} %")
+              f"{100 * hits / max(total, 1):.1f} % ({sizes})")
 
 
 if __name__ == "__main__":

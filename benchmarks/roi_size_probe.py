@@ -18,13 +18,12 @@ import json
 from pathlib import Path
 
 import torch
+from proposal_recall import BUCKETS, size_bucket
 
 from airdet import Detector
 from airdet.data.dataset import load_coco
 from airdet.io import load_image
 from airdet.model.transform import to_unit_float
-
-BUCKETS = (("small", 0.0, 32.0 ** 2), ("medium", 32.0 ** 2, 96.0 ** 2), ("large", 96.0 ** 2, float("inf")))
 
 
 def register_split_classes(det: Detector, supports, shots: int) -> list[str]:
@@ -39,8 +38,8 @@ def register_split_classes(det: Detector, supports, shots: int) -> list[str]:
 
 
 @torch.no_grad()
-def gt_roi_scores(det: Detector, test, images: int) -> list[tuple[float, int, torch.Tensor]]:
-    """Per ground-truth box: (COCO area in input pixels, its class's bank index, scores [N] under all N classes)."""
+def gt_roi_scores(det: Detector, test, images: int) -> list[tuple[str, int, torch.Tensor]]:
+    """Per ground-truth box: (its COCO size bucket, its class's bank index, scores [N] under all N classes)."""
     model = det.model
     names, protos = det._bank.snapshot()
     n = len(names)
@@ -63,9 +62,7 @@ def gt_roi_scores(det: Detector, test, images: int) -> list[tuple[float, int, to
         logits = model.roi_heads.classifier(roi_feats[rep], protos.roi, branch, terms)
         scores = torch.softmax(logits, dim=1)[:, 1].reshape(g, n)
         for a, s in zip(anns, scores):
-            # COCO's size buckets read the annotation's area (its box's area when none is given)
-            area = a.area or a.bbox_xywh[2] * a.bbox_xywh[3]
-            rows.append((float(area), names.index(test.categories[a.category_id]), s))
+            rows.append((size_bucket(a), names.index(test.categories[a.category_id]), s))
     return rows
 
 
@@ -77,11 +74,11 @@ def auc(pos: torch.Tensor, neg: torch.Tensor) -> float:
     return float(((diff > 0).float() + 0.5 * (diff == 0).float()).mean())
 
 
-def summarise(rows: list[tuple[float, int, torch.Tensor]]) -> dict[str, dict[str, float]]:
+def summarise(rows: list[tuple[str, int, torch.Tensor]]) -> dict[str, dict[str, float]]:
     """Per size bucket: boxes, top-1 %, mean own / other score, AUC own vs other."""
     out = {}
-    for name, lo, hi in BUCKETS:
-        sel = [(c, s) for area, c, s in rows if lo <= area < hi]
+    for name, _, _ in BUCKETS:
+        sel = [(c, s) for bucket, c, s in rows if bucket == name]
         if not sel:
             continue
         own = torch.stack([s[c] for c, s in sel])

@@ -48,12 +48,22 @@ def test_roi_size_probe_buckets_top1_and_auc(monkeypatch):
     module = load_script(BENCHMARKS[0].parent / "roi_size_probe.py", monkeypatch)
     assert module.auc(torch.tensor([0.9, 0.8]), torch.tensor([0.1, 0.2])) == 1.0
     assert module.auc(torch.tensor([0.5]), torch.tensor([0.5])) == 0.5  # a tie counts half
-    rows = [(20.0 ** 2, 0, torch.tensor([0.2, 0.6, 0.1])),   # small, own class 0 loses to class 1
-            (50.0 ** 2, 2, torch.tensor([0.1, 0.2, 0.9])),   # medium, own class 2 wins
-            (60.0 ** 2, 1, torch.tensor([0.3, 0.8, 0.4]))]   # medium, own class 1 wins
+    rows = [("small", 0, torch.tensor([0.2, 0.6, 0.1])),    # own class 0 loses to class 1
+            ("medium", 2, torch.tensor([0.1, 0.2, 0.9])),   # own class 2 wins
+            ("medium", 1, torch.tensor([0.3, 0.8, 0.4]))]   # own class 1 wins
     out = module.summarise(rows)
     assert set(out) == {"small", "medium"}
     assert out["small"]["boxes"] == 1 and out["small"]["top1"] == 0.0
     assert out["small"]["auc"] == 0.5  # own 0.2 beats 0.1, loses to 0.6
     assert out["medium"]["top1"] == 100.0 and out["medium"]["auc"] == 1.0
     assert abs(out["medium"]["other"] - (0.1 + 0.2 + 0.3 + 0.4) / 4) < 1e-6
+
+
+def test_size_buckets_follow_coco_areas(monkeypatch):
+    from airdet.data.dataset import Annotation
+
+    module = load_script(BENCHMARKS[0].parent / "proposal_recall.py", monkeypatch)
+    box = [0.0, 0.0, 40.0, 40.0]  # a 40 px box: medium by its own area
+    assert module.size_bucket(Annotation(1, 1, 1, box)) == "medium"
+    assert module.size_bucket(Annotation(1, 1, 1, box, area=31.0 ** 2)) == "small"  # the given area decides
+    assert module.size_bucket(Annotation(1, 1, 1, box, area=96.0 ** 2)) == "large"
