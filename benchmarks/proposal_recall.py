@@ -5,8 +5,9 @@
 
 For each of the first N test images of a split and each class present in it, the RPN runs with that class's
 prototype (the first K support images of the class in the split's support pool); recall is the fraction of that
-class's boxes that one of the top-P proposals covers at IoU >= 0.5, overall and per COCO size bucket (small < 32^2 px of area, medium < 96^2, large). ``--bn-batch`` runs SCS's BatchNorm layers on
-each forward's own statistics instead of the running ones (a diagnostic of the train / test gap of BatchNorm).
+class's boxes that one of the top-P proposals covers at IoU >= 0.5, overall and per COCO size bucket (small under
+32^2 px of area, medium under 96^2, large). ``--bn-batch`` runs SCS's BatchNorm layers on each forward's own
+statistics instead of the running ones (a diagnostic of the train / test gap of BatchNorm).
 """
 from __future__ import annotations
 
