@@ -16,6 +16,7 @@ from .data.support import support_tensors
 from .io import ImageLike, load_image
 from .model.airdet import AirDet
 from .model.transform import to_unit_float
+from .runtime.engine import ENGINES, Engine, open_engine
 from .structures import Detections, check_box, check_score_threshold
 
 
@@ -60,7 +61,7 @@ class Detector:
             the model is exported once into ``~/.cache/airdet/onnx/<fingerprint>/`` and reused from there.
     """
 
-    ENGINES = ("torch", "torch-compile", "onnxruntime")
+    ENGINES = ENGINES
 
     def __init__(self, model: AirDet, config: AirDetConfig, device: str | torch.device = "cpu",
                  engine: str = "torch", onnx_dir: str | Path | None = None) -> None:
@@ -71,43 +72,18 @@ class Detector:
         self.model_name = config.name  # named in class-bank files and in the errors about them
         self._bank = ClassBank()
         self._layout: dict[str, tuple[int, ...]] | None = None
-        self.engine = "torch"
-        self._runner = None
+        self._engine: Engine
         self.set_engine(engine, onnx_dir)
+
+    @property
+    def engine(self) -> str:
+        """The name of the engine that runs ``detect`` (one of ``ENGINES``)."""
+        return self._engine.name
 
     def set_engine(self, engine: str, onnx_dir: str | Path | None = None) -> None:
         """Switch what runs ``detect`` (see the class's ``engine`` argument); the class bank is kept."""
-        if engine not in self.ENGINES:
-            raise ValueError(f"engine must be one of {self.ENGINES}, got {engine!r}")
-        if onnx_dir is not None and engine != "onnxruntime":
-            raise ValueError(f"onnx_dir goes with engine='onnxruntime', not {engine!r}")
-        if engine == "torch":
-            self.engine, self._runner = engine, None
-            return
-        if engine == "torch-compile":
-            from .runtime.compiled import CompiledTorchEngine
-
-            self._runner, self.engine = CompiledTorchEngine(self.model), engine
-            return
-        if self.device.type != "cpu":
-            raise ValueError(f"the onnxruntime engine runs on the CPU; this detector is on {self.device}")
-        # Loaded only when asked for: the runtime package builds on the model, not the other way round.
-        from .runtime import OnnxRuntimeEngine, export_onnx, read_manifest
-        from .runtime.onnx_engine import OnnxEngineError, code_hash, inference_settings
-
-        if onnx_dir is None:
-            onnx_dir = Path.home() / ".cache" / "airdet" / "onnx" / self.fingerprint
-            # (re-)exported when missing, damaged, or traced from other code than this package's
-            try:
-                manifest = read_manifest(onnx_dir)
-                stale = (manifest.get("code") != code_hash()
-                         or manifest.get("settings") != inference_settings(self.model))
-            except OnnxEngineError:
-                stale = True
-            if stale:
-                export_onnx(self.model, onnx_dir)
-        self._runner = OnnxRuntimeEngine(self.model, onnx_dir)
-        self.engine = engine
+        # onnxruntime and torch.compile load only when asked for
+        self._engine = open_engine(engine, self.model, onnx_dir)
 
     @classmethod
     def from_preset(cls, name: str = "airdet_lite0", device: str | torch.device = "cpu",
@@ -182,9 +158,9 @@ class Detector:
             shots.append((arr, check_box(box, arr.shape[0], arr.shape[1], f"class {name!r} support {i}")))
         crops, crop_boxes = support_tensors(shots, size, context)  # [K, 3, S, S] uint8, [K, 4]
         # an engine may run the support backbone itself (the same network, faster)
-        backbone = getattr(self._runner, "support_backbone", None)
         prototype = self.model.encode_supports(to_unit_float(crops[None], self.device),
-                                               crop_boxes[None].to(self.device), backbone=backbone).detach()
+                                               crop_boxes[None].to(self.device),
+                                               backbone=self._engine.support_backbone).detach()
         supports = SupportCrops(crops.permute(0, 2, 3, 1).numpy(), crop_boxes.numpy())
         self._bank.add(name, prototype, shots=len(images), replace=replace, supports=supports)
 
@@ -286,7 +262,6 @@ class Detector:
         if not images:
             return []
         images = [im.to(self.device) for im in images]
-        runner = self.model if self._runner is None else self._runner
-        results = runner.detect(images, prototypes, score_threshold=float(score_threshold))
+        results = self._engine.detect(images, prototypes, score_threshold=float(score_threshold))
         return [Detections(d["boxes"].cpu().numpy().astype(np.float32), d["scores"].cpu().numpy().astype(np.float32),
                            d["labels"].cpu().numpy().astype(np.int64), list(names)) for d in results]

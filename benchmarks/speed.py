@@ -99,7 +99,7 @@ def ort_stage_profile(det: Detector, frame: np.ndarray) -> dict[str, float]:
     their module names, top-k, NMS, gathers)."""
     import onnxruntime as ort
 
-    engine = det._runner
+    engine = det._engine
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = torch.get_num_threads()
     opts.inter_op_num_threads = 1
@@ -191,7 +191,7 @@ def backbone_only(det: Detector, frame: np.ndarray) -> None:
     x = torch.from_numpy(frame).permute(2, 0, 1).float() / 255
     batch, _, _ = det.model.transform([x])
     if det.engine == "onnxruntime":
-        det._runner.run_query(batch)
+        det._engine.run_query(batch)
     else:
         det.model.backbone(batch)
 

@@ -213,7 +213,7 @@ def test_torch_compile_engine_is_selected_without_touching_the_model(tmp_path):
     from airdet.runtime import CompiledTorchEngine
 
     det = Detector.from_pretrained(engine="torch-compile")
-    assert det.engine == "torch-compile" and isinstance(det._runner, CompiledTorchEngine)
+    assert det.engine == "torch-compile" and isinstance(det._engine, CompiledTorchEngine)
     assert det.fingerprint == Detector.from_pretrained().fingerprint  # same weights, same banks
     assert sorted(det.model.state_dict()) == sorted(Detector.from_pretrained().model.state_dict())
     with pytest.raises(ValueError, match="onnx_dir goes with"):

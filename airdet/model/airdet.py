@@ -4,6 +4,17 @@ with prototypes aggregated over shots by GLR. With SCS, GLR and PRE switched off
 The model works on *branches*: a branch pairs one query image with one class prototype. Inference on N classes
 is N branches of the same image, run as batched tensor ops; a 2-way training episode is two branches per query
 (its class, and a class absent from it).
+
+Inference is one pipeline of stages with tensor contracts, which every engine composes (eager and chunked here,
+the compiled backbone and the ONNX graphs in ``airdet.runtime``)::
+
+    query_features   images -> {res2, res3, res4} maps, resized sizes, box scales      (per image)
+    fuse             maps x class kernels -> fused stride-16 map per branch           (SCS / A-RPN)
+    rpn.propose      fused maps -> proposals [P, 4] and their branch [P]
+    query_sources    res4 -> the maps ROIs are pooled from                            (per image)
+    pool_query       sources x ROIs -> ROI features (+ the classifier's query terms)
+    roi_heads.score  ROI features x prototypes -> logits [R, 2], deltas [R, 4]
+    roi_heads.postprocess  -> boxes, scores, branch, image (threshold, per-class NMS, per-image cap)
 """
 from __future__ import annotations
 
@@ -21,6 +32,7 @@ from .roi_heads import RelationROIHeads
 from .roi_ops import roi_align_c4
 from .rpn import SupportGuidedRPN
 from .scs import CrossScaleFusion, SingleScaleAttention
+from .roi_heads import split_by_image
 from .transform import ImageTransform
 
 
@@ -94,31 +106,49 @@ class AirDet(nn.Module):
             return self.backbone.roi_head(x)
         return roi_align_c4(source, rois, (a, a), 1.0 / STRIDES["res5"])
 
-    def pool_query_rois(self, res4: Tensor, rois: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor] | None]:
-        """rois [R, 5] of the query images -> (ROI features [R, C5, a, a], the classifier's query terms or None).
+    def query_features(self, images: list[Tensor], backbone: Callable[[Tensor], dict[str, Tensor]] | None = None
+                       ) -> tuple[dict[str, Tensor], Tensor, Tensor]:
+        """B query images [3, H_i, W_i] RGB in [0, 1] -> ({"res2", "res3", "res4"} -> [B, C, h, w], image_sizes
+        [B, 2] (resized h, w), box_scales [B, 4] (resized / input per XYXY coordinate)). ``backbone``: another run
+        of this model's backbone (an engine's compiled one)."""
+        with record_function("airdet.backbone"):
+            batch, image_sizes, box_scales = self.transform(images)
+            return (backbone or self.backbone)(batch), image_sizes, box_scales
 
-        With shared pooling, the classifier's query-side 1x1 convs run once on the res5 map and are pooled with the
-        features (exact: both maps are linear, see MultiRelationClassifier.query_maps).
-        """
-        return self.pool_sources(self.query_sources(res4), rois)
+    def fuse(self, feats: dict[str, Tensor], kernels: dict[str, Tensor], query_index: Tensor | None = None
+             ) -> Tensor:
+        """The support-guided fusion of each branch: query maps {level: [B, C, h, w]} and kernels {level: [N, C]}
+        -> [N, C4, H4, W4]. ``query_index`` [N] picks each branch's image; None broadcasts a single image's maps
+        to every branch (no copy of the maps per class)."""
+        maps = {lv: feats[lv] if query_index is None else feats[lv][query_index] for lv in self.fusion.levels}
+        return self.fusion(maps, kernels)
 
-    def query_sources(self, res4: Tensor) -> tuple[Tensor, list[int] | None]:
-        """What query ROIs are pooled from: res4 (per_roi), or res5 with the classifier's query-side maps
-        concatenated on it (shared) and their channel sizes."""
+    def query_sources(self, res4: Tensor) -> tuple[Tensor, ...]:
+        """The class-independent maps query ROIs are pooled from, computed once per image: (res4,) with per_roi
+        pooling; with shared pooling (res5, local, patch): res5 and the classifier's query-side 1x1 convs on it,
+        pooled with the features (exact: both maps are linear, see MultiRelationClassifier.query_maps)."""
         if self.roi_pooling == "per_roi":
-            return res4, None
+            return (res4,)
         res5 = self.backbone.roi_head(res4)
-        local, patch = self.roi_heads.classifier.query_maps(res5)
-        return torch.cat([res5, local, patch], dim=1), [res5.shape[1], local.shape[1], patch.shape[1]]
+        return (res5, *self.roi_heads.classifier.query_maps(res5))
 
-    def pool_sources(self, sources: tuple[Tensor, list[int] | None], rois: Tensor
-                     ) -> tuple[Tensor, tuple[Tensor, Tensor] | None]:
-        """``pool_query_rois`` on ``query_sources`` computed once (inference pools them chunk by chunk)."""
-        source, sizes = sources
-        if sizes is None:
-            return self.pool(source, rois), None
-        feats, local_q, patch_q = self.pool(source, rois).split(sizes, dim=1)
+    def pool_query(self, sources: tuple[Tensor, ...], rois: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor] | None]:
+        """``query_sources`` x rois [R, 5] -> (ROI features [R, C5, a, a], the classifier's query terms or None)."""
+        if len(sources) == 1:
+            return self.pool(sources[0], rois), None
+        a, scale = self.pooler_size, 1.0 / STRIDES["res5"]
+        if torch.is_grad_enabled() and sources[0].requires_grad:
+            # training: one ROIAlign over the maps side by side, so its sparse backward is built once, not thrice
+            sizes = [x.shape[1] for x in sources]
+            feats, local_q, patch_q = roi_align_c4(torch.cat(sources, dim=1), rois, (a, a), scale).split(sizes, 1)
+        else:
+            # the same values map by map: no concatenated copy of the maps (ONNX Runtime would copy a split too)
+            feats, local_q, patch_q = (roi_align_c4(x, rois, (a, a), scale) for x in sources)
         return feats, (local_q, patch_q)
+
+    def pool_query_rois(self, res4: Tensor, rois: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor] | None]:
+        """``pool_query`` on the sources of res4 [B, C4, h, w]: rois [R, 5] -> (ROI features, query terms)."""
+        return self.pool_query(self.query_sources(res4), rois)
 
     def encode_supports(self, crops: Tensor, boxes: Tensor,
                         backbone: Callable[[Tensor], dict[str, Tensor]] | None = None) -> ClassPrototypes:
@@ -180,11 +210,7 @@ class AirDet(nn.Module):
         """
         if self.training and gt_boxes is None:
             raise ValueError("training mode needs gt_boxes (one tensor per branch)")
-        # The named stages show up in torch.profiler traces (benchmarks/speed.py reads them); outside a profiler
-        # record_function costs about a microsecond.
-        with record_function("airdet.backbone"):
-            batch, image_sizes, box_scales = self.transform(images)
-            feats = self.backbone(batch)
+        feats, image_sizes, box_scales = self.query_features(images)
         return self.forward_features(feats, image_sizes, box_scales, prototypes, query_index, labels, gt_boxes,
                                      score_threshold)
 
@@ -192,16 +218,14 @@ class AirDet(nn.Module):
                          prototypes: ClassPrototypes, query_index: Tensor, labels: Tensor,
                          gt_boxes: list[Tensor] | None = None, score_threshold: float | None = None
                          ) -> tuple[list[dict[str, Tensor]], dict[str, Tensor]]:
-        """``forward`` from the query images' backbone features on: {"res2", "res3", "res4"} -> [B, C, h, w],
-        image_sizes [B, 2] (resized h, w), box_scales [B, 4] (resized / input, per XYXY coordinate).
+        """``forward`` from the query images' backbone features on (see ``query_features`` for their shapes).
 
         Training over a feature cache (a frozen backbone) enters here; ``forward`` is the backbone plus this.
         """
-        if not self.training and gt_boxes is None and (self.branch_chunk or self.roi_chunk):
-            return self.infer_in_chunks(feats, image_sizes, box_scales, prototypes, query_index, labels,
-                                        score_threshold), {}
+        if not self.training and gt_boxes is None:
+            return self.infer(feats, image_sizes, box_scales, prototypes, query_index, labels, score_threshold), {}
         with record_function("airdet.fusion"):
-            fused = self.fusion({lv: feats[lv][query_index] for lv in self.fusion.levels}, prototypes.rpn_kernels)
+            fused = self.fuse(feats, prototypes.rpn_kernels, query_index)
         gt = None if gt_boxes is None else [g * box_scales[q] for g, q in zip(gt_boxes, query_index.tolist())]
         with record_function("airdet.rpn"):
             proposals, rpn_losses = self.rpn(fused, image_sizes[query_index], gt)
@@ -216,62 +240,71 @@ class AirDet(nn.Module):
             det["boxes"] = det["boxes"] / scale
         return detections, {**rpn_losses, **head_losses}
 
-    def infer_in_chunks(self, feats: dict[str, Tensor], image_sizes: Tensor, box_scales: Tensor,
-                        prototypes: ClassPrototypes, query_index: Tensor, labels: Tensor,
-                        score_threshold: float | None = None) -> list[dict[str, Tensor]]:
-        """``forward_features`` at inference, ``branch_chunk`` branches and ``roi_chunk`` ROIs at a time."""
+    def infer(self, feats: dict[str, Tensor], image_sizes: Tensor, box_scales: Tensor, prototypes: ClassPrototypes,
+              query_index: Tensor, labels: Tensor, score_threshold: float | None = None) -> list[dict[str, Tensor]]:
+        """Inference from backbone features, stage by stage, ``branch_chunk`` branches through fusion and RPN and
+        ``roi_chunk`` ROIs through pooling and head at a time (0: all at once; the detections are the same).
+
+        Args as ``forward_features``; returns per image "boxes" [D, 4] (input pixels), "scores" [D], "labels" [D].
+        """
         n = len(query_index)
-        bc = self.branch_chunk or n
-        proposals: list[Tensor] = []
+        bc = self.branch_chunk or max(n, 1)
+        one_image = feats["res4"].shape[0] == 1
+        boxes_parts, branch_parts = [feats["res4"].new_zeros(0, 4)], [query_index.new_zeros(0)]
         for s in range(0, n, bc):
             qi = query_index[s: s + bc]
             with record_function("airdet.fusion"):
-                fused = self.fusion({lv: feats[lv][qi] for lv in self.fusion.levels},
-                                    {lv: k[s: s + bc] for lv, k in prototypes.rpn_kernels.items()})
+                fused = self.fuse(feats, {lv: k[s: s + bc] for lv, k in prototypes.rpn_kernels.items()},
+                                  None if one_image else qi)
             with record_function("airdet.rpn"):
-                proposals += self.rpn(fused, image_sizes[qi])[0]
+                boxes, branch = self.rpn.propose(fused, image_sizes[qi])
+            boxes_parts.append(boxes)
+            branch_parts.append(branch + s)
             del fused
+        boxes, roi_branch = torch.cat(boxes_parts), torch.cat(branch_parts)
         heads = self.roi_heads
         with record_function("airdet.pooling"):
-            boxes, roi_branch, _ = heads.select(proposals, None)
             rois = torch.cat([query_index[roi_branch, None].to(boxes.dtype), boxes], dim=1)
             sources = self.query_sources(feats["res4"])
         rc = self.roi_chunk or max(1, len(rois))
-        logits, deltas = [], []
+        logits, deltas = [boxes.new_zeros(0, 2)], [boxes.new_zeros(0, 4)]
         for s in range(0, len(rois), rc):
             with record_function("airdet.pooling"):
-                roi_feats, query_terms = self.pool_sources(sources, rois[s: s + rc])
+                roi_feats, query_terms = self.pool_query(sources, rois[s: s + rc])
             with record_function("airdet.head"):
-                branch = roi_branch[s: s + rc]
-                logits.append(heads.classifier(roi_feats, prototypes.roi, branch, query_terms))
-                deltas.append(heads.box_branch(roi_feats, prototypes.roi, branch))
-        if not logits:  # no proposal at all (empty or degenerate images)
-            logits, deltas = [boxes.new_zeros(0, 2)], [boxes.new_zeros(0, 4)]
+                lg, dl = heads.score(roi_feats, query_terms, prototypes.roi, roi_branch[s: s + rc])
+            logits.append(lg)
+            deltas.append(dl)
         threshold = heads.score_threshold if score_threshold is None else score_threshold
         with record_function("airdet.head"), record_function("airdet.postprocess"):
-            detections = heads.postprocess(torch.cat(logits), torch.cat(deltas), boxes, roi_branch, query_index,
-                                           labels, image_sizes, threshold)
+            flat = heads.postprocess(torch.cat(logits), torch.cat(deltas), boxes, roi_branch,
+                                     query_index[roi_branch], image_sizes, threshold)
+        detections = split_by_image(*flat, labels, len(image_sizes))
         for det, scale in zip(detections, box_scales):
             det["boxes"] = det["boxes"] / scale
         return detections
 
     @torch.no_grad()
     def detect(self, images: list[Tensor], prototypes: ClassPrototypes, batched: bool = True,
-               score_threshold: float | None = None) -> list[dict]:
+               score_threshold: float | None = None,
+               backbone: Callable[[Tensor], dict[str, Tensor]] | None = None) -> list[dict]:
         """Detect all N classes of ``prototypes`` in every image (labels are indices into prototypes).
 
         Detections score at least ``score_threshold`` (default: the head's configured ``score_threshold``).
+        ``backbone`` replaces this model's backbone for the query images (an engine's compiled run of it).
 
         ``batched=False`` runs one class at a time and merges, the reference path that tests compare against.
         """
         b, n = len(images), len(prototypes)
         dev = prototypes.roi.device
+        feats, image_sizes, box_scales = self.query_features(images, backbone)
         if batched:
             query_index = torch.arange(b, device=dev).repeat_interleave(n)
             labels = torch.arange(n, device=dev).repeat(b)
-            return self(images, prototypes.index(labels), query_index, labels, score_threshold=score_threshold)[0]
-        per_class = [self(images, prototypes.index([c]), torch.arange(b, device=dev), torch.full((b,), c, device=dev),
-                          score_threshold=score_threshold)[0] for c in range(n)]
+            return self.infer(feats, image_sizes, box_scales, prototypes.index(labels), query_index, labels,
+                              score_threshold)
+        per_class = [self.infer(feats, image_sizes, box_scales, prototypes.index([c]), torch.arange(b, device=dev),
+                                torch.full((b,), c, device=dev), score_threshold) for c in range(n)]
         merged = []
         for i in range(b):
             dets = [pc[i] for pc in per_class]

@@ -12,6 +12,14 @@ import torch
 from torch import Tensor
 
 
+def clip_boxes(boxes: Tensor, sizes: Tensor) -> Tensor:
+    """Clip XYXY boxes [..., 4] to their images: ``sizes`` [..., 2] (height, width), broadcast against the boxes'
+    leading axes. The one box clip of the package (proposals, detections, every engine)."""
+    sizes = sizes.to(boxes.dtype)
+    upper = torch.stack([sizes[..., 1], sizes[..., 0], sizes[..., 1], sizes[..., 0]], dim=-1)
+    return torch.minimum(boxes.clamp(min=0), upper)
+
+
 class BoxCoder:
     """Boxes <-> (dx, dy, dw, dh) deltas relative to reference boxes, scaled by ``weights``.
 

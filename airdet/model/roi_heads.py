@@ -6,11 +6,11 @@ from torch import Tensor, nn
 from torch.profiler import record_function
 from torchvision.ops import batched_nms, box_iou
 
-from .box_coding import BalancedSampler, BoxCoder, Matcher
+from .box_coding import BalancedSampler, BoxCoder, Matcher, clip_boxes
 from .losses import box_regression_loss, relation_classification_loss, select_hard_examples
+from .nms import first_per_group
 from .pre import BoxBranch
 from .relation_head import MultiRelationClassifier
-from .rpn import rank_within_groups
 
 
 class RelationROIHeads(nn.Module):
@@ -86,6 +86,13 @@ class RelationROIHeads(nn.Module):
             targets = (roi_labels, roi_targets, negative)
         return torch.cat(proposals), roi_branch, targets
 
+    def score(self, feats: Tensor, query_terms: tuple[Tensor, Tensor] | None, prototypes: Tensor,
+              roi_branch: Tensor) -> tuple[Tensor, Tensor]:
+        """The relation head on pooled ROIs: feats [R, C, a, a] (and the classifier's pooled query terms, or None),
+        prototypes [N, C, a, a], roi_branch [R] -> class logits [R, 2] and box deltas [R, 4]."""
+        return (self.classifier(feats, prototypes, roi_branch, query_terms),
+                self.box_branch(feats, prototypes, roi_branch))
+
     def forward(self, feats: Tensor, query_terms: tuple[Tensor, Tensor] | None, boxes: Tensor, roi_branch: Tensor,
                 prototypes: Tensor, query_index: Tensor, labels: Tensor, image_sizes: Tensor,
                 targets: tuple[Tensor, Tensor, Tensor] | None = None, score_threshold: float | None = None
@@ -105,14 +112,14 @@ class RelationROIHeads(nn.Module):
         Returns:
             (detections per image as dicts of boxes [D, 4] / scores [D] / labels [D], losses).
         """
-        logits = self.classifier(feats, prototypes, roi_branch, query_terms)
-        deltas = self.box_branch(feats, prototypes, roi_branch)
+        logits, deltas = self.score(feats, query_terms, prototypes, roi_branch)
         if targets is not None:
             roi_labels, roi_targets, negative = targets
             return [], self.losses(logits, deltas, roi_labels, roi_targets, query_index[roi_branch], negative)
         threshold = self.score_threshold if score_threshold is None else score_threshold
         with record_function("airdet.postprocess"):
-            return self.postprocess(logits, deltas, boxes, roi_branch, query_index, labels, image_sizes, threshold), {}
+            flat = self.postprocess(logits, deltas, boxes, roi_branch, query_index[roi_branch], image_sizes, threshold)
+        return split_by_image(*flat, labels, len(image_sizes)), {}
 
     def losses(self, logits: Tensor, deltas: Tensor, labels: Tensor, targets: Tensor, roi_query: Tensor,
                negative: Tensor) -> dict[str, Tensor]:
@@ -124,26 +131,39 @@ class RelationROIHeads(nn.Module):
             "loss_box_reg": box_regression_loss(deltas[fg], targets[fg], normalizer=int((~negative).sum())),
         }
 
-    def postprocess(self, logits: Tensor, deltas: Tensor, proposals: Tensor, roi_branch: Tensor,
-                    query_index: Tensor, labels: Tensor, image_sizes: Tensor, score_threshold: float
-                    ) -> list[dict[str, Tensor]]:
+    def postprocess(self, logits: Tensor, deltas: Tensor, proposals: Tensor, roi_branch: Tensor, roi_image: Tensor,
+                    image_sizes: Tensor, score_threshold: float | Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Scores >= score_threshold, per-class NMS and the top detections of each image, all branches at once.
 
-        Thresholding before NMS changes nothing above the threshold: a box is only suppressed by a higher-scoring
-        one, and the per-image cap keeps the highest scores.
+        Tensor operations only, so the ONNX class graph traces this same method. Thresholding before NMS changes
+        nothing above the threshold: a box is only suppressed by a higher-scoring one, and the per-image cap keeps
+        the highest scores.
+
+        Args:
+            logits, deltas: [R, 2], [R, 4] from ``score``; proposals [R, 4] XYXY in resized pixels.
+            roi_branch, roi_image: [R] the branch and the image of each ROI.
+            image_sizes: [B, 2] resized (h, w); score_threshold: a float or a 0-d tensor.
+
+        Returns:
+            boxes [D, 4], scores [D], branch [D], image [D], by decreasing score, at most ``detections_per_image``
+            per image.
         """
         scores = torch.softmax(logits, dim=1)[:, 1]
-        boxes = self.box_coder.decode_single(deltas, proposals)
-        roi_query = query_index[roi_branch]
-        hw = image_sizes[roi_query].to(boxes.dtype)
-        boxes = torch.minimum(boxes.clamp(min=0), torch.stack([hw[:, 1], hw[:, 0], hw[:, 1], hw[:, 0]], 1))
+        boxes = clip_boxes(self.box_coder.decode_single(deltas, proposals), image_sizes[roi_image])
         keep = torch.nonzero(scores >= score_threshold).squeeze(1)
-        # Per-class NMS: a branch is one (image, class) pair, so NMS within branches is NMS per class per image.
+        # Per-class NMS: a branch is one (image, class) pair, so NMS within branches is NMS per class per image;
+        # batched_nms returns its survivors by decreasing score.
         keep = keep[batched_nms(boxes[keep], scores[keep], roi_branch[keep], self.nms_thresh)]
-        order, rank = rank_within_groups(roi_query[keep])
-        keep = keep[order][rank < self.detections_per_image]
-        out = []
-        for b in range(len(image_sizes)):
-            k = keep[roi_query[keep] == b]
-            out.append({"boxes": boxes[k], "scores": scores[k], "labels": labels[roi_branch[k]]})
-        return out
+        keep = keep[first_per_group(roi_image[keep], image_sizes.shape[0], self.detections_per_image)]
+        return boxes[keep], scores[keep], roi_branch[keep], roi_image[keep]
+
+
+def split_by_image(boxes: Tensor, scores: Tensor, branch: Tensor, image: Tensor, labels: Tensor, num_images: int
+                   ) -> list[dict[str, Tensor]]:
+    """``RelationROIHeads.postprocess``' flat detections -> one dict per image of "boxes" [D, 4], "scores" [D] and
+    "labels" [D] (each branch's label in ``labels`` [N]), in score order."""
+    out = []
+    for b in range(num_images):
+        k = (image == b).nonzero().squeeze(1)
+        out.append({"boxes": boxes[k], "scores": scores[k], "labels": labels[branch[k]]})
+    return out

@@ -5,10 +5,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 from torchvision.models.detection.anchor_utils import AnchorGenerator
-from torchvision.ops import batched_nms, box_iou, remove_small_boxes
+from torchvision.ops import box_iou
 
-from .box_coding import BalancedSampler, BoxCoder, Matcher
+from .box_coding import BalancedSampler, BoxCoder, Matcher, clip_boxes
 from .losses import box_regression_loss, rpn_objectness_loss
+from .nms import DROPPED, nms_within_rows
 from .relations import init_linear
 
 
@@ -34,20 +35,6 @@ def cell_anchors(sizes: tuple[int, ...], aspect_ratios: tuple[float, ...], round
     ws = (s[None, :] / h_ratio[:, None]).reshape(-1)
     hs = (s[None, :] * h_ratio[:, None]).reshape(-1)
     return torch.stack([-ws, -hs, ws, hs], dim=1) / 2
-
-
-def rank_within_groups(groups: Tensor) -> tuple[Tensor, Tensor]:
-    """For rows already sorted by score, the order that groups them and each row's rank inside its group.
-
-    Returns (order, rank): ``groups[order]`` is non-decreasing, scores stay descending inside each group, and
-    ``rank[i]`` is the position of row ``order[i]`` within its group.
-    """
-    order = torch.argsort(groups, stable=True)
-    g = groups[order]
-    counts = torch.bincount(g)
-    starts = torch.cumsum(counts, 0) - counts
-    rank = torch.arange(len(g), device=groups.device) - starts[g]
-    return order, rank
 
 
 class SupportGuidedRPN(nn.Module):
@@ -104,13 +91,28 @@ class SupportGuidedRPN(nn.Module):
         self.nms_thresh = nms_thresh
         self.min_box_size = min_box_size
 
+    def predict(self, features: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The RPN's convs on fused maps [N, C, H, W] -> objectness [N, H*W*A], deltas [N, H*W*A, 4] and the map's
+        anchors [H*W*A, 4] (location-major, as ``anchor_grid``)."""
+        n, _, h, w = features.shape
+        t = F.relu(self.conv(features))
+        objectness = self.objectness(t).permute(0, 2, 3, 1).reshape(n, -1)
+        deltas = self.deltas(t).reshape(n, -1, 4, h, w).permute(0, 3, 4, 1, 2).reshape(n, -1, 4)
+        return objectness, deltas, anchor_grid(self.base_anchors, self.stride, h, w, self.anchor_offset)
+
+    def propose(self, features: Tensor, image_sizes: Tensor) -> tuple[Tensor, Tensor]:
+        """Inference: fused maps [N, C, H, W] and image sizes [N, 2] (or [1, 2] for branches of one image) ->
+        proposals [P, 4] XYXY in resized pixels and their branch [P], branch-major and by objectness within one."""
+        objectness, deltas, anchors = self.predict(features)
+        return self.select_proposals(anchors, objectness, deltas, image_sizes, "train" if self.training else "test")
+
     def forward(
         self,
         features: Tensor,
         image_sizes: Tensor,
         gt_boxes: list[Tensor] | None = None,
     ) -> tuple[list[Tensor], dict[str, Tensor]]:
-        """Propose boxes for every branch.
+        """Propose boxes for every branch (training, or inference with losses).
 
         Args:
             features: fused maps, [N, C, H, W], one per branch.
@@ -122,15 +124,12 @@ class SupportGuidedRPN(nn.Module):
             (proposals, losses): per branch [P_i, 4] XYXY boxes sorted by objectness (detached), and
             ``loss_rpn_cls`` / ``loss_rpn_box`` when gt_boxes is given (else empty).
         """
-        n, _, h, w = features.shape
-        t = F.relu(self.conv(features))
-        # [N, A, H, W] -> [N, H*W*A], matching anchor_grid's location-major order.
-        objectness = self.objectness(t).permute(0, 2, 3, 1).reshape(n, -1)
-        deltas = self.deltas(t).reshape(n, -1, 4, h, w).permute(0, 3, 4, 1, 2).reshape(n, -1, 4)
-        anchors = anchor_grid(self.base_anchors, self.stride, h, w, self.anchor_offset)
+        n = features.shape[0]
+        objectness, deltas, anchors = self.predict(features)
         mode = "train" if self.training else "test"
         # Faster R-CNN does not backprop through the proposals' coordinates.
-        proposals = self.select_proposals(anchors, objectness.detach(), deltas.detach(), image_sizes, mode)
+        boxes, branch = self.select_proposals(anchors, objectness.detach(), deltas.detach(), image_sizes, mode)
+        proposals = list(boxes.split(torch.bincount(branch, minlength=n).tolist()))
         losses: dict[str, Tensor] = {}
         if gt_boxes is not None:
             labels, targets = self.anchor_targets(anchors, gt_boxes)
@@ -161,24 +160,29 @@ class SupportGuidedRPN(nn.Module):
 
     def select_proposals(
         self, anchors: Tensor, objectness: Tensor, deltas: Tensor, image_sizes: Tensor, mode: str
-    ) -> list[Tensor]:
-        """Top-k, decode, clip, NMS and top-k again, for all branches at once (no loop over branches)."""
+    ) -> tuple[Tensor, Tensor]:
+        """Top-k, decode, clip, drop tiny boxes, NMS and top-k again, for all branches at once.
+
+        Tensor operations only (no loop over branches, no ``.tolist()``), so the ONNX class graph traces this same
+        method: objectness [N, M], deltas [N, M, 4], image_sizes [N, 2] or [1, 2] -> boxes [P, 4], branch [P].
+        """
         n, m = objectness.shape
+        # a constant when traced: the test-time short side (>= 100 px) gives far more anchors than pre_nms_top_n,
+        # which the ONNX engine checks before it runs the graph
         k = min(self.pre_nms_top_n[mode], m)
-        scores, idx = objectness.topk(k, dim=1)  # [N, k]
+        scores, idx = objectness.topk(k, dim=1)  # [N, k], descending
         boxes = self.box_coder.decode_single(deltas.gather(1, idx[..., None].expand(-1, -1, 4)).reshape(-1, 4),
                                              anchors[idx.reshape(-1)]).reshape(n, k, 4)
-        sizes = image_sizes.to(boxes.dtype)  # [N, 2] (h, w)
-        upper = torch.stack([sizes[:, 1], sizes[:, 0], sizes[:, 1], sizes[:, 0]], dim=1)[:, None]
-        boxes = torch.minimum(boxes.clamp(min=0), upper).reshape(-1, 4)
-        scores = scores.reshape(-1)
-        branch = torch.arange(n, device=boxes.device).repeat_interleave(k)
-        keep = remove_small_boxes(boxes, self.min_box_size)
-        keep = keep[batched_nms(boxes[keep], scores[keep], branch[keep], self.nms_thresh)]
-        order, rank = rank_within_groups(branch[keep])
-        keep = keep[order][rank < self.post_nms_top_n[mode]]
-        counts = torch.bincount(branch[keep], minlength=n).tolist()
-        return list(boxes[keep].split(counts))
+        boxes = clip_boxes(boxes, image_sizes[:, None])
+        # remove_small_boxes' rule; a dropped box suppresses nothing, as when it is removed before the NMS
+        wh = boxes[..., 2:] - boxes[..., :2]
+        small = (wh[..., 0] < self.min_box_size) | (wh[..., 1] < self.min_box_size)
+        scores = torch.where(small, torch.full_like(scores, DROPPED), scores)
+        kept = nms_within_rows(boxes, scores, self.nms_thresh)  # [N, k]
+        # the per-branch cap without a sort: a running count of survivors along each score-sorted row
+        rank = torch.cumsum(kept, dim=1) - 1
+        chosen = ((kept > 0) & (rank < self.post_nms_top_n[mode])).reshape(-1).nonzero().squeeze(1)
+        return boxes.reshape(-1, 4)[chosen], chosen // k
 
 
-__all__ = ["SupportGuidedRPN", "anchor_grid", "rank_within_groups"]
+__all__ = ["SupportGuidedRPN", "anchor_grid"]

@@ -16,27 +16,21 @@ from ..structures import ClassPrototypes
 
 
 class CompiledTorchEngine:
-    """``AirDet.detect``'s contract, with ``torch.compile(model.backbone)`` for the query images.
+    """``AirDet.detect`` with ``torch.compile(model.backbone)`` for the query images (an ``Engine``).
 
     Args:
         model: the model (not modified: the compiled wrapper shares its modules and weights).
         mode: inductor's mode ("default", "reduce-overhead", "max-autotune").
     """
 
+    name = "torch-compile"
+    support_backbone = None  # support crops keep the eager backbone: add_class never compiles
+
     def __init__(self, model: AirDet, mode: str = "default") -> None:
         self.model = model.eval()
         self.backbone = torch.compile(model.backbone, mode=mode, dynamic=False)
 
-    @torch.no_grad()
     def detect(self, images: list[Tensor], prototypes: ClassPrototypes, score_threshold: float | None = None
                ) -> list[dict]:
         """Detect all N classes of ``prototypes`` in every image ([3, H, W] RGB in [0, 1]); labels index them."""
-        m = self.model
-        b, n = len(images), len(prototypes)
-        dev = prototypes.roi.device
-        query_index = torch.arange(b, device=dev).repeat_interleave(n)
-        labels = torch.arange(n, device=dev).repeat(b)
-        batch, image_sizes, box_scales = m.transform(images)
-        feats = self.backbone(batch)
-        return m.forward_features(feats, image_sizes, box_scales, prototypes.index(labels), query_index, labels,
-                                  score_threshold=score_threshold)[0]
+        return self.model.detect(images, prototypes, score_threshold=score_threshold, backbone=self.backbone)

@@ -161,6 +161,7 @@ class OnnxRuntimeEngine:
             detections are the same while the memory stops growing with the class count.
     """
 
+    name = "onnxruntime"
     LEVELS = ("disable", "basic", "extended", "all")
 
     def __init__(self, model: AirDet, onnx_dir: str | Path, threads: int | None = None, optimization: str = "all",

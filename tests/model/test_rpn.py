@@ -1,6 +1,8 @@
 import torch
+from torchvision.ops import nms
 
-from airdet.model.rpn import SupportGuidedRPN, anchor_grid, rank_within_groups
+from airdet.model.nms import DROPPED, first_per_group, nms_within_rows
+from airdet.model.rpn import SupportGuidedRPN, anchor_grid
 
 
 def make_rpn(**kw):
@@ -19,12 +21,23 @@ def test_anchor_grid_is_location_major():
     torch.testing.assert_close(a[7], torch.tensor([-16.0, 0, 16, 32]))  # location (1, 0), second anchor
 
 
-def test_rank_within_groups():
-    groups = torch.tensor([1, 0, 1, 2, 0, 1])
-    order, rank = rank_within_groups(groups)
-    assert groups[order].tolist() == [0, 0, 1, 1, 1, 2]
-    assert order.tolist() == [1, 4, 0, 2, 5, 3]  # stable: score order kept inside groups
-    assert rank.tolist() == [0, 1, 0, 1, 2, 0]
+def test_first_per_group_keeps_the_first_rows_of_each_group_in_order():
+    groups = torch.tensor([1, 0, 1, 2, 0, 1, 1])
+    assert first_per_group(groups, 3, cap=2).tolist() == [True, True, True, True, True, False, False]
+    assert first_per_group(groups, 3, cap=0).tolist() == [False] * 7
+
+
+def test_nms_within_rows_equals_torchvision_nms_row_by_row():
+    torch.manual_seed(0)
+    xy = torch.rand(3, 40, 2) * 50
+    boxes = torch.cat([xy, xy + 5 + torch.rand(3, 40, 2) * 20], dim=2)
+    scores = torch.rand(3, 40)
+    scores[1, :5] = DROPPED  # dropped boxes neither survive nor suppress
+    kept = nms_within_rows(boxes, scores, 0.5)
+    for r in range(3):
+        valid = (scores[r] > -1e30).nonzero().squeeze(1)
+        want = valid[nms(boxes[r, valid], scores[r, valid], 0.5)]
+        assert sorted(kept[r].nonzero().squeeze(1).tolist()) == sorted(want.tolist())
 
 
 def test_proposals_per_branch_respect_top_n_and_image():
