@@ -21,11 +21,11 @@ demo: install
 	$(BIN)/airdet demo
 
 test: install
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest --durations=20
 
 # The quick tier for development: everything but the tests marked slow (make test runs them all, as CI does).
 test-quick: install
-	$(BIN)/python -m pytest -m "not slow"
+	$(BIN)/python -m pytest -m "not slow" --durations=10
 
 # The ROS 1 node's tests on Debian's ROS packages (as root): installs them, lets .venv see Debian's rospy, runs
 # tests/ros. `make test` skips the node test (with its reason) where rospy is not importable.

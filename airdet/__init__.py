@@ -8,7 +8,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.1.0"
+from .version import __version__
 __all__ = ["Detector", "Detections", "ClassPrototypes", "build_model", "__version__"]
 
 _LAZY = {"Detector": ".api", "Detections": ".structures", "ClassPrototypes": ".structures", "build_model": ".build"}

@@ -12,8 +12,8 @@ from .build import build_model
 from .checkpoint import load_checkpoint, model_fingerprint, save_checkpoint
 from .class_bank import BankEntry, ClassBank, SupportCrops
 from .config import AirDetConfig, load_config
-from .data.support import support_tensors
-from .io import ImageLike, load_image
+from .defaults import SCORE_THRESHOLD
+from .images import ImageLike, load_image, support_tensors
 from .model.airdet import AirDet
 from .model.transform import to_unit_float
 from .runtime.engine import ENGINES, Engine, open_engine
@@ -95,19 +95,24 @@ class Detector:
 
     @classmethod
     def from_pretrained(cls, name: str = "airdet_lite0", device: str | torch.device = "cpu", engine: str = "torch",
-                        onnx_dir: str | Path | None = None) -> Detector:
+                        onnx_dir: str | Path | None = None, overrides: list[str] | None = None) -> Detector:
         """The trained model that ships with the package (``airdet_lite0``: trained on the synthetic benchmark's
-        base classes, see docs/results.md). Works offline."""
+        base classes, see docs/results.md). Works offline. ``overrides``: inference settings, as in
+        ``from_checkpoint``."""
         from .pretrained import pretrained_path
 
-        return cls.from_checkpoint(pretrained_path(name), device, engine=engine, onnx_dir=onnx_dir)
+        return cls.from_checkpoint(pretrained_path(name), device, engine=engine, onnx_dir=onnx_dir,
+                                   overrides=overrides)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", verify: bool = True,
-                        engine: str = "torch", onnx_dir: str | Path | None = None) -> Detector:
+                        engine: str = "torch", onnx_dir: str | Path | None = None,
+                        overrides: list[str] | None = None) -> Detector:
         """A detector from a safetensors checkpoint and the JSON config beside it (whose SHA-256 of the weights is
-        checked; ``verify=False`` loads changed weights anyway, with a warning). Raises CheckpointError."""
-        model, cfg = load_checkpoint(path, device, verify=verify)
+        checked; ``verify=False`` loads changed weights anyway, with a warning). ``overrides``: dotted
+        ``key=value`` config changes applied before the model is built (inference settings such as
+        ``model.rpn.post_nms_top_n_test=50``). Raises CheckpointError."""
+        model, cfg = load_checkpoint(path, device, verify=verify, overrides=overrides)
         det = cls(model, cfg, device, engine, onnx_dir)
         det.model_name = f"{cfg.name} ({Path(path).name})"
         return det
@@ -218,7 +223,7 @@ class Detector:
         else:
             self._bank.replace_all(entries)
 
-    def detect(self, image: ImageLike, score_threshold: float = 0.3) -> Detections:
+    def detect(self, image: ImageLike, score_threshold: float = SCORE_THRESHOLD) -> Detections:
         """Detect every registered class in one image.
 
         Args:
@@ -231,7 +236,7 @@ class Detector:
         """
         return self.detect_batch([image], score_threshold)[0]
 
-    def detect_batch(self, images: Sequence[ImageLike], score_threshold: float = 0.3) -> list[Detections]:
+    def detect_batch(self, images: Sequence[ImageLike], score_threshold: float = SCORE_THRESHOLD) -> list[Detections]:
         """``detect`` for several images at once (an empty list gives an empty list)."""
         if images is None or isinstance(images, (str, bytes)) or not isinstance(images, Sequence):
             raise ValueError(f"images: expected a list of images, got {type(images).__name__}")
@@ -240,7 +245,7 @@ class Detector:
         return self.detect_torch([to_unit_float(t, self.device) for t in tensors], score_threshold)
 
     @torch.no_grad()
-    def detect_torch(self, images: Tensor | list[Tensor], score_threshold: float = 0.3) -> list[Detections]:
+    def detect_torch(self, images: Tensor | list[Tensor], score_threshold: float = SCORE_THRESHOLD) -> list[Detections]:
         """Batched detection on tensors: [B, 3, H, W] or a list of [3, H_i, W_i], RGB floats in [0, 1].
 
         Args:
@@ -265,3 +270,20 @@ class Detector:
         results = self._engine.detect(images, prototypes, score_threshold=float(score_threshold))
         return [Detections(d["boxes"].cpu().numpy().astype(np.float32), d["scores"].cpu().numpy().astype(np.float32),
                            d["labels"].cpu().numpy().astype(np.int64), list(names)) for d in results]
+
+
+def open_detector(checkpoint: str | Path | None = None, preset: str | None = None, device: str = "cpu",
+                  engine: str = "torch", onnx_dir: str | Path | None = None,
+                  overrides: list[str] | None = None) -> Detector:
+    """The detector the shell's model options name: a checkpoint, a preset (untrained heads) or, with neither, the
+    shipped ``airdet_lite0`` (the one fallback of every command); ``engine``, ``onnx_dir`` and config
+    ``overrides`` as in ``Detector``."""
+    if checkpoint and preset:
+        raise ValueError("give --checkpoint or --preset, not both")
+    if onnx_dir and engine != "onnxruntime":
+        raise ValueError("--onnx-dir goes with --engine onnxruntime")
+    if checkpoint:
+        return Detector.from_checkpoint(checkpoint, device, engine=engine, onnx_dir=onnx_dir, overrides=overrides)
+    if preset:
+        return Detector.from_preset(preset, device, overrides=overrides, engine=engine, onnx_dir=onnx_dir)
+    return Detector.from_pretrained("airdet_lite0", device, engine=engine, onnx_dir=onnx_dir, overrides=overrides)

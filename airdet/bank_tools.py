@@ -13,24 +13,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from .class_bank import BankEntry, ClassBank, ClassBankError
-from .io import atomic_write_bytes
-
-
-def open_detector(checkpoint: str | None = None, preset: str | None = None, device: str = "cpu",
-                  engine: str = "torch", onnx_dir: str | None = None) -> Any:
-    """The detector a bank belongs to: a checkpoint, a preset (untrained heads) or, with neither, the shipped
-    ``airdet_lite0``; ``engine`` / ``onnx_dir`` as in ``Detector``."""
-    from .api import Detector
-
-    if checkpoint and preset:
-        raise ValueError("give --checkpoint or --preset, not both")
-    if onnx_dir and engine != "onnxruntime":
-        raise ValueError("--onnx-dir goes with --engine onnxruntime")
-    if checkpoint:
-        return Detector.from_checkpoint(checkpoint, device, engine=engine, onnx_dir=onnx_dir)
-    if preset:
-        return Detector.from_preset(preset, device, engine=engine, onnx_dir=onnx_dir)
-    return Detector.from_pretrained("airdet_lite0", device, engine=engine, onnx_dir=onnx_dir)
+from .images import atomic_write_bytes
 
 
 def load_bank_into(det: Any, bank: str | Path, create: bool = False) -> None:
@@ -177,5 +160,5 @@ def contact_sheet(entries: list[BankEntry], out: str | Path, thumb: int = 128, t
     return Path(out)
 
 
-__all__ = ["open_detector", "load_bank_into", "persist_bank", "add_and_persist", "parse_box", "add_from_coco", "bank_entries", "remove_from_bank",
+__all__ = ["load_bank_into", "persist_bank", "add_and_persist", "parse_box", "add_from_coco", "bank_entries", "remove_from_bank",
            "contact_sheet", "ClassBankError"]

@@ -14,7 +14,7 @@ from torch import nn
 
 from .build import build_model
 from .config import AirDetConfig, ConfigError, config_to_dict, load_config
-from .io import atomic_write_bytes
+from .images import atomic_write_bytes
 from .model.airdet import AirDet
 
 FORMAT = "airdet-checkpoint/1"
@@ -123,9 +123,13 @@ def _config_of(path: Path, blob_sha256: str, verify: bool) -> dict:
     return cfg
 
 
-def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", verify: bool = True
-                    ) -> tuple[AirDet, AirDetConfig]:
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", verify: bool = True,
+                    overrides: list[str] | None = None) -> tuple[AirDet, AirDetConfig]:
     """Build the model its config describes and load its weights, after checking them.
+
+    ``overrides`` (dotted ``key=value``, as in ``load_config``) change the stored config before the model is built:
+    inference settings such as ``model.rpn.post_nms_top_n_test=50``; one that changes the architecture is refused
+    when the weights do not fit it.
 
     The weights' SHA-256 must match the one recorded in the JSON beside them (``verify=False`` loads them anyway,
     with a warning); a checkpoint with no JSON must embed its config (``save_checkpoint`` always does).
@@ -145,7 +149,7 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", verify
         raise CheckpointError(f"{path} is not a readable safetensors checkpoint ({e})") from e
     cfg_dict = _config_of(path, hashlib.sha256(blob).hexdigest(), verify)
     try:
-        cfg = load_config(cfg_dict)
+        cfg = load_config(cfg_dict, overrides)
     except (ConfigError, TypeError, ValueError, AttributeError, FileNotFoundError) as e:
         raise CheckpointError(f"the config of {path} does not fit this version of airdet: {e}") from e
     cfg.model.backbone.weights = None  # the checkpoint carries the backbone's weights

@@ -20,7 +20,7 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import load as load_safetensors
 from safetensors.torch import save as save_safetensors
 
-from .io import atomic_write_bytes
+from .images import atomic_write_bytes
 from .structures import ClassPrototypes
 
 FORMAT = "airdet-classes/1"

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
 import yaml
+from .defaults import EVAL_SCORE_THRESHOLD
 
 PRESET_DIR = Path(__file__).parent / "presets"
 
@@ -64,7 +65,7 @@ class HeadConfig:
     positive_fraction: float = 0.5
     max_background: int = 64
     bbox_reg_weights: tuple[float, ...] = (10.0, 10.0, 5.0, 5.0)
-    score_threshold: float = 0.05  # default of AirDet.detect; Detector.detect passes its own
+    score_threshold: float = EVAL_SCORE_THRESHOLD  # AirDet.detect's; Detector.detect passes SCORE_THRESHOLD
     nms_thresh: float = 0.5
     detections_per_image: int = 100
     # Inference works through the classes and ROIs in chunks of these sizes (0: all at once). The same numbers

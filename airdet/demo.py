@@ -11,18 +11,18 @@ from pathlib import Path
 
 import numpy as np
 
+from .defaults import EVAL_SCORE_THRESHOLD, SCORE_THRESHOLD
 from .data.dataset import DatasetError, load_coco
 from .data.support import SupportShot
-from .io import atomic_write_bytes
+from .images import atomic_write_bytes
 from .pretrained import DEMO_SET
 
-# AP is computed on every detection down to this score (the evaluation protocol's default), so that the
-# precision-recall curve is complete; the drawing threshold only decides what the annotated images show.
-AP_SCORE_THRESHOLD = 0.05
+# AP is computed on every detection down to EVAL_SCORE_THRESHOLD (airdet.defaults says why); the drawing threshold
+# only decides what the annotated images show.
 
 
 def run_demo(checkpoint: str | Path | None = None, demo_dir: str | Path = DEMO_SET,
-             out_dir: str | Path = "outputs/demo", shots: int = 3, device: str = "cpu", score_threshold: float = 0.3, verbose: bool = True) -> dict:
+             out_dir: str | Path = "outputs/demo", shots: int = 3, device: str = "cpu", score_threshold: float = SCORE_THRESHOLD, verbose: bool = True) -> dict:
     """Run the demo; returns ``{"ap50", "ap", "ap50_per_class", "ms_per_image", ...}``.
 
     Args:
@@ -67,7 +67,7 @@ def run_demo(checkpoint: str | Path | None = None, demo_dir: str | Path = DEMO_S
 
     say(f"[airdet demo] registering {len(plan)} classes from {shots} shots each, then detecting in "
         f"{len(queries.images)} images")
-    results, _, t_register = run_group(det, queries, supports, plan, EvalConfig(score_threshold=AP_SCORE_THRESHOLD),
+    results, _, t_register = run_group(det, queries, supports, plan, EvalConfig(score_threshold=EVAL_SCORE_THRESHOLD),
                                        progress=verbose, on_image=draw)
     t_add = t_register / len(plan)
     cat_ids = sorted(queries.categories)
@@ -86,7 +86,7 @@ def run_demo(checkpoint: str | Path | None = None, demo_dir: str | Path = DEMO_S
     say(f"{'all (mean)':<{width}}  {stats['AP50']:5.1f}   (AP {stats['AP']:.1f}, AP75 {stats['AP75']:.1f})")
     say(f"\nAP50: average precision (COCO, pycocotools) at box IoU >= 0.5, in percent (0-100; 100 = every object "
         f"found, ranked above every false detection); AP averages IoU 0.5-0.95. AP uses every detection scoring "
-        f">= {AP_SCORE_THRESHOLD}; the images show only those >= {score_threshold}.")
+        f">= {EVAL_SCORE_THRESHOLD}; the images show only those >= {score_threshold}.")
     say(f"[airdet demo] {ms:.0f} ms per image ({len(cat_ids)} classes, {device}, after the first image), "
         f"{t_add * 1000:.0f} ms per class registration; annotated images and demo_results.json in {out}")
     return summary

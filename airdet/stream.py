@@ -8,6 +8,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
 
+from .defaults import SCORE_THRESHOLD
 from .sinks import FrameResult, Sink
 from .sources import SourceError
 from .track import Tracker
@@ -71,7 +72,7 @@ def _close_all(things: list[Any]) -> None:
         raise first
 
 
-def run_stream(detector: Any, source: Any, sinks: list[Sink], score_threshold: float = 0.3,
+def run_stream(detector: Any, source: Any, sinks: list[Sink], score_threshold: float = SCORE_THRESHOLD,
                max_fps: float | None = None, tracker: Tracker | None = None, progress: bool = True,
                max_frames: int | None = None) -> StreamSummary:
     """Detect in every frame of ``source`` and hand each result to every sink.

@@ -4,7 +4,7 @@
 # (3 shots, 5 support groups, the first 100 test images) and on the demo set. Results: docs/results.md.
 #   bash benchmarks/ab_heads.sh [BENCH_DIR] [RUN_DIR]
 # BENCH_DIR: a default benchmark (built here if missing: airdet bench build --preset default, ~9 min, apt packages
-# in docs/benchmark.md). RUN_DIR: outside the repository; a run that is already there is resumed, not restarted.
+# in docs/synthetic-benchmark.md). RUN_DIR: outside the repository; a run that is already there is resumed, not restarted.
 set -euo pipefail
 B=${1:-$HOME/.cache/airdet/synth_default}
 R=${2:-$HOME/.cache/airdet/runs}

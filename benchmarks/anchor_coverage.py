@@ -23,8 +23,8 @@ import torch
 from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.ops import box_iou
 
-from airdet.bench.build import SPLITS
-from airdet.bench.synthetic import SyntheticEpisodes
+from airdet.synth.build import SPLITS
+from airdet.synth.synthetic import SyntheticEpisodes
 from airdet.config import load_config
 from airdet.data.dataset import load_coco
 from airdet.model.rpn import anchor_grid

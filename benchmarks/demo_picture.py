@@ -16,7 +16,7 @@ from pathlib import Path
 from PIL import Image
 
 from airdet.demo import run_demo
-from airdet.io import atomic_write_bytes
+from airdet.images import atomic_write_bytes
 
 
 def tile(paths: list[Path], width: int, columns: int = 2) -> Image.Image:

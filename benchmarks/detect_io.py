@@ -23,7 +23,7 @@ import torch
 
 from airdet import Detector
 from airdet.data.dataset import load_coco
-from airdet.io import load_image
+from airdet.images import load_image
 from airdet.pretrained import pretrained_path
 from airdet.sinks import BagSink, CocoResultsSink, JsonlSink, VideoSink
 from airdet.sources import BagSource, VideoFile

@@ -19,7 +19,7 @@ import torch
 
 from airdet import Detector
 from airdet.baselines import FeatureMatcher, TemplateMatcher
-from airdet.bench.shapes import make_coco
+from airdet.synth.shapes import make_coco
 from airdet.data.dataset import load_coco
 from airdet.engine.evaluate import EvalConfig, evaluate
 

@@ -23,9 +23,9 @@ from airdet.build import build_model
 from airdet.checkpoint import load_checkpoint
 from airdet.config import load_config
 from airdet.data.dataset import load_coco
-from airdet.data.support import support_tensors
+from airdet.images import support_tensors
 from airdet.engine.health import ModuleHealth
-from airdet.io import load_image
+from airdet.images import load_image
 from airdet.model.transform import to_unit_float
 from airdet.pretrained import DEMO_SET
 

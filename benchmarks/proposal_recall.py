@@ -19,7 +19,7 @@ from torchvision.ops import box_iou
 
 from airdet import Detector
 from airdet.data.dataset import load_coco
-from airdet.io import load_image
+from airdet.images import load_image
 from airdet.model.transform import to_unit_float
 
 BUCKETS = (("small", 0.0, 32.0 ** 2), ("medium", 32.0 ** 2, 96.0 ** 2), ("large", 96.0 ** 2, float("inf")))

@@ -16,7 +16,7 @@ from pathlib import Path
 import torch
 from torch.utils.data import DataLoader
 
-from airdet.bench.synthetic import SyntheticEpisodes
+from airdet.synth.synthetic import SyntheticEpisodes
 from airdet.data.episodes import EpisodeSampler, collate_episodes
 
 

@@ -21,7 +21,7 @@ import torch
 from airdet.data.dataset import load_coco
 from airdet.data.support import SupportPool
 from airdet.engine.evaluate import EvalConfig, run_group, sample_support_group
-from airdet.io import atomic_write_bytes
+from airdet.images import atomic_write_bytes
 
 SETS = ("indomain_instance", "crossdomain_instance", "indomain_category", "crossdomain_category")
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from airdet.data.dataset import load_coco
 from airdet.engine.coco_metrics import coco_metrics
-from airdet.io import atomic_write_bytes
+from airdet.images import atomic_write_bytes
 
 SETS = ("indomain_instance", "crossdomain_instance", "indomain_category", "crossdomain_category")
 SET_TITLES = {"indomain_instance": "in-domain, instance", "crossdomain_instance": "cross-domain (photos), instance",

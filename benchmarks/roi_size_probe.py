@@ -22,7 +22,7 @@ from proposal_recall import BUCKETS, size_bucket
 
 from airdet import Detector
 from airdet.data.dataset import load_coco
-from airdet.io import load_image
+from airdet.images import load_image
 from airdet.model.transform import to_unit_float
 
 

@@ -40,7 +40,7 @@ def main() -> None:
     from std_msgs.msg import String
 
     from airdet.data.dataset import load_coco
-    from airdet.io import load_image
+    from airdet.images import load_image
     from airdet.ros.node import detection_message_classes
 
     with socket.socket() as s:

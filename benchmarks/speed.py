@@ -28,7 +28,7 @@ from airdet import Detector
 from airdet.bank_tools import coco_shots as bank_shots
 from airdet.build import build_model
 from airdet.config import load_config, preset_names
-from airdet.io import load_image
+from airdet.images import load_image
 from airdet.pretrained import DEMO_SET
 
 STAGES = ("backbone", "fusion", "rpn", "pooling", "head", "postprocess")

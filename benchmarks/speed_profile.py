@@ -26,7 +26,7 @@ from torch.profiler import ProfilerActivity, profile
 
 from airdet import Detector
 from airdet.data.dataset import load_coco
-from airdet.io import load_image
+from airdet.images import load_image
 from airdet.model.transform import to_unit_float
 from airdet.pretrained import DEMO_SET
 

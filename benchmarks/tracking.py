@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from airdet import Detector
 from airdet.data.dataset import load_coco
-from airdet.io import load_image
+from airdet.images import load_image
 from airdet.pretrained import pretrained_path
 from airdet.structures import Detections
 from airdet.track import Tracker

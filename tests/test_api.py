@@ -8,6 +8,7 @@ from safetensors import safe_open
 
 from airdet import Detections, Detector
 from airdet.class_bank import ClassBankError
+from airdet.images import load_image
 from tests.conftest import build_tiny, tiny_config
 
 
@@ -120,14 +121,29 @@ def test_gray_rgba_16bit_pil_and_paths_are_converted(det, rng, tmp_path):
     pil16 = Image.fromarray(rng.integers(0, 65535, (120, 160), dtype=np.uint16))
     det.add_class("mixed", [gray, rgba, deep, str(tmp_path / "a.png"), tmp_path / "g.jpg", pil16],
                   [[0, 0, 50, 50]] * 6)
-    assert det.classes == ["mixed"]
-    for q in (gray, rgba, deep, Image.fromarray(rgba), str(tmp_path / "g.jpg")):
-        assert isinstance(det.detect(q, score_threshold=0.0), Detections)
+    assert det.classes == ["mixed"] and det.class_entries()[0].shots == 6
+    # each form is converted to the RGB uint8 image it stands for, so it detects exactly what that image does
+    as_rgb = {"gray": np.repeat(gray[..., None], 3, axis=2), "rgba": rgba[..., :3],
+              "deep": (deep.astype(np.float64) * 255 / 65535).round().astype(np.uint8)}
+    for q, want in ((gray, as_rgb["gray"]), (rgba, as_rgb["rgba"]), (Image.fromarray(rgba), as_rgb["rgba"]),
+                    (deep, None), (str(tmp_path / "g.jpg"), np.asarray(Image.open(tmp_path / "g.jpg").convert("RGB")))):
+        got = load_image(q)
+        assert got.dtype == np.uint8 and got.shape == (120, 160, 3)
+        if want is None:  # 16-bit: rescaled to the full 8-bit range, within rounding
+            assert np.abs(got.astype(int) - as_rgb["deep"].astype(int)).max() <= 1
+            continue
+        assert np.array_equal(got, want)
+        a, b = det.detect(q, score_threshold=0.0), det.detect(want, score_threshold=0.0)
+        assert isinstance(a, Detections) and np.array_equal(a.boxes_xyxy, b.boxes_xyxy)
 
 
 def test_single_image_and_box_shorthand(det, rng):
-    det.add_class("one", img(rng), [10, 10, 50, 60])
-    assert det.classes == ["one"]
+    image = img(rng)
+    det.add_class("one", image, [10, 10, 50, 60])
+    det.add_class("listed", [image], [[10, 10, 50, 60]])
+    one, listed = det.class_entries()
+    assert det.classes == ["one", "listed"] and one.shots == 1 and len(one.supports.crops) == 1
+    assert torch.equal(one.prototype.roi, listed.prototype.roi)  # the shorthand is the one-shot list
 
 
 def test_class_bank_round_trip(det, rng, tmp_path):

@@ -48,11 +48,31 @@ def test_corrupt_and_foreign_checkpoints_are_refused(tmp_path):
         load_checkpoint(other)
 
 
+class _Touch:
+    """Unpickling this creates a file: proof that a pickle was executed."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        import pathlib
+
+        return (pathlib.Path.touch, (pathlib.Path(self.path),))
+
+
 def test_pickle_files_are_never_loaded(tmp_path):
-    path = tmp_path / "evil.safetensors"
-    torch.save({"x": torch.zeros(1)}, path)  # a pickle with a safetensors name
-    with pytest.raises(CheckpointError):
-        load_checkpoint(path)
+    import pickle
+
+    witness = tmp_path / "unpickled"
+    for name, write in (("evil.safetensors", lambda p: p.write_bytes(pickle.dumps(_Touch(witness)))),
+                        ("torch.safetensors", lambda p: torch.save({"x": _Touch(witness)}, p))):
+        path = tmp_path / name  # a pickle with a safetensors name
+        write(path)
+        with pytest.raises(CheckpointError, match="not a readable safetensors"):
+            load_checkpoint(path)
+        assert not witness.exists(), f"{name} was unpickled"
+    pickle.loads(pickle.dumps(_Touch(witness)))  # the witness works: unpickling does create it
+    assert witness.exists()
 
 
 def test_fingerprint_does_not_depend_on_the_thread_count(tmp_path):

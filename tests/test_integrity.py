@@ -21,11 +21,11 @@ from PIL import Image
 from safetensors.torch import load as load_st
 from safetensors.torch import save as save_st
 
-from airdet import io as airdet_io
+from airdet import images as airdet_io
 from airdet.api import Detector
 from airdet.checkpoint import CheckpointError, config_path, load_checkpoint
 from airdet.class_bank import ClassBankError
-from airdet.io import load_image
+from airdet.images import load_image
 from airdet.structures import check_box, check_score_threshold
 from tests.conftest import build_tiny, tiny_config
 
@@ -223,7 +223,7 @@ def test_mutated_checkpoints_raise_only_checkpoint_errors(saved, tmp_path_factor
 WRITER = """
 import sys
 from pathlib import Path
-from airdet.io import atomic_write_bytes
+from airdet.images import atomic_write_bytes
 target, a, b = Path(sys.argv[1]), Path(sys.argv[2]).read_bytes(), Path(sys.argv[3]).read_bytes()
 print("ready", flush=True)
 i = 0

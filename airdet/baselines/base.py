@@ -7,8 +7,9 @@ import numpy as np
 import torch
 from torchvision.ops import batched_nms
 
+from ..defaults import SCORE_THRESHOLD
 from ..class_bank import ClassBank
-from ..io import ImageLike, load_image
+from ..images import ImageLike, load_image
 from ..structures import Detections, check_box, check_score_threshold
 
 
@@ -40,7 +41,7 @@ class SupportMatcher:
     def remove_class(self, name: str) -> None:
         self._bank.remove(name)
 
-    def detect(self, image: ImageLike, score_threshold: float = 0.3) -> Detections:
+    def detect(self, image: ImageLike, score_threshold: float = SCORE_THRESHOLD) -> Detections:
         check_score_threshold(score_threshold)
         classes = {name: encoded for name, encoded, _ in self._bank.items()}
         if not classes:

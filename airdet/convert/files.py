@@ -17,7 +17,7 @@ from torch import Tensor
 from ..build import build_model
 from ..checkpoint import save_checkpoint
 from ..config import load_config
-from ..io import atomic_write_bytes, file_sha256
+from ..images import atomic_write_bytes, file_sha256
 from . import release as rel
 from .safe_pickle import load_array_pickle
 

@@ -15,11 +15,11 @@ import torch
 from torch import Tensor
 from torch.utils.data import Dataset, Sampler
 
-from ..io import load_image
+from ..images import load_image, support_tensors
 from ..model.transform import to_unit_float
 from .base_set import QueryRecord
 from .dataset import DatasetError, DetectionDataset
-from .support import SupportPool, support_tensors
+from .support import SupportPool
 
 
 class EpisodeSampler(Sampler):

@@ -14,9 +14,10 @@ from typing import Protocol
 
 import numpy as np
 
+from ..defaults import EVAL_SCORE_THRESHOLD, SCORE_THRESHOLD
 from ..data.dataset import DatasetError, DetectionDataset
 from ..data.support import SupportPool, SupportShot, load_support_file
-from ..io import load_image
+from ..images import load_image
 from ..structures import Detections
 from .coco_metrics import METRICS, coco_metrics, pr_curve
 
@@ -28,7 +29,7 @@ class FewShotMethod(Protocol):
 
     def remove_class(self, name: str) -> None: ...
 
-    def detect(self, image, score_threshold: float = 0.3) -> Detections: ...
+    def detect(self, image, score_threshold: float = SCORE_THRESHOLD) -> Detections: ...
 
 
 @dataclass
@@ -37,7 +38,7 @@ class EvalConfig:
 
     shots: list[int] = field(default_factory=lambda: [1, 2, 3, 5])
     seeds: list[int] = field(default_factory=lambda: list(range(5)))
-    score_threshold: float = 0.05
+    score_threshold: float = EVAL_SCORE_THRESHOLD  # airdet.defaults says why not SCORE_THRESHOLD
     max_dets: int = 100
     min_support_area: float = 0.0
 

@@ -40,7 +40,7 @@ from torch import Tensor
 from torch.utils.data import Dataset
 
 from ..data.episodes import branch_targets
-from ..io import atomic_write_bytes, file_sha256
+from ..images import atomic_write_bytes, file_sha256
 from ..model.airdet import shot_kernels
 from ..model.backbones.base import Backbone
 from ..model.transform import ImageTransform, to_unit_float
@@ -131,7 +131,7 @@ def _init_worker(bench_dir: str, spec: CacheSpec, backbone_file: str, backbone_n
     torch.set_num_threads(1)  # one core per worker: the workers are the parallelism
     import warnings
 
-    from ..bench.synthetic import SyntheticEpisodes
+    from ..synth.synthetic import SyntheticEpisodes
     from ..build import build_backbone
 
     with warnings.catch_warnings():  # the weights are loaded just below
@@ -163,7 +163,7 @@ def render_cache_scene(episodes, classes: np.ndarray, spec: CacheSpec, i: int) -
     Like ``SyntheticEpisodes.query_scene``: 1-2 instances of the positive class and 0-3 unannotated distractors;
     the positive classes cycle through the cached classes so each has the same number of scenes.
     """
-    from ..bench.scenes import compose
+    from ..synth.scenes import compose
 
     rng = np.random.default_rng([spec.seed, SCENE_TAG, i])
     positive = int(classes[i % len(classes)])
@@ -180,8 +180,8 @@ def render_cache_scene(episodes, classes: np.ndarray, spec: CacheSpec, i: int) -
 def render_cache_shot(episodes, spec: CacheSpec, cls: int, j: int) -> tuple[Tensor, Tensor]:
     """Support shot ``j`` of class ``cls``: (crop [3, S, S] uint8, box [4] in crop pixels), rendered as
     ``SyntheticEpisodes.render_supports`` does, from its own random stream."""
-    from ..bench.scenes import compose
-    from ..data.support import support_tensors
+    from ..synth.scenes import compose
+    from ..images import support_tensors
 
     rng = np.random.default_rng([spec.seed, SHOT_TAG, int(cls), j])
     scene, placed = compose(rng, [(episodes.assets[int(cls)], 0)], episodes.backgrounds, *episodes.scene_size,

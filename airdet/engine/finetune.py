@@ -17,7 +17,7 @@ from ..data.base_set import prepare_base_set
 from ..data.dataset import DatasetError, DetectionDataset, load_coco
 from ..data.episodes import EpisodeDataset
 from ..data.support import SupportPool
-from ..io import atomic_write_bytes
+from ..images import atomic_write_bytes
 from .train import train
 
 

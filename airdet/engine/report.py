@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import atomic_write_bytes
+from ..images import atomic_write_bytes
 
 
 def report_markdown(report: dict, title: str = "Few-shot evaluation") -> str:

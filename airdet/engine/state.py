@@ -17,7 +17,7 @@ from safetensors.torch import load as load_safetensors
 from safetensors.torch import save as save_safetensors
 
 from ..config import ConfigError, config_differences, config_to_dict, load_config
-from ..io import atomic_write_bytes
+from ..images import atomic_write_bytes
 
 POINTER = "last_checkpoint"
 # Keys a resumed run may change: where and how often it writes, how long it runs, how it loads data.

@@ -231,7 +231,7 @@ def _load_initial_weights(model: AirDet, path: str | Path) -> str:
         ValueError: its parameters are not this model's (another preset, other module switches), named.
     """
     from ..checkpoint import load_checkpoint
-    from ..io import file_sha256
+    from ..images import file_sha256
 
     path = Path(path)
     if not path.is_file():

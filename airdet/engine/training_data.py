@@ -30,7 +30,7 @@ def base_class_ids(ds: DetectionDataset, cfg: AirDetConfig) -> list[int]:
 def build_episodes(cfg: AirDetConfig, info: DistInfo | None = None) -> tuple[EpisodeDataset, str]:
     d = cfg.data
     if d.synthetic:
-        from ..bench.synthetic import SyntheticEpisodes
+        from ..synth.synthetic import SyntheticEpisodes
 
         if not (Path(d.synthetic) / "splits.json").is_file():
             raise DatasetError(f"data.synthetic={d.synthetic!r} is not a built benchmark (no splits.json); "

@@ -16,9 +16,11 @@ from typing import Any
 
 import numpy as np
 
+from ..defaults import SCORE_THRESHOLD
+from ..slot import FrameSlot
 from ..api import Detector
 from ..bank_tools import add_and_persist, persist_bank
-from ..io import load_image
+from ..images import load_image
 from ..structures import Detections
 from ..visualize import draw_detections
 
@@ -57,13 +59,12 @@ class DetectorNode:
         score_threshold: reported detections score at least this.
     """
 
-    def __init__(self, detector: Detector, bank: str | Path | None = None, score_threshold: float = 0.3) -> None:
+    def __init__(self, detector: Detector, bank: str | Path | None = None, score_threshold: float = SCORE_THRESHOLD) -> None:
         self.detector = detector
         self.bank = Path(bank) if bank else None
         self.score_threshold = score_threshold
         self.stats = Stats()
-        self._cond = threading.Condition()
-        self._slot: tuple[np.ndarray, Any, str] | None = None
+        self._slot: FrameSlot[tuple[np.ndarray, Any, str]] = FrameSlot()
         self._last_frame: np.ndarray | None = None
         self._model = threading.Lock()  # detect and add_class never run at once
         if self.bank and self.bank.exists():
@@ -71,23 +72,16 @@ class DetectorNode:
 
     def submit(self, image: np.ndarray, stamp: Any = None, frame_id: str = "") -> None:
         """A new frame (from the subscriber's thread): replaces, and counts as dropped, one not yet processed."""
-        with self._cond:
-            self.stats.received += 1
-            if self._slot is not None:
-                self.stats.dropped += 1
-            self._slot = (image, stamp, frame_id)
-            self._last_frame = image
-            self._cond.notify()
+        self._last_frame = image
+        self._slot.put((image, stamp, frame_id))
+        self.stats.received, self.stats.dropped = self._slot.posted, self._slot.dropped
 
     def step(self, timeout: float = 0.5) -> Processed | None:
         """Process the newest frame (waiting up to ``timeout`` s for one). None if no frame or no class."""
-        with self._cond:
-            if self._slot is None:
-                self._cond.wait(timeout)
-            if self._slot is None:
-                return None
-            image, stamp, frame_id = self._slot
-            self._slot = None
+        item = self._slot.take(timeout)
+        if item is None:
+            return None
+        _, (image, stamp, frame_id) = item
         if not self.detector.classes:
             return None
         with self._model:

@@ -23,6 +23,7 @@ import rospy
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import String
 
+from ..defaults import SCORE_THRESHOLD
 from ..sinks.ros_messages import DETECTION_ARRAY, typestore
 from ..sources.rosbag import COMPRESSED, IMAGE, decode_image
 from .core import DetectorNode, Processed
@@ -68,13 +69,13 @@ def main() -> None:
         import torch
 
         torch.set_num_threads(threads)
-    from ..bank_tools import open_detector
+    from ..api import open_detector
 
     topic = rospy.get_param("~image_topic", "/camera/image_raw")
     compressed = bool(rospy.get_param("~compressed", topic.rstrip("/").endswith("compressed")))
     det = open_detector(rospy.get_param("~checkpoint", "") or None, None, rospy.get_param("~device", "cpu"),
                         rospy.get_param("~engine", "torch"), rospy.get_param("~onnx_dir", "") or None)
-    core = DetectorNode(det, rospy.get_param("~bank", "") or None, float(rospy.get_param("~score_threshold", 0.3)))
+    core = DetectorNode(det, rospy.get_param("~bank", "") or None, float(rospy.get_param("~score_threshold", SCORE_THRESHOLD)))
     msg_classes = detection_message_classes()
     pub_det = rospy.Publisher("~detections", msg_classes["vision_msgs/Detection2DArray"], queue_size=5)
     pub_img = rospy.Publisher("~image_annotated", Image, queue_size=1)

@@ -22,10 +22,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .. import __version__
 from ..checkpoint import model_fingerprint
-from ..io import atomic_write_bytes, file_sha256
+from ..images import atomic_write_bytes, file_sha256
 from ..model.airdet import AirDet
+from ..version import __version__
 from ..structures import ClassPrototypes
 from .graphs import ClassGraph, QueryGraph, class_input_names, query_output_names
 

@@ -6,7 +6,7 @@ import ipaddress
 import secrets
 from pathlib import Path
 
-from ..io import atomic_write_bytes
+from ..images import atomic_write_bytes
 
 
 def load_or_create_token(path: str | Path) -> tuple[str, bool]:

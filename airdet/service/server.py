@@ -6,6 +6,7 @@ import threading
 import time
 from pathlib import Path
 
+from ..defaults import SCORE_THRESHOLD
 from .app import ServiceConfig, create_app
 from .auth import is_loopback, load_or_create_token
 from .state import Console
@@ -39,7 +40,7 @@ def feed(console: Console, spec: str, stride: int = 1, topic: str | None = None,
 
 def serve(detector, bank: str | None, host: str = "127.0.0.1", port: int = 8000, token_file: str | None = None,
           source: str | None = None, topic: str | None = None, stride: int = 1, max_fps: float | None = 10.0,
-          score_threshold: float = 0.3) -> None:
+          score_threshold: float = SCORE_THRESHOLD) -> None:
     import uvicorn
 
     token_path = Path(token_file) if token_file else Path.home() / ".config" / "airdet" / "console.token"

@@ -12,9 +12,11 @@ from typing import Any, Callable
 import numpy as np
 from PIL import Image
 
+from ..defaults import SCORE_THRESHOLD
+from ..slot import FrameSlot
 from ..api import Detector
 from ..bank_tools import add_and_persist, persist_bank
-from ..io import load_image
+from ..images import load_image
 from ..visualize import draw_detections
 
 
@@ -67,21 +69,18 @@ class Console:
         score_threshold: default threshold of ``/detect`` and the stream.
     """
 
-    def __init__(self, detector: Detector, bank_path: str | Path | None = None, score_threshold: float = 0.3) -> None:
+    def __init__(self, detector: Detector, bank_path: str | Path | None = None, score_threshold: float = SCORE_THRESHOLD) -> None:
         self.detector = detector
         self.bank_path = Path(bank_path) if bank_path else None
         self.score_threshold = score_threshold
         self.model_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="airdet-model")
-        self.lock = threading.Lock()  # counters and the stream slot
+        self.lock = threading.Lock()  # the counters and the latest result
         self.started = time.time()
         self.detect_calls = 0
         self.detect_ms_total = 0.0
         # stream: frames posted go to one slot; the stream thread takes the newest
-        self._slot: tuple[int, np.ndarray] | None = None
-        self._slot_cond = threading.Condition(self.lock)
-        self.frames_posted = 0
+        self._slot: FrameSlot[np.ndarray] = FrameSlot()
         self.frames_done = 0
-        self.frames_dropped = 0
         self.latest: dict[str, Any] = {"seq": 0, "jpeg": None, "raw_jpeg": None, "detections": [], "ms": 0.0}
         self._stop = threading.Event()
         self._stream_thread = threading.Thread(target=self._stream_loop, name="airdet-stream", daemon=True)
@@ -114,23 +113,22 @@ class Console:
     # -- the stream ------------------------------------------------------------------------------------------------
     def post_frame(self, image: np.ndarray) -> int:
         """Put a frame in the slot (replacing, and counting as dropped, one not yet processed). Returns its number."""
-        with self._slot_cond:
-            self.frames_posted += 1
-            if self._slot is not None:
-                self.frames_dropped += 1
-            self._slot = (self.frames_posted, image)
-            self._slot_cond.notify()
-            return self.frames_posted
+        return self._slot.put(image)
+
+    @property
+    def frames_posted(self) -> int:
+        return self._slot.posted
+
+    @property
+    def frames_dropped(self) -> int:
+        return self._slot.dropped
 
     def _stream_loop(self) -> None:
         while not self._stop.is_set():
-            with self._slot_cond:
-                while self._slot is None and not self._stop.is_set():
-                    self._slot_cond.wait(timeout=0.2)
-                if self._slot is None:
-                    return
-                seq, image = self._slot
-                self._slot = None
+            item = self._slot.take()
+            if item is None:
+                return
+            seq, image = item
             if not self.detector.classes:
                 dets, ms = None, 0.0
             else:
@@ -154,7 +152,6 @@ class Console:
 
     def close(self) -> None:
         self._stop.set()
-        with self._slot_cond:
-            self._slot_cond.notify_all()
+        self._slot.close()
         self._stream_thread.join(timeout=2)
         self.model_thread.shutdown(wait=True)

@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..io import atomic_write_bytes
+from ..images import atomic_write_bytes
 from ..visualize import draw_detections
 from .result import FrameResult, Sink
 

@@ -5,7 +5,7 @@ import json
 import os
 from pathlib import Path
 
-from ..io import atomic_write_bytes
+from ..images import atomic_write_bytes
 from .result import FrameResult, Sink
 
 

@@ -1,7 +1,7 @@
 """Frame sources for ``airdet detect``, the console and the ROS node: images, folders, globs, videos, cameras and
 ROS bags, each an iterable of :class:`Frame` with a ``close()``, opened from one string by :func:`open_source`.
 
-Built on ``airdet.io`` only; nothing below this package imports it.
+Built on ``airdet.images`` only; nothing below this package imports it.
 """
 from __future__ import annotations
 

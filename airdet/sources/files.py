@@ -5,7 +5,7 @@ import glob
 from collections.abc import Iterator
 from pathlib import Path
 
-from ..io import load_image
+from ..images import load_image
 from .frame import Frame, SourceError
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")

@@ -1,6 +1,6 @@
 """Live sources (USB cameras, V4L2 devices, network streams): always the newest frame, never a growing queue.
 
-A grabber thread reads the capture as fast as it delivers and keeps one slot: a frame that arrives while the
+A grabber thread reads the capture as fast as it delivers into a ``FrameSlot``: a frame that arrives while the
 detector is still busy replaces the unconsumed one, which is counted as dropped. Latency therefore stays at one
 detector pass and memory at one frame, whatever the camera's rate.
 """
@@ -14,6 +14,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from ..slot import FrameSlot
 from .frame import Frame, SourceError
 
 
@@ -44,13 +45,9 @@ class LiveSource:
         self._cap = capture
         self.name = name
         self.bgr = bgr
-        self.grabbed = 0
-        self.dropped = 0
         self.fps = 30.0  # nominal, for an annotated MP4
         self.skipped: list[tuple[str, str]] = []
-        self._cond = threading.Condition()
-        self._latest: tuple[int, np.ndarray, float] | None = None
-        self._ended = False
+        self._slot: FrameSlot[tuple[np.ndarray, float]] = FrameSlot()
         self._error: BaseException | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -58,39 +55,33 @@ class LiveSource:
     def __len__(self) -> int:
         return 0  # unknown: a live stream has no length
 
+    @property
+    def grabbed(self) -> int:
+        return self._slot.posted
+
+    @property
+    def dropped(self) -> int:
+        return self._slot.dropped
+
     def _grab(self) -> None:
         try:
             while not self._stop.is_set():
                 ok, image = self._cap.read()
                 if not ok or image is None:
                     break
-                t = time.time()
-                with self._cond:
-                    if self._latest is not None:
-                        self.dropped += 1
-                    self._latest = (self.grabbed, image, t)
-                    self.grabbed += 1
-                    self._cond.notify()
+                self._slot.put((image, time.time()))
         except BaseException as e:  # a capture that raises ends the stream; the consumer re-raises it
             self._error = e
         finally:
-            with self._cond:
-                self._ended = True
-                self._cond.notify()
+            self._slot.close()
 
     def __iter__(self) -> Iterator[Frame]:
         if self._thread is None:
             self._thread = threading.Thread(target=self._grab, name=f"airdet-{self.name}-grabber", daemon=True)
             self._thread.start()
-        while True:
-            with self._cond:
-                # short waits keep Ctrl-C responsive in the main thread
-                while self._latest is None and not self._ended:
-                    self._cond.wait(timeout=0.1)
-                if self._latest is None:
-                    break
-                index, image, t = self._latest
-                self._latest = None
+        while (item := self._slot.take()) is not None:
+            number, (image, t) = item
+            index = number - 1
             if self.bgr:
                 image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
             yield Frame(index, np.ascontiguousarray(image), f"{self.name}_{index:06d}", timestamp=t)

@@ -1,7 +1,7 @@
 """ROS bags (ROS1 ``.bag``; ROS2 folders with ``.db3`` or ``.mcap`` storage) read with ``rosbags``: no ROS install.
 
 Image topics carry ``sensor_msgs/Image`` (encodings in ``ENCODINGS``) or ``sensor_msgs/CompressedImage`` (JPEG,
-PNG: whatever OpenCV decodes). 16-bit images are scaled to 8 bits over their full range, as ``airdet.io`` does
+PNG: whatever OpenCV decodes). 16-bit images are scaled to 8 bits over their full range, as ``airdet.images`` does
 for 16-bit files, so a bag frame and the same image saved as a PNG give the same detections.
 """
 from __future__ import annotations
@@ -13,7 +13,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ..io import load_image
+from ..images import load_image
 from .frame import Frame, SourceError
 
 IMAGE = "sensor_msgs/msg/Image"

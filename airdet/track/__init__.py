@@ -25,6 +25,7 @@ import warnings
 
 import numpy as np
 
+from ..defaults import SCORE_THRESHOLD
 from ..structures import Detections
 
 
@@ -42,7 +43,7 @@ class Tracker:
         ImportError: supervision is not installed (``pip install 'airdet[track]'``).
     """
 
-    def __init__(self, score_threshold: float = 0.3, min_frames: int = 2, lost_frames: int = 30,
+    def __init__(self, score_threshold: float = SCORE_THRESHOLD, min_frames: int = 2, lost_frames: int = 30,
                  frame_rate: float = 30.0) -> None:
         try:
             import supervision  # noqa: F401

@@ -3,7 +3,8 @@ import pytest
 
 from airdet.data.base_set import prepare_base_set
 from airdet.data.dataset import DatasetError, load_coco
-from airdet.data.support import SupportPool, crop_support
+from airdet.data.support import SupportPool
+from airdet.images import crop_support
 from tests.fixtures import make_coco
 
 

@@ -36,7 +36,7 @@ class GroundTruthOracle:
     def detect(self, image, score_threshold=0.3):
         key = image.tobytes()[:2048]
         if not self._by_pixels:
-            from airdet.io import load_image
+            from airdet.images import load_image
 
             self._by_pixels = {load_image(self.dataset.image_path(i)).tobytes()[:2048]: i for i in self.dataset.images}
         image_id = self._by_pixels[key]

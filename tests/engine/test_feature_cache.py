@@ -6,9 +6,8 @@ import warnings
 import numpy as np
 import pytest
 import torch
-from torchvision.ops import roi_align
 
-from airdet.bench.synthetic import SyntheticEpisodes
+from airdet.synth.synthetic import SyntheticEpisodes
 from airdet.build import build_model
 from airdet.config import load_config
 from airdet.engine.feature_cache import (
@@ -27,7 +26,6 @@ from airdet.engine.feature_cache import (
 )
 from airdet.engine.train import EpisodeModel
 from airdet.model.airdet import shot_kernels
-from airdet.model.roi_ops import roi_align_c4
 from airdet.model.transform import to_unit_float
 from tests.conftest import TINY
 
@@ -53,28 +51,7 @@ def cache(tiny_bench, tmp_path_factory):
     return cfg, model, spec, folder
 
 
-@pytest.mark.parametrize("shape,size,scale", [((1, 24, 15, 20), 7, 1 / 32), ((3, 16, 8, 8), 7, 1 / 32),
-                                              ((2, 8, 30, 40), 14, 1 / 16)])
-def test_sparse_roi_align_backward_equals_torchvision(shape, size, scale):
-    g = torch.Generator().manual_seed(0)
-    b, c, h, w = shape
-    x = torch.randn(shape, generator=g, requires_grad=True)
-    r = 40
-    xy = torch.rand(r, 2, generator=g) * torch.tensor([w, h]) / scale * 1.2 - 30  # some ROIs leave the map
-    wh = torch.rand(r, 2, generator=g) * torch.tensor([w, h]) / scale * 0.8
-    rois = torch.cat([torch.randint(0, b, (r, 1), generator=g).float(), xy, xy + wh], 1)
-    rois[0, 3:] = rois[0, 1:3]  # empty
-    rois[1, 1:] = torch.tensor([-500.0, -500.0, -400.0, -400.0])  # wholly outside
-    grad = torch.randn(r, c, size, size, generator=g)
-    ref = roi_align(x, rois, (size, size), scale, sampling_ratio=0, aligned=True)
-    ref.backward(grad)
-    ref_grad, x.grad = x.grad.clone(), None
-    out = roi_align_c4(x, rois, (size, size), scale)
-    out.backward(grad)
-    assert torch.equal(out, ref)
-    torch.testing.assert_close(x.grad, ref_grad, rtol=0, atol=1e-5)
-
-
+@pytest.mark.slow
 def test_cached_features_are_the_backbones_on_the_same_renderings(cache, tiny_bench):
     cfg, model, spec, folder = cache
     episodes = SyntheticEpisodes(tiny_bench[0], 1, 2, spec.support_size, spec.support_context, spec.seed)
@@ -133,6 +110,7 @@ def test_cached_step_computes_what_the_live_step_does():
         torch.testing.assert_close(cached[k], live[k], rtol=1e-6, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_cached_episodes_are_deterministic_and_contrastive(cache):
     _, _, spec, folder = cache
     ds = CachedEpisodes(folder, shots=2, ways=2, seed=3)
@@ -153,6 +131,7 @@ def test_cached_episodes_are_deterministic_and_contrastive(cache):
         CachedEpisodes(folder, shots=spec.shots_per_class + 1)
 
 
+@pytest.mark.slow
 def test_cache_is_reused_resumed_and_checked_against_its_manifest(cache, tiny_bench):
     cfg, model, spec, folder = cache
     bench = tiny_bench[0]
@@ -189,6 +168,7 @@ def test_cache_needs_a_frozen_backbone_and_a_synthetic_benchmark(tiny_bench):
         cache_spec(cfg, _model(cfg).backbone)
 
 
+@pytest.mark.slow
 def test_training_over_the_cache_runs_and_resumes(cache, tmp_path):
     from airdet.engine.train import train
 
@@ -223,6 +203,7 @@ def test_cache_key_ignores_build_times_but_not_the_splits(tmp_path):
     assert write(96.1, ["b"]) != first   # another split: another cache
 
 
+@pytest.mark.slow
 def test_a_second_builder_waits_for_the_first_and_builds_nothing(cache, tiny_bench):
     # two trainings started side by side on one new cache: the second must not build the shards a second time
     cfg, model, spec, folder = cache

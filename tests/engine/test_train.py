@@ -119,6 +119,7 @@ def test_a_stage_starts_from_given_weights_and_refuses_another_models(tmp_path):
     assert not (tmp_path / "third").exists() and not (tmp_path / "fourth").exists()  # refused before writing
 
 
+@pytest.mark.slow
 def test_data_seed_moves_the_episodes_and_not_the_initial_weights(tmp_path):
     from airdet.checkpoint import load_checkpoint
 
@@ -140,8 +141,29 @@ def test_data_seed_moves_the_episodes_and_not_the_initial_weights(tmp_path):
 
 @pytest.mark.parametrize("name", sorted(p.name for p in (Path(__file__).parents[2] / "configs").glob("*.yaml")))
 def test_every_shipped_config_loads(name):
-    cfg = load_config(Path(__file__).parents[2] / "configs" / name)
-    assert cfg.train.max_iter > 0
+    """Every value the file sets is the loaded config's (none dropped or coerced), and it survives a JSON round
+    trip, as it must to be stored beside a checkpoint."""
+    import yaml
+
+    from airdet.config import config_to_dict
+
+    path = Path(__file__).parents[2] / "configs" / name
+    cfg = load_config(path)
+    loaded = config_to_dict(cfg)
+
+    def walk(written: dict, have: dict, where: str) -> None:
+        for key, value in written.items():
+            if where == "" and key == "base":
+                continue
+            assert key in have, f"{name}: {where}{key} is not in the loaded config"
+            if isinstance(value, dict):
+                walk(value, have[key], f"{where}{key}.")
+            else:
+                want = list(value) if isinstance(value, tuple) else value
+                assert have[key] == want, f"{name}: {where}{key} = {have[key]!r}, the file says {want!r}"
+
+    walk(yaml.safe_load(path.read_text()), loaded, "")
+    assert config_to_dict(load_config(loaded)) == loaded
 
 
 def test_periodic_evaluation_lands_in_the_metrics_log(tmp_path):

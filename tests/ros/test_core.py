@@ -6,7 +6,7 @@ import pytest
 
 from airdet.api import Detector
 from airdet.ros.core import DetectorNode
-from tests.robot.helpers import scene_frames, tiny_detector
+from tests.fixtures import scene_frames, tiny_detector
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ rospy = pytest.importorskip("rospy", reason="rospy not importable: `make test-ro
 if shutil.which("roscore") is None:
     pytest.skip("no roscore: `make test-ros` installs Debian's ros-core", allow_module_level=True)
 
-from tests.robot.helpers import scene_frames, tiny_detector  # noqa: E402
+from tests.fixtures import scene_frames, tiny_detector  # noqa: E402
 
 
 def free_port() -> int:
@@ -134,13 +134,13 @@ def test_a_bag_played_through_the_node_gives_what_airdet_detect_gives(master, tm
     from airdet.cli import main
     from airdet.ros.node import detection_message_classes
     from airdet.sources import BagSource
-    from tests.robot.helpers import write_bag
+    from tests.fixtures import write_bag
 
     _, ckpt, bank = tiny_detector(tmp_path)
     bag = write_bag(tmp_path / "rec.bag", scene_frames(3, seed=13), ros2=False)
     out = tmp_path / "out"
     assert main(["detect", "--bank", str(bank), "--checkpoint", str(ckpt), "--source", str(bag), "--topic",
-                 "/camera/image_raw", "--score", "0", "--out", str(out), "--draw", "none", "--no-progress"]) == 0
+                 "/camera/image_raw", "--score-threshold", "0", "--out", str(out), "--draw", "none", "--no-progress"]) == 0
     lines = [json.loads(line) for line in (out / "detections.jsonl").read_text().splitlines()]
     if not rospy.core.is_initialized():
         rospy.init_node("airdet_test", anonymous=True, disable_signals=True)

@@ -34,7 +34,7 @@ def test_box_a_class_in_the_browser_and_see_it_detected(tmp_path):
     token_file = tmp_path / "token"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
     proc = subprocess.Popen([sys.executable, "-m", "airdet.cli", "serve", "--bank", str(tmp_path / "site.classes"),
-                             "--port", str(port), "--token-file", str(token_file), "--score", "0.25"],
+                             "--port", str(port), "--token-file", str(token_file), "--score-threshold", "0.25"],
                             env=env, stderr=subprocess.PIPE, text=True)
     base = f"http://127.0.0.1:{port}"
     try:

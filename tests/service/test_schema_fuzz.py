@@ -11,7 +11,7 @@ schemathesis = pytest.importorskip("schemathesis")
 from airdet.api import Detector  # noqa: E402
 from airdet.service import ServiceConfig, create_app  # noqa: E402
 from airdet.service.state import Console  # noqa: E402
-from tests.robot.helpers import scene_frames, tiny_detector  # noqa: E402
+from tests.fixtures import scene_frames, tiny_detector  # noqa: E402
 
 TOKEN = "s" * 24
 

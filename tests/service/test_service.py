@@ -16,7 +16,7 @@ from fastapi.testclient import TestClient  # noqa: E402
 from airdet.api import Detector  # noqa: E402
 from airdet.service import ServiceConfig, create_app  # noqa: E402
 from airdet.service.state import Console  # noqa: E402
-from tests.robot.helpers import scene_frames, tiny_detector  # noqa: E402
+from tests.fixtures import scene_frames, tiny_detector  # noqa: E402
 
 TOKEN = "t" * 24
 AUTH = {"Authorization": f"Bearer {TOKEN}"}

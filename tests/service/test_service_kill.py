@@ -19,7 +19,7 @@ import pytest
 from PIL import Image
 
 from airdet.api import Detector
-from tests.robot.helpers import scene_frames, tiny_detector
+from tests.fixtures import scene_frames, tiny_detector
 
 
 def png(rgb: np.ndarray) -> bytes:

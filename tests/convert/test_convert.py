@@ -243,6 +243,7 @@ def test_release_file_has_the_documented_shapes(release_file):
     assert not any(k.startswith("backbone.res5") for k in state)
 
 
+@pytest.mark.slow
 def test_release_conversion_round_trip_and_report(release_file, tmp_path, capsys):
     path, state, model = release_file
     out = tmp_path / "airdet_r101_release.safetensors"
@@ -348,6 +349,7 @@ def _reference_msra_res4(blobs: dict, depth: int, bgr: torch.Tensor) -> torch.Te
     return x
 
 
+@pytest.mark.slow
 def test_msra_backbone_computes_what_detectron2_computes(tmp_path, capsys):
     depth = 50
     blobs = _msra_blobs(depth)

@@ -3,8 +3,8 @@ import json
 import pytest
 import torch
 
-from airdet.bench.build import SPLITS, build
-from airdet.bench.synthetic import SyntheticEpisodes
+from airdet.synth.build import SPLITS, build
+from airdet.synth.synthetic import SyntheticEpisodes
 from airdet.data.dataset import load_coco
 from airdet.data.episodes import EpisodeSampler, collate_episodes, episode_inputs
 
@@ -102,7 +102,7 @@ def test_source_loading_keeps_pils_decompression_bomb_limit(tmp_path):
     import numpy as np
     from PIL import Image
 
-    from airdet.bench.sources import load_background, load_file_cutout
+    from airdet.synth.sources import load_background, load_file_cutout
 
     rgba = np.zeros((300, 300, 4), np.uint8)
     rgba[50:250, 60:240] = (200, 30, 30, 255)
@@ -119,7 +119,7 @@ def test_validation_split_is_disjoint_leaves_the_test_sets_identical_and_is_not_
     import hashlib
     import shutil
 
-    from airdet.bench.validation import VAL_SPLITS, build_validation
+    from airdet.synth.validation import VAL_SPLITS, build_validation
     from airdet.cli import main
 
     src, manifest = tiny

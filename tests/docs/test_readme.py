@@ -11,7 +11,7 @@ ANTENNA = [189.0, 205.0, 409.0, 445.0]
 
 
 def test_readme_python_example_runs_and_finds_the_object(tmp_path, monkeypatch):
-    text = (Path(__file__).parents[1] / "README.md").read_text()
+    text = (Path(__file__).parents[2] / "README.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
     assert blocks, "README has no python example"
     monkeypatch.chdir(tmp_path)  # it writes site.classes

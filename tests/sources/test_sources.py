@@ -20,7 +20,7 @@ from airdet.sources import (
     source_kind,
 )
 from airdet.sources.rosbag import decode_image
-from tests.robot.helpers import image_message, scene_frames, write_bag, write_video
+from tests.fixtures import image_message, scene_frames, write_bag, write_video
 
 
 def test_folder_is_recursive_sorted_and_skips_unreadable_files_by_name(tmp_path):

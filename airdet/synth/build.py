@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from ..io import atomic_write_bytes
+from ..images import atomic_write_bytes
 from .scenes import compose
 from .sources import (
     DEBIAN_PACKAGES,

@@ -28,6 +28,6 @@ def test_readme_robot_commands_run(tmp_path, monkeypatch, capsys):
         if argv[0] == "detect":
             argv += ["--max-frames", "2", "--no-progress"]
         assert main(argv) == 0, line
-    assert (tmp_path / "demo.png").is_file()
+    assert (tmp_path / "outputs" / "demo.png").is_file()
     assert len(list((tmp_path / "outputs" / "detect" / "frames").iterdir())) == 2
     assert "satellite antenna" in capsys.readouterr().out

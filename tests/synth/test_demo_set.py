@@ -2,7 +2,7 @@ import json
 
 import pytest
 
-from airdet.bench.demo_set import build_demo_set, readable_name
+from airdet.synth.demo_set import build_demo_set, readable_name
 from airdet.pretrained import DEMO_SET
 
 
@@ -19,7 +19,7 @@ def test_needs_a_built_benchmark(tmp_path):
 
 def test_refuses_sources_that_are_not_licence_safe(tmp_path):
     # The tiny benchmark is all procedural shapes, which are not openclipart / Noto emoji.
-    from airdet.bench.build import build
+    from airdet.synth.build import build
 
     build("tiny", tmp_path / "tiny", progress=False)
     with pytest.raises(ValueError, match="licence-safe"):

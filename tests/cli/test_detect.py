@@ -16,7 +16,7 @@ from PIL import Image
 from airdet.cli import main
 from airdet.sources import VideoFile
 from tests.conftest import THREADS
-from tests.robot.helpers import scene_frames, tiny_detector, write_bag, write_video
+from tests.fixtures import scene_frames, tiny_detector, write_bag, write_video
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +46,7 @@ def test_folder_outputs_equal_the_python_api(setup, tmp_path, capsys):
     (tmp_path / "zz_broken.png").write_bytes(b"\x89PNG broken")
     out = tmp_path / "out"
     rc = main(["detect", "--bank", str(bank), "--checkpoint", str(ckpt), "--source", str(tmp_path), "--out", str(out),
-               "--score", "0.0", "--no-progress"])
+               "--score-threshold", "0.0", "--no-progress"])
     text = capsys.readouterr().out
     assert rc == 0
     lines = read_jsonl(out / "detections.jsonl")
@@ -70,7 +70,7 @@ def test_video_with_stride_equals_the_python_api_and_writes_an_mp4(setup, tmp_pa
     video = write_video(tmp_path / "clip.mp4", scene_frames(6, seed=2), fps=10.0)
     out = tmp_path / "out"
     assert main(["detect", "--bank", str(bank), "--checkpoint", str(ckpt), "--source", str(video), "--out", str(out),
-                 "--score", "0.0", "--stride", "2", "--no-progress"]) == 0
+                 "--score-threshold", "0.0", "--stride", "2", "--no-progress"]) == 0
     frames = list(VideoFile(video, stride=2))
     lines = read_jsonl(out / "detections.jsonl")
     assert [line["index"] for line in lines] == [0, 2, 4]
@@ -95,7 +95,7 @@ def test_bag_in_bag_out_opens_in_rosbags_with_the_detections(setup, tmp_path, ca
     assert "/camera/image/compressed  sensor_msgs/msg/CompressedImage  3 messages" in capsys.readouterr().out
     out, out_bag = tmp_path / "out", tmp_path / ("with_dets" if ros2 else "with_dets.bag")
     assert main(["detect", "--bank", str(bank), "--checkpoint", str(ckpt), "--source", str(bag), "--out", str(out),
-                 "--topic", "/camera/image/compressed", "--out-bag", str(out_bag), "--score", "0.0",
+                 "--topic", "/camera/image/compressed", "--out-bag", str(out_bag), "--score-threshold", "0.0",
                  "--no-progress"]) == 0
     lines = read_jsonl(out / "detections.jsonl")
     assert_same(lines, [det.detect(f, score_threshold=0.0) for f in frames])
@@ -135,7 +135,7 @@ def test_bad_input_is_one_clear_line_and_exit_code_2(setup, tmp_path, capsys):
         (["--source", "/dev/video99"], "cannot open camera"),
         (["--source", str(write_bag(tmp_path / "b.bag", scene_frames(1), ros2=False)), "--topic", "/nope"],
          "has no topic '/nope'"),
-        (["--source", str(tmp_path), "--score", "1.5"], "--score: expected a number in [0, 1], got 1.5"),
+        (["--source", str(tmp_path), "--score-threshold", "1.5"], "--score-threshold: expected a number in [0, 1], got 1.5"),
         (["--source", str(tmp_path), "--stride", "0"], "--stride: expected a whole number >= 1, got 0"),
     ]
     for extra, message in cases:
@@ -151,7 +151,7 @@ def test_unknown_encoding_mid_stream_keeps_the_frames_before_it(setup, tmp_path,
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
 
-    from tests.robot.helpers import image_message
+    from tests.fixtures import image_message
 
     det, ckpt, bank, _ = setup
     store = get_typestore(Stores.ROS1_NOETIC)
@@ -166,7 +166,7 @@ def test_unknown_encoding_mid_stream_keeps_the_frames_before_it(setup, tmp_path,
             w.write(c, 10**9 + i, store.serialize_ros1(msg, "sensor_msgs/msg/Image"))
     out = tmp_path / "out"
     assert main(["detect", "--bank", str(bank), "--checkpoint", str(ckpt), "--source", str(path), "--topic", "/cam",
-                 "--out", str(out), "--score", "0", "--no-progress"]) == 2
+                 "--out", str(out), "--score-threshold", "0", "--no-progress"]) == 2
     assert "unsupported image encoding 'yuv422'" in capsys.readouterr().err
     lines = read_jsonl(out / "detections.jsonl")
     assert_same(lines, [det.detect(f, score_threshold=0.0) for f in frames[:2]])
@@ -181,7 +181,7 @@ def test_jsonl_survives_kill_9(setup, tmp_path):
     out = tmp_path / "out"
     env = dict(os.environ, OMP_NUM_THREADS=THREADS)
     proc = subprocess.Popen([sys.executable, "-m", "airdet.cli", "detect", "--bank", str(bank), "--checkpoint",
-                             str(ckpt), "--source", str(tmp_path), "--out", str(out), "--score", "0", "--max-fps",
+                             str(ckpt), "--source", str(tmp_path), "--out", str(out), "--score-threshold", "0", "--max-fps",
                              "8", "--no-progress"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     jsonl = out / "detections.jsonl"
     deadline = time.time() + 120

@@ -28,8 +28,32 @@ def test_help_and_version_answer_without_importing_torch():
     assert r.stdout.split()[-1] == "False" and "airdet 0.1.0" in r.stdout
     r = run("--help")
     assert r.returncode == 0
-    for command in ("demo", "classes", "detect", "eval", "train", "finetune", "export", "bench", "presets", "info"):
-        assert command in r.stdout
+    listed = r.stdout.split("{", 1)[1].split("}", 1)[0].split(",")
+    assert set(listed) == COMMANDS and len(listed) == len(COMMANDS)
+
+
+COMMANDS = {"demo", "classes", "detect", "serve", "eval", "train", "finetune", "export", "export-onnx", "convert",
+            "presets", "info", "bench"}
+
+
+def test_every_command_has_its_own_help_and_the_docstring_lists_it(capsys):
+    import airdet.cli as cli
+
+    for command in sorted(COMMANDS):
+        assert main([command, "--help"]) == 0, command
+        assert capsys.readouterr().out.startswith(f"usage: airdet {command}")
+        assert f"airdet {command} " in cli.__doc__, command
+
+
+def test_old_threshold_spellings_work_for_one_release_with_a_notice(capsys):
+    from airdet.cli import build_parser
+
+    args = build_parser().parse_args(["detect", "--bank", "b", "--source", "s", "--score", "0.4"])
+    assert args.score_threshold == 0.4
+    assert "--score is deprecated" in capsys.readouterr().err
+    assert build_parser().parse_args(["demo", "--draw-threshold", "0.2"]).score_threshold == 0.2
+    assert build_parser().parse_args(["detect", "--bank", "b", "--source", "s"]).score_threshold == 0.3
+    assert build_parser().parse_args(["eval", "--coco", "c"]).score_threshold == 0.05
 
 
 def test_presets_and_info(capsys):

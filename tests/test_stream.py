@@ -11,7 +11,7 @@ from airdet.sinks import CocoResultsSink, JsonlSink
 from airdet.sources import Frame, LiveSource
 from airdet.stream import run_stream
 from airdet.structures import Detections
-from tests.robot.helpers import scene_frames, tiny_detector
+from tests.fixtures import scene_frames, tiny_detector
 
 
 @pytest.fixture(scope="module")

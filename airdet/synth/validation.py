@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import atomic_write_bytes
+from ..images import atomic_write_bytes
 from .build import PRESETS, BenchClass, render_split
 from .sources import ObjectAsset
 

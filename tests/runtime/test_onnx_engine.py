@@ -13,11 +13,11 @@ pytest.importorskip("onnxruntime", reason="onnxruntime not installed: pip instal
 from airdet import Detector  # noqa: E402
 from airdet.bank_tools import coco_shots  # noqa: E402
 from airdet.cli import main  # noqa: E402
-from airdet.io import load_image  # noqa: E402
+from airdet.images import load_image  # noqa: E402
 from airdet.pretrained import DEMO_SET  # noqa: E402
 from airdet.runtime import OnnxEngineError, OnnxRuntimeEngine, export_onnx  # noqa: E402
 
-from .conftest import build_tiny  # noqa: E402
+from tests.conftest import build_tiny  # noqa: E402
 
 
 def demo_shots() -> list[tuple[str, list[Path], list[list[float]]]]:
@@ -75,6 +75,7 @@ def test_onnx_engine_gives_the_torch_detections_on_every_demo_query(shipped):
     assert total > 100  # the comparison covered real detections, not empty outputs
 
 
+@pytest.mark.slow
 def test_class_count_is_a_run_time_input(shipped):
     """One export serves 1 class and 37 classes (traced with 2): adding classes never re-exports."""
     det, onnx_dir, _ = shipped
@@ -197,7 +198,7 @@ def test_cli_export_onnx_and_detect_with_the_onnxruntime_engine(tmp_path, capsys
         extra = ["--onnx-dir", str(tmp_path / "g")] if engine == "onnxruntime" else []
         out = tmp_path / engine
         assert main(["detect", "--bank", str(bank), "--source", str(src), "--out", str(out), "--draw", "none",
-                     "--score", "0.1", "--engine", engine, "--no-progress", *extra]) == 0
+                     "--score-threshold", "0.1", "--engine", engine, "--no-progress", *extra]) == 0
         outs[engine] = [json.loads(line) for line in (out / "detections.jsonl").read_text().splitlines()]
     assert len(outs["torch"]) == len(outs["onnxruntime"]) == 3
     for a, b in zip(outs["torch"], outs["onnxruntime"]):

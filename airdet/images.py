@@ -2,14 +2,18 @@
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import secrets
 import warnings
 from pathlib import Path
-from typing import Union
+from typing import TYPE_CHECKING, Union
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
+
+if TYPE_CHECKING:
+    import torch
 
 ImageLike = Union[str, os.PathLike, Image.Image, np.ndarray]
 
@@ -163,3 +167,46 @@ def file_sha256(path: str | os.PathLike) -> str:
         for block in iter(lambda: f.read(1 << 22), b""):
             h.update(block)
     return h.hexdigest()
+
+
+# -- support crops: what a support image becomes before the backbone (the query's counterpart is the model's
+# ImageTransform); the API, evaluation and training all cut them here, by the paper's procedure -------------------
+def crop_support(image: np.ndarray, box_xyxy: np.ndarray | list[float], size: int = 320,
+                 context: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """Cut a square support crop centred on the box.
+
+    The square's side is the box's long side plus ``context`` pixels on each end; parts of the square outside the
+    image are zero (the release clips to the image and zero-pads to a square, which is the same). It is resized to
+    ``size`` x ``size`` with bilinear interpolation.
+
+    Args:
+        image: [H, W, 3] uint8 RGB.
+        box_xyxy: the object box, XYXY in image pixels.
+        size: side of the output crop.
+        context: margin in pixels around the box's long side.
+
+    Returns:
+        (crop [size, size, 3] uint8, box [4] float32 XYXY in crop pixels).
+    """
+    x1, y1, x2, y2 = (float(v) for v in box_xyxy)
+    side = int(math.ceil(max(x2 - x1, y2 - y1) + 2 * context))
+    ox = int(math.floor((x1 + x2) / 2 - side / 2))
+    oy = int(math.floor((y1 + y2) / 2 - side / 2))
+    h, w = image.shape[:2]
+    canvas = np.zeros((side, side, 3), dtype=np.uint8)
+    sx0, sy0, sx1, sy1 = max(ox, 0), max(oy, 0), min(ox + side, w), min(oy + side, h)
+    canvas[sy0 - oy: sy1 - oy, sx0 - ox: sx1 - ox] = image[sy0:sy1, sx0:sx1]
+    crop = np.array(Image.fromarray(canvas).resize((size, size), Image.BILINEAR))
+    scale = size / side
+    box = np.array([(x1 - ox) * scale, (y1 - oy) * scale, (x2 - ox) * scale, (y2 - oy) * scale], dtype=np.float32)
+    return crop, box
+
+
+def support_tensors(shots: list[tuple[np.ndarray, list[float]]], size: int, context: int
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Crop K (image, box) shots: ([K, 3, S, S] uint8, [K, 4] boxes in crop pixels)."""
+    import torch  # here: the rest of this module serves callers that never load torch
+
+    crops, boxes = zip(*(crop_support(img, box, size, context) for img, box in shots))
+    return (torch.from_numpy(np.stack(crops)).permute(0, 3, 1, 2).contiguous(),
+            torch.from_numpy(np.stack(boxes)))

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from ..data.support import support_tensors
+from ..images import support_tensors
 from .scenes import compose
 from .sources import ObjectAsset
 

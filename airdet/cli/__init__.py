@@ -1,0 +1,58 @@
+"""Command line, a thin layer over the Python API; one module per command group, each parser beside its handler:
+
+    airdet demo         the shipped model on the shipped demo set (AP50 per class, ms per image)     demo.py
+    airdet classes      class banks: add from a few boxes (or a COCO file), list, remove, show        classes.py
+    airdet detect       a bank's classes in images, folders, videos, cameras and ROS bags            detect.py
+    airdet serve        the operator console: box classes in a browser, watch detections              serve.py
+    airdet eval         N-way K-shot evaluation (COCO metrics, mean +/- std over support groups)     evaluate.py
+    airdet train        episodic base training (one process, or torchrun)                            train.py
+    airdet finetune     fine-tune on K shots of novel classes (the comparison row)                   train.py
+    airdet export       a finished training run -> release file                                      train.py
+    airdet export-onnx  a model -> ONNX graphs for --engine onnxruntime                              models.py
+    airdet convert      the authors' released weights -> this package's                              models.py
+    airdet presets      list the model presets                                                       models.py
+    airdet info         parameter counts of a preset or config                                       models.py
+    airdet bench        the synthetic benchmark (build | demo-set | validation)                      bench.py
+
+Every handler imports what it needs when it runs, so ``airdet --help`` and ``--version`` answer at once.
+"""
+from __future__ import annotations
+
+import sys
+
+from ..version import __version__
+from . import bench, classes, demo, detect, evaluate, models, serve, train
+from .options import OneLineParser, positive_int, set_threads
+
+COMMAND_GROUPS = (demo, classes, detect, serve, evaluate, train, models, bench)
+
+
+def build_parser() -> OneLineParser:
+    """The ``airdet`` parser with every command."""
+    parser = OneLineParser(prog="airdet", description="Few-shot object detection without fine-tuning.")
+    parser.add_argument("--version", action="version", version=f"airdet {__version__}")
+    parser.add_argument("--threads", type=positive_int, default=None,
+                        help="CPU threads for torch and OpenMP (default: torch's choice, one per core). On a machine "
+                             "shared with other work, fewer threads than cores is often faster")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
+    for group in COMMAND_GROUPS:
+        group.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, --version (0) or a usage error (2, one line on stderr): a code, not a raise
+        return int(e.code or 0)
+    if args.threads is not None:
+        set_threads(args.threads)
+    try:
+        return args.func(args)
+    except (ValueError, OSError, RuntimeError, KeyError, ImportError) as e:
+        print(f"airdet: error: {e.args[0] if isinstance(e, KeyError) and e.args else e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("airdet: interrupted", file=sys.stderr)
+        return 130

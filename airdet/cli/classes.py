@@ -1,0 +1,97 @@
+"""``airdet classes``: class banks from the shell (add from boxes or a COCO file, list, remove, show)."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .options import add_model_options, add_progress, open_model, positive_int
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("classes", help="class banks: add classes from a few boxes or a COCO file, list, remove, "
+                                       "show their support crops")
+    cls = p.add_subparsers(dest="classes_command", required=True, metavar="{add,list,remove,show}")
+    c = cls.add_parser("add", help="add a class from K (image, box) shots, or every category of a COCO file")
+    c.add_argument("name", nargs="?", help="the class name (not with --from-coco)")
+    c.add_argument("--image", action="append", help="a support image (repeat for more shots)")
+    c.add_argument("--box", action="append", help="its box X1,Y1,X2,Y2 in pixels (one per --image)")
+    c.add_argument("--from-coco", help="a COCO JSON: register each category from its first --shots boxes")
+    c.add_argument("--images", help="image folder of --from-coco (default: the JSON's folder)")
+    c.add_argument("--shots", type=positive_int, default=5, help="boxes per category with --from-coco")
+    c.add_argument("--bank", required=True, help="the bank file (created if missing), e.g. site.classes")
+    add_model_options(c)
+    c.add_argument("--replace", action="store_true", help="replace a class of the same name")
+    add_progress(c)
+    c.set_defaults(func=add)
+    c = cls.add_parser("list", help="the classes of a bank and the model that made it")
+    c.add_argument("--bank", required=True)
+    c.set_defaults(func=list_)
+    c = cls.add_parser("remove", help="remove a class from a bank")
+    c.add_argument("name")
+    c.add_argument("--bank", required=True)
+    c.set_defaults(func=remove)
+    c = cls.add_parser("show", help="a contact sheet PNG of every class's support crops (what the model was given)")
+    c.add_argument("--bank", required=True)
+    c.add_argument("--out", help="PNG path (default: the bank's path with .png)")
+    c.set_defaults(func=show)
+
+
+def _shots(k: int) -> str:
+    return f"{k} shot{'s' if k != 1 else ''}"
+
+
+def add(args: argparse.Namespace) -> int:
+    from ..bank_tools import add_from_coco, load_bank_into, parse_box
+
+    if args.from_coco:
+        if args.name or args.image or args.box:
+            raise ValueError("--from-coco registers every category of the file: give no NAME, --image or --box")
+    else:
+        if not args.name:
+            raise ValueError("give a class NAME with --image F --box X1,Y1,X2,Y2 (repeat for more shots), or "
+                             "--from-coco FILE")
+        if not args.image or len(args.image) != len(args.box or []):
+            raise ValueError(f"give one --box per --image (got {len(args.image or [])} images and "
+                             f"{len(args.box or [])} boxes)")
+    det = open_model(args, engine=False)
+    load_bank_into(det, args.bank, create=True)
+    if args.from_coco:
+        added = add_from_coco(det, args.from_coco, args.images, shots=args.shots, progress=not args.no_progress,
+                              replace=args.replace)
+        print("added " + ", ".join(f"{n} ({_shots(k)})" for n, k in added))
+    else:
+        det.add_class(args.name, args.image, [parse_box(b) for b in args.box], replace=args.replace)
+        print(f"added {args.name!r} ({_shots(len(args.image))})")
+    det.save_classes(args.bank)
+    print(f"{args.bank}: {len(det.classes)} classes for model {det.model_name}")
+    return 0
+
+
+def list_(args: argparse.Namespace) -> int:
+    from ..class_bank import ClassBank
+
+    meta = ClassBank.read_metadata(args.bank)
+    print(f"{args.bank}: {len(meta['names'])} classes, model {meta['model_name'] or '?'} "
+          f"(fingerprint {meta['model_fingerprint']})")
+    for name, k in zip(meta["names"], meta["shots"]):
+        print(f"  {name}  ({_shots(k)})")
+    return 0
+
+
+def remove(args: argparse.Namespace) -> int:
+    from ..bank_tools import remove_from_bank
+
+    left = remove_from_bank(args.bank, args.name)
+    print(f"removed {args.name!r}; {args.bank} has {len(left)} classes: {', '.join(left)}")
+    return 0
+
+
+def show(args: argparse.Namespace) -> int:
+    from ..bank_tools import bank_entries, contact_sheet
+
+    meta, entries = bank_entries(args.bank)
+    out = args.out or str(Path(args.bank).with_suffix(".png"))
+    contact_sheet(entries, out, title=f"{Path(args.bank).name}: {len(entries)} classes, model "
+                                      f"{meta['model_name'] or meta['model_fingerprint']}")
+    print(f"wrote {out}")
+    return 0

@@ -1,0 +1,110 @@
+"""What every command's parser shares, declared once: argument types, the one-line usage error, and the option
+groups (model, engine, score threshold, output, progress), each flag named as the API argument it sets.
+
+Imports nothing heavy: ``airdet --help`` builds every parser.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Callable
+from typing import Any
+
+from ..defaults import SCORE_THRESHOLD
+
+
+def _bounded(convert: Callable[[str], Any], ok: Callable[[Any], bool], want: str) -> Callable[[str], Any]:
+    """An argparse type: ``convert`` the text, then require ``ok(value)``; the error says ``want``."""
+    def parse(text: str):
+        try:
+            v = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {want}, got {text!r}") from None
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"expected {want}, got {v:g}")
+        return v
+    return parse
+
+
+positive_int = _bounded(int, lambda v: v >= 1, "a whole number >= 1")
+unit_float = _bounded(float, lambda v: 0.0 <= v <= 1.0, "a number in [0, 1]")
+positive_float = _bounded(float, lambda v: v > 0, "a number > 0")
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, with a usage error as one line (``airdet <command>: error: ...``, exit 2) instead of the usage
+    block and the error; ``--help`` still prints the full usage, with each option's default."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+class _Deprecated(argparse.Action):
+    """An old spelling of an option: stores into the new one's dest and says, once, which name to use."""
+
+    def __init__(self, option_strings: list[str], dest: str, new: str = "", **kwargs: Any) -> None:
+        self.new = new
+        super().__init__(option_strings, dest, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        print(f"{parser.prog}: {option_string} is deprecated and will be removed in the next release; use "
+              f"{self.new}", file=sys.stderr)
+        setattr(namespace, self.dest, values)
+
+
+def add_deprecated(p: argparse.ArgumentParser, old: str, new: str, dest: str, **kwargs: Any) -> None:
+    """Accept ``old`` for one more release as a hidden alias of ``new``."""
+    p.add_argument(old, dest=dest, action=_Deprecated, new=new, help=argparse.SUPPRESS, **kwargs)
+
+
+def add_model_options(p: argparse.ArgumentParser, device: bool = True, preset: bool = True) -> None:
+    """--checkpoint / --preset (the one model fallback: the shipped airdet_lite0) and --device."""
+    p.add_argument("--checkpoint", help="model file (.safetensors); default: the shipped airdet_lite0")
+    if preset:
+        p.add_argument("--preset", help="a preset instead of a checkpoint (untrained heads: for tests)")
+    if device:
+        p.add_argument("--device", default="cpu", help="cpu or cuda")
+
+
+def add_engine_options(p: argparse.ArgumentParser, what: str = "detection") -> None:
+    """``--engine`` and ``--onnx-dir``, the same for every command that detects (``Detector``'s arguments)."""
+    p.add_argument("--engine", choices=("torch", "torch-compile", "onnxruntime"), default="torch",
+                   help=f"what runs {what}: PyTorch, PyTorch with a compiled backbone (the first frame compiles, "
+                        "~1.5 min), or ONNX Runtime (CPU; pip install 'airdet[onnx]')")
+    p.add_argument("--onnx-dir", help="the --engine onnxruntime graphs (airdet export-onnx); default: exported once "
+                                      "into ~/.cache/airdet/onnx/")
+
+
+def add_score_threshold(p: argparse.ArgumentParser, help: str, default: float = SCORE_THRESHOLD,
+                        old: tuple[str, ...] = ()) -> None:
+    """``--score-threshold`` (``Detector.detect``'s ``score_threshold``), with older spellings for one release."""
+    p.add_argument("--score-threshold", type=unit_float, default=default, help=help)
+    for name in old:
+        add_deprecated(p, name, "--score-threshold", "score_threshold", type=unit_float)
+
+
+def add_progress(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def set_threads(n: int) -> None:
+    """Use n CPU threads: the environment for OpenMP / MKL pools not yet started, and torch's own setting."""
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = str(n)
+    import torch
+
+    torch.set_num_threads(n)
+
+
+def open_model(args: argparse.Namespace, overrides: list[str] | None = None, engine: bool = True) -> Any:
+    """The detector the model options name (``airdet.api.open_detector``)."""
+    from ..api import open_detector
+
+    return open_detector(args.checkpoint, getattr(args, "preset", None), getattr(args, "device", "cpu"),
+                         getattr(args, "engine", "torch") if engine else "torch",
+                         getattr(args, "onnx_dir", None) if engine else None, overrides=overrides)
