@@ -23,6 +23,7 @@ from .model.relation_head import MultiRelationClassifier
 from .model.roi_heads import RelationROIHeads
 from .model.rpn import SupportGuidedRPN
 from .model.scs import CrossScaleFusion, SingleScaleAttention
+from .model.shared_proposals import SharedSettings
 from .model.transform import ImageTransform
 
 BACKBONES = ("resnet50_c4", "resnet101_c4", *VARIANTS)
@@ -113,8 +114,10 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
             raise ValueError(f"model.backbone.{key} needs 3 values (one per channel), got {list(value)}")
     transform = ImageTransform(bb.pixel_mean or b.pixel_mean, bb.pixel_std or b.pixel_std, m.input.min_size_train,
                                m.input.min_size_test, m.input.max_size, channel_order=bb.pixel_order)
+    sp = m.shared_proposals
+    shared = SharedSettings(sp.quota, sp.candidates, sp.pool_size, sp.nms_thresh, sp.filter_k, sp.rpn_classes)
     return AirDet(b, fusion, rpn, aggregator, heads, transform, h.roi_pooling, h.pooler_size, h.support_pooler_size,
-                  h.branch_chunk, h.roi_chunk)
+                  h.branch_chunk, h.roi_chunk, m.proposals, shared)
 
 
 # Trained weights shipped inside the package (preset name -> file); the other presets have ImageNet backbones only.

@@ -83,6 +83,21 @@ class HeadConfig:
 
 
 @dataclass
+class SharedProposalsConfig:
+    """``model.proposals: shared`` (inference): one pool of proposals per frame for all classes, pooled once, each
+    box scored against the few classes a cheap filter picks (docs/design.md, "Proposals shared by all classes")."""
+
+    quota: int = 25  # each class's best proposals, which enter the frame's pool first
+    candidates: int = 50  # each class's proposals considered for the pool at all (by objectness)
+    pool_size: int = 300  # boxes kept per frame after class-agnostic NMS, pooled once
+    nms_thresh: float = 0.7  # class-agnostic NMS of the pool; a class whose proposal overlaps a kept box this much
+    # is one of the classes that proposed it
+    filter_k: int = 3  # classes the relation head scores per box (+ the ones that proposed it); 0: every class
+    rpn_classes: int = 0  # classes run through fusion and RPN per frame, ranked by a cheap similarity to the frame,
+    # plus one class-agnostic branch (0: every class)
+
+
+@dataclass
 class ModelConfig:
     scs: bool = True  # support-guided cross-scale fusion; off = A-RPN's res4-only attention
     glr: bool = True  # global-local relation over shots; off = mean of shots
@@ -100,6 +115,10 @@ class ModelConfig:
     # bicubic downsampling, the local relation's sum, GLR's ReLU before its softmax, unrounded anchors. For
     # converted release weights (airdet convert release); the preset airdet_r101_release sets it.
     release_numerics: bool = False
+    # How proposals meet classes at inference: "per_class" (the paper's: each class its own proposals, each scored
+    # against it; cost linear in the class count) or "shared" (one pool per frame, see SharedProposalsConfig).
+    proposals: str = "per_class"
+    shared_proposals: SharedProposalsConfig = field(default_factory=SharedProposalsConfig)
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     input: InputConfig = field(default_factory=InputConfig)
     rpn: RPNConfig = field(default_factory=RPNConfig)
@@ -251,6 +270,9 @@ RANGES: dict[str, tuple[float | None, float | None]] = {
     "model.head.patch_out_channels": (1, None), "model.head.box_hidden": (1, None), "model.head.pre_hidden": (1, None),
     "model.head.glr_conv_channels": (1, None), "model.head.glr_relation_channels": (1, None),
     "model.head.glr_mlp_channels": (1, None),
+    "model.shared_proposals.quota": (0, None), "model.shared_proposals.candidates": (1, None),
+    "model.shared_proposals.pool_size": (1, None), "model.shared_proposals.nms_thresh": (0, 1),
+    "model.shared_proposals.filter_k": (0, None), "model.shared_proposals.rpn_classes": (0, None),
     "data.synthetic_repeats": (1, None), "data.min_area": (0, None), "data.shots": (1, None), "data.ways": (1, None),
     "data.num_workers": (0, None), "data.val_shots": (1, None), "data.val_groups": (1, None),
     "data.val_max_images": (0, None),
@@ -266,6 +288,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "model.module_norm": ("batch", "group"),
     "model.backbone.pixel_order": ("rgb", "bgr"),
     "model.head.roi_pooling": ("per_roi", "shared"),
+    "model.proposals": ("per_class", "shared"),
     "train.optimizer": ("sgd", "adamw"),
 }
 

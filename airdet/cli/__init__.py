@@ -22,7 +22,7 @@ import sys
 
 from ..version import __version__
 from . import bench, classes, demo, detect, evaluate, models, serve, train
-from .options import OneLineParser, positive_int, set_threads
+from .options import OneLineParser, set_threads, thread_count
 
 COMMAND_GROUPS = (demo, classes, detect, serve, evaluate, train, models, bench)
 
@@ -31,7 +31,7 @@ def build_parser() -> OneLineParser:
     """The ``airdet`` parser with every command."""
     parser = OneLineParser(prog="airdet", description="Few-shot object detection without fine-tuning.")
     parser.add_argument("--version", action="version", version=f"airdet {__version__}")
-    parser.add_argument("--threads", type=positive_int, default=None,
+    parser.add_argument("--threads", type=thread_count, default=None,
                         help="CPU threads for torch and OpenMP (default: torch's choice, one per core). On a machine "
                              "shared with other work, fewer threads than cores is often faster")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)

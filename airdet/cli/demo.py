@@ -26,5 +26,5 @@ def run(args: argparse.Namespace) -> int:
     from ..demo import run_demo
 
     run_demo(args.checkpoint, args.demo_dir, args.out, shots=args.shots, device=args.device,
-             score_threshold=args.score_threshold)
+             score_threshold=args.score_threshold, overrides=args.model_overrides or None)
     return 0

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from .options import (add_engine_options, add_model_options, add_progress, add_score_threshold, open_model,
-                      positive_float, positive_int)
+                      frame_rate, positive_int)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--det-topic", default="/airdet/detections", help="the detections topic in --out-bag")
     p.add_argument("--draw", choices=("auto", "frames", "video", "none"), default="auto",
                    help="annotated output: images for image sources, an MP4 for streams (auto), or none")
-    p.add_argument("--max-fps", type=positive_float, help="process at most this many frames per second")
+    p.add_argument("--max-fps", type=frame_rate, help="process at most this many frames per second")
     p.add_argument("--max-frames", type=positive_int, help="stop after this many frames")
     p.add_argument("--track", action="store_true",
                    help="link detections across frames (ByteTrack; pip install 'airdet[track]')")

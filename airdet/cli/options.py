@@ -30,6 +30,12 @@ def _bounded(convert: Callable[[str], Any], ok: Callable[[Any], bool], want: str
 positive_int = _bounded(int, lambda v: v >= 1, "a whole number >= 1")
 unit_float = _bounded(float, lambda v: 0.0 <= v <= 1.0, "a number in [0, 1]")
 positive_float = _bounded(float, lambda v: v > 0, "a number > 0")
+# a frame rate: below one frame in 1,000 s a wait overflows time.sleep and means nothing on a robot
+frame_rate = _bounded(float, lambda v: 1e-3 <= v <= 1e4, "frames per second in [0.001, 10000]")
+port_number = _bounded(int, lambda v: 1 <= v <= 65535, "a port in [1, 65535]")
+# more threads than this only exhausts the process's thread limit (100,000 crashed torch's pool)
+MAX_THREADS = max(64, 4 * (os.cpu_count() or 1))
+thread_count = _bounded(int, lambda v: 1 <= v <= MAX_THREADS, f"a whole number in [1, {MAX_THREADS}]")
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -69,6 +75,9 @@ def add_model_options(p: argparse.ArgumentParser, device: bool = True, preset: b
         p.add_argument("--preset", help="a preset instead of a checkpoint (untrained heads: for tests)")
     if device:
         p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--set", dest="model_overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="a model config override, repeatable: inference settings such as model.proposals=shared or "
+                        "model.rpn.post_nms_top_n_test=50 (an architecture change is refused by the weights)")
 
 
 def add_engine_options(p: argparse.ArgumentParser, what: str = "detection") -> None:
@@ -107,4 +116,5 @@ def open_model(args: argparse.Namespace, overrides: list[str] | None = None, eng
 
     return open_detector(args.checkpoint, getattr(args, "preset", None), getattr(args, "device", "cpu"),
                          getattr(args, "engine", "torch") if engine else "torch",
-                         getattr(args, "onnx_dir", None) if engine else None, overrides=overrides)
+                         getattr(args, "onnx_dir", None) if engine else None,
+                         overrides=[*args.model_overrides, *(overrides or [])] or None)

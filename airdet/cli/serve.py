@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import argparse
 
-from .options import (add_engine_options, add_model_options, add_score_threshold, open_model, positive_float,
-                      positive_int)
+from .options import (add_engine_options, add_model_options, add_score_threshold, frame_rate, open_model,
+                      port_number, positive_int)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -13,13 +13,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bank", help="class bank to load at start and save after every change")
     add_model_options(p)
     p.add_argument("--host", default="127.0.0.1", help="bind address (beyond loopback every call needs the token)")
-    p.add_argument("--port", type=positive_int, default=8000)
+    p.add_argument("--port", type=port_number, default=8000)
     p.add_argument("--token-file", help="bearer token file (created, mode 0600, if missing; default "
                                         "~/.config/airdet/console.token)")
     p.add_argument("--source", help="feed the live stream from any airdet detect source (video, camera, bag, ...)")
     p.add_argument("--topic", help="image topic of a bag --source")
     p.add_argument("--stride", type=positive_int, default=1)
-    p.add_argument("--max-fps", type=positive_float, default=10.0, help="rate at which --source frames are posted")
+    p.add_argument("--max-fps", type=frame_rate, default=10.0, help="rate at which --source frames are posted")
     add_score_threshold(p, "initial score threshold", old=("--score",))
     add_engine_options(p)
     p.set_defaults(func=run)

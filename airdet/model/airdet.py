@@ -15,6 +15,9 @@ the compiled backbone and the ONNX graphs in ``airdet.runtime``)::
     pool_query       sources x ROIs -> ROI features (+ the classifier's query terms)
     roi_heads.score  ROI features x prototypes -> logits [R, 2], deltas [R, 4]
     roi_heads.postprocess  -> boxes, scores, branch, image (threshold, per-class NMS, per-image cap)
+
+``proposals="shared"`` puts one more stage between the RPN and pooling (``shared_proposals``): a frame-wide pool of
+boxes pooled once, each scored against the classes a cheap filter picks.
 """
 from __future__ import annotations
 
@@ -32,8 +35,18 @@ from .roi_heads import RelationROIHeads
 from .roi_ops import roi_align_c4
 from .rpn import SupportGuidedRPN
 from .scs import CrossScaleFusion, SingleScaleAttention
+from .shared_proposals import (Proposals, SharedSettings, agnostic_kernels, class_filter, pool_proposals,
+                               proposer_pairs, rank_classes)
 from .roi_heads import split_by_image
 from .transform import ImageTransform
+
+
+def chunks(n: int, size: int) -> list[tuple[slice, int]]:
+    """(slice, start) pairs covering n items ``size`` at a time; ``size`` 0 gives one ``slice(None)``, which a trace
+    keeps for any n (the ONNX class graph runs unchunked)."""
+    if size <= 0:
+        return [(slice(None), 0)]
+    return [(slice(s, s + size), s) for s in range(0, n, size)]
 
 
 def shot_kernels(feats: dict[str, Tensor], boxes: Tensor, levels: tuple[str, ...], pooler_size: int
@@ -71,13 +84,20 @@ class AirDet(nn.Module):
             head for this many ROIs at a time (0: all at once). Every step is per branch or per ROI, so the detections
             are the same; the temporaries (about 30 MB per class at stride 4, 150 kB per ROI) stop growing with
             the number of classes.
+        proposals: "per_class" (the paper's: each class its own proposals) or "shared" (one pool per frame).
+        shared: the shared mode's settings.
     """
 
     def __init__(self, backbone: Backbone, fusion: CrossScaleFusion | SingleScaleAttention, rpn: SupportGuidedRPN,
                  aggregator: ShotsAggregator | MeanAggregator, roi_heads: RelationROIHeads,
                  transform: ImageTransform, roi_pooling: str = "per_roi", pooler_size: int = 7,
-                 support_pooler_size: int = 14, branch_chunk: int = 0, roi_chunk: int = 0) -> None:
+                 support_pooler_size: int = 14, branch_chunk: int = 0, roi_chunk: int = 0,
+                 proposals: str = "per_class", shared: SharedSettings = SharedSettings()) -> None:
         super().__init__()
+        if proposals not in ("per_class", "shared"):
+            raise ValueError(f"proposals must be 'per_class' or 'shared', got {proposals!r}")
+        self.proposals = proposals
+        self.shared = shared
         if branch_chunk < 0 or roi_chunk < 0:
             raise ValueError(f"branch_chunk and roi_chunk must be >= 0, got {branch_chunk} and {roi_chunk}")
         self.branch_chunk = branch_chunk
@@ -242,47 +262,130 @@ class AirDet(nn.Module):
 
     def infer(self, feats: dict[str, Tensor], image_sizes: Tensor, box_scales: Tensor, prototypes: ClassPrototypes,
               query_index: Tensor, labels: Tensor, score_threshold: float | None = None) -> list[dict[str, Tensor]]:
-        """Inference from backbone features, stage by stage, ``branch_chunk`` branches through fusion and RPN and
-        ``roi_chunk`` ROIs through pooling and head at a time (0: all at once; the detections are the same).
+        """Inference from backbone features (``query_features``), ``branch_chunk`` branches through fusion and RPN and
+        ``roi_chunk`` ROIs through pooling and head at a time (the detections do not depend on the chunks).
 
         Args as ``forward_features``; returns per image "boxes" [D, 4] (input pixels), "scores" [D], "labels" [D].
         """
-        n = len(query_index)
-        bc = self.branch_chunk or max(n, 1)
-        one_image = feats["res4"].shape[0] == 1
-        boxes_parts, branch_parts = [feats["res4"].new_zeros(0, 4)], [query_index.new_zeros(0)]
-        for s in range(0, n, bc):
-            qi = query_index[s: s + bc]
-            with record_function("airdet.fusion"):
-                fused = self.fuse(feats, {lv: k[s: s + bc] for lv, k in prototypes.rpn_kernels.items()},
-                                  None if one_image else qi)
-            with record_function("airdet.rpn"):
-                boxes, branch = self.rpn.propose(fused, image_sizes[qi])
-            boxes_parts.append(boxes)
-            branch_parts.append(branch + s)
-            del fused
-        boxes, roi_branch = torch.cat(boxes_parts), torch.cat(branch_parts)
-        heads = self.roi_heads
         with record_function("airdet.pooling"):
-            rois = torch.cat([query_index[roi_branch, None].to(boxes.dtype), boxes], dim=1)
             sources = self.query_sources(feats["res4"])
-        rc = self.roi_chunk or max(1, len(rois))
-        logits, deltas = [boxes.new_zeros(0, 2)], [boxes.new_zeros(0, 4)]
-        for s in range(0, len(rois), rc):
-            with record_function("airdet.pooling"):
-                roi_feats, query_terms = self.pool_query(sources, rois[s: s + rc])
-            with record_function("airdet.head"):
-                lg, dl = heads.score(roi_feats, query_terms, prototypes.roi, roi_branch[s: s + rc])
-            logits.append(lg)
-            deltas.append(dl)
-        threshold = heads.score_threshold if score_threshold is None else score_threshold
-        with record_function("airdet.head"), record_function("airdet.postprocess"):
-            flat = heads.postprocess(torch.cat(logits), torch.cat(deltas), boxes, roi_branch,
-                                     query_index[roi_branch], image_sizes, threshold)
+        threshold = self.roi_heads.score_threshold if score_threshold is None else score_threshold
+        flat = self.infer_flat(feats, sources, image_sizes, prototypes, query_index, threshold, chunked=True)
         detections = split_by_image(*flat, labels, len(image_sizes))
         for det, scale in zip(detections, box_scales):
             det["boxes"] = det["boxes"] / scale
         return detections
+
+    def infer_flat(self, maps: dict[str, Tensor], sources: tuple[Tensor, ...], image_sizes: Tensor,
+                   prototypes: ClassPrototypes, query_index: Tensor, score_threshold: float | Tensor,
+                   chunked: bool = True) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Every stage after the backbone, in ``self.proposals`` mode: the fusion's query maps {level: [B, C, h, w]}
+        (B = 1 broadcasts to every branch), ``query_sources``, image_sizes [B, 2], N branch prototypes, query_index
+        [N] -> ``RelationROIHeads.postprocess``' flat detections (boxes in resized pixels). ``chunked=False`` runs
+        each stage once over everything: the form the ONNX class graph traces."""
+        if self.proposals == "shared":
+            return self.infer_shared(maps, sources, image_sizes, prototypes, query_index, score_threshold, chunked)
+        bc, rc = (self.branch_chunk, self.roi_chunk) if chunked else (0, 0)
+        one_image = maps["res4"].shape[0] == 1
+        boxes_parts, branch_parts = [], []
+        for sl, start in chunks(len(query_index), bc):
+            qi = query_index[sl]
+            with record_function("airdet.fusion"):
+                fused = self.fuse(maps, {lv: k[sl] for lv, k in prototypes.rpn_kernels.items()},
+                                  None if one_image else qi)
+            with record_function("airdet.rpn"):
+                p = self.rpn.propose(fused, image_sizes[qi])
+            boxes_parts.append(p.boxes)
+            branch_parts.append(p.branch + start)
+            del fused
+        boxes, roi_branch = torch.cat(boxes_parts), torch.cat(branch_parts)
+        rois = torch.cat([query_index[roi_branch, None].to(boxes.dtype), boxes], dim=1)
+        logits, deltas = self.score_rois(sources, rois, prototypes.roi, roi_branch, rc)
+        with record_function("airdet.head"), record_function("airdet.postprocess"):
+            return self.roi_heads.postprocess(logits, deltas, boxes, roi_branch, query_index[roi_branch], image_sizes,
+                                              score_threshold)
+
+    def score_rois(self, sources: tuple[Tensor, ...], rois: Tensor, prototypes: Tensor, roi_branch: Tensor,
+                   roi_chunk: int) -> tuple[Tensor, Tensor]:
+        """Pool rois [R, 5] from ``sources`` and score each against its branch's prototype, ``roi_chunk`` at a time:
+        logits [R, 2], deltas [R, 4]."""
+        logits, deltas = [rois.new_zeros(0, 2)], [rois.new_zeros(0, 4)]
+        for sl, _ in chunks(len(rois), roi_chunk):
+            with record_function("airdet.pooling"):
+                roi_feats, query_terms = self.pool_query(sources, rois[sl])
+            with record_function("airdet.head"):
+                lg, dl = self.roi_heads.score(roi_feats, query_terms, prototypes, roi_branch[sl])
+            logits.append(lg)
+            deltas.append(dl)
+        return torch.cat(logits), torch.cat(deltas)
+
+    def infer_shared(self, maps: dict[str, Tensor], sources: tuple[Tensor, ...], image_sizes: Tensor,
+                     prototypes: ClassPrototypes, query_index: Tensor, score_threshold: float | Tensor,
+                     chunked: bool = True) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """``infer_flat`` with proposals shared by all classes (``airdet.model.shared_proposals``)."""
+        cfg, heads = self.shared, self.roi_heads
+        bc, rc = (self.branch_chunk, self.roi_chunk) if chunked else (0, 0)
+        num_images = image_sizes.shape[0]
+        one_image = maps["res4"].shape[0] == 1
+        class_desc = prototypes.roi.mean(dim=(2, 3))  # [N, C5]
+        # which branches go through fusion and the RPN: all, or the best-matching few and one agnostic per image
+        kernels, run_query = prototypes.rpn_kernels, query_index
+        run_branch = torch.cumsum(torch.ones_like(query_index), 0) - 1  # 0..N-1 (an arange of len() would freeze N
+        # into a trace)
+        if cfg.rpn_classes:
+            with record_function("airdet.rank_classes"):
+                if self.roi_pooling == "shared":
+                    keep = rank_classes(sources[0], class_desc, query_index, cfg.rpn_classes)
+                else:  # per_roi pooling has no res5 map: res4 against the RPN kernels
+                    keep = rank_classes(maps["res4"], prototypes.rpn_kernels["res4"], query_index, cfg.rpn_classes)
+                idx = keep.nonzero().squeeze(1)
+                agn = agnostic_kernels(prototypes.rpn_kernels, query_index, num_images)
+                images = torch.arange(num_images, device=query_index.device)
+                kernels = {lv: torch.cat([k[idx], agn[lv]]) for lv, k in prototypes.rpn_kernels.items()}
+                run_query = torch.cat([query_index[idx], images])
+                run_branch = torch.cat([run_branch[idx], -1 - images])
+        parts = []
+        for sl, start in chunks(len(run_query), bc):
+            qi = run_query[sl]
+            with record_function("airdet.fusion"):
+                fused = self.fuse(maps, {lv: k[sl] for lv, k in kernels.items()}, None if one_image else qi)
+            with record_function("airdet.rpn"):
+                p = self.rpn.propose(fused, image_sizes[qi])
+            parts.append(p._replace(branch=p.branch + start))
+            del fused
+        local = torch.cat([p.branch for p in parts])  # index into the run branches
+        props = Proposals(torch.cat([p.boxes for p in parts]), run_branch[local],
+                          torch.cat([p.objectness for p in parts]), torch.cat([p.rank for p in parts]))
+        image = run_query[local]
+        with record_function("airdet.pool_proposals"):
+            cand, pool = pool_proposals(props, image, num_images, cfg.quota, cfg.candidates, cfg.pool_size,
+                                        cfg.nms_thresh)
+            boxes, pool_image = props.boxes[pool], image[pool]
+            prop_roi, prop_branch = proposer_pairs(boxes, pool_image, props.boxes[cand], props.branch[cand],
+                                                   image[cand], cfg.nms_thresh)
+        rois = torch.cat([pool_image[:, None].to(boxes.dtype), boxes], dim=1)
+        feats, terms = [], []
+        for sl, _ in chunks(len(rois), rc):
+            with record_function("airdet.pooling"):
+                f, t = self.pool_query(sources, rois[sl])
+            feats.append(f)
+            terms.append(t)
+        roi_feats = torch.cat(feats)
+        query_terms = None if terms[0] is None else tuple(torch.cat(x) for x in zip(*terms))
+        with record_function("airdet.class_filter"):
+            pair_roi, pair_branch = class_filter(roi_feats.mean(dim=(2, 3)), class_desc, pool_image, query_index,
+                                                 cfg.filter_k, prop_roi, prop_branch)
+        logits, deltas = [boxes.new_zeros(0, 2)], [boxes.new_zeros(0, 4)]
+        for sl, _ in chunks(len(pair_roi), rc):
+            r = pair_roi[sl]
+            with record_function("airdet.head"):
+                lg, dl = heads.score(roi_feats[r], None if query_terms is None else (query_terms[0][r], query_terms[1][r]),
+                                     prototypes.roi, pair_branch[sl])
+            logits.append(lg)
+            deltas.append(dl)
+        with record_function("airdet.head"), record_function("airdet.postprocess"):
+            return heads.postprocess(torch.cat(logits), torch.cat(deltas), boxes[pair_roi], pair_branch,
+                                     query_index[pair_branch], image_sizes, score_threshold)
 
     @torch.no_grad()
     def detect(self, images: list[Tensor], prototypes: ClassPrototypes, batched: bool = True,

@@ -10,6 +10,7 @@ from torchvision.ops import box_iou
 from .box_coding import BalancedSampler, BoxCoder, Matcher, clip_boxes
 from .losses import box_regression_loss, rpn_objectness_loss
 from .nms import DROPPED, nms_within_rows
+from .shared_proposals import Proposals
 from .relations import init_linear
 
 
@@ -100,9 +101,10 @@ class SupportGuidedRPN(nn.Module):
         deltas = self.deltas(t).reshape(n, -1, 4, h, w).permute(0, 3, 4, 1, 2).reshape(n, -1, 4)
         return objectness, deltas, anchor_grid(self.base_anchors, self.stride, h, w, self.anchor_offset)
 
-    def propose(self, features: Tensor, image_sizes: Tensor) -> tuple[Tensor, Tensor]:
+    def propose(self, features: Tensor, image_sizes: Tensor) -> Proposals:
         """Inference: fused maps [N, C, H, W] and image sizes [N, 2] (or [1, 2] for branches of one image) ->
-        proposals [P, 4] XYXY in resized pixels and their branch [P], branch-major and by objectness within one."""
+        ``Proposals`` (boxes XYXY in resized pixels, branch, objectness, rank within the branch), branch-major and
+        by objectness within one."""
         objectness, deltas, anchors = self.predict(features)
         return self.select_proposals(anchors, objectness, deltas, image_sizes, "train" if self.training else "test")
 
@@ -128,8 +130,8 @@ class SupportGuidedRPN(nn.Module):
         objectness, deltas, anchors = self.predict(features)
         mode = "train" if self.training else "test"
         # Faster R-CNN does not backprop through the proposals' coordinates.
-        boxes, branch = self.select_proposals(anchors, objectness.detach(), deltas.detach(), image_sizes, mode)
-        proposals = list(boxes.split(torch.bincount(branch, minlength=n).tolist()))
+        selected = self.select_proposals(anchors, objectness.detach(), deltas.detach(), image_sizes, mode)
+        proposals = list(selected.boxes.split(torch.bincount(selected.branch, minlength=n).tolist()))
         losses: dict[str, Tensor] = {}
         if gt_boxes is not None:
             labels, targets = self.anchor_targets(anchors, gt_boxes)
@@ -160,11 +162,11 @@ class SupportGuidedRPN(nn.Module):
 
     def select_proposals(
         self, anchors: Tensor, objectness: Tensor, deltas: Tensor, image_sizes: Tensor, mode: str
-    ) -> tuple[Tensor, Tensor]:
+    ) -> Proposals:
         """Top-k, decode, clip, drop tiny boxes, NMS and top-k again, for all branches at once.
 
         Tensor operations only (no loop over branches, no ``.tolist()``), so the ONNX class graph traces this same
-        method: objectness [N, M], deltas [N, M, 4], image_sizes [N, 2] or [1, 2] -> boxes [P, 4], branch [P].
+        method: objectness [N, M], deltas [N, M, 4], image_sizes [N, 2] or [1, 2] -> ``Proposals`` [P].
         """
         n, m = objectness.shape
         # a constant when traced: the test-time short side (>= 100 px) gives far more anchors than pre_nms_top_n,
@@ -182,7 +184,8 @@ class SupportGuidedRPN(nn.Module):
         # the per-branch cap without a sort: a running count of survivors along each score-sorted row
         rank = torch.cumsum(kept, dim=1) - 1
         chosen = ((kept > 0) & (rank < self.post_nms_top_n[mode])).reshape(-1).nonzero().squeeze(1)
-        return boxes.reshape(-1, 4)[chosen], chosen // k
+        return Proposals(boxes.reshape(-1, 4)[chosen], chosen // k, scores.reshape(-1)[chosen],
+                         rank.reshape(-1)[chosen].long())
 
 
 __all__ = ["SupportGuidedRPN", "anchor_grid"]

@@ -54,8 +54,15 @@ class TorchEngine:
 
 
 def default_onnx_dir(model: AirDet) -> Path:
-    """Where ``open_engine`` keeps a model's exported graphs when no folder is given."""
-    return Path.home() / ".cache" / "airdet" / "onnx" / model_fingerprint(model)
+    """Where ``open_engine`` keeps a model's exported graphs when no folder is given: one folder per model and
+    inference settings (they are baked into the graphs), so switching a setting back and forth exports once each."""
+    import hashlib
+    import json
+
+    from .onnx_engine import inference_settings
+
+    settings = hashlib.sha256(json.dumps(inference_settings(model), sort_keys=True).encode()).hexdigest()[:8]
+    return Path.home() / ".cache" / "airdet" / "onnx" / f"{model_fingerprint(model)}-{settings}"
 
 
 def open_engine(name: str, model: AirDet, onnx_dir: str | Path | None = None) -> Engine:

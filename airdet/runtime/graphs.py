@@ -13,6 +13,7 @@ import torch
 from torch import Tensor, nn
 
 from ..model.airdet import AirDet
+from ..structures import ClassPrototypes
 
 
 def roi_source_names(model: AirDet) -> list[str]:
@@ -65,13 +66,9 @@ class ClassGraph(nn.Module):
         maps, sources, image_size = inputs[:nl], inputs[nl: nl + ns], inputs[nl + ns]
         kernels = inputs[nl + ns + 1: 2 * nl + ns + 1]
         prototypes, score_threshold = inputs[2 * nl + ns + 1], inputs[2 * nl + ns + 2]
-        sizes = image_size[None]  # [1, 2]: every branch is of this one image
-        # the query maps have batch 1 and the kernels N rows: the fusion broadcasts them to N branches
-        fused = m.fuse(dict(zip(self.levels, maps)), dict(zip(self.levels, kernels)))
-        boxes, roi_branch = m.rpn.propose(fused, sizes)
-        rois = torch.cat([torch.zeros_like(boxes[:, :1]), boxes], dim=1)
-        feats, query_terms = m.pool_query(sources, rois)
-        logits, deltas = m.roi_heads.score(feats, query_terms, prototypes, roi_branch)
-        boxes, scores, labels, _ = m.roi_heads.postprocess(logits, deltas, boxes, roi_branch,
-                                                           torch.zeros_like(roi_branch), sizes, score_threshold)
-        return boxes, scores, labels
+        # every branch is of this one image; its maps (batch 1) broadcast to the N branches
+        query_index = torch.zeros_like(prototypes[:, 0, 0, 0], dtype=torch.long)
+        boxes, scores, branch, _ = m.infer_flat(dict(zip(self.levels, maps)), tuple(sources), image_size[None],
+                                                ClassPrototypes(dict(zip(self.levels, kernels)), prototypes),
+                                                query_index, score_threshold, chunked=False)
+        return boxes, scores, branch

@@ -51,7 +51,8 @@ def inference_settings(model: AirDet) -> dict:
     return {"pre_nms_top_n": rpn.pre_nms_top_n["test"], "post_nms_top_n": rpn.post_nms_top_n["test"],
             "rpn_nms_thresh": rpn.nms_thresh, "min_box_size": rpn.min_box_size, "nms_thresh": heads.nms_thresh,
             "detections_per_image": heads.detections_per_image, "roi_pooling": model.roi_pooling,
-            "pooler_size": model.pooler_size}
+            "pooler_size": model.pooler_size, "proposals": model.proposals,
+            **({f"shared_{k}": v for k, v in model.shared._asdict().items()} if model.proposals == "shared" else {})}
 
 
 class OnnxEngineError(RuntimeError):

@@ -72,7 +72,20 @@ def test_threads_option_sets_torch_threads(capsys):
     finally:
         torch.set_num_threads(before)
     assert main(["--threads", "0", "presets"]) == 2
-    assert "--threads: expected a whole number >= 1, got 0" in capsys.readouterr().err
+    assert "--threads: expected a whole number in [1, " in capsys.readouterr().err
+    assert main(["--threads", "100000", "presets"]) == 2  # used to exhaust the thread limit and crash
+    assert "--threads: expected a whole number in [1, " in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["detect", "--bank", "b", "--source", "s", "--max-fps", "1e-300"], "--max-fps: expected frames per second"),
+    (["serve", "--port", "99999"], "--port: expected a port in [1, 65535], got 99999"),
+    (["serve", "--max-fps", "0"], "--max-fps: expected frames per second"),
+])
+def test_out_of_range_rates_and_ports_are_one_line_errors(argv, message, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
 
 
 def test_bad_input_gives_clear_error(capsys):

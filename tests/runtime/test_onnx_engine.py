@@ -160,11 +160,17 @@ def test_refuses_another_models_graphs_and_changed_files(shipped, tmp_path):
         det.model.rpn.post_nms_top_n["test"] = before
 
 
-@pytest.mark.parametrize("preset,extra", [("arpn_lite0", []), ("airdet_lite0", ["model.head.roi_pooling=per_roi"]),
-                                          ("airdet_lite0", ["model.module_norm=group"])])
+@pytest.mark.parametrize("preset,extra", [
+    ("arpn_lite0", []), ("airdet_lite0", ["model.head.roi_pooling=per_roi"]),
+    ("airdet_lite0", ["model.module_norm=group"]), ("airdet_lite0", ["model.proposals=shared"]),
+    ("airdet_lite0", ["model.proposals=shared", "model.shared_proposals.filter_k=1",
+                      "model.shared_proposals.rpn_classes=1"]),
+    ("airdet_lite0", ["model.proposals=shared", "model.head.roi_pooling=per_roi",
+                      "model.shared_proposals.rpn_classes=2"])])
 def test_other_model_variants_export_equal(preset, extra, tmp_path):
-    """A-RPN (single-scale attention, mean of shots), per-ROI pooling (the ResNet presets' design), and GroupNorm in
-    SCS, GLR and PRE."""
+    """A-RPN (single-scale attention, mean of shots), per-ROI pooling (the ResNet presets' design), GroupNorm in
+    SCS, GLR and PRE, and proposals shared by all classes (with the class filter and the ranked fusion; the graph
+    is traced with 2 classes and run with 3)."""
     torch.manual_seed(0)
     model = build_tiny(preset, extra=extra).eval()
     gen = torch.Generator().manual_seed(1)
