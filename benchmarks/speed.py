@@ -1,7 +1,8 @@
 """Speed and size: parameters of every preset, and ms per frame on real scenes against the number of classes, per
-engine (PyTorch, ONNX Runtime), threads and shots, with the stage profile and the ratio to the backbone alone.
+proposal mode (the paper's per-class proposals, or proposals shared by all classes), engine (PyTorch, ONNX
+Runtime), threads and shots, with the stage profile and the ratio to the backbone alone measured in the same run.
 
-    python benchmarks/speed.py --out docs/benchmarks                      # the full table (about 10 minutes)
+    python benchmarks/speed.py --out docs/benchmarks                      # the full table (about 30 minutes)
     python benchmarks/speed.py --classes 1 5 --threads 2 --engines torch  # a quick look
 
 Scenes: the shipped demo set's queries and, where a built default benchmark is found (``--bench``), images of its
@@ -31,7 +32,10 @@ from airdet.config import load_config, preset_names
 from airdet.images import load_image
 from airdet.pretrained import DEMO_SET
 
-STAGES = ("backbone", "fusion", "rpn", "pooling", "head", "postprocess")
+STAGES = ("backbone", "rank_classes", "fusion", "rpn", "pool_proposals", "pooling", "class_filter", "head",
+          "postprocess")
+# each mode as the model config overrides that select it (Detector.from_pretrained(..., overrides=...))
+MODES = {"per_class": [], "shared": ["model.proposals=shared"]}
 ORT_STAGES = ("backbone", "fusion", "pooling", "head", "rpn + selection")
 
 
@@ -153,35 +157,41 @@ def peak_rss_mb(fn) -> float:
 def bench_detector(args: argparse.Namespace, frames: list[np.ndarray], onnx_dir: Path) -> dict:
     rows = []
     shots_list = sorted(set(args.shots))
-    for threads in args.threads:
+    for threads, engine, mode in itertools.product(args.threads, args.engines, args.modes):
         torch.set_num_threads(threads)
-        for engine in args.engines:
-            det = Detector.from_pretrained(args.model, engine=engine,
-                                           onnx_dir=onnx_dir if engine == "onnxruntime" else None)
-            backbone = timed(lambda: [backbone_only(det, f) for f in frames], args.repeats) / len(frames)
-            for shots in shots_list:
-                pool = class_pool(args.bench, max(args.classes), shots)
-                counts = args.classes if shots == 3 else [c for c in args.classes if c == 5]
-                for n in counts:
-                    if len(pool) < n:
-                        print(f"  only {len(pool)} classes of {shots} shots available; skipping {n}")
-                        continue
-                    for name in list(det.classes):
-                        det.remove_class(name)
-                    for name, ims, bxs in pool[:n]:
-                        det.add_class(name, ims, bxs)
-                    ms = timed(lambda: [det.detect(f, score_threshold=0.05) for f in frames], args.repeats) / len(frames)
-                    row = {"engine": engine, "threads": threads, "shots": shots, "classes": n, "ms": ms,
-                           "backbone_ms": backbone, "ratio": ms / backbone}
-                    row["stages"] = (stage_profile if engine == "torch" else ort_stage_profile)(det, frames[0])
-                    if n == max(args.classes) and shots == 3:
-                        row["peak_rss_mb"] = peak_rss_mb(lambda: det.detect(frames[0], score_threshold=0.05))
-                    rows.append(row)
-                    print(json.dumps({k: (round(v, 1) if isinstance(v, float) else v) for k, v in row.items()
-                                      if k != "stages"}), flush=True)
+        overrides = MODES[mode] + list(args.set)
+        det = Detector.from_pretrained(args.model, engine=engine, overrides=overrides or None,
+                                       onnx_dir=onnx_dir if engine == "onnxruntime" and not overrides else None)
+        if mode == args.modes[0]:  # support encoding: the detector's first add_class, then its median
             name, ims, bxs = class_pool(args.bench, 1, 5)[0]
-            rows.append({"engine": engine, "threads": threads, "add_class_5shot_ms": timed(
-                lambda: det.add_class("tmp", ims, bxs, replace=True), args.repeats)})
+            first = time.perf_counter()
+            det.add_class("tmp", ims, bxs)
+            first_ms = 1000 * (time.perf_counter() - first)
+            rows.append({"engine": engine, "threads": threads, "add_class_5shot_first_ms": first_ms,
+                         "add_class_5shot_ms": timed(lambda: det.add_class("tmp", ims, bxs, replace=True),
+                                                     args.repeats)})
+            det.remove_class("tmp")
+        backbone = timed(lambda: [backbone_only(det, f) for f in frames], args.repeats) / len(frames)
+        for shots in shots_list:
+            pool = class_pool(args.bench, max(args.classes), shots)
+            counts = args.classes if shots == 3 else [c for c in args.classes if c == 5]
+            for n in counts:
+                if len(pool) < n:
+                    print(f"  only {len(pool)} classes of {shots} shots available; skipping {n}")
+                    continue
+                for name in list(det.classes):
+                    det.remove_class(name)
+                for name, ims, bxs in pool[:n]:
+                    det.add_class(name, ims, bxs)
+                ms = timed(lambda: [det.detect(f, score_threshold=0.05) for f in frames], args.repeats) / len(frames)
+                row = {"engine": engine, "mode": mode, "threads": threads, "shots": shots, "classes": n, "ms": ms,
+                       "backbone_ms": backbone, "ratio": ms / backbone}
+                row["stages"] = (stage_profile if engine == "torch" else ort_stage_profile)(det, frames[0])
+                if n == max(args.classes) and shots == 3:
+                    row["peak_rss_mb"] = peak_rss_mb(lambda: det.detect(frames[0], score_threshold=0.05))
+                rows.append(row)
+                print(json.dumps({k: (round(v, 1) if isinstance(v, float) else v) for k, v in row.items()
+                                  if k != "stages"}), flush=True)
     return {"rows": rows}
 
 
@@ -216,16 +226,18 @@ def plot(rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for (engine, threads), group in itertools.groupby(
-            sorted((r for r in rows if "ms" in r and r["shots"] == 3), key=lambda r: (r["engine"], r["threads"])),
-            key=lambda r: (r["engine"], r["threads"])):
+    key = lambda r: (r["engine"], r.get("mode", "per_class"), r["threads"])  # noqa: E731
+    for (engine, mode, threads), group in itertools.groupby(
+            sorted((r for r in rows if "ms" in r and r["shots"] == 3), key=key), key=key):
         group = sorted(group, key=lambda r: r["classes"])
-        line, = ax.plot([r["classes"] for r in group], [r["ms"] for r in group], "o-",
-                        label=f"{engine}, {threads} thread{'s' * (threads > 1)}")
+        line, = ax.plot([r["classes"] for r in group], [r["ms"] for r in group], "o-" if mode == "shared" else "s--",
+                        label=f"{engine}, {mode}, {threads} thread{'s' * (threads > 1)}")
         ax.axhline(group[0]["backbone_ms"], color=line.get_color(), ls=":", lw=1)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
     ax.set_xlabel("registered classes (3 shots each)")
     ax.set_ylabel("ms per frame (640x480)")
-    ax.set_title("airdet_lite0 on real scenes (dotted: backbone alone)")
+    ax.set_title("airdet_lite0 on real scenes (dotted: backbone alone)", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
@@ -241,16 +253,19 @@ def write_markdown(result: dict, path: Path, command: str) -> None:
         "images, 640x480, resized to 480x640), classes from the benchmark's support sets; median of the timed runs "
         "after one warm-up; score threshold 0.05.", "",
         "## Milliseconds per frame", "",
-        "| engine | threads | shots | classes | ms per frame | backbone alone | ratio to backbone | peak RSS |",
-        "|---|---|---|---|---|---|---|---|",
+        "| mode | engine | threads | shots | classes | ms per frame | frames per second | backbone alone | ratio to "
+        "backbone | peak RSS |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for r in sorted(rows, key=lambda r: (r["threads"], r["shots"], r["classes"], r["engine"])):
+    for r in sorted(rows, key=lambda r: (r["threads"], r["shots"], r["classes"], r["engine"], r.get("mode", ""))):
         rss = f"{r['peak_rss_mb']:.0f} MB" if "peak_rss_mb" in r else ""
-        lines.append(f"| {r['engine']} | {r['threads']} | {r['shots']} | {r['classes']} | {r['ms']:.0f} | "
-                     f"{r['backbone_ms']:.0f} | {r['ratio']:.2f}x | {rss} |")
+        lines.append(f"| {r.get('mode', 'per_class')} | {r['engine']} | {r['threads']} | {r['shots']} | "
+                     f"{r['classes']} | {r['ms']:.0f} | {1000 / r['ms']:.1f} | {r['backbone_ms']:.0f} | "
+                     f"{r['ratio']:.2f}x | {rss} |")
     adds = [r for r in result["timings"]["rows"] if "add_class_5shot_ms" in r]
     lines += ["", "`add_class` with 5 shots (the onnxruntime engine runs the support crops through its query "
-              "graph): " + ", ".join(f"{r['engine']} {r['add_class_5shot_ms']:.0f} ms at {r['threads']} "
+              "graph): " + ", ".join(f"{r['engine']} {r['add_class_5shot_ms']:.0f} ms (first call "
+                                    f"{r.get('add_class_5shot_first_ms', float('nan')):.0f} ms) at {r['threads']} "
                                     f"thread{'s' * (r['threads'] > 1)}" for r in adds) + ".",
         "", "![ms per frame against classes](speed_classes.png)", "",
         "## Where the time goes (ms, first scene)", "",
@@ -258,12 +273,12 @@ def write_markdown(result: dict, path: Path, command: str) -> None:
         "backbone; RoiAlign = pooling; class-graph nodes by the module they were traced from; the rest, the RPN's "
         "fused convs with top-k, NMS and gathers, is 'rpn + selection').", ""]
     for engine, stages in (("torch", STAGES), ("onnxruntime", ORT_STAGES)):
-        lines += [f"**{engine}**", "", "| threads | shots | classes | " + " | ".join(stages) + " |",
-                  "|---|---|---|" + "---|" * len(stages)]
+        lines += [f"**{engine}**", "", "| mode | threads | shots | classes | " + " | ".join(stages) + " |",
+                  "|---|---|---|---|" + "---|" * len(stages)]
         for r in sorted((r for r in rows if "stages" in r and r["engine"] == engine),
-                        key=lambda r: (r["threads"], r["shots"], r["classes"])):
-            lines.append(f"| {r['threads']} | {r['shots']} | {r['classes']} | "
-                         + " | ".join(f"{r['stages'][s]:.0f}" for s in stages) + " |")
+                        key=lambda r: (r.get("mode", ""), r["threads"], r["shots"], r["classes"])):
+            lines.append(f"| {r.get('mode', 'per_class')} | {r['threads']} | {r['shots']} | {r['classes']} | "
+                         + " | ".join(f"{r['stages'].get(s, 0.0):.0f}" for s in stages) + " |")
         lines.append("")
     lines += ["", "## Parameters", "", "| preset | total | backbone | fusion | rpn | aggregator | roi_heads |",
               "|---|---|---|---|---|---|---|"]
@@ -280,8 +295,11 @@ def main() -> None:
     parser.add_argument("--model", default="airdet_lite0", help="shipped model name")
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--engines", nargs="+", default=["torch", "onnxruntime"], choices=Detector.ENGINES)
-    parser.add_argument("--classes", type=int, nargs="+", default=[1, 5, 20, 50])
-    parser.add_argument("--shots", type=int, nargs="+", default=[1, 3, 5],
+    parser.add_argument("--classes", type=int, nargs="+", default=[1, 5, 20, 50, 100])
+    parser.add_argument("--modes", nargs="+", default=list(MODES), choices=list(MODES))
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="model config overrides for every mode, e.g. model.shared_proposals.filter_k=2")
+    parser.add_argument("--shots", type=int, nargs="+", default=[3, 5],
                         help="3 shots at every class count; the others at 5 classes")
     parser.add_argument("--scenes", type=int, default=4)
     parser.add_argument("--repeats", type=int, default=2)

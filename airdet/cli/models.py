@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from .options import add_model_options, open_model
+from .options import add_model_options, open_model, positive_int
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -14,6 +14,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                                            "onnxruntime")
     add_model_options(p, device=False)
     p.add_argument("--out", required=True, help="output folder (query.onnx, classes.onnx, manifest.json)")
+    p.add_argument("--int8", metavar="IMAGES",
+                   help="quantise the query graph to int8 (QDQ, per-channel weights), calibrated on the images in "
+                        "this folder (recursive): frames like the robot's, never a test set")
+    p.add_argument("--calibration-images", type=positive_int, default=100,
+                   help="with --int8: use at most this many of the folder's images, evenly spaced")
     p.set_defaults(func=export_onnx)
     p = sub.add_parser("convert", help="the authors' released files -> this package's: the AirDet checkpoint "
                                        "(release) or detectron2's MSRA ImageNet backbone (msra)")
@@ -34,7 +39,20 @@ def export_onnx(args: argparse.Namespace) -> int:
     from ..runtime import export_onnx as export
 
     det = open_model(args, engine=False)
-    manifest = export(det.model, args.out)
+    if args.int8:
+        from ..runtime.quantize import quantize_engine
+
+        folder = Path(args.int8)
+        if not folder.is_dir():
+            raise ValueError(f"--int8 {folder}: not a folder of calibration images")
+        files = sorted(f for f in folder.rglob("*") if f.suffix.lower() in (".jpg", ".jpeg", ".png", ".bmp"))
+        if not files:
+            raise ValueError(f"--int8 {folder}: no .jpg / .png / .bmp image in it")
+        files = files[:: max(1, len(files) // args.calibration_images)][: args.calibration_images]
+        print(f"calibrating the int8 query graph on {len(files)} images of {folder}")
+        manifest = quantize_engine(det.model, args.out, files)
+    else:
+        manifest = export(det.model, args.out)
     for name, rec in manifest["files"].items():
         print(f"wrote {Path(args.out) / name} ({rec['bytes'] / 2**20:.1f} MiB)")
     print(json.dumps({k: manifest[k] for k in ("fingerprint", "opset")}))

@@ -204,8 +204,17 @@ class OnnxRuntimeEngine:
             "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED, "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL,
         }[optimization]
         providers = ["CPUExecutionProvider"]
-        self.query = ort.InferenceSession(str(self.onnx_dir / QUERY_FILE), opts, providers=providers)
-        self.classes = ort.InferenceSession(str(self.onnx_dir / CLASSES_FILE), opts, providers=providers)
+        sessions = []
+        for name in (QUERY_FILE, CLASSES_FILE):
+            try:
+                sessions.append(ort.InferenceSession(str(self.onnx_dir / name), opts, providers=providers))
+            except Exception as e:  # onnxruntime raises its own classes (NotImplemented, Fail, InvalidGraph)
+                what = self.manifest.get("quantized", {}).get(name.split(".")[0])
+                hint = (f"its {what} graph needs kernels this ONNX Runtime build lacks: re-export without --int8"
+                        if what else "re-export it with this version of airdet")
+                raise OnnxEngineError(f"{self.onnx_dir / name}: ONNX Runtime {ort.__version__} cannot load it "
+                                      f"({type(e).__name__}: {str(e).splitlines()[0][:200]}); {hint}") from e
+        self.query, self.classes = sessions
         self.query_outputs = self.manifest["query"]["outputs"]
         self.levels = [name for name in self.query_outputs if not name.startswith("roi_")]
 
