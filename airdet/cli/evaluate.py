@@ -69,6 +69,11 @@ def run(args: argparse.Namespace) -> int:
     from ..engine.report import report_markdown, write_report
 
     test, ids = load_test_set(args)
+    where = args.coco or args.voc or args.lvis
+    if not test.images:
+        raise ValueError(f"{where}: the test set has no images, so there is nothing to evaluate")
+    if not ids:
+        raise ValueError(f"{where}: the test set has no categories to evaluate")
     source = load_coco(args.support_coco, args.support_images, missing=args.missing) if args.support_coco else None
     if source is None and args.support_fraction > 0:
         import numpy as np

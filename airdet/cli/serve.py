@@ -33,7 +33,25 @@ def run(args: argparse.Namespace) -> int:
         raise ImportError("the console needs FastAPI and uvicorn: pip install 'airdet[serve]'") from e
     from ..service.server import serve
 
+    check_bind(args.host, args.port)  # before the model loads: a port in use is one line, not uvicorn's exit 3
     det = open_model(args)
     serve(det, args.bank, host=args.host, port=args.port, token_file=args.token_file, source=args.source,
           topic=args.topic, stride=args.stride, max_fps=args.max_fps, score_threshold=args.score_threshold)
     return 0
+
+
+def check_bind(host: str, port: int) -> None:
+    """Raise ValueError naming the problem if (host, port) cannot be listened on now."""
+    import socket
+
+    try:
+        infos = socket.getaddrinfo(host or None, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except OSError as e:
+        raise ValueError(f"--host {host!r}: not an address or name this machine can bind ({e})") from None
+    family, kind, proto, _, address = infos[0]
+    with socket.socket(family, kind, proto) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn does
+        try:
+            s.bind(address)
+        except OSError as e:
+            raise ValueError(f"cannot listen on {host or '*'}:{port}: {e.strerror or e}") from None

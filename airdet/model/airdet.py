@@ -249,6 +249,8 @@ class AirDet(nn.Module):
         gt = None if gt_boxes is None else [g * box_scales[q] for g, q in zip(gt_boxes, query_index.tolist())]
         with record_function("airdet.rpn"):
             proposals, rpn_losses = self.rpn(fused, image_sizes[query_index], gt)
+        if self.proposals == "shared":
+            proposals = self.share_proposals(proposals, query_index)
         with record_function("airdet.pooling"):
             boxes, roi_branch, targets = self.roi_heads.select(proposals, gt)
             rois = torch.cat([query_index[roi_branch, None].to(boxes.dtype), boxes], dim=1)
@@ -259,6 +261,15 @@ class AirDet(nn.Module):
         for det, scale in zip(detections, box_scales):
             det["boxes"] = det["boxes"] / scale
         return detections, {**rpn_losses, **head_losses}
+
+    @staticmethod
+    def share_proposals(proposals: list[Tensor], query_index: Tensor) -> list[Tensor]:
+        """Training in shared mode: every branch samples its ROIs from the proposals of all branches of its image
+        (a 2-way episode's positive prototype then meets the boxes the negative class proposed, the hard negatives
+        shared inference shows it), per branch [P_i, 4] -> per branch [sum of its image's P_j, 4]."""
+        images = query_index.tolist()
+        pooled = {q: torch.cat([p for p, qj in zip(proposals, images) if qj == q]) for q in set(images)}
+        return [pooled[q] for q in images]
 
     def infer(self, feats: dict[str, Tensor], image_sizes: Tensor, box_scales: Tensor, prototypes: ClassPrototypes,
               query_index: Tensor, labels: Tensor, score_threshold: float | None = None) -> list[dict[str, Tensor]]:

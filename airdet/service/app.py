@@ -19,7 +19,7 @@ from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from ..bank_tools import contact_sheet
 from ..class_bank import ClassBankError
 from ..structures import check_score_threshold
-from .auth import token_matches
+from .auth import host_name, token_matches
 from .state import Console, UploadError, decode_upload, detections_json
 
 STATIC = Path(__file__).parent / "static"
@@ -32,6 +32,7 @@ class ServiceConfig:
 
     token: str
     auth_reads: bool = False
+    allowed_hosts: frozenset[str] | None = None  # Host header names answered (None: any; reads need the token)
     max_upload_bytes: int = 20 * 2**20
     max_pixels: int = 40_000_000
     max_shots: int = 10
@@ -42,6 +43,15 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
     app = FastAPI(title="airdet console", version="1", description="Few-shot detection service: register classes "
                   "from a few boxes, detect them in uploaded or streamed frames.")
     app.state.console, app.state.cfg = console, cfg
+
+    @app.middleware("http")
+    async def _host_check(request: Request, call_next):
+        # a loopback console answers reads without the token: refuse any Host name it is not bound to, so that a
+        # page that rebinds its DNS name to 127.0.0.1 cannot read the camera
+        if cfg.allowed_hosts is not None and host_name(request.headers.get("host")) not in cfg.allowed_hosts:
+            return JSONResponse({"detail": f"Host {request.headers.get('host')!r} is not a name this console is "
+                                           f"bound to ({', '.join(sorted(cfg.allowed_hosts))})"}, status_code=421)
+        return await call_next(request)
 
     def check_write(request: Request) -> None:
         if not token_matches(request.headers.get("authorization"), cfg.token):
@@ -114,7 +124,9 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
 
     @app.get("/health")
     async def health() -> dict:
-        return {"status": "ok", "classes": len(console.detector.classes)}
+        stream = console.stream_status()
+        return {"status": "ok" if stream["running"] else "degraded", "classes": len(console.detector.classes),
+                "stream": stream}
 
     @app.get("/metrics", dependencies=[Depends(check_read)])
     async def metrics() -> dict:

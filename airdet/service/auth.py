@@ -30,9 +30,38 @@ def token_matches(header: str | None, token: str) -> bool:
 
 
 def is_loopback(host: str) -> bool:
-    if host in ("localhost", ""):
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
+    """Is every address that binding ``host`` listens on a loopback address? An empty host binds every interface
+    (not loopback); a name counts by what it resolves to."""
+    if not host:
         return False
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        pass
+    import socket
+
+    try:
+        addresses = {info[4][0] for info in socket.getaddrinfo(host, None)}
+    except OSError:
+        return False
+    return bool(addresses) and all(ipaddress.ip_address(a.split("%")[0]).is_loopback for a in addresses)
+
+
+LOOPBACK_NAMES = ("localhost", "127.0.0.1", "[::1]", "::1")
+
+
+def allowed_host_names(host: str) -> set[str]:
+    """The Host header names a loopback console answers (DNS rebinding: a page whose name now resolves to 127.0.0.1
+    sends its own name, which is refused): the loopback names and the bound host."""
+    names = set(LOOPBACK_NAMES)
+    if host:
+        names |= {host, f"[{host.strip('[]')}]" if ":" in host else host}
+    return names
+
+
+def host_name(header: str | None) -> str:
+    """The name part of a Host header ("[::1]:8000" -> "[::1]", "localhost:8000" -> "localhost")."""
+    header = (header or "").strip().lower()
+    if header.startswith("["):
+        return header[: header.find("]") + 1] if "]" in header else header
+    return header.rsplit(":", 1)[0] if header.count(":") == 1 else header

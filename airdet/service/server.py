@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..defaults import SCORE_THRESHOLD
 from .app import ServiceConfig, create_app
-from .auth import is_loopback, load_or_create_token
+from .auth import allowed_host_names, is_loopback, load_or_create_token
 from .state import Console
 
 
@@ -47,15 +47,17 @@ def serve(detector, bank: str | None, host: str = "127.0.0.1", port: int = 8000,
     token, created = load_or_create_token(token_path)
     loopback = is_loopback(host)
     console = Console(detector, bank, score_threshold=score_threshold)
-    app = create_app(console, ServiceConfig(token=token, auth_reads=not loopback))
+    app = create_app(console, ServiceConfig(token=token, auth_reads=not loopback,
+                                            allowed_hosts=frozenset(allowed_host_names(host)) if loopback else None))
     if created:
         print(f"airdet serve: new token written to {token_path} (mode 0600)", file=sys.stderr)
-    shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
+    shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else (f"[{host}]" if ":" in host else host)
     print(f"airdet console: http://{shown}:{port}/?token={token}\n"
           f"  {len(detector.classes)} classes{f' from {bank}' if bank else ''}; changes are saved "
           f"{f'to {bank}' if bank else 'nowhere (no --bank)'}", file=sys.stderr)
     if not loopback:
-        print("  bound beyond loopback: every call needs the token", file=sys.stderr)
+        print(f"  WARNING: bound beyond loopback ({host or 'every interface'}): every call needs the token, and "
+              "anyone on the network can try it", file=sys.stderr)
     stop = threading.Event()
     if source:
         feed(console, source, stride=stride, topic=topic, max_fps=max_fps, stop=stop)

@@ -28,6 +28,10 @@ class UploadError(ValueError):
         self.status = status
 
 
+# JPEG's largest side: a frame the stream could not encode is refused at upload, not found later
+MAX_SIDE = 65_500
+
+
 def decode_upload(data: bytes, max_bytes: int, max_pixels: int, what: str = "image") -> np.ndarray:
     """JPEG/PNG/... bytes -> [H, W, 3] uint8 RGB, refusing oversize files and pixel bombs from the header."""
     if len(data) > max_bytes:
@@ -41,6 +45,8 @@ def decode_upload(data: bytes, max_bytes: int, max_pixels: int, what: str = "ima
         raise UploadError(f"{what}: not a decodable image ({type(e).__name__})", status=415) from e
     if w * h > max_pixels:
         raise UploadError(f"{what}: {w}x{h} pixels, over the limit of {max_pixels} (decompression bomb?)", status=413)
+    if max(w, h) > MAX_SIDE or min(w, h) < 1:
+        raise UploadError(f"{what}: {w}x{h} pixels; each side must be 1 to {MAX_SIDE} (the stream's JPEG limit)")
     try:
         img.load()
     except Exception as e:
@@ -81,6 +87,8 @@ class Console:
         # stream: frames posted go to one slot; the stream thread takes the newest
         self._slot: FrameSlot[np.ndarray] = FrameSlot()
         self.frames_done = 0
+        self.frames_failed = 0
+        self.last_error: str | None = None
         self.latest: dict[str, Any] = {"seq": 0, "jpeg": None, "raw_jpeg": None, "detections": [], "ms": 0.0}
         self._stop = threading.Event()
         self._stream_thread = threading.Thread(target=self._stream_loop, name="airdet-stream", daemon=True)
@@ -123,24 +131,36 @@ class Console:
     def frames_dropped(self) -> int:
         return self._slot.dropped
 
+    def stream_status(self) -> dict[str, Any]:
+        """Is the stream thread alive, and how many frames failed (a failed frame costs that frame only)."""
+        with self.lock:
+            return {"running": self._stream_thread.is_alive() or self._stop.is_set(),
+                    "frames_failed": self.frames_failed, "last_error": self.last_error}
+
     def _stream_loop(self) -> None:
         while not self._stop.is_set():
             item = self._slot.take()
             if item is None:
                 return
             seq, image = item
-            if not self.detector.classes:
-                dets, ms = None, 0.0
-            else:
-                try:
-                    dets, ms = self.submit(self.detect, image).result()
-                except Exception:  # a frame that fails is skipped; the stream goes on
-                    continue
-            jpeg = encode_jpeg(image if dets is None else np.asarray(draw_detections(image, dets)))
-            with self.lock:
-                self.frames_done += 1
-                self.latest = {"seq": seq, "jpeg": jpeg, "raw_jpeg": encode_jpeg(image, 92),
-                               "detections": [] if dets is None else detections_json(dets), "ms": round(ms, 1)}
+            try:
+                self._stream_frame(seq, image)
+            except Exception as e:  # a frame, or drawing it, failed: that frame only; the stream goes on
+                with self.lock:
+                    self.frames_failed += 1
+                    self.last_error = f"frame {seq}: {type(e).__name__}: {e}"[:300]
+
+    def _stream_frame(self, seq: int, image: np.ndarray) -> None:
+        if not self.detector.classes:
+            dets, ms = None, 0.0
+        else:
+            dets, ms = self.submit(self.detect, image).result()
+        jpeg = encode_jpeg(image if dets is None else np.asarray(draw_detections(image, dets)))
+        raw = encode_jpeg(image, 92)
+        with self.lock:
+            self.frames_done += 1
+            self.latest = {"seq": seq, "jpeg": jpeg, "raw_jpeg": raw,
+                           "detections": [] if dets is None else detections_json(dets), "ms": round(ms, 1)}
 
     def metrics(self) -> dict[str, Any]:
         with self.lock:

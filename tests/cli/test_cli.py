@@ -208,3 +208,30 @@ def test_nonsense_values_and_bad_configs_are_one_line_and_exit_2(tmp_path, capsy
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
         assert message in err and "Traceback" not in err, (argv, err)
+
+
+def test_serve_refuses_a_port_in_use_or_a_bad_host_before_loading_the_model(capsys):
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        port = taken.getsockname()[1]
+        assert main(["serve", "--port", str(port), "--checkpoint", "/no/such/model"]) == 2
+        err = capsys.readouterr().err
+        assert f"cannot listen on 127.0.0.1:{port}" in err and "/no/such/model" not in err
+    assert main(["serve", "--host", "999.1.1.1", "--checkpoint", "/no/such/model"]) == 2
+    assert "--host '999.1.1.1': not an address" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("content,message", [
+    ({"images": [], "annotations": [], "categories": [{"id": 1, "name": "a"}]}, "has no images"),
+    ({"images": [{"id": 1, "file_name": "x.jpg", "width": 10, "height": 10}], "annotations": [], "categories": []},
+     "has no categories"),
+])
+def test_eval_refuses_a_test_set_with_nothing_to_evaluate(content, message, tmp_path, capsys):
+    path = tmp_path / "empty.json"
+    path.write_text(json.dumps(content))
+    (tmp_path / "x.jpg").write_bytes(b"")
+    assert main(["eval", "--method", "template", "--coco", str(path), "--missing", "skip"]) == 2
+    assert message in capsys.readouterr().err

@@ -103,3 +103,17 @@ def test_ranked_fusion_still_detects_and_the_agnostic_branch_proposes_no_class()
     protos = prototypes(model, 6, 3)
     out = model.detect([torch.rand(3, 128, 160)], protos)[0]
     assert len(out["scores"]) > 0 and out["labels"].min() >= 0
+
+
+def test_training_in_shared_mode_samples_each_branch_from_its_image_s_pool():
+    from airdet.model.airdet import AirDet
+
+    a, b, c = torch.ones(2, 4), torch.zeros(3, 4), torch.full((1, 4), 5.0)
+    shared = AirDet.share_proposals([a, b, c], torch.tensor([0, 0, 1]))
+    assert [len(p) for p in shared] == [5, 5, 1] and torch.equal(shared[0], shared[1])
+    model = build_tiny(extra=["model.proposals=shared"]).train()
+    torch.manual_seed(0)
+    protos = model.encode_supports(torch.rand(2, 2, 3, 64, 64), torch.tensor([4.0, 4, 60, 60]).expand(2, 2, 4))
+    _, losses = model([torch.rand(3, 128, 160)], protos, torch.tensor([0, 0]), torch.tensor([0, 1]),
+                      gt_boxes=[torch.tensor([[10.0, 10, 60, 60]]), torch.zeros(0, 4)])
+    assert set(losses) >= {"loss_cls", "loss_box_reg", "loss_rpn_cls"} and all(v.isfinite() for v in losses.values())

@@ -51,7 +51,8 @@ def add(client, name="star", frames=None, boxes=None, headers=AUTH):
 
 def test_classes_detect_and_persistence(service, model):
     client, console, bank = service
-    assert client.get("/health").json() == {"status": "ok", "classes": 0}
+    health = client.get("/health").json()
+    assert health["status"] == "ok" and health["classes"] == 0 and health["stream"]["running"]
     frame = scene_frames(1, seed=3)[0]
     r = client.post("/detect", files={"image": ("q.png", png(frame), "image/png")}, headers=AUTH)
     assert r.status_code == 409 and "no class registered" in r.json()["detail"]
@@ -178,3 +179,61 @@ def test_a_source_feeds_the_stream(service, tmp_path):
     m = console.metrics()
     assert m["frames_posted"] == 5 and m["frames_done"] + m["frames_dropped"] == 5 and m["frames_done"] >= 1
     assert client.get("/stream/latest").json()["seq"] == 5  # the last frame is always processed
+
+
+def test_a_frame_that_fails_costs_that_frame_only_and_health_reports_it(service, monkeypatch):
+    import airdet.service.state as state
+
+    client, console, _ = service
+    assert add(client).status_code == 201
+    real, calls = state.draw_detections, []
+
+    def fail_once(image, dets, *a, **k):
+        calls.append(1)
+        if len(calls) == 1:
+            raise ValueError("a class name no font can draw")
+        return real(image, dets, *a, **k)
+    monkeypatch.setattr(state, "draw_detections", fail_once)
+    frames = scene_frames(2, seed=4)
+    console.post_frame(frames[0])
+    deadline = time.time() + 30
+    while time.time() < deadline and console.stream_status()["frames_failed"] < 1:
+        time.sleep(0.05)
+    console.post_frame(frames[1])
+    while time.time() < deadline and console.metrics()["frames_done"] < 1:
+        time.sleep(0.05)
+    status = client.get("/health").json()["stream"]
+    assert status["running"] and status["frames_failed"] == 1 and "no font" in status["last_error"]
+    assert console.metrics()["frames_done"] == 1  # the stream went on after the failed frame
+
+
+def test_an_image_the_stream_cannot_encode_is_refused_at_upload(service):
+    client, _, _ = service
+    r = client.post("/frames", content=png(np.zeros((1, 70000, 3), np.uint8)), headers={**AUTH,
+                    "Content-Type": "image/png"})
+    assert r.status_code == 422 and "each side must be 1 to 65500" in r.json()["detail"]
+
+
+def test_a_loopback_console_refuses_other_host_names(model, tmp_path):
+    from airdet.service.auth import allowed_host_names
+
+    console = Console(Detector.from_checkpoint(model))
+    cfg = ServiceConfig(token=TOKEN, allowed_hosts=frozenset(allowed_host_names("127.0.0.1")))
+    client = TestClient(create_app(console, cfg), base_url="http://127.0.0.1:8000")
+    try:
+        assert client.get("/classes").status_code == 200
+        for host in ("localhost:8000", "[::1]:8000", "127.0.0.1"):
+            assert client.get("/classes", headers={"Host": host}).status_code == 200, host
+        for path in ("/classes", "/bank", "/metrics", "/stream/frame.jpg?raw=true"):
+            r = client.get(path, headers={"Host": "evil.example"})
+            assert r.status_code == 421 and "not a name this console is bound to" in r.json()["detail"], path
+    finally:
+        console.close()
+
+
+def test_loopback_is_decided_by_the_addresses_bound():
+    from airdet.service.auth import host_name, is_loopback
+
+    assert not is_loopback("") and not is_loopback("0.0.0.0") and not is_loopback("::")
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("[::1]") and is_loopback("localhost")
+    assert host_name("[::1]:8000") == "[::1]" and host_name("LocalHost:80") == "localhost" and host_name("::1") == "::1"
