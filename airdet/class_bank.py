@@ -21,7 +21,7 @@ from safetensors.torch import load as load_safetensors
 from safetensors.torch import save as save_safetensors
 
 from .images import atomic_write_bytes
-from .structures import ClassPrototypes
+from .structures import ClassPrototypes, check_class_name
 
 FORMAT = "airdet-classes/1"
 
@@ -100,8 +100,7 @@ class ClassBank:
 
     def check_new(self, name: str, replace: bool = False) -> None:
         """Raise ValueError unless ``name`` is a valid class name that may be added (call before encoding)."""
-        if not isinstance(name, str) or not name.strip():
-            raise ValueError(f"class name must be a non-empty string, got {name!r}")
+        check_class_name(name)
         if not replace and name in self._items:
             raise ValueError(f"class {name!r} is already registered; pass replace=True to replace it")
 

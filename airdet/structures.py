@@ -80,9 +80,9 @@ def check_box(box: Sequence[float], height: int, width: int, what: str) -> np.nd
             the input in the message).
     """
     try:
-        b = np.asarray(box, dtype=np.float64).reshape(-1)
+        b = np.asarray(box, dtype=np.float64)
     except (TypeError, ValueError) as e:
-        raise ValueError(f"{what}: a box must be 4 numbers [x1, y1, x2, y2], got {box!r}") from e
+        raise ValueError(f"{what}: a box must be 4 numbers [x1, y1, x2, y2], got {str(box)[:80]}") from e
     if b.shape != (4,) or not np.isfinite(b).all():
         raise ValueError(f"{what}: a box must be 4 finite numbers [x1, y1, x2, y2], got {box!r}")
     x1, y1, x2, y2 = b
@@ -91,6 +91,27 @@ def check_box(box: Sequence[float], height: int, width: int, what: str) -> np.nd
     if x1 < 0 or y1 < 0 or x2 > width or y2 > height:
         raise ValueError(f"{what}: box {b.tolist()} lies outside the {width}x{height} image")
     return b
+
+
+MAX_NAME_LENGTH = 200
+
+
+def check_class_name(name: object) -> str:
+    """The one rule for class names (API, CLI, console, ROS node): a string of 1 to ``MAX_NAME_LENGTH`` characters,
+    printable (no control, format or unassigned characters, no surrogates from undecodable bytes), without
+    leading or trailing spaces. Returns it; raises ValueError naming what is wrong."""
+    import unicodedata
+
+    if not isinstance(name, str) or not name.strip():
+        raise ValueError(f"class name must be a non-empty string, got {str(name)[:80]!r}")
+    if len(name) > MAX_NAME_LENGTH:
+        raise ValueError(f"class name of {len(name)} characters; at most {MAX_NAME_LENGTH}")
+    if name != name.strip():
+        raise ValueError(f"class name {name[:80]!r} starts or ends with white space")
+    bad = [c for c in name if unicodedata.category(c).startswith("C")]
+    if bad:
+        raise ValueError(f"class name {name[:80]!r} holds a control or unprintable character ({bad[0]!r})")
+    return name
 
 
 def check_score_threshold(score_threshold: float) -> float:

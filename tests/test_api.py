@@ -290,3 +290,19 @@ def test_32_bit_integer_images_outside_16_bit_are_refused(det, rng):
     ok = Image.fromarray(rng.integers(0, 65535, (120, 160)).astype(np.int32), mode="I")
     det.add_class("a", [ok], [[0, 0, 50, 50]])
     assert det.classes == ["a"]
+
+
+@pytest.mark.parametrize("name,message", [
+    ("a\x00b", "control or unprintable"), ("line\nbreak", "control or unprintable"),
+    ("\x1b[31mred", "control or unprintable"), ("bad\udcff", "control or unprintable"),
+    ("x" * 201, "at most 200"), (" padded ", "white space"), ("", "non-empty"),
+])
+def test_class_names_follow_one_rule(det, rng, name, message):
+    with pytest.raises(ValueError, match=message):
+        det.add_class(name, [img(rng)], [[0, 0, 30, 30]])
+    assert det.classes == []
+
+
+def test_a_box_nested_one_level_too_deep_is_refused(det, rng):
+    with pytest.raises(ValueError, match="must be 4 finite numbers"):
+        det.add_class("deep", [img(rng)], [[[[0, 0, 30, 30]]]])

@@ -74,7 +74,8 @@ def list_(args: argparse.Namespace) -> int:
     print(f"{args.bank}: {len(meta['names'])} classes, model {meta['model_name'] or '?'} "
           f"(fingerprint {meta['model_fingerprint']})")
     for name, k in zip(meta["names"], meta["shots"]):
-        print(f"  {name}  ({_shots(k)})")
+        # a bank written elsewhere may hold any string: escapes are shown, never sent to the terminal
+        print(f"  {name if name.isprintable() else ascii(name)}  ({_shots(k)})")
     return 0
 
 

@@ -26,6 +26,31 @@ STATIC = Path(__file__).parent / "static"
 IMAGE_TYPES = ("image/jpeg", "image/png", "image/bmp", "image/webp", "application/octet-stream")
 
 
+def bounded_json(text: str | bytes, what: str, max_bytes: int = 64 * 1024, max_depth: int = 8) -> Any:
+    """``json.loads`` after refusing, without parsing, a body over ``max_bytes`` or nested deeper than ``max_depth``
+    (Python's parser recurses: 100,000 nested lists raised RecursionError, a 500 and a reset connection)."""
+    if isinstance(text, str):
+        text = text.encode()
+    if len(text) > max_bytes:
+        raise ValueError(f"{what}: {len(text)} bytes of JSON, over the limit of {max_bytes}")
+    depth, in_string, escaped = 0, False, False
+    for byte in text:
+        if in_string:
+            escaped, in_string = (False, True) if escaped else (byte == 0x5C, byte != 0x22)
+        elif byte == 0x22:
+            in_string = True
+        elif byte in (0x5B, 0x7B):
+            depth += 1
+            if depth > max_depth:
+                raise ValueError(f"{what}: JSON nested deeper than {max_depth} levels")
+        elif byte in (0x5D, 0x7D):
+            depth -= 1
+    try:
+        return json.loads(text)
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{what}: not valid JSON ({e})") from None
+
+
 @dataclass
 class ServiceConfig:
     """Limits and auth of the service (only the CLI reads user settings; this takes plain values)."""
@@ -159,10 +184,10 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
         name = form.get("name")
         if not isinstance(name, str) or not name.strip():
             raise ValueError("field 'name': a non-empty class name is required")
-        try:
-            boxes = json.loads(form.get("boxes") or "")
-        except (TypeError, json.JSONDecodeError):
-            raise ValueError("field 'boxes': a JSON list of [x1, y1, x2, y2] boxes, one per image") from None
+        raw = form.get("boxes")
+        if not isinstance(raw, str) or not raw:
+            raise ValueError("field 'boxes': a JSON list of [x1, y1, x2, y2] boxes, one per image")
+        boxes = bounded_json(raw, "field 'boxes'", max_depth=3)
         uploads = [f for f in form.getlist("images") if not isinstance(f, str)]
         if not uploads:
             raise ValueError("field 'images': at least one image file")
@@ -174,12 +199,12 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
         await run(console.add_class, name.strip(), images, boxes, replace)
         return {"name": name.strip(), "shots": len(images), "classes": console.detector.classes}
 
-    @app.delete("/classes/{name}", dependencies=[Depends(check_write)])
+    @app.delete("/classes/{name:path}", dependencies=[Depends(check_write)])
     async def remove_class(name: str) -> dict:
         await run(console.remove_class, name)
         return {"removed": name, "classes": console.detector.classes}
 
-    @app.get("/classes/{name}/supports", dependencies=[Depends(check_read)])
+    @app.get("/classes/{name:path}/supports", dependencies=[Depends(check_read)])
     async def supports(name: str) -> Response:
         entries = [e for e in console.detector.class_entries() if e.name == name]
         if not entries:
@@ -205,10 +230,8 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
     @app.put("/settings", dependencies=[Depends(check_write)])
     async def settings(request: Request) -> dict:
         """JSON ``{"score_threshold": t}``: the default threshold of /detect and of the stream."""
-        try:
-            body = json.loads(await read_body(request) or b"{}")
-        except json.JSONDecodeError:
-            raise ValueError("PUT /settings takes a JSON object, e.g. {\"score_threshold\": 0.3}") from None
+        body = bounded_json(await read_body(request) or b"{}", "PUT /settings (a JSON object, e.g. "
+                            "{\"score_threshold\": 0.3})", max_depth=2)
         if not isinstance(body, dict) or set(body) - {"score_threshold"}:
             raise ValueError("PUT /settings accepts only {\"score_threshold\": number}")
         if "score_threshold" in body:

@@ -237,3 +237,27 @@ def test_loopback_is_decided_by_the_addresses_bound():
     assert not is_loopback("") and not is_loopback("0.0.0.0") and not is_loopback("::")
     assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("[::1]") and is_loopback("localhost")
     assert host_name("[::1]:8000") == "[::1]" and host_name("LocalHost:80") == "localhost" and host_name("::1") == "::1"
+
+
+def test_any_accepted_name_can_be_deleted_and_its_supports_read(service):
+    client, console, _ = service
+    assert add(client, name="a/b").status_code == 201
+    assert client.get("/classes/a%2Fb/supports", headers=AUTH).status_code == 200
+    r = client.delete("/classes/a%2Fb", headers=AUTH)
+    assert r.status_code == 200 and r.json()["classes"] == []
+    assert add(client, name="bad\u0007bell").status_code == 422
+
+
+def test_deeply_nested_or_huge_json_is_refused_before_parsing(service):
+    client, _, _ = service
+    huge, deep = "[" * 100_000 + "]" * 100_000, "[" * 1000 + "]" * 1000
+    r = client.put("/settings", content=huge, headers={**AUTH, "Content-Type": "application/json"})
+    assert r.status_code == 422 and "over the limit of 65536" in r.json()["detail"]
+    r = client.put("/settings", content=deep, headers={**AUTH, "Content-Type": "application/json"})
+    assert r.status_code == 422 and "nested deeper than 2" in r.json()["detail"]
+    files = [("images", ("0.png", png(scene_frames(1, seed=2)[0]), "image/png"))]
+    r = client.post("/classes", data={"name": "x", "boxes": deep}, files=files, headers=AUTH)
+    assert r.status_code == 422 and "nested deeper than 3" in r.json()["detail"]
+    r = client.put("/settings", content='{"score_threshold": "[[["}', headers={**AUTH, "Content-Type": "application/json"})
+    assert r.status_code == 422  # brackets inside a string do not count as nesting; the value is still refused
+    assert client.put("/settings", content='{"score_threshold": 0.4}', headers=AUTH).status_code == 200
