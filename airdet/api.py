@@ -173,6 +173,10 @@ class Detector:
         """A consistent copy of the registered classes: name, prototype, shots and support crops of each."""
         return self._bank.entries()
 
+    def replace_classes(self, entries: list[BankEntry]) -> None:
+        """Make ``entries`` (e.g. an earlier ``class_entries()``) the registered classes, in their order."""
+        self._bank.replace_all(list(entries))
+
     def class_supports(self, name: str) -> SupportCrops | None:
         """The support crops class ``name`` was encoded from ([K, S, S, 3] uint8 and [K, 4] boxes in crop pixels),
         or None for a class loaded from an older bank file that stored none. Raises KeyError for an unknown name.

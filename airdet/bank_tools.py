@@ -25,29 +25,50 @@ def load_bank_into(det: Any, bank: str | Path, create: bool = False) -> None:
                                 f"X1,Y1,X2,Y2 --bank {bank}`)")
 
 
+class BankSaveError(OSError):
+    """The class bank could not be written; the detector's classes were put back as they were."""
+
+
 def persist_bank(det: Any, bank: str | Path | None) -> None:
-    """Save ``det``'s classes to ``bank`` atomically (None: nowhere); with no class left, remove the file."""
+    """Save ``det``'s classes to ``bank`` atomically (None: nowhere); with no class left, remove the file.
+
+    Raises:
+        BankSaveError: the file could not be written or removed (naming the file and the reason).
+    """
     if bank is None:
         return
     bank = Path(bank)
-    if det.classes:
-        det.save_classes(bank)
-    elif bank.exists():
-        bank.unlink()  # an empty bank is no file
+    try:
+        if det.classes:
+            det.save_classes(bank)
+        elif bank.exists():
+            bank.unlink()  # an empty bank is no file
+    except OSError as e:
+        raise BankSaveError(f"could not save the class bank {bank}: {e.strerror or e}; nothing was changed") from e
+
+
+def change_and_persist(det: Any, bank: str | Path | None, change) -> None:
+    """Apply ``change()`` to ``det``'s classes, then ``persist_bank``; if the save fails every class is put back as
+    it was (replaced classes included, in their order), so memory always agrees with the disk (the console and the
+    ROS node change classes this way)."""
+    before = det.class_entries()
+    change()
+    try:
+        persist_bank(det, bank)
+    except BaseException:
+        det.replace_classes(before)
+        raise
 
 
 def add_and_persist(det: Any, bank: str | Path | None, name: str, images: list, boxes: list,
                     replace: bool = False) -> None:
-    """``det.add_class`` then ``persist_bank``; if the save fails a new class is taken out again, so memory and disk
-    agree (the console and the ROS node both add classes this way)."""
-    existed = name in det.classes
-    det.add_class(name, images, boxes, replace=replace)
-    try:
-        persist_bank(det, bank)
-    except BaseException:
-        if not existed:
-            det.remove_class(name)
-        raise
+    """``det.add_class`` then ``persist_bank``, all or nothing (``change_and_persist``)."""
+    change_and_persist(det, bank, lambda: det.add_class(name, images, boxes, replace=replace))
+
+
+def remove_and_persist(det: Any, bank: str | Path | None, name: str) -> None:
+    """``det.remove_class`` then ``persist_bank``, all or nothing (``change_and_persist``)."""
+    change_and_persist(det, bank, lambda: det.remove_class(name))
 
 
 def parse_box(text: str) -> list[float]:
@@ -160,5 +181,5 @@ def contact_sheet(entries: list[BankEntry], out: str | Path, thumb: int = 128, t
     return Path(out)
 
 
-__all__ = ["load_bank_into", "persist_bank", "add_and_persist", "parse_box", "add_from_coco", "bank_entries", "remove_from_bank",
+__all__ = ["load_bank_into", "persist_bank", "add_and_persist", "remove_and_persist", "change_and_persist", "BankSaveError", "parse_box", "add_from_coco", "bank_entries", "remove_from_bank",
            "contact_sheet", "ClassBankError"]

@@ -19,7 +19,7 @@ import numpy as np
 from ..defaults import SCORE_THRESHOLD
 from ..slot import FrameSlot
 from ..api import Detector
-from ..bank_tools import add_and_persist, persist_bank
+from ..bank_tools import add_and_persist, remove_and_persist
 from ..images import load_image
 from ..structures import Detections
 from ..visualize import draw_detections
@@ -107,8 +107,7 @@ class DetectorNode:
 
     def remove_class(self, name: str) -> list[str]:
         with self._model:
-            self.detector.remove_class(name)
-            persist_bank(self.detector, self.bank)
+            remove_and_persist(self.detector, self.bank, name)
         return self.detector.classes
 
     def classes(self) -> list[str]:

@@ -16,7 +16,7 @@ from typing import Any
 from fastapi import Depends, FastAPI, HTTPException, Request
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response, StreamingResponse
 
-from ..bank_tools import contact_sheet
+from ..bank_tools import BankSaveError, contact_sheet
 from ..class_bank import ClassBankError
 from ..structures import check_score_threshold
 from .auth import host_name, token_matches
@@ -100,6 +100,10 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
     @app.exception_handler(ClassBankError)
     async def _bank(request: Request, e: ClassBankError) -> JSONResponse:
         return JSONResponse({"detail": str(e)}, status_code=422)
+
+    @app.exception_handler(BankSaveError)
+    async def _save(request: Request, e: BankSaveError) -> JSONResponse:
+        return JSONResponse({"detail": str(e)}, status_code=507)  # Insufficient Storage: the disk refused
 
     @app.exception_handler(ValueError)
     async def _value(request: Request, e: ValueError) -> JSONResponse:

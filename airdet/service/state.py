@@ -15,7 +15,7 @@ from PIL import Image
 from ..defaults import SCORE_THRESHOLD
 from ..slot import FrameSlot
 from ..api import Detector
-from ..bank_tools import add_and_persist, persist_bank
+from ..bank_tools import add_and_persist, remove_and_persist
 from ..images import load_image
 from ..visualize import draw_detections
 
@@ -115,8 +115,8 @@ class Console:
         add_and_persist(self.detector, self.bank_path, name, images, boxes, replace)
 
     def remove_class(self, name: str) -> None:
-        self.detector.remove_class(name)
-        persist_bank(self.detector, self.bank_path)
+        """Unregister and persist, all or nothing (a failed save puts the class back)."""
+        remove_and_persist(self.detector, self.bank_path, name)
 
     # -- the stream ------------------------------------------------------------------------------------------------
     def post_frame(self, image: np.ndarray) -> int:

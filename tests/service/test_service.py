@@ -7,6 +7,7 @@ import threading
 import time
 
 import numpy as np
+import torch
 import pytest
 from PIL import Image
 
@@ -261,3 +262,22 @@ def test_deeply_nested_or_huge_json_is_refused_before_parsing(service):
     r = client.put("/settings", content='{"score_threshold": "[[["}', headers={**AUTH, "Content-Type": "application/json"})
     assert r.status_code == 422  # brackets inside a string do not count as nesting; the value is still refused
     assert client.put("/settings", content='{"score_threshold": 0.4}', headers=AUTH).status_code == 200
+
+
+def test_a_failed_bank_save_changes_nothing_in_memory_or_on_disk(service, monkeypatch):
+    client, console, bank = service
+    assert add(client, name="a").status_code == 201 and add(client, name="b").status_code == 201
+    before, on_disk = client.get("/classes").json(), bank.read_bytes()
+    prototype = console.detector.class_entries()[0].prototype.roi.clone()
+
+    def disk_full(path):
+        raise OSError(28, "No space left on device")
+    monkeypatch.setattr(console.detector, "save_classes", disk_full)
+    r_replace = client.post("/classes", data={"name": "a", "boxes": json.dumps([[5, 5, 40, 40]]), "replace": "true"},
+                            files=[("images", ("0.png", png(scene_frames(1, seed=12)[0]), "image/png"))], headers=AUTH)
+    r_new = add(client, name="c")
+    r_delete = client.delete("/classes/b", headers=AUTH)
+    for r in (r_replace, r_new, r_delete):
+        assert r.status_code == 507 and "No space left on device; nothing was changed" in r.json()["detail"]
+    assert client.get("/classes").json() == before and bank.read_bytes() == on_disk
+    assert torch.equal(console.detector.class_entries()[0].prototype.roi, prototype)  # the old "a", not the new
