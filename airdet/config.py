@@ -92,7 +92,8 @@ class SharedProposalsConfig:
     pool_size: int = 300  # boxes kept per frame after class-agnostic NMS, pooled once
     nms_thresh: float = 0.7  # class-agnostic NMS of the pool; a class whose proposal overlaps a kept box this much
     # is one of the classes that proposed it
-    filter_k: int = 3  # classes the relation head scores per box (+ the ones that proposed it); 0: every class
+    filter_k: int = 3  # classes the relation head scores per box beyond the ones that proposed it (0: none; a value
+    # at or over the class count: every class)
     rpn_classes: int = 0  # classes run through fusion and RPN per frame, ranked by a cheap similarity to the frame,
     # plus one class-agnostic branch (0: every class)
 

@@ -85,8 +85,8 @@ def proposer_pairs(pool_boxes: Tensor, pool_image: Tensor, cand_boxes: Tensor, c
 def class_filter(roi_descriptors: Tensor, class_descriptors: Tensor, roi_image: Tensor, branch_image: Tensor, k: int,
                  proposed_roi: Tensor, proposed_branch: Tensor) -> tuple[Tensor, Tensor]:
     """The (ROI, branch) pairs the relation head scores: for each ROI the ``k`` branches of its image whose
-    descriptor is most like its own (cosine; ties may add a few; ``k`` = 0: every branch), plus the given proposer
-    pairs.
+    descriptor is most like its own (cosine; ties may add a few; ``k`` = 0: none, ``k`` >= N: every branch), plus
+    the given proposer pairs.
 
     Args:
         roi_descriptors: [R, C] (spatial means of the pooled ROI features); class_descriptors: [N, C] (of the
@@ -98,12 +98,9 @@ def class_filter(roi_descriptors: Tensor, class_descriptors: Tensor, roi_image: 
     """
     sim = F.normalize(roi_descriptors, dim=1) @ F.normalize(class_descriptors, dim=1).T  # [R, N]
     same = roi_image[:, None] == branch_image[None, :]
-    if k > 0:
-        sim = torch.where(same, sim, torch.full_like(sim, -2.0))  # below any cosine
-        above = (sim[:, None, :] > sim[:, :, None]).sum(dim=2)  # [R, N]: how many branches beat this one
-        chosen = (same & (above < k)).to(sim.dtype)
-    else:
-        chosen = same.to(sim.dtype)
+    sim = torch.where(same, sim, torch.full_like(sim, -2.0))  # below any cosine
+    above = (sim[:, None, :] > sim[:, :, None]).sum(dim=2)  # [R, N]: how many branches beat this one
+    chosen = (same & (above < k)).to(sim.dtype)
     chosen = chosen.index_put((proposed_roi, proposed_branch), torch.ones_like(proposed_roi, dtype=sim.dtype))
     roi, branch = (chosen > 0).nonzero().unbind(1)
     return roi, branch

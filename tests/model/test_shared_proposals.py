@@ -38,7 +38,7 @@ def test_one_class_with_a_quota_over_every_proposal_equals_the_per_class_path():
 
 @pytest.mark.parametrize("images", [1, 2])
 def test_the_filter_with_k_equal_to_the_class_count_scores_every_class(images):
-    every = build_tiny(extra=SHARED + ["model.shared_proposals.filter_k=0"]).eval()
+    every = build_tiny(extra=SHARED + ["model.shared_proposals.filter_k=1000"]).eval()
     k_is_n = build_tiny(extra=SHARED + ["model.shared_proposals.filter_k=5"]).eval()
     k_is_n.load_state_dict(every.state_dict())
     protos = prototypes(every, 5, 1)
@@ -82,9 +82,12 @@ def test_class_filter_keeps_the_k_most_similar_classes_of_the_roi_s_image_and_th
     roi, branch = class_filter(rois, classes, torch.tensor([0, 0]), torch.tensor([0, 0, 0, 1]), 1,
                                torch.tensor([1]), torch.tensor([0]))
     assert list(zip(roi.tolist(), branch.tolist())) == [(0, 0), (1, 0), (1, 2)]  # branch 3 is another image's
-    roi, branch = class_filter(rois, classes, torch.tensor([0, 0]), torch.tensor([0, 0, 0, 1]), 0,
+    roi, branch = class_filter(rois, classes, torch.tensor([0, 0]), torch.tensor([0, 0, 0, 1]), 4,
                                torch.tensor([], dtype=torch.long), torch.tensor([], dtype=torch.long))
-    assert len(roi) == 6  # k = 0: every branch of the ROI's image
+    assert len(roi) == 6  # k >= N: every branch of the ROI's image
+    roi, branch = class_filter(rois, classes, torch.tensor([0, 0]), torch.tensor([0, 0, 0, 1]), 0,
+                               torch.tensor([1]), torch.tensor([2]))
+    assert list(zip(roi.tolist(), branch.tolist())) == [(1, 2)]  # k = 0: the proposers only
 
 
 def test_rank_classes_keeps_the_best_matching_per_image():
