@@ -128,10 +128,27 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
             chunks.append(chunk)
         return b"".join(chunks)
 
+    def bounded(request: Request, limit: int) -> Request:
+        """The request with its body refused past ``limit`` bytes: at once from Content-Length, else while it is
+        read, so a multipart upload is never spooled whole before the limit applies."""
+        declared = request.headers.get("content-length")
+        if declared and declared.isdigit() and int(declared) > limit:
+            raise UploadError(f"request of {declared} bytes, over the limit of {limit} for this call", 413)
+        received = 0
+
+        async def receive():
+            nonlocal received
+            message = await request.receive()
+            received += len(message.get("body", b""))
+            if received > limit:
+                raise UploadError(f"request over the limit of {limit} bytes for this call", 413)
+            return message
+        return Request(request.scope, receive)
+
     async def image_from_request(request: Request, field: str = "image") -> Any:
         ctype = request.headers.get("content-type", "")
         if ctype.startswith("multipart/form-data"):
-            form = await request.form(max_part_size=cfg.max_upload_bytes + 1)
+            form = await bounded(request, cfg.max_upload_bytes + 64 * 1024).form(max_part_size=cfg.max_upload_bytes + 1)
             upload = form.get(field)
             if upload is None or isinstance(upload, str):
                 raise UploadError(f"multipart upload without a file in field {field!r}")
@@ -184,7 +201,8 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
         if not request.headers.get("content-type", "").startswith(("multipart/form-data",
                                                                     "application/x-www-form-urlencoded")):
             raise UploadError("POST /classes takes multipart/form-data: name, boxes (JSON), images (files)", 415)
-        form = await request.form(max_files=cfg.max_shots, max_part_size=cfg.max_upload_bytes + 1)
+        form = await bounded(request, cfg.max_shots * cfg.max_upload_bytes + 64 * 1024).form(
+            max_files=cfg.max_shots, max_part_size=cfg.max_upload_bytes + 1)
         name = form.get("name")
         if not isinstance(name, str) or not name.strip():
             raise ValueError("field 'name': a non-empty class name is required")

@@ -281,3 +281,18 @@ def test_a_failed_bank_save_changes_nothing_in_memory_or_on_disk(service, monkey
         assert r.status_code == 507 and "No space left on device; nothing was changed" in r.json()["detail"]
     assert client.get("/classes").json() == before and bank.read_bytes() == on_disk
     assert torch.equal(console.detector.class_entries()[0].prototype.roi, prototype)  # the old "a", not the new
+
+
+def test_multipart_uploads_are_refused_from_content_length_and_while_they_arrive(service):
+    client, _, _ = service  # max_upload_bytes = 1 MiB in this fixture
+    big = b"\0" * (3 * 2**20)
+    r = client.post("/detect", files={"image": ("q.png", big, "image/png")}, headers=AUTH)
+    assert r.status_code == 413 and "over the limit" in r.json()["detail"]
+
+    def chunks():  # no Content-Length: the limit applies while the body is read
+        yield b"--xx\r\nContent-Disposition: form-data; name=\"image\"; filename=\"q.png\"\r\n\r\n"
+        for _ in range(40):
+            yield b"\0" * 2**17
+        yield b"\r\n--xx--\r\n"
+    r = client.post("/detect", content=chunks(), headers={**AUTH, "Content-Type": "multipart/form-data; boundary=xx"})
+    assert r.status_code == 413 and "over the limit" in r.json()["detail"]
