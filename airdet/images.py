@@ -141,13 +141,19 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes, mode: int = 0o666) 
 
     The temporary is named ``.<name>.<pid>.<random>.tmp``; it is removed if the write fails, and a successful
     write sweeps the temporaries that killed writers left behind. The file gets ``mode`` less the process umask, as
-    ``open()`` would give it (``mkstemp`` would make it 0600); pass ``mode=0o600`` for secrets.
+    ``open()`` would give it (``mkstemp`` would make it 0600), and never group or other write whatever the umask;
+    pass ``mode=0o600`` for secrets. A ``path`` that is a symbolic link is written through to its target (the link
+    stays a link).
     """
     path = Path(path)
+    if path.is_symlink():
+        path = Path(os.path.realpath(path))
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = str(path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(6)}.tmp")
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), mode)
     try:
+        if hasattr(os, "fchmod"):
+            os.fchmod(fd, os.fstat(fd).st_mode & 0o7755)  # umask 000 must not make a bank writable by all
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()

@@ -32,6 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_score_threshold(p, "keep detections scoring at least this (AP integrates over every score above it)",
                         default=EVAL_SCORE_THRESHOLD)
     p.add_argument("--missing", choices=("error", "skip"), default="error", help="images whose file is absent")
+    p.add_argument("--allow-outside-images", action="store_true",
+                   help="read COCO file_names that leave the image folder (absolute or ../ paths; refused by default)")
     p.add_argument("--max-images", type=positive_int, help="evaluate on the first N test images only")
     p.add_argument("--out", default="outputs/eval")
     add_engine_options(p, what="--method model")
@@ -50,7 +52,7 @@ def load_test_set(args: argparse.Namespace):
     if sum(x is not None for x in (args.coco, args.voc, args.lvis)) != 1:
         raise ValueError("give exactly one of --coco JSON, --voc ROOT, --lvis JSON")
     if args.coco:
-        data = load_coco(args.coco, args.images, missing=args.missing)
+        data = load_coco(args.coco, args.images, missing=args.missing, allow_outside=args.allow_outside_images)
         ids = coco_split(data, args.split) if args.split else sorted(data.categories)
     elif args.voc:
         data = load_voc(args.voc, args.voc_set, missing=args.missing)
@@ -74,7 +76,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"{where}: the test set has no images, so there is nothing to evaluate")
     if not ids:
         raise ValueError(f"{where}: the test set has no categories to evaluate")
-    source = load_coco(args.support_coco, args.support_images, missing=args.missing) if args.support_coco else None
+    source = load_coco(args.support_coco, args.support_images, missing=args.missing,
+                       allow_outside=args.allow_outside_images) if args.support_coco else None
     if source is None and args.support_fraction > 0:
         import numpy as np
 

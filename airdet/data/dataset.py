@@ -136,8 +136,17 @@ def validate_annotations(images: dict[int, ImageRecord], raw: list[dict], catego
 
 
 def check_image_files(images: dict[int, ImageRecord], root: Path, source: str, skipped: Counter,
-                      missing: str = "error") -> dict[int, ImageRecord]:
-    """Drop (``missing="skip"``, counted) or refuse (``"error"``) images whose file does not exist."""
+                      missing: str = "error", allow_outside: bool = False) -> dict[int, ImageRecord]:
+    """Drop (``missing="skip"``, counted) or refuse (``"error"``) images whose file does not exist; refuse a
+    ``file_name`` that leaves ``root`` (absolute, or through ``..`` or a link) unless ``allow_outside``."""
+    if not allow_outside:
+        base = root.resolve()
+        for r in images.values():
+            target = (root / r.file_name).resolve()
+            if Path(r.file_name).is_absolute() or (target != base and base not in target.parents):
+                raise DatasetError(f"{source}: image {r.id}'s file_name {r.file_name!r} leaves the image folder "
+                                   f"{root}; refused (pass allow_outside=True, or --allow-outside-images, to "
+                                   "read it)")
     absent = [r for r in images.values() if not (root / r.file_name).is_file()]
     if absent and missing == "error":
         names = ", ".join(r.file_name for r in absent[:3])
@@ -159,7 +168,7 @@ def read_json(path: Path, what: str = "annotation file") -> dict:
 
 
 def load_coco(json_path: str | Path, image_root: str | Path | None = None, missing: str = "error",
-              name: str | None = None) -> DetectionDataset:
+              name: str | None = None, allow_outside: bool = False) -> DetectionDataset:
     """Read a COCO-format detection JSON.
 
     Args:
@@ -167,9 +176,11 @@ def load_coco(json_path: str | Path, image_root: str | Path | None = None, missi
         image_root: folder of the images (default: the JSON's folder).
         missing: "error" (default) or "skip" for images whose file is absent.
         name: a label for messages and reports.
+        allow_outside: read images whose ``file_name`` leaves ``image_root`` (refused by default).
 
     Raises:
-        FileNotFoundError, DatasetError: unreadable JSON, unknown ids, missing files (with ``missing="error"``).
+        FileNotFoundError, DatasetError: unreadable JSON, unknown ids, missing files (with ``missing="error"``), a
+            ``file_name`` outside ``image_root``.
     """
     json_path = Path(json_path)
     data = read_json(json_path)
@@ -181,7 +192,7 @@ def load_coco(json_path: str | Path, image_root: str | Path | None = None, missi
     categories = {int(c["id"]): str(c["name"]) for c in data["categories"]}
     listed = {int(i["id"]): ImageRecord(int(i["id"]), str(i["file_name"]), int(i["width"]), int(i["height"]))
               for i in data["images"]}
-    images = check_image_files(listed, root, str(json_path), skipped, missing)
+    images = check_image_files(listed, root, str(json_path), skipped, missing, allow_outside)
     dropped = set(listed) - set(images)
     raw = [a for a in data["annotations"] if a.get("image_id") not in dropped]
     anns = validate_annotations(images, raw, categories, str(json_path), skipped)

@@ -65,7 +65,9 @@ class ServiceConfig:
 
 def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
     """The FastAPI app serving ``console``."""
-    app = FastAPI(title="airdet console", version="1", description="Few-shot detection service: register classes "
+    # no /docs or /redoc: their pages load Swagger UI from a CDN, which an offline robot cannot reach; the schema
+    # stays at /openapi.json
+    app = FastAPI(docs_url=None, redoc_url=None, title="airdet console", version="1", description="Few-shot detection service: register classes "
                   "from a few boxes, detect them in uploaded or streamed frames.")
     app.state.console, app.state.cfg = console, cfg
 

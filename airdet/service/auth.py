@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import hmac
 import ipaddress
+import os
 import secrets
+import sys
 from pathlib import Path
 
 from ..images import atomic_write_bytes
@@ -12,7 +14,12 @@ from ..images import atomic_write_bytes
 def load_or_create_token(path: str | Path) -> tuple[str, bool]:
     """The token in ``path``, or a new one written there (mode 0600). Returns (token, created)."""
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path}: the token file is a folder; give a file path (--token-file)")
     if path.is_file():
+        if path.stat().st_mode & 0o077:  # readable by others: the token is the console's only secret
+            os.chmod(path, 0o600)
+            print(f"airdet serve: {path} was readable by other users; its mode is now 0600", file=sys.stderr)
         token = path.read_text().strip()
         if len(token) < 16:
             raise ValueError(f"{path}: a token must be at least 16 characters")

@@ -140,3 +140,19 @@ def test_voc_lvis_and_coco_copies_of_one_set_evaluate_identically(tmp_path):
     for other in reports[1:]:
         assert [g["supports"] for g in other["shots"]["1"]["groups"]] == [g["supports"] for g in first["groups"]]
         assert other["shots"]["1"]["mean"] == pytest.approx(first["mean"])
+
+
+@pytest.mark.parametrize("file_name", ["../outside.jpg", "/etc/passwd", "sub/../../outside.jpg"])
+def test_coco_file_names_that_leave_the_image_folder_are_refused(tmp_path, file_name):
+    import json
+
+    from airdet.data.dataset import DatasetError, load_coco
+
+    (tmp_path / "imgs").mkdir()
+    (tmp_path / "outside.jpg").write_bytes(b"")
+    path = tmp_path / "imgs" / "a.json"
+    path.write_text(json.dumps({"images": [{"id": 1, "file_name": file_name, "width": 10, "height": 10}],
+                                "annotations": [], "categories": [{"id": 1, "name": "a"}]}))
+    with pytest.raises(DatasetError, match="leaves the image folder"):
+        load_coco(path, missing="skip")
+    assert len(load_coco(path, missing="skip", allow_outside=True).images) == (0 if file_name.startswith("sub") else 1)
