@@ -91,11 +91,19 @@ def coco_shots(coco_json: str | Path, images: str | Path | None = None, shots: i
     if shots < 1:
         raise ValueError(f"--shots must be at least 1, got {shots}")
     data = load_coco(coco_json, images)
+    seen: dict[str, int] = {}
+    for cid, name in sorted(data.categories.items()):
+        if name in seen:
+            raise ValueError(f"{coco_json}: categories {seen[name]} and {cid} are both named {name!r}; a class bank "
+                             "needs one name per class")
+        seen[name] = cid
+    dropped = ", ".join(f"{n} {why}" for why, n in data.skipped.items())
     plan = []
     for cid, name in sorted(data.categories.items()):
         anns = [a for a in sorted(data.annotations_of_category(cid), key=lambda a: a.id) if not a.iscrowd][:shots]
         if not anns:
-            raise ValueError(f"{coco_json}: category {name!r} has no (non-crowd) box to register it from")
+            raise ValueError(f"{coco_json}: category {name!r} has no (non-crowd) box to register it from"
+                             + (f" (boxes dropped while loading: {dropped})" if dropped else ""))
         plan.append((name, [data.image_path(a.image_id) for a in anns], [list(a.bbox_xyxy) for a in anns]))
     return plan
 

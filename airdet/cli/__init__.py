@@ -40,10 +40,22 @@ def build_parser() -> OneLineParser:
     return parser
 
 
+def join_negative_values(argv: list[str]) -> list[str]:
+    """``--box -5,0,10,10`` as ``--box=-5,0,10,10``: argparse reads a value that starts with '-' and is not a plain
+    number as an option (the box is then refused for its numbers, with a message that says why)."""
+    out: list[str] = []
+    for arg in argv:
+        if out and out[-1] == "--box" and arg.startswith("-") and "," in arg:
+            out[-1] = f"--box={arg}"
+        else:
+            out.append(arg)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv)))
     except SystemExit as e:  # --help, --version (0) or a usage error (2, one line on stderr): a code, not a raise
         return int(e.code or 0)
     if args.threads is not None:

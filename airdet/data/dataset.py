@@ -119,7 +119,12 @@ def validate_annotations(images: dict[int, ImageRecord], raw: list[dict], catego
         bbox = a.get("bbox")
         if not isinstance(bbox, (list, tuple)) or len(bbox) != 4:
             raise DatasetError(f"{source}: annotation {aid} has no [x, y, w, h] bbox (got {bbox!r})")
-        x, y, w, h = (float(v) for v in bbox)
+        try:
+            x, y, w, h = (float(v) for v in bbox)
+            int(aid)
+        except (TypeError, ValueError):
+            raise DatasetError(f"{source}: annotation {aid!r} needs a whole-number id and 4 numbers in its bbox "
+                               f"(got {bbox!r})") from None
         img = images[a["image_id"]]
         if w <= 0 or h <= 0:
             skipped["zero-area box"] += 1
@@ -189,9 +194,13 @@ def load_coco(json_path: str | Path, image_root: str | Path | None = None, missi
             raise DatasetError(f"{json_path} has no '{key}' list: not a COCO detection file")
     root = Path(image_root) if image_root is not None else json_path.parent
     skipped: Counter = Counter()
-    categories = {int(c["id"]): str(c["name"]) for c in data["categories"]}
-    listed = {int(i["id"]): ImageRecord(int(i["id"]), str(i["file_name"]), int(i["width"]), int(i["height"]))
-              for i in data["images"]}
+    try:
+        categories = {int(c["id"]): str(c["name"]) for c in data["categories"]}
+        listed = {int(i["id"]): ImageRecord(int(i["id"]), str(i["file_name"]), int(i["width"]), int(i["height"]))
+                  for i in data["images"]}
+    except (KeyError, TypeError, ValueError) as e:
+        raise DatasetError(f"{json_path}: an image or category entry lacks an integer id, file_name, width, height "
+                           f"or name ({type(e).__name__}: {e}); COCO ids are whole numbers") from None
     images = check_image_files(listed, root, str(json_path), skipped, missing, allow_outside)
     dropped = set(listed) - set(images)
     raw = [a for a in data["annotations"] if a.get("image_id") not in dropped]

@@ -61,7 +61,10 @@ class SupportPool:
 
 def load_support_file(path: str | Path) -> tuple[int, list[dict[int, list[SupportShot]]]]:
     """A published support set: ``{"shots": K, "groups": [{"<category_id>": [{"image_id", "bbox_xyxy"}, ...]}]}``."""
-    data = json.loads(Path(path).read_text())
+    try:
+        data = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as e:
+        raise DatasetError(f"{path}: the support file is not valid JSON ({e})") from e
     try:
         groups = [{int(c): [SupportShot(int(s["image_id"]), [float(v) for v in s["bbox_xyxy"]]) for s in shots]
                    for c, shots in g.items()} for g in data["groups"]]

@@ -41,6 +41,8 @@ def decode_upload(data: bytes, max_bytes: int, max_pixels: int, what: str = "ima
     try:
         img = Image.open(io.BytesIO(data))
         w, h = img.size
+    except Image.DecompressionBombError as e:  # over twice Pillow's own pixel limit: refused at open
+        raise UploadError(f"{what}: refused as a decompression bomb ({e})", status=413) from e
     except Exception as e:  # Pillow raises several types for undecodable headers
         raise UploadError(f"{what}: not a decodable image ({type(e).__name__})", status=415) from e
     if w * h > max_pixels:

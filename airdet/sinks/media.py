@@ -31,8 +31,14 @@ class FramesSink(Sink):
         from PIL import Image
 
         buf = io.BytesIO()
-        Image.fromarray(annotate(result)).save(buf, format="JPEG", quality=self.quality)
-        atomic_write_bytes(self.folder / Path(result.frame.name).with_suffix(".jpg"), buf.getvalue())
+        image = annotate(result)
+        if max(image.shape[:2]) > 65_500:  # over JPEG's largest side: PNG has no such limit
+            Image.fromarray(image).save(buf, format="PNG")
+            suffix = ".png"
+        else:
+            Image.fromarray(image).save(buf, format="JPEG", quality=self.quality)
+            suffix = ".jpg"
+        atomic_write_bytes(self.folder / Path(result.frame.name).with_suffix(suffix), buf.getvalue())
 
 
 class VideoSink(Sink):

@@ -126,3 +126,20 @@ def test_tampered_bank_files_are_refused_with_the_reason(ckpts, tmp_path):
         with pytest.raises(ClassBankError, match=message):
             det.load_classes(path)
         assert det.classes == ["keep"]
+
+
+def test_coco_categories_with_one_name_or_only_dropped_boxes_are_refused_with_the_reason(tmp_path):
+    from airdet.bank_tools import coco_shots
+
+    Image.new("RGB", (20, 20)).save(tmp_path / "a.jpg")
+    base = {"images": [{"id": 1, "file_name": "a.jpg", "width": 20, "height": 20}]}
+    dup = tmp_path / "dup.json"
+    dup.write_text(json.dumps({**base, "annotations": [],
+                               "categories": [{"id": 1, "name": "cup"}, {"id": 2, "name": "cup"}]}))
+    with pytest.raises(ValueError, match="categories 1 and 2 are both named 'cup'"):
+        coco_shots(dup, tmp_path)
+    outside = tmp_path / "outside.json"
+    outside.write_text(json.dumps({**base, "categories": [{"id": 1, "name": "cup"}],
+                                   "annotations": [{"id": 1, "image_id": 1, "category_id": 1, "bbox": [50, 50, 5, 5]}]}))
+    with pytest.raises(ValueError, match="no \\(non-crowd\\) box .*1 box outside its image"):
+        coco_shots(outside, tmp_path)

@@ -235,3 +235,33 @@ def test_eval_refuses_a_test_set_with_nothing_to_evaluate(content, message, tmp_
     (tmp_path / "x.jpg").write_bytes(b"")
     assert main(["eval", "--method", "template", "--coco", str(path), "--missing", "skip"]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_a_negative_box_value_is_read_as_a_value_and_refused_for_its_numbers(tmp_path, capsys):
+    from airdet.cli import join_negative_values
+
+    assert join_negative_values(["classes", "add", "x", "--box", "-5,0,10,10"]) == ["classes", "add", "x",
+                                                                                    "--box=-5,0,10,10"]
+    image = tmp_path / "a.png"
+    Image.new("RGB", (40, 30)).save(image)
+    assert main(["classes", "add", "x", "--image", str(image), "--box", "-5,0,10,10", "--bank",
+                 str(tmp_path / "b.classes"), "--preset", "airdet_lite0", "--set", "model.backbone.weights=null"]) == 2
+    assert "lies outside the 40x30 image" in capsys.readouterr().err
+
+
+def test_unclear_inputs_get_messages_that_name_them(tmp_path):
+    from airdet.data.dataset import DatasetError, load_coco
+    from airdet.data.support import load_support_file
+    from airdet.images import atomic_write_bytes
+
+    coco = tmp_path / "c.json"
+    coco.write_text(json.dumps({"images": [{"id": "one", "file_name": "a.jpg", "width": 1, "height": 1}],
+                                "annotations": [], "categories": []}))
+    with pytest.raises(DatasetError, match="COCO ids are whole numbers"):
+        load_coco(coco)
+    bad = tmp_path / "support.json"
+    bad.write_text("{not json")
+    with pytest.raises(DatasetError, match="support.json: the support file is not valid JSON"):
+        load_support_file(bad)
+    with pytest.raises(IsADirectoryError, match="is a folder; give a file path"):
+        atomic_write_bytes(tmp_path, b"x")

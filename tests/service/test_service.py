@@ -296,3 +296,11 @@ def test_multipart_uploads_are_refused_from_content_length_and_while_they_arrive
         yield b"\r\n--xx--\r\n"
     r = client.post("/detect", content=chunks(), headers={**AUTH, "Content-Type": "multipart/form-data; boundary=xx"})
     assert r.status_code == 413 and "over the limit" in r.json()["detail"]
+
+
+def test_a_decompression_bomb_upload_is_413(service):
+    client, _, _ = service
+    buf = io.BytesIO()
+    Image.new("1", (20_000, 20_000)).save(buf, format="PNG")  # 400 Mpx of 1-bit pixels: a few kB of file
+    r = client.post("/detect", content=buf.getvalue(), headers={**AUTH, "Content-Type": "image/png"})
+    assert r.status_code == 413 and ("bomb" in r.json()["detail"] or "over the limit" in r.json()["detail"])
