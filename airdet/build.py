@@ -115,7 +115,8 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
     transform = ImageTransform(bb.pixel_mean or b.pixel_mean, bb.pixel_std or b.pixel_std, m.input.min_size_train,
                                m.input.min_size_test, m.input.max_size, channel_order=bb.pixel_order)
     sp = m.shared_proposals
-    shared = SharedSettings(sp.quota, sp.candidates, sp.pool_size, sp.nms_thresh, sp.filter_k, sp.rpn_classes)
+    shared = SharedSettings(sp.quota, sp.candidates, sp.pool_size, sp.nms_thresh, sp.filter_k, sp.rpn_classes,
+                            sp.proposer_rank)
     return AirDet(b, fusion, rpn, aggregator, heads, transform, h.roi_pooling, h.pooler_size, h.support_pooler_size,
                   h.branch_chunk, h.roi_chunk, m.proposals, shared)
 

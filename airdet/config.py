@@ -96,6 +96,8 @@ class SharedProposalsConfig:
     # at or over the class count: every class)
     rpn_classes: int = 0  # classes run through fusion and RPN per frame, ranked by a cheap similarity to the frame,
     # plus one class-agnostic branch (0: every class)
+    proposer_rank: int = 50  # a class proposed a pooled box if one of its first proposer_rank proposals overlaps it
+    # at nms_thresh (0: no class is a proposer, the filter's k classes only)
 
 
 @dataclass
@@ -274,6 +276,7 @@ RANGES: dict[str, tuple[float | None, float | None]] = {
     "model.shared_proposals.quota": (0, None), "model.shared_proposals.candidates": (1, None),
     "model.shared_proposals.pool_size": (1, None), "model.shared_proposals.nms_thresh": (0, 1),
     "model.shared_proposals.filter_k": (0, None), "model.shared_proposals.rpn_classes": (0, None),
+    "model.shared_proposals.proposer_rank": (0, None),
     "data.synthetic_repeats": (1, None), "data.min_area": (0, None), "data.shots": (1, None), "data.ways": (1, None),
     "data.num_workers": (0, None), "data.val_shots": (1, None), "data.val_groups": (1, None),
     "data.val_max_images": (0, None),

@@ -40,6 +40,10 @@ def _shots(k: int) -> str:
     return f"{k} shot{'s' if k != 1 else ''}"
 
 
+def _classes(n: int) -> str:
+    return f"{n} class{'es' if n != 1 else ''}"
+
+
 def add(args: argparse.Namespace) -> int:
     from ..bank_tools import add_from_coco, load_bank_into, parse_box
 
@@ -63,7 +67,7 @@ def add(args: argparse.Namespace) -> int:
         det.add_class(args.name, args.image, [parse_box(b) for b in args.box], replace=args.replace)
         print(f"added {args.name!r} ({_shots(len(args.image))})")
     det.save_classes(args.bank)
-    print(f"{args.bank}: {len(det.classes)} classes for model {det.model_name}")
+    print(f"{args.bank}: {_classes(len(det.classes))} for model {det.model_name}")
     return 0
 
 
@@ -71,7 +75,7 @@ def list_(args: argparse.Namespace) -> int:
     from ..class_bank import ClassBank
 
     meta = ClassBank.read_metadata(args.bank)
-    print(f"{args.bank}: {len(meta['names'])} classes, model {meta['model_name'] or '?'} "
+    print(f"{args.bank}: {_classes(len(meta['names']))}, model {meta['model_name'] or '?'} "
           f"(fingerprint {meta['model_fingerprint']})")
     for name, k in zip(meta["names"], meta["shots"]):
         # a bank written elsewhere may hold any string: escapes are shown, never sent to the terminal
@@ -83,7 +87,7 @@ def remove(args: argparse.Namespace) -> int:
     from ..bank_tools import remove_from_bank
 
     left = remove_from_bank(args.bank, args.name)
-    print(f"removed {args.name!r}; {args.bank} has {len(left)} classes: {', '.join(left)}")
+    print(f"removed {args.name!r}; {args.bank} has {_classes(len(left))}: {', '.join(left)}")
     return 0
 
 

@@ -372,8 +372,9 @@ class AirDet(nn.Module):
             cand, pool = pool_proposals(props, image, num_images, cfg.quota, cfg.candidates, cfg.pool_size,
                                         cfg.nms_thresh)
             boxes, pool_image = props.boxes[pool], image[pool]
-            prop_roi, prop_branch = proposer_pairs(boxes, pool_image, props.boxes[cand], props.branch[cand],
-                                                   image[cand], cfg.nms_thresh)
+            voters = cand[props.rank[cand] < cfg.proposer_rank]  # the proposals that make a class a proposer
+            prop_roi, prop_branch = proposer_pairs(boxes, pool_image, props.boxes[voters], props.branch[voters],
+                                                   image[voters], cfg.nms_thresh)
         rois = torch.cat([pool_image[:, None].to(boxes.dtype), boxes], dim=1)
         feats, terms = [], []
         for sl, _ in chunks(len(rois), rc):

@@ -40,6 +40,7 @@ class SharedSettings(NamedTuple):
     nms_thresh: float = 0.7
     filter_k: int = 3
     rpn_classes: int = 0
+    proposer_rank: int = 50
 
 
 class Proposals(NamedTuple):
