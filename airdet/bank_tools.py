@@ -18,6 +18,8 @@ from .images import atomic_write_bytes
 
 def load_bank_into(det: Any, bank: str | Path, create: bool = False) -> None:
     """Load ``bank`` into ``det`` (refusing another model's bank). With ``create``, a missing file is an empty bank."""
+    if Path(bank).is_dir():
+        raise IsADirectoryError(f"--bank {bank} is a folder; give the path of a bank file, e.g. {Path(bank) / 'site.classes'}")
     if Path(bank).exists():
         det.load_classes(bank)
     elif not create:
