@@ -4,12 +4,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .options import add_progress, positive_int, unit_float
+from .options import add_progress, positive_float, positive_int, unit_float
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="the synthetic few-shot benchmark")
-    bench = p.add_subparsers(dest="bench_command", required=True, metavar="{build,demo-set,validation}")
+    bench = p.add_subparsers(dest="bench_command", required=True, metavar="{build,demo-set,demo-bag,validation}")
     b = bench.add_parser("build", help="render the benchmark's stored test sets and write its manifest")
     b.add_argument("--preset", default="default", choices=("tiny", "default"))
     b.add_argument("--out", default="data/synth")
@@ -22,6 +22,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--classes", type=positive_int, default=5)
     b.add_argument("--queries", type=positive_int, default=20)
     b.set_defaults(func=demo_set)
+    b = bench.add_parser("demo-bag", help="the shipped demo scenes as a ROS bag (ROS 1 .bag, or --ros2 a folder) on "
+                                          "/camera/image_raw, to try airdet detect --source BAG without a robot")
+    b.add_argument("--out", required=True, help="the bag to write: demo.bag (ROS 1) or, with --ros2, a folder")
+    b.add_argument("--ros2", action="store_true", help="a ROS 2 bag folder (sqlite3) instead of a ROS 1 .bag")
+    b.add_argument("--fps", type=positive_float, default=2.0, help="message rate")
+    b.add_argument("--repeat", type=positive_int, default=1, help="write the 20 scenes this many times over")
+    b.set_defaults(func=demo_bag)
     b = bench.add_parser("validation", help="carve a validation novel split out of a built benchmark's base classes "
                                             "(test sets untouched; training then excludes those classes)")
     b.add_argument("--bench", required=True)
@@ -46,6 +53,18 @@ def demo_set(args: argparse.Namespace) -> int:
     from ..synth.demo_set import build_demo_set
 
     print(build_demo_set(args.bench, args.out, num_classes=args.classes, num_queries=args.queries))
+    return 0
+
+
+def demo_bag(args: argparse.Namespace) -> int:
+    from ..pretrained import DEMO_SET
+    from ..synth.demo_bag import write_demo_bag
+
+    r = write_demo_bag(args.out, sorted((DEMO_SET / "queries").glob("*.jpg")), ros2=args.ros2, fps=args.fps,
+                       repeat=args.repeat)
+    print(f"wrote {r['path']}: {r['messages']} sensor_msgs/Image (rgb8) on {r['topic']} at {args.fps:g} Hz "
+          f"({'ROS 2' if r['ros2'] else 'ROS 1'}); try: airdet detect --bank BANK --source {r['path']} "
+          f"--topic {r['topic']}")
     return 0
 
 

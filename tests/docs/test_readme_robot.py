@@ -1,6 +1,6 @@
-"""The README's "Use it on your robot" shell block: its `airdet classes` and folder `airdet detect` lines run as
-written (from the repository root, on the shipped model and demo set); the bag and camera lines need a bag and a
-camera, and their code paths are tested in test_detect_cli.py."""
+"""The README's "Use it on your robot" shell block runs as written (from the repository root, on the shipped model
+and demo set): the class-bank lines, the folder detect, the demo bag and the detect on it; the camera line needs a
+camera, and its code path is tested in tests/cli/test_detect.py and tests/sources."""
 import re
 import shlex
 from pathlib import Path
@@ -20,8 +20,9 @@ def test_readme_robot_commands_run(tmp_path, monkeypatch, capsys):
     lines = [line.split("#")[0].strip() for line in block.splitlines()]
     demo = str(ROOT / "airdet" / "assets" / "demo")
     runnable = [line.replace("$D", demo) for line in lines
-                if line.startswith("airdet classes") or (line.startswith("airdet detect") and "$D" in line)]
-    assert len(runnable) == 4
+                if line.startswith(("airdet classes", "airdet bench demo-bag"))
+                or (line.startswith("airdet detect") and ("$D" in line or "outputs/demo.bag" in line))]
+    assert len(runnable) == 6
     monkeypatch.chdir(tmp_path)
     for line in runnable:
         argv = shlex.split(line)[1:]
@@ -30,4 +31,5 @@ def test_readme_robot_commands_run(tmp_path, monkeypatch, capsys):
         assert main(argv) == 0, line
     assert (tmp_path / "outputs" / "demo.png").is_file()
     assert len(list((tmp_path / "outputs" / "detect" / "frames").iterdir())) == 2
+    assert (tmp_path / "outputs" / "dets.bag").is_file()  # the bag copy with the detections
     assert "satellite antenna" in capsys.readouterr().out

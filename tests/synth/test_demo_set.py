@@ -37,3 +37,22 @@ def test_shipped_demo_set_is_consistent():
     assert min(per_class.values()) >= 3  # the demo registers 3 shots per class
     text = (DEMO_SET / "SOURCES.md").read_text()
     assert "tuxpaint" not in text.lower() and "wallpaper" not in text.lower()
+
+
+@pytest.mark.parametrize("ros2", [False, True])
+def test_the_demo_bag_holds_the_demo_scenes_on_one_image_topic(tmp_path, ros2):
+    from airdet.images import load_image
+    from airdet.pretrained import DEMO_SET
+    from airdet.sources import image_topics, open_source
+    from airdet.synth.demo_bag import write_demo_bag
+
+    scenes = sorted((DEMO_SET / "queries").glob("*.jpg"))[:3]
+    out = tmp_path / ("demo" if ros2 else "demo.bag")
+    r = write_demo_bag(out, scenes, ros2=ros2, fps=4.0)
+    assert r["messages"] == 3 and [t[0] for t in image_topics(out)] == ["/camera/image_raw"]
+    frames = list(open_source(str(out), topic="/camera/image_raw"))
+    assert [f.timestamp for f in frames] == [100.0, 100.25, 100.5]
+    assert all((f.image == load_image(s)).all() for f, s in zip(frames, scenes))
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary left
+    with pytest.raises(FileExistsError):
+        write_demo_bag(out, scenes, ros2=ros2)
