@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .options import add_model_options, add_score_threshold, positive_int
+from .options import add_engine_options, add_model_options, add_score_threshold, positive_int
 
 # Not imported from ..pretrained so that `airdet --help` stays free of package imports.
 DEMO_SET_DEFAULT = Path(__file__).resolve().parent.parent / "assets" / "demo"
@@ -19,6 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--shots", type=positive_int, default=3)
     add_score_threshold(p, "draw detections scoring at least this (AP always uses every detection down to 0.05)",
                         old=("--draw-threshold",))
+    add_engine_options(p)
     p.set_defaults(func=run)
 
 
@@ -26,5 +27,6 @@ def run(args: argparse.Namespace) -> int:
     from ..demo import run_demo
 
     run_demo(args.checkpoint, args.demo_dir, args.out, shots=args.shots, device=args.device,
-             score_threshold=args.score_threshold, overrides=args.model_overrides or None)
+             score_threshold=args.score_threshold, overrides=args.model_overrides or None, engine=args.engine,
+             onnx_dir=args.onnx_dir)
     return 0
