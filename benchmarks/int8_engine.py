@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import time
 from pathlib import Path
 
@@ -25,6 +24,7 @@ from airdet.pretrained import DEMO_SET
 from airdet.runtime import export_onnx
 from airdet.runtime.quantize import quantize_engine
 from airdet.synth.synthetic import SyntheticEpisodes
+from speed import timed  # the same median-after-warm-up timer as benchmarks/speed.py
 
 
 def render_calibration(bench: Path, out: Path, count: int, seed: int = 12345) -> list[Path]:
@@ -39,16 +39,6 @@ def render_calibration(bench: Path, out: Path, count: int, seed: int = 12345) ->
             Image.fromarray(scene).save(path)
         files.append(path)
     return files
-
-
-def median_ms(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1000 * statistics.median(times)
 
 
 def main() -> None:
@@ -78,14 +68,14 @@ def main() -> None:
         for precision in ("fp32", "int8"):
             d = Detector.from_pretrained(engine="onnxruntime", onnx_dir=args.out / precision)
             batches = [d.model.transform([torch.from_numpy(f).permute(2, 0, 1).float() / 255])[0] for f in frames]
-            backbone = median_ms(lambda: [d._engine.run_query(b) for b in batches], args.repeats) / len(frames)
+            backbone = timed(lambda: [d._engine.run_query(b) for b in batches], args.repeats) / len(frames)
             row = {"threads": threads, "precision": precision, "backbone_ms": backbone}
             for n in args.classes:
                 for name in list(d.classes):
                     d.remove_class(name)
                 for name, ims, bxs in shots[:n]:
                     d.add_class(name, ims, bxs)
-                row[f"frame_ms_{n}"] = median_ms(lambda: [d.detect(f, 0.05) for f in frames], args.repeats) / len(frames)
+                row[f"frame_ms_{n}"] = timed(lambda: [d.detect(f, 0.05) for f in frames], args.repeats) / len(frames)
             rows.append(row)
             print(json.dumps({k: round(v, 1) if isinstance(v, float) else v for k, v in row.items()}), flush=True)
     sizes = {p: (args.out / p / "query.onnx").stat().st_size for p in ("fp32", "int8")}
