@@ -92,12 +92,13 @@ class SharedProposalsConfig:
     pool_size: int = 300  # boxes kept per frame after class-agnostic NMS, pooled once
     nms_thresh: float = 0.7  # class-agnostic NMS of the pool; a class whose proposal overlaps a kept box this much
     # is one of the classes that proposed it
-    filter_k: int = 3  # classes the relation head scores per box beyond the ones that proposed it (0: none; a value
-    # at or over the class count: every class)
+    filter_k: int = 2  # classes the relation head scores per box beyond the ones that proposed it (0: none; a value
+    # at or over the class count: every class). 2 with proposer_rank 0 was the most accurate and cheapest measured
+    # (docs/experiments.md, 2026-12-18)
     rpn_classes: int = 0  # classes run through fusion and RPN per frame, ranked by a cheap similarity to the frame,
     # plus one class-agnostic branch (0: every class)
-    proposer_rank: int = 50  # a class proposed a pooled box if one of its first proposer_rank proposals overlaps it
-    # at nms_thresh (0: no class is a proposer, the filter's k classes only)
+    proposer_rank: int = 0  # a class proposed a pooled box if one of its first proposer_rank proposals overlaps it
+    # at nms_thresh, and is then scored on it too (0: no class is a proposer, the filter's k classes only)
 
 
 @dataclass

@@ -38,9 +38,9 @@ class SharedSettings(NamedTuple):
     candidates: int = 50
     pool_size: int = 300
     nms_thresh: float = 0.7
-    filter_k: int = 3
+    filter_k: int = 2
     rpn_classes: int = 0
-    proposer_rank: int = 50
+    proposer_rank: int = 0
 
 
 class Proposals(NamedTuple):

@@ -159,7 +159,8 @@ class OnnxRuntimeEngine:
         verify: check each graph file's SHA-256 against the manifest before loading it.
         class_chunk: run the class graph for this many classes at a time (0: all at once) and merge: NMS is per
             class and each call keeps its best ``detections_per_image``, which contain the image's best, so the
-            detections are the same while the memory stops growing with the class count.
+            detections are the same while the memory stops growing with the class count. Per-class proposals only:
+            with shared proposals the frame's pool is built from every class at once, so the graph runs once.
     """
 
     name = "onnxruntime"
@@ -176,7 +177,7 @@ class OnnxRuntimeEngine:
             raise ValueError(f"optimization must be one of {self.LEVELS}, got {optimization!r}")
         if class_chunk < 0:
             raise ValueError(f"class_chunk must be >= 0, got {class_chunk}")
-        self.class_chunk = class_chunk
+        self.class_chunk = class_chunk if model.proposals == "per_class" else 0
         self.model = model.eval()
         self.onnx_dir = Path(onnx_dir)
         self.manifest = read_manifest(onnx_dir)

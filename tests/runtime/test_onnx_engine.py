@@ -84,8 +84,11 @@ def test_class_count_is_a_run_time_input(shipped):
     x = query_tensor(DEMO_SET / "queries" / "00003.jpg")
     for idx in ([2], [i % len(protos) for i in range(37)]):
         p = protos.index(idx)
-        # distinct classes (repeats would tie exactly, and ties may come out in either order)
+        # distinct classes (repeats would tie exactly, and ties may come out in either order), distinct in direction
+        # too (the shared mode's class filter ranks them by cosine, which a scale does not change)
+        gen = torch.Generator().manual_seed(len(idx))
         p.roi = p.roi * (1 + 0.02 * torch.arange(len(idx), dtype=torch.float32))[:, None, None, None]
+        p.roi = p.roi + 0.05 * p.roi.std() * torch.randn(p.roi.shape, generator=gen)
         ref = det.model.detect([x], p, score_threshold=0.05)[0]
         got = engine.detect([x], p, score_threshold=0.05)[0]
         assert_same_detections(ref, got)
