@@ -35,7 +35,7 @@ from airdet.pretrained import DEMO_SET
 STAGES = ("backbone", "rank_classes", "fusion", "rpn", "pool_proposals", "pooling", "class_filter", "head",
           "postprocess")
 # each mode as the model config overrides that select it (Detector.from_pretrained(..., overrides=...))
-MODES = {"per_class": [], "shared": ["model.proposals=shared"]}
+MODES = {"per_class": ["model.proposals=per_class"], "shared": ["model.proposals=shared"]}
 ORT_STAGES = ("backbone", "fusion", "pooling", "head", "rpn + selection")
 
 
