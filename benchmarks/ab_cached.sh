@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 11, third session: AirDet and A-RPN trained heads-only over one feature cache (configs/*_cached.yaml), one
+# Issue 11 (2026-12-13): AirDet and A-RPN trained heads-only over one feature cache (configs/*_cached.yaml), one
 # process and one thread each, side by side, then exported; benchmarks/ab_cached_eval.sh evaluates them.
 # docs/results.md.
 #   bash benchmarks/ab_cached.sh [BENCH_DIR] [RUN_DIR] [SEED] [MAX_ITER]

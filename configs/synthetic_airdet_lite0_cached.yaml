@@ -1,4 +1,4 @@
-# Heads-only training over a feature cache (issue 11, third session): the ImageNet backbone frozen up to res4, its
+# Heads-only training over a feature cache (issue 11, 2026-12-13): the ImageNet backbone frozen up to res4, its
 # features of 1,200 rendered base-class scenes and 600 classes x 8 support shots cached once under
 # data.feature_cache (~2 GB, built in parallel, reused when its manifest matches), so a step runs only SCS, the RPN,
 # res5, GLR and the relation head with PRE: ~8x the episodes per CPU-second of live rendering
