@@ -9,9 +9,10 @@ from PIL import Image
 
 from airdet.cli import main
 
-# What `airdet demo` measured on the shipped demo set when the model was released (docs/results.md): 3 shots,
-# 5 classes, 20 queries, CPU. The margin absorbs BLAS / platform differences in the scores' last digits.
-RELEASE_AP50 = 33.7
+# What `airdet demo` measures on the shipped demo set with the shipped model in its default (shared-proposal) mode
+# (docs/results.md; 33.7 per-class): 3 shots, 5 classes, 20 queries, CPU. The margin absorbs BLAS / platform
+# differences in the scores' last digits.
+RELEASE_AP50 = 33.2
 MARGIN = 3.0
 
 
