@@ -88,7 +88,8 @@ class SharedProposalsConfig:
     box scored against the few classes a cheap filter picks (docs/design.md, "Proposals shared by all classes")."""
 
     quota: int = 25  # each class's best proposals, which enter the frame's pool first
-    candidates: int = 50  # each class's proposals considered for the pool at all (by objectness)
+    candidates: int = 100  # each class's proposals considered for the pool at all (by objectness): all of them, so
+    # that with few classes the pool holds what the per-class path would score
     pool_size: int = 300  # boxes kept per frame after class-agnostic NMS, pooled once
     nms_thresh: float = 0.7  # class-agnostic NMS of the pool; a class whose proposal overlaps a kept box this much
     # is one of the classes that proposed it

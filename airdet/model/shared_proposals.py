@@ -35,7 +35,7 @@ class SharedSettings(NamedTuple):
     """The shared mode's settings (``SharedProposalsConfig`` says what each means)."""
 
     quota: int = 25
-    candidates: int = 50
+    candidates: int = 100
     pool_size: int = 300
     nms_thresh: float = 0.7
     filter_k: int = 2
