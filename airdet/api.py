@@ -12,12 +12,12 @@ from .build import build_model
 from .checkpoint import load_checkpoint, model_fingerprint, save_checkpoint
 from .class_bank import BankEntry, ClassBank, SupportCrops
 from .config import AirDetConfig, load_config
-from .defaults import SCORE_THRESHOLD
+from .defaults import MAX_SHOTS, SCORE_THRESHOLD
 from .images import ImageLike, load_image, support_tensors
 from .model.airdet import AirDet
 from .model.transform import to_unit_float
 from .runtime.engine import ENGINES, Engine, open_engine
-from .structures import Detections, check_box, check_score_threshold
+from .structures import ClassPrototypes, Detections, check_box, check_score_threshold
 
 
 def _check_image_tensors(images: Tensor | Sequence[Tensor]) -> list[Tensor]:
@@ -143,6 +143,61 @@ class Detector:
                 undecodable image, a duplicate name without ``replace``. The class bank is then unchanged.
         """
         self._bank.check_new(name, replace)
+        crops, crop_boxes = self._support_shots(name, images, boxes)
+        prototype, _ = self._encode(crops, crop_boxes)
+        supports = SupportCrops(crops.permute(0, 2, 3, 1).numpy(), crop_boxes.numpy())
+        self._bank.add(name, prototype, shots=len(crops), replace=replace, supports=supports)
+
+    @torch.no_grad()
+    def add_shots(self, name: str, images: Sequence[ImageLike] | ImageLike, boxes: Sequence[Sequence[float]],
+                  max_shots: int = MAX_SHOTS) -> int:
+        """Append shots to a registered class and re-encode its prototype over all of them: GLR aggregates every
+        shot, so the prototype is the one ``add_class`` gives for the old and new shots together (exactly while
+        the class is in memory; a class loaded from a bank file is re-encoded from its stored crops, which the file
+        keeps as JPEG).
+
+        When the class would hold more than ``max_shots``, earlier shots are dropped, the one most like the
+        others first (the highest mean cosine similarity of its res4 RPN kernel to the other kept shots'): a
+        near-duplicate view adds least to the prototype. The new shots are always kept.
+
+        Args:
+            name: a registered class.
+            images, boxes: as ``add_class`` (one box per image).
+            max_shots: the most shots the class keeps (>= the number of new shots).
+
+        Returns:
+            The class's shot count afterwards.
+
+        Raises:
+            KeyError: no class of that name.
+            ValueError: bad images or boxes (as ``add_class``), more new shots than ``max_shots``, or a class
+                loaded from a bank that stored no support crops (re-register it). The class is then unchanged.
+        """
+        entry = next((e for e in self._bank.entries() if e.name == name), None)
+        if entry is None:
+            raise KeyError(f"no class named {name!r}; registered: {self.classes}")
+        if entry.supports is None:
+            raise ValueError(f"class {name!r} came from a bank that stored no support crops, so its shots cannot "
+                             "be re-encoded with new ones; register it again with add_class(..., replace=True)")
+        new_crops, new_boxes = self._support_shots(name, images, boxes)
+        if len(new_crops) > max_shots:
+            raise ValueError(f"class {name!r}: {len(new_crops)} new shots but max_shots is {max_shots}")
+        old_crops = torch.from_numpy(entry.supports.crops).permute(0, 3, 1, 2)
+        crops = torch.cat([old_crops, new_crops])
+        crop_boxes = torch.cat([torch.from_numpy(entry.supports.boxes), new_boxes])
+        prototype, kernels = self._encode(crops, crop_boxes)
+        keep = torch.arange(len(crops))
+        if len(crops) > max_shots:
+            keep = shots_to_keep(kernels, len(old_crops), max_shots)
+            crops, crop_boxes = crops[keep], crop_boxes[keep]
+            prototype, _ = self._encode(crops, crop_boxes)
+        supports = SupportCrops(crops.permute(0, 2, 3, 1).contiguous().numpy(), crop_boxes.numpy())
+        self._bank.add(name, prototype, shots=len(keep), replace=True, supports=supports)
+        return len(keep)
+
+    def _support_shots(self, name: str, images: Sequence[ImageLike] | ImageLike, boxes: Sequence[Sequence[float]]
+                       ) -> tuple[Tensor, Tensor]:
+        """Validated shots -> their support crops [K, 3, S, S] uint8 and boxes in crop pixels [K, 4]."""
         if isinstance(images, (str, Path, np.ndarray)) or hasattr(images, "convert"):
             images = [images]
             if len(boxes) == 4 and all(isinstance(v, (int, float, np.number)) for v in boxes):
@@ -161,13 +216,17 @@ class Detector:
         for i, (img, box) in enumerate(zip(images, boxes)):
             arr = load_image(img, what=f"class {name!r} support {i}")
             shots.append((arr, check_box(box, arr.shape[0], arr.shape[1], f"class {name!r} support {i}")))
-        crops, crop_boxes = support_tensors(shots, size, context)  # [K, 3, S, S] uint8, [K, 4]
-        # an engine may run the support backbone itself (the same network, faster)
-        prototype = self.model.encode_supports(to_unit_float(crops[None], self.device),
-                                               crop_boxes[None].to(self.device),
-                                               backbone=self._engine.support_backbone).detach()
-        supports = SupportCrops(crops.permute(0, 2, 3, 1).numpy(), crop_boxes.numpy())
-        self._bank.add(name, prototype, shots=len(images), replace=replace, supports=supports)
+        return support_tensors(shots, size, context)
+
+    def _encode(self, crops: Tensor, crop_boxes: Tensor) -> tuple[ClassPrototypes, Tensor]:
+        """Support crops [K, 3, S, S] uint8 and boxes [K, 4] -> (the class's prototype, each shot's res4 RPN kernel
+        [K, C4]). An engine may run the support backbone itself (the same network, faster)."""
+        m = self.model
+        x = to_unit_float(crops[None], self.device)
+        b = crop_boxes[None].to(self.device)
+        feats = (self._engine.support_backbone or m.backbone)(m.transform.normalize(x.flatten(0, 1)))
+        kernels = m.support_kernels(feats, b)
+        return m.encode_support_features(kernels, feats["res4"], b).detach(), kernels["res4"][0]
 
     def class_entries(self) -> list[BankEntry]:
         """A consistent copy of the registered classes: name, prototype, shots and support crops of each."""
@@ -274,6 +333,22 @@ class Detector:
         results = self._engine.detect(images, prototypes, score_threshold=float(score_threshold))
         return [Detections(d["boxes"].cpu().numpy().astype(np.float32), d["scores"].cpu().numpy().astype(np.float32),
                            d["labels"].cpu().numpy().astype(np.int64), list(names)) for d in results]
+
+
+def shots_to_keep(kernels: Tensor, num_old: int, max_shots: int) -> Tensor:
+    """Which of K shots a class keeps (``Detector.add_shots``' rule): kernels [K, C] of the old shots then the new
+    ones -> sorted indices [max_shots]. Every new shot is kept; old shots are dropped one at a time, each time the
+    one whose mean cosine similarity to the other kept shots is highest."""
+    unit = torch.nn.functional.normalize(kernels.float(), dim=1)
+    sim = unit @ unit.T
+    keep = list(range(len(kernels)))
+    while len(keep) > max_shots:
+        sub = sim[keep][:, keep]
+        mean_other = (sub.sum(1) - sub.diagonal()) / max(len(keep) - 1, 1)
+        old = [i for i, k in enumerate(keep) if k < num_old]
+        drop = max(old, key=lambda i: float(mean_other[i]))
+        keep.pop(drop)
+    return torch.tensor(keep)
 
 
 def open_detector(checkpoint: str | Path | None = None, preset: str | None = None, device: str = "cpu",

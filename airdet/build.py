@@ -21,6 +21,7 @@ from .model.glr import MeanAggregator, ShotsAggregator
 from .model.pre import BoxBranch, PrototypeRelationEmbedding
 from .model.relation_head import MultiRelationClassifier
 from .model.roi_heads import RelationROIHeads
+from .model.roi_pyramid import ROIPyramid
 from .model.rpn import SupportGuidedRPN
 from .model.scs import CrossScaleFusion, SingleScaleAttention
 from .model.shared_proposals import SharedSettings
@@ -75,20 +76,22 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
     with module_stream(seed, "backbone"):
         b = build_backbone(m.backbone.name, m.backbone.weights, m.backbone.frozen_stages, m.backbone.stride_in_1x1)
     ch = b.channels
+    fine_sizes = tuple(m.rpn.fine_anchor_sizes)
     with module_stream(seed, "fusion"):
         if m.scs:
             fused = m.scs_fused_channels or 2 * ch["res2"]
             fusion = CrossScaleFusion((ch["res2"], ch["res3"], ch["res4"]), fused, m.scs_init_scale,
-                                      "bicubic" if release else "area", m.module_norm)
+                                      "bicubic" if release else "area", m.module_norm, fine=bool(fine_sizes))
         else:
-            fusion = SingleScaleAttention()
+            fusion = SingleScaleAttention(fine=bool(fine_sizes))
     r, h = m.rpn, m.head
     with module_stream(seed, "rpn"):
         rpn = SupportGuidedRPN(
             ch["res4"], r.anchor_sizes, r.aspect_ratios, STRIDES["res4"], r.fg_iou, r.bg_iou, r.batch_size_per_image,
             r.positive_fraction, {"train": r.pre_nms_top_n_train, "test": r.pre_nms_top_n_test},
             {"train": r.post_nms_top_n_train, "test": r.post_nms_top_n_test}, r.nms_thresh, r.anchor_offset,
-            round_anchors=not release,
+            round_anchors=not release, fine_channels=ch["res3"], fine_anchor_sizes=fine_sizes,
+            fine_pre_nms_top_n={"train": r.fine_pre_nms_top_n_train, "test": r.fine_pre_nms_top_n_test},
         )
     c5 = ch["res5"]
     with module_stream(seed, "aggregator"):
@@ -106,7 +109,7 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
     heads = RelationROIHeads(
         classifier, box_branch,
         h.fg_iou, h.batch_size_per_image, h.positive_fraction, h.bbox_reg_weights, h.score_threshold, h.nms_thresh,
-        h.detections_per_image, h.max_background,
+        h.detections_per_image, h.max_background, h.part_suppression, h.cross_class_nms,
     )
     bb = m.backbone
     for key, value in (("pixel_mean", bb.pixel_mean), ("pixel_std", bb.pixel_std)):
@@ -117,8 +120,12 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
     sp = m.shared_proposals
     shared = SharedSettings(sp.quota, sp.candidates, sp.pool_size, sp.nms_thresh, sp.filter_k, sp.rpn_classes,
                             sp.proposer_rank)
+    pyramid = None
+    if h.fine_pooling_below:
+        with module_stream(seed, "pyramid"):
+            pyramid = ROIPyramid(ch["res4"], c5, h.fine_pooling_below)
     return AirDet(b, fusion, rpn, aggregator, heads, transform, h.roi_pooling, h.pooler_size, h.support_pooler_size,
-                  h.branch_chunk, h.roi_chunk, m.proposals, shared)
+                  h.branch_chunk, h.roi_chunk, m.proposals, shared, pyramid)
 
 
 # Trained weights shipped inside the package (preset name -> file); the other presets have ImageNet backbones only.

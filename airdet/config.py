@@ -53,11 +53,19 @@ class RPNConfig:
     post_nms_top_n_test: int = 100  # proposals per class at test time
     nms_thresh: float = 0.7
     anchor_offset: float = 0.0  # pixels from stride * cell index to the anchors' centre
+    # A second RPN level at stride 8 (on res3, fed by SCS's cross-scale fusion) for objects too small for a
+    # stride-16 cell: its anchor sizes (x aspect_ratios); empty: the paper's single stride-16 level.
+    fine_anchor_sizes: tuple[int, ...] = ()
+    fine_pre_nms_top_n_train: int = 1000  # the stride-8 level's own top-n before the NMS shared with stride 16
+    fine_pre_nms_top_n_test: int = 500
 
 
 @dataclass
 class HeadConfig:
     roi_pooling: str = "per_roi"  # per_roi (C4: res5 on each ROI) | shared (res5 once per image)
+    # With shared pooling, ROIs whose side sqrt(w * h) in resized pixels is under this are pooled from a stride-16
+    # level (FPN's P4: upsampled res5 + a lateral 1x1 conv of res4) instead of stride-32 res5; 0: all from res5.
+    fine_pooling_below: float = 0.0
     pooler_size: int = 7
     support_pooler_size: int = 14
     fg_iou: float = 0.5
@@ -67,6 +75,11 @@ class HeadConfig:
     bbox_reg_weights: tuple[float, ...] = (10.0, 10.0, 5.0, 5.0)
     score_threshold: float = EVAL_SCORE_THRESHOLD  # AirDet.detect's; Detector.detect passes SCORE_THRESHOLD
     nms_thresh: float = 0.5
+    # After the per-class NMS (RelationROIHeads): drop a box with at least this share of its area inside a
+    # higher-scoring box of its class (parts of an object), and one at IoU >= cross_class_nms with a higher-scoring
+    # box of another class (one region, several classes claiming it); 0: off (the paper's post-processing).
+    part_suppression: float = 0.0
+    cross_class_nms: float = 0.0
     detections_per_image: int = 100
     # Inference works through the classes and ROIs in chunks of these sizes (0: all at once). The same numbers
     # (every step is per branch or per ROI); peak memory then stops growing with the class count.
@@ -196,6 +209,10 @@ class TrainConfig:
     # False: res5 runs on the support crops without its gradient (feature-cache training only; res5 still learns
     # from the queries): most of a cached CPU step is the depth-wise convolutions' backward over the crops.
     support_res5_grad: bool = True
+    # Parameter-name prefixes the initial weights (airdet train --init-weights) may lack: modules this config adds
+    # to the checkpoint's model (e.g. the small-object levels), which start from this run's seed instead. Every
+    # other parameter must be in the checkpoint with its shape.
+    init_new_modules: tuple[str, ...] = ()
     health: bool = True  # log per-module health at each log period (gradient / weight ratios, GLR, SCS, PRE)
     eval_period: int = 0  # 0 = no periodic evaluation
 

@@ -9,3 +9,7 @@ all scores and a cut at 0.3 would remove the low end of every precision-recall c
 
 SCORE_THRESHOLD = 0.3
 EVAL_SCORE_THRESHOLD = 0.05
+
+# The most shots a class keeps when shots are appended to it (Detector.add_shots): GLR weighs every shot, and a
+# prototype of more views costs nothing at detection, but each encoding runs the backbone on all of them.
+MAX_SHOTS = 10

@@ -39,6 +39,8 @@ CANDIDATES = {
     "16-256, offset 8": [((16, 32, 64, 128, 256), R3, 8.0, 16)],
     "16-362 (x sqrt2), offset 8": [(S2, R3, 8.0, 16)],
     "+ stride 8 (8-23 px), stride 16 (32-362)": [((8, 11, 16, 23), R3, 4.0, 8), (S2[2:], R3, 8.0, 16)],
+    # the fine level as configured (model.rpn.fine_anchor_sizes) beside the shipped stride-16 anchors
+    "shipped + stride 8 (8-23 px), offset 0": [((8, 11, 16, 23), R3, 0.0, 8), ((32, 64, 128, 256, 512), R3, 0.0, 16)],
     "+ stride 4 (6-11 px), stride 8 (16-23), stride 16 (32-362)": [
         ((6, 8, 11), R3, 2.0, 4), ((16, 23), R3, 4.0, 8), (S2[2:], R3, 8.0, 16)],
     "the same, ratios 1/3-3 (5)": [
@@ -60,10 +62,15 @@ def main() -> None:
     ap.add_argument("--bench", required=True, help="a built default benchmark")
     ap.add_argument("--preset", default="airdet_lite0")
     ap.add_argument("--train-scenes", type=int, default=300)
+    ap.add_argument("--min-size", type=int, default=0,
+                    help="the test-time short side (model.input.min_size_test; 0: the preset's)")
     ap.add_argument("--out", default="docs/benchmarks")
     args = ap.parse_args()
     t0 = time.perf_counter()
     cfg = load_config(args.preset).model.input
+    if args.min_size:
+        cfg.min_size_test = args.min_size
+        cfg.max_size = max(cfg.max_size, round(args.min_size * 800 / 480))
     sets: dict[str, list[tuple[np.ndarray, int, int]]] = {}
     for split in SPLITS:
         ds = load_coco(Path(args.bench) / split / "test" / "instances.json")
@@ -92,11 +99,13 @@ def main() -> None:
         print(json.dumps(row), flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "anchor_coverage.json").write_text(json.dumps(rows, indent=2))
+    stem = "anchor_coverage" + (f"_{args.min_size}" if args.min_size else "")
+    (out / f"{stem}.json").write_text(json.dumps(rows, indent=2))
     cmd = (f"python benchmarks/anchor_coverage.py --bench {args.bench} --train-scenes {args.train_scenes} "
-           f"--out {args.out}")
+           + (f"--min-size {args.min_size} " if args.min_size else "") + f"--out {args.out}")
     lines = ["# Anchor coverage", "", f"Measured with `{cmd}` ({time.strftime('%Y-%m-%d')}, "
-             f"{time.perf_counter() - t0:.0f} s): boxes in `{args.preset}`'s input pixels (test-time resize), "
+             f"{time.perf_counter() - t0:.0f} s): boxes in `{args.preset}`'s input pixels (test-time resize to a "
+             f"short side of {cfg.min_size_test}), "
              "fraction reached by some anchor at IoU >= 0.5 (IoU >= 0.3 in brackets). Single-level candidates "
              "are on AirDet's stride-16 map; the last columns add denser anchor levels.", "",
              "| boxes | n | side p5 / median / p95 (px) | < 32 px | " + " | ".join(CANDIDATES) + " |",
@@ -105,8 +114,8 @@ def main() -> None:
         cells = " | ".join(f"{100 * r[n]['iou50']:.1f} % ({100 * r[n]['iou30']:.1f} %)" for n in CANDIDATES)
         lines.append(f"| {r['set']} | {r['boxes']} | {r['side_p5']:.0f} / {r['side_median']:.0f} / "
                      f"{r['side_p95']:.0f} | {100 * r['under_32px']:.1f} % | {cells} |")
-    (out / "anchor_coverage.md").write_text("\n".join(lines) + "\n")
-    print(f"wrote {out / 'anchor_coverage.md'}")
+    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {out / stem}.md")
 
 
 if __name__ == "__main__":

@@ -1,9 +1,13 @@
 """Speed and size: parameters of every preset, and ms per frame on real scenes against the number of classes, per
 proposal mode (the paper's per-class proposals, or proposals shared by all classes), engine (PyTorch, ONNX
-Runtime), threads and shots, with the stage profile and the ratio to the backbone alone measured in the same run.
+Runtime, ONNX Runtime with the int8 query graph), threads and shots, with the stage profile and the ratio to the backbone alone measured in the same run.
 
     python benchmarks/speed.py --out docs/benchmarks                      # the full table (about 30 minutes)
     python benchmarks/speed.py --classes 1 5 --threads 2 --engines torch  # a quick look
+
+``onnxruntime-int8`` is the ONNX Runtime engine with its query graph quantised (``airdet export-onnx --int8``),
+calibrated on renderings of the benchmark's base-class training scenes (never a test set): its accuracy is in
+docs/runtime.md (benchmarks/int8_engine.py), its speed here beside the others.
 
 Scenes: the shipped demo set's queries and, where a built default benchmark is found (``--bench``), images of its
 in-domain and cross-domain instance test sets, all 640x480, resized by the model's test rule. Classes: registered
@@ -154,14 +158,39 @@ def peak_rss_mb(fn) -> float:
     return float("nan")
 
 
+INT8 = "onnxruntime-int8"
+
+
+def int8_engine_dir(args: argparse.Namespace, overrides: list[str], tmp: Path, made: dict[str, Path]) -> Path:
+    """An int8 engine folder for the model with ``overrides``, made once per mode (calibration renderings shared)."""
+    key = " ".join(overrides)
+    if key not in made:
+        from int8_engine import render_calibration
+
+        from airdet.runtime.quantize import quantize_engine
+
+        if args.bench is None:
+            raise SystemExit(f"{INT8} needs a built benchmark (--bench) for its calibration scenes")
+        files = render_calibration(args.bench, tmp / "calibration", args.calibration)
+        model = Detector.from_pretrained(args.model, overrides=overrides or None).model
+        made[key] = tmp / f"int8_{len(made)}"
+        quantize_engine(model, made[key], files)
+    return made[key]
+
+
 def bench_detector(args: argparse.Namespace, frames: list[np.ndarray], onnx_dir: Path) -> dict:
     rows = []
     shots_list = sorted(set(args.shots))
+    int8_dirs: dict[str, Path] = {}
     for threads, engine, mode in itertools.product(args.threads, args.engines, args.modes):
         torch.set_num_threads(threads)
         overrides = MODES[mode] + list(args.set)
-        det = Detector.from_pretrained(args.model, engine=engine, overrides=overrides or None,
-                                       onnx_dir=onnx_dir if engine == "onnxruntime" and not overrides else None)
+        if engine == INT8:
+            det = Detector.from_pretrained(args.model, engine="onnxruntime", overrides=overrides or None,
+                                           onnx_dir=int8_engine_dir(args, overrides, onnx_dir.parent, int8_dirs))
+        else:
+            det = Detector.from_pretrained(args.model, engine=engine, overrides=overrides or None,
+                                           onnx_dir=onnx_dir if engine == "onnxruntime" and not overrides else None)
         if mode == args.modes[0]:  # support encoding: the detector's first add_class, then its median
             name, ims, bxs = class_pool(args.bench, 1, 5)[0]
             first = time.perf_counter()
@@ -200,7 +229,7 @@ def backbone_only(det: Detector, frame: np.ndarray) -> None:
     """The query's backbone in the detector's engine (ONNX Runtime: its query graph; preprocessing included)."""
     x = torch.from_numpy(frame).permute(2, 0, 1).float() / 255
     batch, _, _ = det.model.transform([x])
-    if det.engine == "onnxruntime":
+    if det.engine == "onnxruntime":  # (the int8 engine too)
         det._engine.run_query(batch)
     else:
         det.model.backbone(batch)
@@ -272,7 +301,7 @@ def write_markdown(result: dict, path: Path, command: str) -> None:
         "PyTorch: torch.profiler over the model's `airdet.*` ranges. ONNX Runtime: its node profile (query graph = "
         "backbone; RoiAlign = pooling; class-graph nodes by the module they were traced from; the rest, the RPN's "
         "fused convs with top-k, NMS and gathers, is 'rpn + selection').", ""]
-    for engine, stages in (("torch", STAGES), ("onnxruntime", ORT_STAGES)):
+    for engine, stages in (("torch", STAGES), ("onnxruntime", ORT_STAGES), (INT8, ORT_STAGES)):
         lines += [f"**{engine}**", "", "| mode | threads | shots | classes | " + " | ".join(stages) + " |",
                   "|---|---|---|---|" + "---|" * len(stages)]
         for r in sorted((r for r in rows if "stages" in r and r["engine"] == engine),
@@ -294,7 +323,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default="airdet_lite0", help="shipped model name")
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
-    parser.add_argument("--engines", nargs="+", default=["torch", "onnxruntime"], choices=Detector.ENGINES)
+    parser.add_argument("--engines", nargs="+", default=["torch", "onnxruntime", INT8],
+                        choices=[*Detector.ENGINES, INT8])
+    parser.add_argument("--calibration", type=int, default=50,
+                        help=f"base-class training scenes rendered to calibrate {INT8}")
     parser.add_argument("--classes", type=int, nargs="+", default=[1, 5, 20, 50, 100])
     parser.add_argument("--modes", nargs="+", default=list(MODES), choices=list(MODES))
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -316,6 +348,7 @@ def main() -> None:
 
     frames = scenes(args.bench, args.scenes)
     with tempfile.TemporaryDirectory() as tmp:
+        tmp = str(Path(tmp) / "fp32")
         manifest = export_onnx(Detector.from_pretrained(args.model).model, tmp)
         result = {"torch": torch.__version__, "onnxruntime": onnxruntime.__version__,
                   "machine": platform.processor() or platform.machine(), "date": time.strftime("%Y-%m-%d"),

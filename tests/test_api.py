@@ -306,3 +306,43 @@ def test_class_names_follow_one_rule(det, rng, name, message):
 def test_a_box_nested_one_level_too_deep_is_refused(det, rng):
     with pytest.raises(ValueError, match="must be 4 finite numbers"):
         det.add_class("deep", [img(rng)], [[[[0, 0, 30, 30]]]])
+
+
+def test_appending_shots_equals_registering_them_all_at_once(det, rng):
+    ims = [img(rng) for _ in range(5)]
+    boxes = [[10, 12, 90, 100], [20, 20, 120, 110], [5, 30, 70, 115], [40, 10, 150, 90], [0, 0, 60, 60]]
+    det.add_class("appended", ims[:2], boxes[:2])
+    assert det.add_shots("appended", ims[2:], boxes[2:]) == 5
+    det.add_class("at once", ims, boxes)
+    a, b = det.class_entries()
+    assert a.shots == b.shots == 5
+    assert torch.equal(a.prototype.roi, b.prototype.roi)
+    assert all(torch.equal(a.prototype.rpn_kernels[k], b.prototype.rpn_kernels[k]) for k in a.prototype.rpn_kernels)
+    assert np.array_equal(a.supports.crops, b.supports.crops)
+
+
+def test_a_full_class_drops_its_most_redundant_old_shot_and_keeps_the_new(det, rng):
+    from airdet.api import shots_to_keep
+
+    # shot 1 is a near-copy of shot 0 and leans towards the new shot 3: the most like the others, it goes first;
+    # then shots 0 and 2 are alike to nothing (a tie: the earlier goes); the new shot always stays
+    k = torch.tensor([[1.0, 0, 0], [1, 0, 0.05], [0, 1, 0], [0, 0, 1]])
+    assert shots_to_keep(k, num_old=3, max_shots=3).tolist() == [0, 2, 3]
+    assert shots_to_keep(k, num_old=3, max_shots=2).tolist() == [2, 3]
+    assert shots_to_keep(k, num_old=3, max_shots=1).tolist() == [3]
+    ims = [img(rng) for _ in range(4)]
+    det.add_class("c", ims[:3], [[10, 10, 80, 80]] * 3)
+    before = det.class_entries()[0]
+    assert det.add_shots("c", ims[3:], [[20, 20, 100, 100]], max_shots=3) == 3
+    after = det.class_entries()[0]
+    assert after.shots == 3 and len(after.supports.crops) == 3
+    # the new shot is kept, as the last crop
+    det.add_class("new", ims[3:], [[20, 20, 100, 100]])
+    assert np.array_equal(after.supports.crops[-1], det.class_entries()[-1].supports.crops[0])
+    with pytest.raises(ValueError, match="2 new shots but max_shots is 1"):
+        det.add_shots("c", ims[:2], [[10, 10, 80, 80]] * 2, max_shots=1)
+    with pytest.raises(KeyError, match="no class named 'nope'"):
+        det.add_shots("nope", ims[:1], [[10, 10, 80, 80]])
+    with pytest.raises(ValueError, match="support 0"):  # a bad box: the class is unchanged
+        det.add_shots("c", ims[:1], [[10, 10, 500, 80]])
+    assert det.class_entries()[0].shots == 3 and before.shots == 3

@@ -1,16 +1,18 @@
-"""``airdet classes``: class banks from the shell (add from boxes or a COCO file, list, remove, show)."""
+"""``airdet classes``: class banks from the shell (add from boxes or a COCO file, add shots to a class, list, remove,
+show)."""
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
+from ..defaults import MAX_SHOTS
 from .options import add_model_options, add_progress, open_model, positive_int
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("classes", help="class banks: add classes from a few boxes or a COCO file, list, remove, "
                                        "show their support crops")
-    cls = p.add_subparsers(dest="classes_command", required=True, metavar="{add,list,remove,show}")
+    cls = p.add_subparsers(dest="classes_command", required=True, metavar="{add,add-shots,list,remove,show}")
     c = cls.add_parser("add", help="add a class from K (image, box) shots, or every category of a COCO file")
     c.add_argument("name", nargs="?", help="the class name (not with --from-coco)")
     c.add_argument("--image", action="append", help="a support image (repeat for more shots)")
@@ -23,6 +25,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--replace", action="store_true", help="replace a class of the same name")
     add_progress(c)
     c.set_defaults(func=add)
+    c = cls.add_parser("add-shots", help="append (image, box) shots to a class of a bank and re-encode it over all "
+                                         "its shots (at most --max-shots; the earlier shot most like the others "
+                                         "goes first)")
+    c.add_argument("name", help="a class of the bank")
+    c.add_argument("--image", action="append", required=True, help="a support image (repeat for more shots)")
+    c.add_argument("--box", action="append", required=True, help="its box X1,Y1,X2,Y2 in pixels (one per --image)")
+    c.add_argument("--bank", required=True, help="the bank file")
+    c.add_argument("--max-shots", type=positive_int, default=MAX_SHOTS, help="the most shots the class keeps")
+    add_model_options(c)
+    c.set_defaults(func=add_shots)
     c = cls.add_parser("list", help="the classes of a bank and the model that made it")
     c.add_argument("--bank", required=True)
     c.set_defaults(func=list_)
@@ -68,6 +80,23 @@ def add(args: argparse.Namespace) -> int:
         print(f"added {args.name!r} ({_shots(len(args.image))})")
     det.save_classes(args.bank)
     print(f"{args.bank}: {_classes(len(det.classes))} for model {det.model_name}")
+    return 0
+
+
+def add_shots(args: argparse.Namespace) -> int:
+    from ..bank_tools import load_bank_into, parse_box
+
+    if len(args.image) != len(args.box):
+        raise ValueError(f"give one --box per --image (got {len(args.image)} images and {len(args.box)} boxes)")
+    if not Path(args.bank).is_file():
+        raise ValueError(f"--bank {args.bank}: no such bank file (create it with `airdet classes add`)")
+    det = open_model(args, engine=False)
+    load_bank_into(det, args.bank)
+    if args.name not in det.classes:
+        raise ValueError(f"{args.bank} has no class {args.name!r}; its classes: {', '.join(det.classes)}")
+    shots = det.add_shots(args.name, args.image, [parse_box(b) for b in args.box], max_shots=args.max_shots)
+    det.save_classes(args.bank)
+    print(f"{args.name!r}: {_shots(shots)} (added {len(args.image)}); {args.bank}: {_classes(len(det.classes))}")
     return 0
 
 

@@ -39,6 +39,8 @@ class ModuleHealth:
                                               "box_mlp": heads.box_branch.mlp}
         if heads.box_branch.pre is not None:
             self.modules["pre"] = heads.box_branch.pre
+        if model.pyramid is not None:
+            self.modules["pyramid"] = model.pyramid
         self._handles = []
         if isinstance(model.fusion, CrossScaleFusion):
             self._handles.append(model.fusion.project4.register_forward_hook(self._on_scs_projection))
@@ -57,11 +59,13 @@ class ModuleHealth:
         if self.armed:
             self._scs_term = output.detach() * self.model.fusion.scale.detach()
 
-    def _on_fusion(self, module: nn.Module, inputs, output: Tensor) -> None:
+    def _on_fusion(self, module: nn.Module, inputs, output: list[Tensor]) -> None:
         if self.armed and self._scs_term is not None:
-            res4_term = output.detach() - self._scs_term
+            res4_term = output[0].detach() - self._scs_term  # the stride-16 level's map
             self.values["scs_share"] = _rms(self._scs_term) / max(_rms(res4_term), 1e-12)
             self.values["scs_scale"] = float(self.model.fusion.scale.detach())
+            if self.model.fusion.fine:
+                self.values["scs_fine_scale"] = float(self.model.fusion.fine_scale.detach())
             self._scs_term = None
 
     def _on_glr(self, module: ShotsAggregator, inputs, output: Tensor) -> None:

@@ -106,7 +106,7 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
     model = build_model(cfg.model, seed=t_cfg.seed).to(device)
     init_note = ""
     if init_weights is not None and not resume:  # (a resumed run restores its own weights)
-        init_note = _load_initial_weights(model, init_weights)
+        init_note = _load_initial_weights(model, init_weights, t_cfg.init_new_modules)
     collate, to_inputs = collate_episodes, episode_inputs
     if episodes is None and cfg.data.feature_cache:
         episodes, prep_report = _cached_episodes(cfg, model, info, progress)
@@ -222,9 +222,10 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
     return summary
 
 
-def _load_initial_weights(model: AirDet, path: str | Path) -> str:
+def _load_initial_weights(model: AirDet, path: str | Path, new_modules: tuple[str, ...] = ()) -> str:
     """Copy a checkpoint's weights into ``model`` (a second stage, e.g. end to end after heads-only training);
-    returns the line ``data_preparation.txt`` records for provenance.
+    returns the line ``data_preparation.txt`` records for provenance. Parameters under the prefixes
+    ``new_modules`` may be missing from it (they keep their initialisation, and the line names them).
 
     Raises:
         FileNotFoundError: no such checkpoint.
@@ -238,7 +239,8 @@ def _load_initial_weights(model: AirDet, path: str | Path) -> str:
         raise FileNotFoundError(f"initial weights {path}: no such checkpoint file")
     source, _ = load_checkpoint(path)
     theirs, ours = source.state_dict(), model.state_dict()
-    missing, extra = sorted(set(ours) - set(theirs)), sorted(set(theirs) - set(ours))
+    new = sorted(k for k in set(ours) - set(theirs) if k.startswith(tuple(new_modules))) if new_modules else []
+    missing, extra = sorted(set(ours) - set(theirs) - set(new)), sorted(set(theirs) - set(ours))
     reshaped = sorted(k for k in set(ours) & set(theirs) if ours[k].shape != theirs[k].shape)
     if missing or extra or reshaped:
         def some(keys: list[str]) -> str:
@@ -248,8 +250,9 @@ def _load_initial_weights(model: AirDet, path: str | Path) -> str:
                                                              ("other shapes", reshaped)) if keys]
         raise ValueError(f"initial weights {path} do not fit this config's model ({'; '.join(parts)}); start a "
                          "stage from a checkpoint of the same preset and module switches (model.scs/glr/pre)")
-    model.load_state_dict(theirs)
-    return f"initial weights: {path} (sha256 {file_sha256(path)})\n"
+    model.load_state_dict(theirs, strict=not new)
+    fresh = f"; new, from this run's seed: {', '.join(new)}" if new else ""
+    return f"initial weights: {path} (sha256 {file_sha256(path)}){fresh}\n"
 
 
 def _cached_episodes(cfg: AirDetConfig, model: AirDet, info: DistInfo, progress: bool

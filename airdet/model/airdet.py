@@ -9,10 +9,10 @@ Inference is one pipeline of stages with tensor contracts, which every engine co
 the compiled backbone and the ONNX graphs in ``airdet.runtime``)::
 
     query_features   images -> {res2, res3, res4} maps, resized sizes, box scales      (per image)
-    fuse             maps x class kernels -> fused stride-16 map per branch           (SCS / A-RPN)
+    fuse             maps x class kernels -> fused map per branch and RPN level       (SCS / A-RPN)
     rpn.propose      fused maps -> proposals [P, 4] and their branch [P]
-    query_sources    res4 -> the maps ROIs are pooled from                            (per image)
-    pool_query       sources x ROIs -> ROI features (+ the classifier's query terms)
+    query_sources    res4 -> the maps ROIs are pooled from (+ P4 with a pyramid)      (per image)
+    pool_query       sources x ROIs -> ROI features (+ the classifier's query terms), each ROI from its level
     roi_heads.score  ROI features x prototypes -> logits [R, 2], deltas [R, 4]
     roi_heads.postprocess  -> boxes, scores, branch, image (threshold, per-class NMS, per-image cap)
 
@@ -33,6 +33,7 @@ from .backbones.base import STRIDES, Backbone
 from .glr import MeanAggregator, ShotsAggregator
 from .roi_heads import RelationROIHeads
 from .roi_ops import roi_align_c4
+from .roi_pyramid import ROIPyramid, merge_by_index
 from .rpn import SupportGuidedRPN
 from .scs import CrossScaleFusion, SingleScaleAttention
 from .shared_proposals import (Proposals, SharedSettings, agnostic_kernels, class_filter, pool_proposals,
@@ -86,13 +87,15 @@ class AirDet(nn.Module):
             the number of classes.
         proposals: "per_class" (the paper's: each class its own proposals) or "shared" (one pool per frame).
         shared: the shared mode's settings.
+        pyramid: with shared pooling, a stride-16 level that small ROIs are pooled from (None: all from res5).
     """
 
     def __init__(self, backbone: Backbone, fusion: CrossScaleFusion | SingleScaleAttention, rpn: SupportGuidedRPN,
                  aggregator: ShotsAggregator | MeanAggregator, roi_heads: RelationROIHeads,
                  transform: ImageTransform, roi_pooling: str = "per_roi", pooler_size: int = 7,
                  support_pooler_size: int = 14, branch_chunk: int = 0, roi_chunk: int = 0,
-                 proposals: str = "per_class", shared: SharedSettings = SharedSettings()) -> None:
+                 proposals: str = "per_class", shared: SharedSettings = SharedSettings(),
+                 pyramid: ROIPyramid | None = None) -> None:
         super().__init__()
         if proposals not in ("per_class", "shared"):
             raise ValueError(f"proposals must be 'per_class' or 'shared', got {proposals!r}")
@@ -111,6 +114,9 @@ class AirDet(nn.Module):
         self.roi_heads = roi_heads
         self.transform = transform
         self.roi_pooling = roi_pooling
+        if pyramid is not None and roi_pooling != "shared":
+            raise ValueError("an ROI pyramid needs roi_pooling='shared' (it pools from whole maps)")
+        self.pyramid = pyramid
         self.pooler_size = pooler_size
         self.support_pooler_size = support_pooler_size
 
@@ -136,9 +142,9 @@ class AirDet(nn.Module):
             return (backbone or self.backbone)(batch), image_sizes, box_scales
 
     def fuse(self, feats: dict[str, Tensor], kernels: dict[str, Tensor], query_index: Tensor | None = None
-             ) -> Tensor:
+             ) -> list[Tensor]:
         """The support-guided fusion of each branch: query maps {level: [B, C, h, w]} and kernels {level: [N, C]}
-        -> [N, C4, H4, W4]. ``query_index`` [N] picks each branch's image; None broadcasts a single image's maps
+        -> one map per RPN level, [[N, C4, H4, W4]] (+ [N, C3, H3, W3] with a stride-8 level). ``query_index`` [N] picks each branch's image; None broadcasts a single image's maps
         to every branch (no copy of the maps per class)."""
         maps = {lv: feats[lv] if query_index is None else feats[lv][query_index] for lv in self.fusion.levels}
         return self.fusion(maps, kernels)
@@ -146,17 +152,35 @@ class AirDet(nn.Module):
     def query_sources(self, res4: Tensor) -> tuple[Tensor, ...]:
         """The class-independent maps query ROIs are pooled from, computed once per image: (res4,) with per_roi
         pooling; with shared pooling (res5, local, patch): res5 and the classifier's query-side 1x1 convs on it,
-        pooled with the features (exact: both maps are linear, see MultiRelationClassifier.query_maps)."""
+        pooled with the features (exact: both maps are linear, see MultiRelationClassifier.query_maps); with a
+        pyramid the same three again at stride 16 (P4 and its query-side maps)."""
         if self.roi_pooling == "per_roi":
             return (res4,)
         res5 = self.backbone.roi_head(res4)
-        return (res5, *self.roi_heads.classifier.query_maps(res5))
+        maps = (res5, *self.roi_heads.classifier.query_maps(res5))
+        if self.pyramid is None:
+            return maps
+        p4 = self.pyramid.fine_map(res4, res5)
+        return (*maps, p4, *self.roi_heads.classifier.query_maps(p4))
 
     def pool_query(self, sources: tuple[Tensor, ...], rois: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor] | None]:
-        """``query_sources`` x rois [R, 5] -> (ROI features [R, C5, a, a], the classifier's query terms or None)."""
+        """``query_sources`` x rois [R, 5] -> (ROI features [R, C5, a, a], the classifier's query terms or None);
+        with a pyramid each ROI from the level its size fits (``ROIPyramid.is_fine``)."""
         if len(sources) == 1:
             return self.pool(sources[0], rois), None
-        a, scale = self.pooler_size, 1.0 / STRIDES["res5"]
+        if len(sources) == 3:
+            feats, local_q, patch_q = self.pool_level(sources, rois, STRIDES["res5"])
+            return feats, (local_q, patch_q)
+        fine = self.pyramid.is_fine(rois)
+        idx = [(~fine).nonzero().squeeze(1), fine.nonzero().squeeze(1)]
+        coarse = self.pool_level(sources[:3], rois[idx[0]], STRIDES["res5"])
+        dense = self.pool_level(sources[3:], rois[idx[1]], STRIDES["res4"])
+        feats, local_q, patch_q = (merge_by_index([c, d], idx) for c, d in zip(coarse, dense))
+        return feats, (local_q, patch_q)
+
+    def pool_level(self, sources: tuple[Tensor, ...], rois: Tensor, stride: int) -> tuple[Tensor, Tensor, Tensor]:
+        """(map, local, patch) of one level x rois [R, 5] -> their three a x a poolings."""
+        a, scale = self.pooler_size, 1.0 / stride
         if torch.is_grad_enabled() and sources[0].requires_grad:
             # training: one ROIAlign over the maps side by side, so its sparse backward is built once, not thrice
             sizes = [x.shape[1] for x in sources]
@@ -164,7 +188,7 @@ class AirDet(nn.Module):
         else:
             # the same values map by map: no concatenated copy of the maps (ONNX Runtime would copy a split too)
             feats, local_q, patch_q = (roi_align_c4(x, rois, (a, a), scale) for x in sources)
-        return feats, (local_q, patch_q)
+        return feats, local_q, patch_q
 
     def pool_query_rois(self, res4: Tensor, rois: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor] | None]:
         """``pool_query`` on the sources of res4 [B, C4, h, w]: rois [R, 5] -> (ROI features, query terms)."""

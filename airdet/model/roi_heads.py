@@ -25,11 +25,16 @@ class RelationROIHeads(nn.Module):
         score_threshold: default minimum score kept at inference (a detect call may pass its own).
         nms_thresh, detections_per_image: inference post-processing.
         max_background: cap on positive-branch background ROIs per query in the classification loss.
+        part_suppression, cross_class_nms: after the per-class NMS (``suppress_parts_and_overlaps``): drop a box
+            that has at least this fraction of its area inside a higher-scoring box of its class (a part of the
+            object, which IoU-based NMS keeps), and a box whose IoU with a higher-scoring box of another class
+            reaches this (one region claimed by several classes keeps the best); 0 turns each off.
     """
 
     def __init__(self, classifier: MultiRelationClassifier, box_branch: BoxBranch, fg_iou: float,
                  batch_size_per_image: int, positive_fraction: float, bbox_reg_weights: tuple[float, ...],
-                 score_threshold: float, nms_thresh: float, detections_per_image: int, max_background: int) -> None:
+                 score_threshold: float, nms_thresh: float, detections_per_image: int, max_background: int,
+                 part_suppression: float = 0.0, cross_class_nms: float = 0.0) -> None:
         super().__init__()
         self.classifier = classifier
         self.box_branch = box_branch
@@ -40,6 +45,11 @@ class RelationROIHeads(nn.Module):
         self.nms_thresh = nms_thresh
         self.detections_per_image = detections_per_image
         self.max_background = max_background
+        for name, value in (("part_suppression", part_suppression), ("cross_class_nms", cross_class_nms)):
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1] (0: off), got {value}")
+        self.part_suppression = part_suppression
+        self.cross_class_nms = cross_class_nms
 
     def sample(self, proposals: list[Tensor], gt_boxes: list[Tensor]) -> tuple[list[Tensor], Tensor, Tensor]:
         """Training ROIs per branch: proposals plus gt boxes, matched at fg_iou, sampled to a fixed budget.
@@ -154,8 +164,38 @@ class RelationROIHeads(nn.Module):
         # Per-class NMS: a branch is one (image, class) pair, so NMS within branches is NMS per class per image;
         # batched_nms returns its survivors by decreasing score.
         keep = keep[batched_nms(boxes[keep], scores[keep], roi_branch[keep], self.nms_thresh)]
+        if self.part_suppression or self.cross_class_nms:
+            keep = keep[suppress_parts_and_overlaps(boxes[keep], roi_branch[keep], roi_image[keep],
+                                                    self.part_suppression, self.cross_class_nms)]
         keep = keep[first_per_group(roi_image[keep], image_sizes.shape[0], self.detections_per_image)]
         return boxes[keep], scores[keep], roi_branch[keep], roi_image[keep]
+
+
+def suppress_parts_and_overlaps(boxes: Tensor, branch: Tensor, image: Tensor, part: float, cross: float) -> Tensor:
+    """Which detections survive, by decreasing score (the order ``batched_nms`` returns): boxes [D, 4] XYXY,
+    branch [D] (one image x class pair), image [D] -> indices [D'] in the same order.
+
+    A box goes if an earlier (higher-scoring) box of its branch holds at least ``part`` of its area, or one of
+    another branch of its image overlaps it at IoU >= ``cross`` (0 turns a rule off). One pass over the pairs, as
+    Fast NMS: a box counts as a suppressor even if it is itself suppressed, which removes a little more than a
+    greedy pass would and needs no loop (so it traces to ONNX). D is after the per-class NMS, at most a few
+    thousand at the evaluation threshold.
+    """
+    order = torch.cumsum(torch.ones_like(branch), 0)  # 1..D without a Python length (traceable)
+    earlier = order[None, :] < order[:, None]  # [i, j]: j scores higher than i
+    lt = torch.maximum(boxes[:, None, :2], boxes[None, :, :2])
+    rb = torch.minimum(boxes[:, None, 2:], boxes[None, :, 2:])
+    inter = (rb - lt).clamp(min=0).prod(dim=2)  # [D, D]
+    area = (boxes[:, 2:] - boxes[:, :2]).clamp(min=0).prod(dim=1)
+    gone = torch.zeros_like(area, dtype=torch.bool)
+    if part:
+        inside = inter >= part * area[:, None]  # share of box i's own area
+        gone = gone | (earlier & inside & (branch[:, None] == branch[None, :]) & (area[:, None] > 0)).any(dim=1)
+    if cross:
+        iou = inter / (area[:, None] + area[None, :] - inter).clamp(min=1e-9)
+        other = (image[:, None] == image[None, :]) & (branch[:, None] != branch[None, :])
+        gone = gone | (earlier & other & (iou >= cross)).any(dim=1)
+    return (~gone).nonzero().squeeze(1)
 
 
 def split_by_image(boxes: Tensor, scores: Tensor, branch: Tensor, image: Tensor, labels: Tensor, num_images: int

@@ -1,4 +1,5 @@
-"""Support-guided RPN on the stride-16 fused map, batched over branches (query x class pairs)."""
+"""Support-guided RPN on the fused maps, batched over branches (query x class pairs): the paper's one stride-16
+level, optionally with a second, stride-8 level for small objects (its own conv and anchors)."""
 from __future__ import annotations
 
 import torch
@@ -54,6 +55,10 @@ class SupportGuidedRPN(nn.Module):
             own centre.
         round_anchors: round the cell anchors to whole pixels (torchvision's generator) or keep them exact
             (detectron2's, the release's).
+        fine_channels, fine_anchor_sizes, fine_pre_nms_top_n: a second level on a stride-8 map of
+            ``fine_channels`` channels, with its own 3x3 conv and predictors (the main level's are not shared:
+            its channels differ) and anchors ``fine_anchor_sizes`` x ``aspect_ratios``; each level gives its
+            own top ``pre_nms_top_n`` anchors to one NMS. Empty sizes: the single level of the paper.
     """
 
     def __init__(
@@ -72,6 +77,9 @@ class SupportGuidedRPN(nn.Module):
         anchor_offset: float = 0.0,
         min_box_size: float = 1e-3,
         round_anchors: bool = True,
+        fine_channels: int = 0,
+        fine_anchor_sizes: tuple[int, ...] = (),
+        fine_pre_nms_top_n: dict[str, int] | None = None,
     ) -> None:
         super().__init__()
         base = cell_anchors(anchor_sizes, aspect_ratios, round_anchors)
@@ -84,6 +92,22 @@ class SupportGuidedRPN(nn.Module):
         self.deltas = nn.Conv2d(in_channels, num_anchors * 4, 1)
         for layer in (self.conv, self.objectness, self.deltas):
             init_linear(layer, std=0.01)
+        self.fine = bool(fine_anchor_sizes)
+        if self.fine:
+            if fine_channels <= 0 or not fine_pre_nms_top_n:
+                raise ValueError("a stride-8 RPN level needs fine_channels > 0 and fine_pre_nms_top_n")
+            fine_base = cell_anchors(fine_anchor_sizes, aspect_ratios, round_anchors)
+            self.register_buffer("fine_base_anchors", fine_base, persistent=False)
+            self.fine_stride = stride // 2
+            self.fine_conv = nn.Conv2d(fine_channels, fine_channels, 3, padding=1)
+            self.fine_objectness = nn.Conv2d(fine_channels, fine_base.shape[0], 1)
+            self.fine_deltas = nn.Conv2d(fine_channels, fine_base.shape[0] * 4, 1)
+            for layer in (self.fine_conv, self.fine_objectness, self.fine_deltas):
+                init_linear(layer, std=0.01)
+            # a prior of 1 % objectness (as RetinaNet's), so that a new level added to a trained RPN does not
+            # start by out-ranking the trained level's confident background with logits near 0
+            nn.init.constant_(self.fine_objectness.bias, -4.6)
+        self.fine_pre_nms_top_n = fine_pre_nms_top_n or {}
         self.box_coder = BoxCoder(weights=(1.0, 1.0, 1.0, 1.0))
         self.matcher = Matcher(fg_iou, bg_iou, allow_low_quality_matches=True)
         self.sampler = BalancedSampler(batch_size_per_image, positive_fraction)
@@ -92,32 +116,52 @@ class SupportGuidedRPN(nn.Module):
         self.nms_thresh = nms_thresh
         self.min_box_size = min_box_size
 
-    def predict(self, features: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """The RPN's convs on fused maps [N, C, H, W] -> objectness [N, H*W*A], deltas [N, H*W*A, 4] and the map's
-        anchors [H*W*A, 4] (location-major, as ``anchor_grid``)."""
+    @staticmethod
+    def _level(conv: nn.Module, objectness: nn.Module, deltas: nn.Module, features: Tensor
+               ) -> tuple[Tensor, Tensor]:
         n, _, h, w = features.shape
-        t = F.relu(self.conv(features))
-        objectness = self.objectness(t).permute(0, 2, 3, 1).reshape(n, -1)
-        deltas = self.deltas(t).reshape(n, -1, 4, h, w).permute(0, 3, 4, 1, 2).reshape(n, -1, 4)
-        return objectness, deltas, anchor_grid(self.base_anchors, self.stride, h, w, self.anchor_offset)
+        t = F.relu(conv(features))
+        return (objectness(t).permute(0, 2, 3, 1).reshape(n, -1),
+                deltas(t).reshape(n, -1, 4, h, w).permute(0, 3, 4, 1, 2).reshape(n, -1, 4))
 
-    def propose(self, features: Tensor, image_sizes: Tensor) -> Proposals:
-        """Inference: fused maps [N, C, H, W] and image sizes [N, 2] (or [1, 2] for branches of one image) ->
-        ``Proposals`` (boxes XYXY in resized pixels, branch, objectness, rank within the branch), branch-major and
+    def predict(self, features: Tensor | list[Tensor]) -> tuple[list[Tensor], list[Tensor], list[Tensor]]:
+        """The RPN's convs on the fused maps ([N, C, H, W] per level, main level first) -> per level objectness
+        [N, M_l], deltas [N, M_l, 4] and anchors [M_l, 4] (location-major, as ``anchor_grid``)."""
+        maps = [features] if isinstance(features, Tensor) else list(features)
+        if len(maps) != 1 + self.fine:
+            raise ValueError(f"the RPN has {1 + self.fine} level(s), got {len(maps)} fused map(s)")
+        obj, deltas = self._level(self.conv, self.objectness, self.deltas, maps[0])
+        h, w = maps[0].shape[-2:]
+        anchors = [anchor_grid(self.base_anchors, self.stride, h, w, self.anchor_offset)]
+        if not self.fine:
+            return [obj], [deltas], anchors
+        fobj, fdeltas = self._level(self.fine_conv, self.fine_objectness, self.fine_deltas, maps[1])
+        fh, fw = maps[1].shape[-2:]
+        # the offset in pixels scales with the stride (a centre at half a cell stays at half a cell)
+        anchors.append(anchor_grid(self.fine_base_anchors, self.fine_stride, fh, fw, self.anchor_offset / 2))
+        return [obj, fobj], [deltas, fdeltas], anchors
+
+    def level_top_n(self, mode: str) -> list[int]:
+        """Anchors each level gives to the NMS, main level first."""
+        return [self.pre_nms_top_n[mode]] + ([self.fine_pre_nms_top_n[mode]] if self.fine else [])
+
+    def propose(self, features: Tensor | list[Tensor], image_sizes: Tensor) -> Proposals:
+        """Inference: fused maps [N, C, H, W] (one per level) and image sizes [N, 2] (or [1, 2] for branches of
+        one image) -> ``Proposals`` (boxes XYXY in resized pixels, branch, objectness, rank within the branch), branch-major and
         by objectness within one."""
         objectness, deltas, anchors = self.predict(features)
         return self.select_proposals(anchors, objectness, deltas, image_sizes, "train" if self.training else "test")
 
     def forward(
         self,
-        features: Tensor,
+        features: Tensor | list[Tensor],
         image_sizes: Tensor,
         gt_boxes: list[Tensor] | None = None,
     ) -> tuple[list[Tensor], dict[str, Tensor]]:
         """Propose boxes for every branch (training, or inference with losses).
 
         Args:
-            features: fused maps, [N, C, H, W], one per branch.
+            features: fused maps, [N, C, H, W] one per branch, for each level (a list, main level first).
             image_sizes: [N, 2] (height, width) of each branch's resized query, before padding.
             gt_boxes: per branch, [n_i, 4] XYXY in resized pixels; an empty tensor marks a negative branch whose
                 anchors are all background. None at inference.
@@ -126,11 +170,13 @@ class SupportGuidedRPN(nn.Module):
             (proposals, losses): per branch [P_i, 4] XYXY boxes sorted by objectness (detached), and
             ``loss_rpn_cls`` / ``loss_rpn_box`` when gt_boxes is given (else empty).
         """
-        n = features.shape[0]
         objectness, deltas, anchors = self.predict(features)
         mode = "train" if self.training else "test"
         # Faster R-CNN does not backprop through the proposals' coordinates.
-        selected = self.select_proposals(anchors, objectness.detach(), deltas.detach(), image_sizes, mode)
+        selected = self.select_proposals(anchors, [o.detach() for o in objectness], [d.detach() for d in deltas],
+                                         image_sizes, mode)
+        objectness, deltas, anchors = torch.cat(objectness, 1), torch.cat(deltas, 1), torch.cat(anchors)
+        n = objectness.shape[0]
         proposals = list(selected.boxes.split(torch.bincount(selected.branch, minlength=n).tolist()))
         losses: dict[str, Tensor] = {}
         if gt_boxes is not None:
@@ -161,20 +207,32 @@ class SupportGuidedRPN(nn.Module):
         return torch.stack(labels), torch.stack(targets)
 
     def select_proposals(
-        self, anchors: Tensor, objectness: Tensor, deltas: Tensor, image_sizes: Tensor, mode: str
+        self, anchors: list[Tensor], objectness: list[Tensor], deltas: list[Tensor], image_sizes: Tensor, mode: str
     ) -> Proposals:
-        """Top-k, decode, clip, drop tiny boxes, NMS and top-k again, for all branches at once.
+        """Top-k per level, decode, clip, drop tiny boxes, NMS over the levels together and top-k again, for all
+        branches at once.
 
         Tensor operations only (no loop over branches, no ``.tolist()``), so the ONNX class graph traces this same
-        method: objectness [N, M], deltas [N, M, 4], image_sizes [N, 2] or [1, 2] -> ``Proposals`` [P].
+        method: per level objectness [N, M_l], deltas [N, M_l, 4], anchors [M_l, 4] (``predict``), image_sizes
+        [N, 2] or [1, 2] -> ``Proposals`` [P].
         """
-        n, m = objectness.shape
         # a constant when traced: the test-time short side (>= 100 px) gives far more anchors than pre_nms_top_n,
-        # which the ONNX engine checks before it runs the graph
-        k = min(self.pre_nms_top_n[mode], m)
-        scores, idx = objectness.topk(k, dim=1)  # [N, k], descending
-        boxes = self.box_coder.decode_single(deltas.gather(1, idx[..., None].expand(-1, -1, 4)).reshape(-1, 4),
-                                             anchors[idx.reshape(-1)]).reshape(n, k, 4)
+        # which the ONNX engine checks before it runs the graph. Each level its own top-n: the stride-8 level
+        # has 4x the anchors and would otherwise crowd out the large objects' level.
+        tops = [o.topk(min(t, o.shape[1]), dim=1) for o, t in zip(objectness, self.level_top_n(mode))]
+        if len(tops) == 1:
+            scores, idx = tops[0]  # [N, k], descending
+            deltas_all, anchors_all = deltas[0], anchors[0]
+        else:
+            # one score order over the levels, for the NMS and the per-branch cap
+            offset = anchors[0].shape[0]
+            scores, order = torch.cat([t.values for t in tops], 1).sort(dim=1, descending=True)
+            idx = torch.cat([tops[0].indices, tops[1].indices + offset], 1).gather(1, order)
+            deltas_all, anchors_all = torch.cat(deltas, 1), torch.cat(anchors)
+        n, k = idx.shape
+        boxes = self.box_coder.decode_single(
+            deltas_all.gather(1, idx[..., None].expand(-1, -1, 4)).reshape(-1, 4), anchors_all[idx.reshape(-1)]
+        ).reshape(n, k, 4)
         boxes = clip_boxes(boxes, image_sizes[:, None])
         # remove_small_boxes' rule; a dropped box suppresses nothing, as when it is removed before the NMS
         wh = boxes[..., 2:] - boxes[..., :2]

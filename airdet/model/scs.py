@@ -1,7 +1,8 @@
 """Support-guided feature fusion that feeds the RPN: SCS (paper Sec. 4.2) and A-RPN's single-scale attention.
 
 Both take query feature maps batched over *branches* (one branch = one query image paired with one class) and
-one support kernel per branch and level, and return the RPN's input map at stride 16.
+one support kernel per branch and level, and return the RPN's input maps: [stride 16] as in the paper, or
+[stride 16, stride 8] with ``fine=True``, a second level on res3 for objects a stride-16 cell is too coarse for.
 """
 from __future__ import annotations
 
@@ -24,13 +25,20 @@ def area_downsample(x: Tensor, size: tuple[int, int]) -> Tensor:
 
 
 class SingleScaleAttention(nn.Module):
-    """A-RPN's support attention: depth-wise correlation of res4 with the support's res4 kernel, nothing else."""
+    """A-RPN's support attention: depth-wise correlation of res4 with the support's res4 kernel, nothing else (and,
+    with ``fine``, of res3 with its res3 kernel for the stride-8 level)."""
 
-    levels = ("res4",)
+    def __init__(self, fine: bool = False) -> None:
+        super().__init__()
+        self.fine = fine
+        self.levels = ("res3", "res4") if fine else ("res4",)
 
-    def forward(self, query: dict[str, Tensor], kernels: dict[str, Tensor]) -> Tensor:
-        """query["res4"]: [N, C4, H4, W4]; kernels["res4"]: [N, C4] -> [N, C4, H4, W4]."""
-        return depthwise_correlate(query["res4"], kernels["res4"])
+    def forward(self, query: dict[str, Tensor], kernels: dict[str, Tensor]) -> list[Tensor]:
+        """query[level]: [N, C_l, H_l, W_l]; kernels[level]: [N, C_l] -> [[N, C4, H4, W4]] (+ [N, C3, H3, W3])."""
+        maps = [depthwise_correlate(query["res4"], kernels["res4"])]
+        if self.fine:
+            maps.append(depthwise_correlate(query["res3"], kernels["res3"]))
+        return maps
 
 
 class CrossScaleFusion(nn.Module):
@@ -47,12 +55,14 @@ class CrossScaleFusion(nn.Module):
         init_scale: initial value of the learned scale on the fused branch (uninitialised in the release).
         downsample: "area" (averaging, this package's default) or "bicubic" (the release's resize, for its weights).
         norm: its convs' normalisation, "batch" (as released) or "group" (``relations.norm_layer``).
+        fine: also return a stride-8 map for a second RPN level: res3's correlation plus the fused map averaged
+            to stride 8 and projected to res3 channels (the cross-scale fusion then feeds both levels).
     """
 
     levels = ("res2", "res3", "res4")
 
     def __init__(self, channels: tuple[int, int, int], fused_channels: int, init_scale: float = 1.0,
-                 downsample: str = "area", norm: str = "batch") -> None:
+                 downsample: str = "area", norm: str = "batch", fine: bool = False) -> None:
         super().__init__()
         if downsample not in ("area", "bicubic"):
             raise ValueError(f"downsample must be 'area' or 'bicubic', got {downsample!r}")
@@ -62,18 +72,27 @@ class CrossScaleFusion(nn.Module):
         self.channel_relation = ChannelRelation(c2, fused_channels, norm)
         self.project4 = conv_bn_relu(fused_channels, c4, norm=norm)
         self.scale = nn.Parameter(torch.tensor(float(init_scale)))
+        self.fine = fine
+        if fine:
+            self.fine_project = conv_bn_relu(fused_channels, c3, norm=norm)
+            self.fine_scale = nn.Parameter(torch.tensor(float(init_scale)))
 
-    def forward(self, query: dict[str, Tensor], kernels: dict[str, Tensor]) -> Tensor:
-        """query[level]: [N, C_l, H_l, W_l]; kernels[level]: [N, C_l] -> [N, C4, H4, W4]."""
-        r2 = depthwise_correlate(query["res2"], kernels["res2"])
-        r3 = self.project3(depthwise_correlate(query["res3"], kernels["res3"]))
-        r3 = F.interpolate(r3, size=r2.shape[-2:], mode="nearest")
-        fused = self.channel_relation(r2, r3)  # [N, fused, H2, W2]
-        r4 = depthwise_correlate(query["res4"], kernels["res4"])
+    def resize(self, x: Tensor, size: tuple[int, int]) -> Tensor:
         # Area averaging, not the release's bicubic resize: a 4x bicubic downsample without antialiasing reads
         # only a sixteenth of the fused map and aliases small objects, which SCS exists to help.
         if self.downsample == "area":
-            fused = area_downsample(fused, r4.shape[-2:])
-        else:
-            fused = F.interpolate(fused, size=r4.shape[-2:], mode="bicubic", align_corners=False)
-        return r4 + self.scale * self.project4(fused)
+            return area_downsample(x, size)
+        return F.interpolate(x, size=size, mode="bicubic", align_corners=False)
+
+    def forward(self, query: dict[str, Tensor], kernels: dict[str, Tensor]) -> list[Tensor]:
+        """query[level]: [N, C_l, H_l, W_l]; kernels[level]: [N, C_l] -> [[N, C4, H4, W4]], with ``fine``
+        [[N, C4, H4, W4], [N, C3, H3, W3]]."""
+        r2 = depthwise_correlate(query["res2"], kernels["res2"])
+        c3 = depthwise_correlate(query["res3"], kernels["res3"])
+        r3 = F.interpolate(self.project3(c3), size=r2.shape[-2:], mode="nearest")
+        fused = self.channel_relation(r2, r3)  # [N, fused, H2, W2]
+        r4 = depthwise_correlate(query["res4"], kernels["res4"])
+        maps = [r4 + self.scale * self.project4(self.resize(fused, r4.shape[-2:]))]
+        if self.fine:
+            maps.append(c3 + self.fine_scale * self.fine_project(self.resize(fused, c3.shape[-2:])))
+        return maps

@@ -18,8 +18,11 @@ from ..structures import ClassPrototypes
 
 def roi_source_names(model: AirDet) -> list[str]:
     """The maps ROIs are pooled from (``AirDet.query_sources``): res5 and the classifier's query-side maps
-    (shared pooling), or res4."""
-    return ["roi_res5", "roi_local", "roi_patch"] if model.roi_pooling == "shared" else ["roi_res4"]
+    (shared pooling; then P4's too with an ROI pyramid), or res4."""
+    if model.roi_pooling != "shared":
+        return ["roi_res4"]
+    names = ["roi_res5", "roi_local", "roi_patch"]
+    return names + ["roi_p4", "roi_p4_local", "roi_p4_patch"] if model.pyramid is not None else names
 
 
 def query_output_names(model: AirDet) -> list[str]:

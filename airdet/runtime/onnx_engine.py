@@ -52,6 +52,9 @@ def inference_settings(model: AirDet) -> dict:
             "rpn_nms_thresh": rpn.nms_thresh, "min_box_size": rpn.min_box_size, "nms_thresh": heads.nms_thresh,
             "detections_per_image": heads.detections_per_image, "roi_pooling": model.roi_pooling,
             "pooler_size": model.pooler_size, "proposals": model.proposals,
+            "part_suppression": heads.part_suppression, "cross_class_nms": heads.cross_class_nms,
+            **({"fine_pre_nms_top_n": rpn.fine_pre_nms_top_n["test"]} if rpn.fine else {}),
+            **({"fine_pooling_below": model.pyramid.fine_below} if model.pyramid is not None else {}),
             **({f"shared_{k}": v for k, v in model.shared._asdict().items()} if model.proposals == "shared" else {})}
 
 

@@ -143,3 +143,34 @@ def test_coco_categories_with_one_name_or_only_dropped_boxes_are_refused_with_th
                                    "annotations": [{"id": 1, "image_id": 1, "category_id": 1, "bbox": [50, 50, 5, 5]}]}))
     with pytest.raises(ValueError, match="no \\(non-crowd\\) box .*1 box outside its image"):
         coco_shots(outside, tmp_path)
+
+
+def test_add_shots_appends_to_a_banked_class(ckpts, tmp_path, capsys):
+    a, _, coco = ckpts
+    data = json.loads(coco.read_text())
+    imgs = {i["id"]: coco.parent / "images" / i["file_name"] for i in data["images"]}
+    args = []
+    for x in [x for x in data["annotations"] if x["category_id"] == 1][:3]:
+        bx, by, bw, bh = x["bbox"]
+        args += ["--image", str(imgs[x["image_id"]]), "--box", f"{bx},{by},{bx + bw},{by + bh}"]
+    bank, whole = tmp_path / "site.classes", tmp_path / "whole.classes"
+    ck = ["--checkpoint", str(a)]
+    assert main(["classes", "add", "helmet", *args[:8], "--bank", str(bank), *ck]) == 0
+    assert main(["classes", "add-shots", "helmet", *args[8:], "--bank", str(bank), *ck]) == 0
+    assert "'helmet': 3 shots (added 1)" in capsys.readouterr().out
+    assert main(["classes", "add", "helmet", *args, "--bank", str(whole), *ck]) == 0
+    one, two = Detector.from_checkpoint(a), Detector.from_checkpoint(a)
+    one.load_classes(bank)
+    two.load_classes(whole)
+    # the bank keeps its crops as JPEG, so the banked shots are re-encoded from their decoded crops: the same
+    # prototype within that rounding
+    p1, p2 = one.class_entries()[0].prototype.roi, two.class_entries()[0].prototype.roi
+    assert float((p1 - p2).norm() / p2.norm()) < 0.1
+    # an unknown class, a missing bank: a clear error, the bank unchanged
+    before = bank.read_bytes()
+    assert main(["classes", "add-shots", "vest", *args[:4], "--bank", str(bank), *ck]) == 2
+    assert "has no class 'vest'; its classes: helmet" in capsys.readouterr().err
+    assert main(["classes", "add-shots", "helmet", *args[:4], "--bank", str(tmp_path / "none.classes"), *ck]) == 2
+    assert "no such bank file" in capsys.readouterr().err and bank.read_bytes() == before
+    assert main(["classes", "add-shots", "helmet", *args[:4], "--max-shots", "2", "--bank", str(bank), *ck]) == 0
+    assert ClassBank.read_metadata(bank)["shots"] == [2]

@@ -113,6 +113,20 @@ def test_a_stage_starts_from_given_weights_and_refuses_another_models(tmp_path):
     with pytest.raises(ValueError, match=r"do not fit this config's model \(not in this model: aggregator"):
         train(load_config("arpn_lite0", train_overrides(tmp_path, tmp_path / "third", 1)), progress=False,
               init_weights=ckpt)
+    # the small-object levels added to it: refused unless named as new modules, then started from the seed
+    fine = ["model.rpn.fine_anchor_sizes=[8,16]", "model.head.fine_pooling_below=112", "train.lr=0",
+            "train.weight_decay=0"]
+    with pytest.raises(ValueError, match=r"missing from it: fusion.fine_"):
+        train(load_config("airdet_lite0", train_overrides(tmp_path, tmp_path / "fourth", 1, fine)), progress=False,
+              init_weights=ckpt)
+    fifth = tmp_path / "fifth"
+    new = ["train.init_new_modules=[fusion.fine_,rpn.fine_,pyramid.]"]
+    train(load_config("airdet_lite0", train_overrides(tmp_path, fifth, 1, fine + new)), progress=False,
+          init_weights=ckpt)
+    c = dict(load_checkpoint(fifth / "model_final.safetensors")[0].named_parameters())
+    assert all(torch.equal(a[k], c[k]) for k in a)
+    assert {k for k in c if k not in a} >= {"rpn.fine_conv.weight", "fusion.fine_scale", "pyramid.lateral.weight"}
+    assert "new, from this run's seed: fusion.fine_" in (fifth / "data_preparation.txt").read_text()
     with pytest.raises(FileNotFoundError, match="no such checkpoint"):
         train(load_config("airdet_lite0", train_overrides(tmp_path, tmp_path / "fourth", 1)), progress=False,
               init_weights=tmp_path / "nope.safetensors")

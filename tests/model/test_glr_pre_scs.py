@@ -63,12 +63,33 @@ def test_scs_and_single_scale_shapes():
     q = {"res2": torch.randn(3, 4, 32, 40), "res3": torch.randn(3, 6, 16, 20), "res4": torch.randn(3, 10, 8, 10)}
     k = {"res2": torch.randn(3, 4), "res3": torch.randn(3, 6), "res4": torch.randn(3, 10)}
     scs = CrossScaleFusion((4, 6, 10), fused_channels=8).eval()
-    assert scs(q, k).shape == (3, 10, 8, 10)
-    torch.testing.assert_close(SingleScaleAttention()(q, k), q["res4"] * k["res4"][:, :, None, None])
+    (out,) = scs(q, k)
+    assert out.shape == (3, 10, 8, 10)
+    (single,) = SingleScaleAttention()(q, k)
+    torch.testing.assert_close(single, q["res4"] * k["res4"][:, :, None, None])
     # SCS adds the fused branch on top of the res4 correlation; with scale 0 it reduces to A-RPN's attention.
     with torch.no_grad():
         scs.scale.zero_()
-    torch.testing.assert_close(scs(q, k), SingleScaleAttention()(q, k))
+    torch.testing.assert_close(scs(q, k)[0], single)
+
+
+def test_fine_level_feeds_stride_8_and_keeps_the_stride_16_map():
+    q = {"res2": torch.randn(3, 4, 32, 40), "res3": torch.randn(3, 6, 16, 20), "res4": torch.randn(3, 10, 8, 10)}
+    k = {"res2": torch.randn(3, 4), "res3": torch.randn(3, 6), "res4": torch.randn(3, 10)}
+    torch.manual_seed(0)
+    plain = CrossScaleFusion((4, 6, 10), fused_channels=8).eval()
+    torch.manual_seed(0)
+    fine = CrossScaleFusion((4, 6, 10), fused_channels=8, fine=True).eval()
+    coarse, dense = fine(q, k)
+    # the stride-16 map is the single-level model's, whatever the second level adds
+    torch.testing.assert_close(coarse, plain(q, k)[0])
+    assert dense.shape == (3, 6, 16, 20)
+    with torch.no_grad():
+        fine.fine_scale.zero_()
+    torch.testing.assert_close(fine(q, k)[1], q["res3"] * k["res3"][:, :, None, None])
+    arpn = SingleScaleAttention(fine=True)
+    assert arpn.levels == ("res3", "res4")
+    torch.testing.assert_close(arpn(q, k)[1], q["res3"] * k["res3"][:, :, None, None])
 
 
 def test_every_parameter_is_initialised_finite():
@@ -118,10 +139,10 @@ def test_group_norm_makes_each_branch_independent_of_the_others_in_training():
             glr.mlp[2].weight.normal_(std=3.0)
             for layer in pre.relation.mlp:
                 layer.weight.normal_(std=1.0)
-            outs = [(scs(q, k)[:1], scs(*one)), (glr.shot_weights(shots)[:1], glr.shot_weights(shots[:1])),
+            outs = [(scs(q, k)[0][:1], scs(*one)[0]), (glr.shot_weights(shots)[:1], glr.shot_weights(shots[:1])),
                     (pre.kernel(shots[:, 0])[:1], pre.kernel(shots[:1, 0]))]
             scs.eval()
-            outs.append((scs(q, k)[:1], scs(*one)))
+            outs.append((scs(q, k)[0][:1], scs(*one)[0]))
         for batched, alone in outs[:3]:
             assert torch.allclose(batched, alone, atol=1e-5) == independent, norm
         if independent:  # and training computes what inference computes

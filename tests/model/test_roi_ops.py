@@ -25,3 +25,21 @@ def test_sparse_roi_align_backward_equals_torchvision(shape, size, scale):
     out.backward(grad)
     assert torch.equal(out, ref)
     torch.testing.assert_close(x.grad, ref_grad, rtol=0, atol=1e-5)
+
+
+def test_part_and_cross_class_suppression():
+    from airdet.model.roi_heads import suppress_parts_and_overlaps
+
+    # by decreasing score: a board (class 0), half of it (class 0), the same board claimed by class 1, the same
+    # half claimed by class 1 (kept by the part rule: another class), a box of image 1 on the same spot
+    boxes = torch.tensor([[0.0, 0, 100, 100], [0, 0, 50, 100], [2, 2, 100, 100], [0, 0, 50, 100], [0, 0, 100, 100]])
+    branch = torch.tensor([0, 0, 1, 1, 2])
+    image = torch.tensor([0, 0, 0, 0, 1])
+    assert suppress_parts_and_overlaps(boxes, branch, image, 0.0, 0.0).tolist() == [0, 1, 2, 3, 4]
+    assert suppress_parts_and_overlaps(boxes, branch, image, 0.8, 0.0).tolist() == [0, 2, 4]
+    assert suppress_parts_and_overlaps(boxes, branch, image, 0.0, 0.7).tolist() == [0, 1, 4]
+    # one pass: the half of class 1 goes by the half of class 0, itself suppressed by the part rule
+    assert suppress_parts_and_overlaps(boxes, branch, image, 0.8, 0.7).tolist() == [0, 4]
+    # a box never suppresses itself or a higher-scoring one; no boxes, no survivors
+    assert suppress_parts_and_overlaps(boxes[:1], branch[:1], image[:1], 0.5, 0.5).tolist() == [0]
+    assert suppress_parts_and_overlaps(boxes[:0], branch[:0], image[:0], 0.5, 0.5).tolist() == []

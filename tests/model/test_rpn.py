@@ -97,3 +97,38 @@ def test_box_coding_matching_and_sampling_equal_torchvisions():
     tpos, tneg = tv.BalancedPositiveNegativeSampler(32, 0.25)(labels)
     assert all(torch.equal(a, b) for a, b in zip(pos + neg, tpos + tneg))
     assert int(pos[0].sum()) == 8 and int(neg[0].sum()) == 24 and int(neg[1].sum()) == 32
+
+
+def test_stride_8_level_proposes_small_boxes_with_its_own_top_n():
+    torch.manual_seed(0)
+    rpn = make_rpn(fine_channels=4, fine_anchor_sizes=(12,), fine_pre_nms_top_n={"train": 100, "test": 50}).eval()
+    main, fine = torch.randn(2, 8, 6, 8), torch.randn(2, 4, 12, 16)
+    objectness, deltas, anchors = rpn.predict([main, fine])
+    assert [a.shape[0] for a in anchors] == [6 * 8 * 6, 12 * 16 * 3]
+    assert [o.shape for o in objectness] == [(2, 6 * 8 * 6), (2, 12 * 16 * 3)]
+    # the fine level's anchors are on the stride-8 grid and 12 px in area
+    side = (anchors[1][:, 2:] - anchors[1][:, :2]).prod(1).sqrt()
+    assert torch.allclose(side, torch.full_like(side, 12.0), atol=1.0)
+    # its prior: objectness far below 0 at the start, so a level added to a trained RPN out-ranks nothing
+    assert (objectness[1] < -3).all()
+    with torch.no_grad():  # make the fine level's anchors the best: the proposals are then small boxes
+        rpn.fine_objectness.bias.fill_(10.0)
+    p = rpn.propose([main, fine], torch.tensor([[96, 128]]))
+    wh = p.boxes[:, 2:] - p.boxes[:, :2]
+    assert len(p.boxes) == 2 * 10 and (wh.prod(1).sqrt() < 24).all()
+    for b in range(2):  # score order within a branch
+        o = p.objectness[p.branch == b]
+        assert (o[:-1] >= o[1:]).all()
+    # training: losses over both levels' anchors
+    rpn.train()
+    gt = [torch.tensor([[10.0, 10, 22, 22]]), torch.zeros(0, 4)]
+    _, losses = rpn([main, fine], torch.tensor([[96, 128]] * 2), gt)
+    assert losses["loss_rpn_box"].item() > 0
+
+
+def test_rpn_refuses_a_missing_level():
+    rpn = make_rpn(fine_channels=4, fine_anchor_sizes=(12,), fine_pre_nms_top_n={"train": 100, "test": 50})
+    import pytest
+
+    with pytest.raises(ValueError, match="2 level"):
+        rpn.predict(torch.randn(1, 8, 6, 8))

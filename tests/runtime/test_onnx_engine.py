@@ -163,19 +163,28 @@ def test_refuses_another_models_graphs_and_changed_files(shipped, tmp_path):
         det.model.rpn.post_nms_top_n["test"] = before
 
 
+# the small-object levels: a stride-8 RPN level and the stride-16 ROI pooling level (P4) for ROIs under 48 px
+FINE = ["model.rpn.fine_anchor_sizes=[12,24]", "model.head.fine_pooling_below=48"]
+
+
 @pytest.mark.parametrize("preset,extra", [
     ("arpn_lite0", []), ("airdet_lite0", ["model.head.roi_pooling=per_roi"]),
     ("airdet_lite0", ["model.module_norm=group"]), ("airdet_lite0", ["model.proposals=shared"]),
     ("airdet_lite0", ["model.proposals=shared", "model.shared_proposals.filter_k=1",
                       "model.shared_proposals.rpn_classes=1"]),
     ("airdet_lite0", ["model.proposals=shared", "model.head.roi_pooling=per_roi",
-                      "model.shared_proposals.rpn_classes=2"])])
+                      "model.shared_proposals.rpn_classes=2"]),
+    ("airdet_lite0", FINE), ("airdet_lite0", [*FINE, "model.proposals=shared"]), ("arpn_lite0", FINE),
+    ("airdet_lite0", ["model.head.part_suppression=0.8", "model.head.cross_class_nms=0.5"])])
 def test_other_model_variants_export_equal(preset, extra, tmp_path):
     """A-RPN (single-scale attention, mean of shots), per-ROI pooling (the ResNet presets' design), GroupNorm in
     SCS, GLR and PRE, and proposals shared by all classes (with the class filter and the ranked fusion; the graph
-    is traced with 2 classes and run with 3)."""
+    is traced with 2 classes and run with 3), the small-object levels, and the part / cross-class suppression."""
     torch.manual_seed(0)
     model = build_tiny(preset, extra=extra).eval()
+    if model.pyramid is not None:  # its lateral starts at zero: give P4 something of res4 to differ by
+        with torch.no_grad():
+            model.pyramid.lateral.weight.normal_(std=0.1)
     gen = torch.Generator().manual_seed(1)
     crops = torch.rand(3, 2, 3, 64, 64, generator=gen)
     boxes = torch.tensor([[8.0, 8.0, 56.0, 56.0]]).expand(3, 2, 4)
