@@ -28,6 +28,9 @@ class StreamSummary:
     skipped: list[tuple[str, str]] = field(default_factory=list)
     interrupted: bool = False
     error: str | None = None
+    # with a tracker: detections at or above the score threshold before it, and the frames a track needs
+    untracked: int | None = None
+    track_min_frames: int = 0
 
     @property
     def fps(self) -> float:
@@ -37,7 +40,8 @@ class StreamSummary:
         return {"frames": self.frames, "detections": dict(self.detections), "detector_ms": round(self.detector_ms, 2),
                 "loop_ms": round(self.loop_ms, 2), "fps": round(self.fps, 3), "seconds": round(self.seconds, 3),
                 "dropped": self.dropped, "skipped": [list(s) for s in self.skipped],
-                "interrupted": self.interrupted, "error": self.error}
+                "interrupted": self.interrupted, "error": self.error,
+                **({} if self.untracked is None else {"detections_before_tracking": self.untracked})}
 
     def text(self) -> str:
         lines = [f"{self.frames} frames in {self.seconds:.1f} s ({self.fps:.2f} FPS): detector {self.detector_ms:.1f} "
@@ -46,6 +50,11 @@ class StreamSummary:
             lines.append("detections: " + ", ".join(f"{n} {c}" for n, c in sorted(self.detections.items())))
         else:
             lines.append("detections: none")
+        if self.untracked is not None and self.untracked > sum(self.detections.values()):
+            lines.append(f"tracking: {self.untracked} detections above the threshold, "
+                         f"{sum(self.detections.values())} of them in confirmed tracks (a track is reported once "
+                         f"its object is found in {self.track_min_frames} consecutive frames; a folder of unrelated "
+                         "stills confirms few or none)")
         if self.dropped:
             lines.append(f"dropped {self.dropped} live frames that arrived while the detector was busy")
         if self.skipped:
@@ -108,6 +117,8 @@ def run_stream(detector: Any, source: Any, sinks: list[Sink], score_threshold: f
             t1 = time.perf_counter()
             track_ids = None
             if tracker is not None:
+                summary.untracked = (summary.untracked or 0) + int((dets.scores >= score_threshold).sum())
+                summary.track_min_frames = tracker.min_frames
                 dets, track_ids = tracker.update(dets)
             result = FrameResult(frame, dets, track_ids, ms=(t1 - t0) * 1000)
             for sink in sinks:

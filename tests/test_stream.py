@@ -106,3 +106,21 @@ def test_tracker_keeps_ids_and_suppresses_one_frame_flickers():
     helmet, vest = {a for a, _ in ids}, {b for _, b in ids}
     assert len(helmet) == 1 and None not in helmet  # kept through the low-score frame, one id throughout
     assert len(vest) == 1 and helmet != vest
+
+
+def test_a_tracked_run_of_unrelated_stills_says_why_it_reports_fewer_detections(det, tmp_path):
+    pytest.importorskip("supervision")
+    from airdet.sources import ImageFiles
+    from airdet.track import Tracker
+    from PIL import Image
+
+    for i, f in enumerate(scene_frames(4, seed=9)):
+        Image.fromarray(f).save(tmp_path / f"{i}.png")
+    plain = run_stream(det, ImageFiles(str(tmp_path)), [], score_threshold=0.05, progress=False)
+    tracked = run_stream(det, ImageFiles(str(tmp_path)), [], score_threshold=0.05, progress=False,
+                         tracker=Tracker(score_threshold=0.05, min_frames=5))
+    assert sum(plain.detections.values()) > 0
+    assert tracked.untracked == sum(plain.detections.values()) and sum(tracked.detections.values()) == 0
+    assert "0 of them in confirmed tracks" in tracked.text() and "5 consecutive frames" in tracked.text()
+    assert tracked.as_dict()["detections_before_tracking"] == tracked.untracked
+    assert "tracking:" not in plain.text() and "detections_before_tracking" not in plain.as_dict()

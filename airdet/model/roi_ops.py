@@ -101,6 +101,8 @@ class _ROIAlignSparseBackward(torch.autograd.Function):
     def backward(ctx, grad: Tensor) -> tuple[Tensor | None, None, None, None]:
         (rois,) = ctx.saved_tensors
         (b, c, h, w), output_size, scale, dtype = ctx.meta
+        if rois.shape[0] == 0:  # no ROI (e.g. none small enough for a pyramid level): no gradient to spread
+            return grad.new_zeros(b, c, h, w), None, None, None
         st = roi_align_weights(rois, (b, h, w), output_size, scale).to(dtype)
         g = grad.permute(0, 2, 3, 1).reshape(-1, c)  # [R * ph * pw, C]
         gx = torch.sparse.mm(st, g.contiguous())  # [B * H * W, C]

@@ -21,7 +21,9 @@ def annotate(result: FrameResult, score_threshold: float = 0.0) -> np.ndarray:
 
 
 class FramesSink(Sink):
-    """Annotated frames as JPEG files under ``folder``, named after the frames (sub-folders of a source kept)."""
+    """Annotated frames as JPEG files under ``folder``, named after the frames (sub-folders of a source kept): a
+    frame ``a.jpg`` is written as ``a.jpg``, any other ``a.png`` as ``a.png.jpg`` (so ``a.jpg`` and ``a.png`` of one
+    folder do not overwrite each other)."""
 
     def __init__(self, folder: str | Path, quality: int = 90) -> None:
         self.folder = Path(folder)
@@ -38,7 +40,9 @@ class FramesSink(Sink):
         else:
             Image.fromarray(image).save(buf, format="JPEG", quality=self.quality)
             suffix = ".jpg"
-        atomic_write_bytes(self.folder / Path(result.frame.name).with_suffix(suffix), buf.getvalue())
+        name = Path(result.frame.name)
+        out = name if name.suffix.lower() == suffix else name.with_name(name.name + suffix)
+        atomic_write_bytes(self.folder / out, buf.getvalue())
 
 
 class VideoSink(Sink):

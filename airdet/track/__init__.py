@@ -53,6 +53,7 @@ class Tracker:
         if not 0.0 < self.score_threshold < 1.0:
             raise ValueError(f"tracking needs a score threshold strictly between 0 and 1, got {score_threshold}")
         self.low_threshold = self.score_threshold / 2
+        self.min_frames = min_frames
         self.params = dict(track_activation_threshold=0.4, lost_track_buffer=lost_frames,
                            minimum_matching_threshold=0.8, frame_rate=frame_rate,
                            minimum_consecutive_frames=min_frames)

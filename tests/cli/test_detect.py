@@ -52,7 +52,7 @@ def test_folder_outputs_equal_the_python_api(setup, tmp_path, capsys):
     lines = read_jsonl(out / "detections.jsonl")
     assert_same(lines, [det.detect(f, score_threshold=0.0) for f in frames])
     assert "skipped 1 unreadable input(s)" in text and "zz_broken.png" in text
-    assert sorted(p.name for p in (out / "frames").iterdir()) == ["0.jpg", "1.jpg", "2.jpg"]
+    assert sorted(p.name for p in (out / "frames").iterdir()) == ["0.png.jpg", "1.png.jpg", "2.png.jpg"]
     results = json.loads((out / "results.json").read_text())
     cats = json.loads((out / "results.categories.json").read_text())
     assert [c["name"] for c in cats["categories"]] == ["star", "ring"]

@@ -43,3 +43,11 @@ def test_part_and_cross_class_suppression():
     # a box never suppresses itself or a higher-scoring one; no boxes, no survivors
     assert suppress_parts_and_overlaps(boxes[:1], branch[:1], image[:1], 0.5, 0.5).tolist() == [0]
     assert suppress_parts_and_overlaps(boxes[:0], branch[:0], image[:0], 0.5, 0.5).tolist() == []
+
+
+def test_sparse_backward_with_no_roi_gives_a_zero_gradient():
+    x = torch.randn(1, 3, 8, 8, requires_grad=True)
+    out = roi_align_c4(x, torch.zeros(0, 5), (2, 2), 1.0)
+    assert out.shape == (0, 3, 2, 2)
+    (out.sum() + x.sum() * 0).backward()
+    assert torch.equal(x.grad, torch.zeros_like(x))

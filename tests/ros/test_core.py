@@ -42,3 +42,19 @@ def test_frames_in_detections_out_and_run_time_classes(ckpt, tmp_path):
     with pytest.raises(ValueError, match="outside"):
         node.add_class("bad", [[0, 0, 900, 900]])
     assert node.classes() == ["star"]
+
+
+def test_airdet_ros_without_ros_is_one_line_naming_what_to_install(monkeypatch, capsys):
+    import importlib.util
+
+    import pytest
+
+    from airdet.ros import launch
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "rospy" else real(name, *a))
+    with pytest.raises(SystemExit) as e:
+        launch.main()
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "'rospy' is not importable" in err and "apt-get install ros-core" in err and "Traceback" not in err

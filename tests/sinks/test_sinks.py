@@ -59,3 +59,10 @@ def test_annotated_frames_keep_the_source_folders(tmp_path):
     names = sorted(p.relative_to(tmp_path / "frames").as_posix() for p in (tmp_path / "frames").rglob("*.jpg"))
     assert names == ["a.jpg", "c.jpg", "sub/b.jpg"]
     assert Image.open(tmp_path / "frames" / "a.jpg").size == (60, 40)
+
+
+def test_frames_of_one_name_and_two_formats_do_not_overwrite_each_other(tmp_path):
+    sink = FramesSink(tmp_path / "frames")
+    for i, name in enumerate(["a.jpg", "a.png", "a.JPG", "b"]):
+        sink.write(result(i, name, [], [], []))
+    assert sorted(p.name for p in (tmp_path / "frames").iterdir()) == ["a.JPG", "a.jpg", "a.png.jpg", "b.jpg"]
