@@ -19,7 +19,7 @@ import numpy as np
 from ..defaults import SCORE_THRESHOLD
 from ..slot import FrameSlot
 from ..api import Detector
-from ..bank_tools import add_and_persist, remove_and_persist
+from ..bank_tools import add_and_persist, change_and_persist, remove_and_persist
 from ..images import load_image
 from ..structures import Detections
 from ..visualize import draw_detections
@@ -104,6 +104,18 @@ class DetectorNode:
         with self._model:
             add_and_persist(self.detector, self.bank, name, images, boxes, replace)
         return self.detector.classes
+
+    def add_shots(self, name: str, boxes: list[list[float]], images: list[Any] | None = None) -> int:
+        """Append shots to class ``name`` (``Detector.add_shots``), from boxes on ``images`` or, with no images, on
+        the last received frame; saved before returning (all or nothing). Returns the class's shot count."""
+        if images is None:
+            if self._last_frame is None:
+                raise ValueError("no frame received yet: the boxes need a frame (or give image paths)")
+            images = [self._last_frame] * len(boxes)
+        images = [load_image(im, what=f"class {name!r} image {i}") for i, im in enumerate(images)]
+        with self._model:
+            change_and_persist(self.detector, self.bank, lambda: self.detector.add_shots(name, images, boxes))
+        return next(e.shots for e in self.detector.class_entries() if e.name == name)
 
     def remove_class(self, name: str) -> list[str]:
         with self._model:

@@ -5,6 +5,8 @@ is needed), ``~image_annotated`` (sensor_msgs/Image rgb8), ``~diagnostics`` (std
 
 - ``~add_class``: ``{"name": "helmet", "boxes": [[x1, y1, x2, y2], ...], "images": [paths] (optional: without it
   each box is on the last received frame), "replace": false}``
+- ``~add_shots``: ``{"name": "helmet", "boxes": [...], "images": [...] (optional, as for add_class)}``: more shots
+  for a registered class (at most 10 kept; the earlier shot most like the others goes first)
 - ``~remove_class``: ``{"name": "helmet"}``
 
 Each command's outcome goes to ``~events`` (JSON ``{"ok": true|false, "command", "name", "classes"|"error"}``).
@@ -102,6 +104,9 @@ def main() -> None:
                 if kind == "add_class":
                     classes = core.add_class(req["name"], req.get("boxes") or [], req.get("images"),
                                              bool(req.get("replace", False)))
+                elif kind == "add_shots":
+                    core.add_shots(req["name"], req.get("boxes") or [], req.get("images"))
+                    classes = core.classes()
                 else:
                     classes = core.remove_class(req["name"])
                 event = {"ok": True, "command": kind, "name": req["name"], "classes": classes}
@@ -114,6 +119,7 @@ def main() -> None:
 
     rospy.Subscriber(topic, CompressedImage if compressed else Image, on_image, queue_size=1, buff_size=2**24)
     rospy.Subscriber("~add_class", String, command("add_class"), queue_size=10)
+    rospy.Subscriber("~add_shots", String, command("add_shots"), queue_size=10)
     rospy.Subscriber("~remove_class", String, command("remove_class"), queue_size=10)
     rospy.Timer(rospy.Duration(1.0), lambda _: pub_diag.publish(String(json.dumps(core.diagnostics()))))
     rospy.loginfo(f"airdet: {len(core.classes())} classes, listening on {topic}")

@@ -58,3 +58,22 @@ def test_airdet_ros_without_ros_is_one_line_naming_what_to_install(monkeypatch, 
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "'rospy' is not importable" in err and "apt-get install ros-core" in err and "Traceback" not in err
+
+
+def test_add_shots_on_the_last_frame_is_saved(ckpt, tmp_path):
+    from airdet.class_bank import ClassBank
+
+    bank = tmp_path / "node.classes"
+    node = DetectorNode(Detector.from_checkpoint(ckpt), bank, score_threshold=0.0)
+    frames = scene_frames(2, seed=4)
+    node.submit(frames[0], stamp=1, frame_id="cam")
+    node.add_class("star", [[10, 10, 60, 60]])
+    node.submit(frames[1], stamp=2, frame_id="cam")
+    assert node.add_shots("star", [[20, 20, 90, 90], [5, 5, 50, 50]]) == 3
+    assert ClassBank.read_metadata(bank)["shots"] == [3]
+    before = bank.read_bytes()
+    with pytest.raises(KeyError, match="no class named 'ring'"):
+        node.add_shots("ring", [[10, 10, 60, 60]])
+    with pytest.raises(ValueError, match="outside"):
+        node.add_shots("star", [[0, 0, 900, 900]])
+    assert bank.read_bytes() == before
