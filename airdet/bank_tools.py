@@ -16,15 +16,21 @@ from .class_bank import BankEntry, ClassBank, ClassBankError
 from .images import atomic_write_bytes
 
 
-def load_bank_into(det: Any, bank: str | Path, create: bool = False) -> None:
-    """Load ``bank`` into ``det`` (refusing another model's bank). With ``create``, a missing file is an empty bank."""
+def check_bank_path(bank: str | Path, create: bool = False) -> None:
+    """The error loading ``bank`` would end with for its path (a folder; a missing file unless ``create``), raised
+    before anything heavy is loaded."""
     if Path(bank).is_dir():
         raise IsADirectoryError(f"--bank {bank} is a folder; give the path of a bank file, e.g. {Path(bank) / 'site.classes'}")
-    if Path(bank).exists():
-        det.load_classes(bank)
-    elif not create:
+    if not create and not Path(bank).exists():
         raise FileNotFoundError(f"no class bank at {bank} (make one with `airdet classes add NAME --image F --box "
                                 f"X1,Y1,X2,Y2 --bank {bank}`)")
+
+
+def load_bank_into(det: Any, bank: str | Path, create: bool = False) -> None:
+    """Load ``bank`` into ``det`` (refusing another model's bank). With ``create``, a missing file is an empty bank."""
+    check_bank_path(bank, create)
+    if Path(bank).exists():
+        det.load_classes(bank)
 
 
 class BankSaveError(OSError):

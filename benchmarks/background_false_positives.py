@@ -66,7 +66,9 @@ def main() -> None:
               "top_score_median": float(np.median(top)), "wall_s": round(time.perf_counter() - t0, 1)}
     print(json.dumps(result), flush=True)
     tag = "".join(f"_{args.checkpoint.stem}" if args.checkpoint else "")
-    tag += "".join("_" + re.sub(r"[^A-Za-z0-9]+", "-", s.split(".")[-1]) for s in args.set)
+    for o in args.set:  # e.g. model.head.cross_class_nms=0.5 -> _cross_class_nms-0.5
+        key, _, value = o.partition("=")
+        tag += "_" + re.sub(r"[^A-Za-z0-9_.]+", "-", f"{key.split('.')[-1]}-{value}")
     args.out.mkdir(parents=True, exist_ok=True)
     stem = f"background_false_positives{tag}"
     (args.out / f"{stem}.json").write_text(json.dumps(result, indent=2) + "\n")

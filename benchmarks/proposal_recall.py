@@ -74,12 +74,14 @@ def main() -> None:
     ap.add_argument("--top", type=int, default=100)
     ap.add_argument("--bn-batch", action="store_true")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="model config overrides, e.g. model.input.min_size_test=720")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     test = load_coco(Path(args.bench) / args.split / "test" / "instances.json")
     supports = load_coco(Path(args.bench) / args.split / "supports" / "instances.json")
     for path in args.checkpoints:
-        det = Detector.from_checkpoint(path)
+        det = Detector.from_checkpoint(path, overrides=args.set or None)
         if args.bn_batch:
             for m in det.model.fusion.modules():
                 if isinstance(m, torch.nn.BatchNorm2d):
@@ -90,7 +92,8 @@ def main() -> None:
         sizes = ", ".join(f"{name} {h}/{t} = {100 * h / max(t, 1):.1f} %" for name, (h, t) in counts.items()
                           if name != "all")
         print(f"{Path(path).name}: proposal recall@{args.top} at IoU 0.5 on {args.split} (first {args.images} images,"
-              f" {args.shots} shots{', SCS BN on batch statistics' if args.bn_batch else ''}): {hits}/{total} = "
+              f" {args.shots} shots{', SCS BN on batch statistics' if args.bn_batch else ''}"
+              f"{''.join(', ' + o for o in args.set)}): {hits}/{total} = "
               f"{100 * hits / max(total, 1):.1f} % ({sizes})")
 
 

@@ -161,6 +161,13 @@ def peak_rss_mb(fn) -> float:
 INT8 = "onnxruntime-int8"
 
 
+def open_detector(args: argparse.Namespace, **kw) -> Detector:
+    """The benchmarked model: ``--checkpoint`` if given, else the shipped ``--model``."""
+    if args.checkpoint is not None:
+        return Detector.from_checkpoint(args.checkpoint, **kw)
+    return Detector.from_pretrained(args.model, **kw)
+
+
 def int8_engine_dir(args: argparse.Namespace, overrides: list[str], tmp: Path, made: dict[str, Path]) -> Path:
     """An int8 engine folder for the model with ``overrides``, made once per mode (calibration renderings shared)."""
     key = " ".join(overrides)
@@ -172,7 +179,7 @@ def int8_engine_dir(args: argparse.Namespace, overrides: list[str], tmp: Path, m
         if args.bench is None:
             raise SystemExit(f"{INT8} needs a built benchmark (--bench) for its calibration scenes")
         files = render_calibration(args.bench, tmp / "calibration", args.calibration)
-        model = Detector.from_pretrained(args.model, overrides=overrides or None).model
+        model = open_detector(args, overrides=overrides or None).model
         made[key] = tmp / f"int8_{len(made)}"
         quantize_engine(model, made[key], files)
     return made[key]
@@ -186,11 +193,11 @@ def bench_detector(args: argparse.Namespace, frames: list[np.ndarray], onnx_dir:
         torch.set_num_threads(threads)
         overrides = MODES[mode] + list(args.set)
         if engine == INT8:
-            det = Detector.from_pretrained(args.model, engine="onnxruntime", overrides=overrides or None,
-                                           onnx_dir=int8_engine_dir(args, overrides, onnx_dir.parent, int8_dirs))
+            det = open_detector(args, engine="onnxruntime", overrides=overrides or None,
+                                onnx_dir=int8_engine_dir(args, overrides, onnx_dir.parent, int8_dirs))
         else:
-            det = Detector.from_pretrained(args.model, engine=engine, overrides=overrides or None,
-                                           onnx_dir=onnx_dir if engine == "onnxruntime" and not overrides else None)
+            det = open_detector(args, engine=engine, overrides=overrides or None,
+                                onnx_dir=onnx_dir if engine == "onnxruntime" and not overrides else None)
         if mode == args.modes[0]:  # support encoding: the detector's first add_class, then its median
             name, ims, bxs = class_pool(args.bench, 1, 5)[0]
             first = time.perf_counter()
@@ -322,6 +329,7 @@ def write_markdown(result: dict, path: Path, command: str) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default="airdet_lite0", help="shipped model name")
+    parser.add_argument("--checkpoint", type=Path, default=None, help="a checkpoint instead of the shipped model")
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--engines", nargs="+", default=["torch", "onnxruntime", INT8],
                         choices=[*Detector.ENGINES, INT8])
@@ -349,7 +357,7 @@ def main() -> None:
     frames = scenes(args.bench, args.scenes)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = str(Path(tmp) / "fp32")
-        manifest = export_onnx(Detector.from_pretrained(args.model).model, tmp)
+        manifest = export_onnx(open_detector(args).model, tmp)
         result = {"torch": torch.__version__, "onnxruntime": onnxruntime.__version__,
                   "machine": platform.processor() or platform.machine(), "date": time.strftime("%Y-%m-%d"),
                   "scenes": len(frames), "parameters": count_parameters(),
@@ -360,7 +368,7 @@ def main() -> None:
     (out / "speed.json").write_text(json.dumps(result, indent=2))
     command = "python benchmarks/speed.py " + " ".join(
         f"--{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}"
-        for k, v in vars(args).items() if k not in ("bench", "model"))
+        for k, v in vars(args).items() if k not in ("bench", "model") and v not in ([], None))
     plot(result["timings"]["rows"], out / "speed_classes.png")
     write_markdown(result, out / "speed.md", command)
     print(f"wrote {out / 'speed.md'}")

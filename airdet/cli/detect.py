@@ -50,16 +50,24 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.out_bag and kind != "bag":
         raise ValueError("--out-bag needs a ROS bag --source")
-    det = open_model(args)
-    from ..bank_tools import load_bank_into
+    if args.out_bag:
+        BagSink.check_paths(args.source, args.out_bag)
+    from ..bank_tools import check_bank_path, load_bank_into
 
-    load_bank_into(det, args.bank)
+    check_bank_path(args.bank)
     tracker = None
     if args.track:
         from ..track import Tracker
 
         tracker = Tracker(score_threshold=args.score_threshold)
+    # the source first: a missing file, an unknown topic or a non-image topic is reported before the model loads
     source = open_source(args.source, stride=args.stride, topic=args.topic)
+    try:
+        det = open_model(args)
+        load_bank_into(det, args.bank)
+    except BaseException:
+        source.close()
+        raise
     out = Path(args.out)
     sinks = []
     try:

@@ -26,15 +26,20 @@ class BagSink(Sink):
 
     def __init__(self, source_bag: str | Path, out: str | Path, topic: str, ros2: bool,
                  class_names: list[str]) -> None:
-        self.source = bag_path(source_bag)
-        self.out = Path(out)
-        if self.out.resolve() == self.source.resolve():
-            raise ValueError(f"--out-bag {out} is the input bag; give a new path")
-        if self.out.exists():
-            raise FileExistsError(f"--out-bag {out} exists; remove it or give a new path")
+        self.source, self.out = self.check_paths(source_bag, out)
         self.topic, self.ros2, self.class_names = topic, ros2, list(class_names)
         self.store = typestore(ros2)
         self.messages: list[tuple[int, bytes]] = []
+
+    @staticmethod
+    def check_paths(source_bag: str | Path, out: str | Path) -> tuple[Path, Path]:
+        """(input bag, new bag) paths, or the error a run would end with: callers check before loading a model."""
+        source, out = bag_path(source_bag), Path(out)
+        if out.resolve() == source.resolve():
+            raise ValueError(f"--out-bag {out} is the input bag; give a new path")
+        if out.exists():
+            raise FileExistsError(f"--out-bag {out} exists; remove it or give a new path")
+        return source, out
 
     def write(self, result: FrameResult) -> None:
         f = result.frame

@@ -195,3 +195,32 @@ def test_jsonl_survives_kill_9(setup, tmp_path):
     lines = [json.loads(line) for line in text.splitlines()]
     assert 5 <= len(lines) < 40
     assert [line["index"] for line in lines] == list(range(len(lines)))
+
+
+def test_source_bank_and_out_bag_errors_come_before_the_model_loads(setup, tmp_path, capsys, monkeypatch):
+    import airdet.cli.detect as detect_cli
+
+    _, ckpt, bank, _ = setup
+
+    def no_model(*a, **k):
+        raise AssertionError("the model was loaded before the arguments were checked")
+
+    monkeypatch.setattr(detect_cli, "open_model", no_model)
+    bag = write_bag(tmp_path / "b.bag", scene_frames(1), ros2=False)
+    (tmp_path / "exists.bag").write_bytes(b"")
+    base = ["detect", "--checkpoint", str(ckpt), "--no-progress", "--out", str(tmp_path / "o")]
+    cases = [
+        (["--bank", str(bank), "--source", str(tmp_path / "missing.bag"), "--topic", "/t"], "no such source"),
+        (["--bank", str(bank), "--source", str(bag), "--topic", "/nope"], "has no topic '/nope'"),
+        (["--bank", str(bank), "--source", str(bag), "--topic", "/chatter"], "/chatter"),
+        (["--bank", str(bank), "--source", str(bag), "--topic", "/camera/image_raw", "--out-bag", str(bag)],
+         "is the input bag"),
+        (["--bank", str(bank), "--source", str(bag), "--topic", "/camera/image_raw", "--out-bag",
+          str(tmp_path / "exists.bag")], "exists; remove it"),
+        (["--bank", str(tmp_path / "none.classes"), "--source", str(bag), "--topic", "/camera/image_raw"],
+         "no class bank at"),
+    ]
+    for extra, message in cases:
+        assert main(base + extra) == 2, extra
+        err = capsys.readouterr().err
+        assert message in err and "model was loaded" not in err and "Traceback" not in err, err
