@@ -210,7 +210,7 @@ def test_source_bank_and_out_bag_errors_come_before_the_model_loads(setup, tmp_p
     (tmp_path / "exists.bag").write_bytes(b"")
     base = ["detect", "--checkpoint", str(ckpt), "--no-progress", "--out", str(tmp_path / "o")]
     cases = [
-        (["--bank", str(bank), "--source", str(tmp_path / "missing.bag"), "--topic", "/t"], "no such source"),
+        (["--bank", str(bank), "--source", str(tmp_path / "missing.bag"), "--topic", "/t"], "no such ROS bag"),
         (["--bank", str(bank), "--source", str(bag), "--topic", "/nope"], "has no topic '/nope'"),
         (["--bank", str(bank), "--source", str(bag), "--topic", "/chatter"], "/chatter"),
         (["--bank", str(bank), "--source", str(bag), "--topic", "/camera/image_raw", "--out-bag", str(bag)],
