@@ -1,6 +1,6 @@
 # Two entry points that do all set-up on a fresh machine (Python 3.10+ with venv and pip):
-#   make demo   - install into .venv and run the main job (`airdet demo`) on the embedded default
-#   make test   - install into .venv (with test extras) and run the test suite (make test-quick: without slow tests)
+#   make demo   - install the package into .venv and run the main job (`airdet demo`) on the embedded default
+#   make test   - install into .venv with the test extras and run the test suite (make test-quick: without slow tests)
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -8,31 +8,41 @@ BIN := $(VENV)/bin
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
 
+# The demo needs the package alone; the tests add their extras (ONNX Runtime, the console's server and browser
+# driver, the tracker, scikit-image) on top. pip's progress is shown: a cold install takes minutes.
 $(VENV)/.installed: $(BIN)/python pyproject.toml
-	$(BIN)/pip install -q --upgrade pip
+	@echo "make: installing pip, then torch, then airdet into $(VENV) (a few minutes on a cold machine)"
+	$(BIN)/pip install --progress-bar on --upgrade pip
 	# torch/torchvision pinned to the versions served locally on the project's machines; any >=2.1 works.
-	$(BIN)/pip install -q torch==2.14.1 torchvision==0.29.1
-	$(BIN)/pip install -q -e '.[test]'
+	$(BIN)/pip install --progress-bar on torch==2.14.1 torchvision==0.29.1
+	$(BIN)/pip install --progress-bar on -e .
+	touch $@
+
+$(VENV)/.installed-test: $(VENV)/.installed
+	@echo "make: installing the test extras into $(VENV)"
+	$(BIN)/pip install --progress-bar on -e '.[test]'
 	touch $@
 
 install: $(VENV)/.installed
 
+install-test: $(VENV)/.installed-test
+
 demo: install
 	$(BIN)/airdet demo
 
-test: install
+test: install-test
 	$(BIN)/python -m pytest --durations=20
 
 # The quick tier for development: everything but the tests marked slow (make test runs them all, as CI does).
-test-quick: install
+test-quick: install-test
 	$(BIN)/python -m pytest -m "not slow" --durations=10
 
 # The ROS 1 node's tests on Debian's ROS packages (as root): installs them, lets .venv see Debian's rospy, runs
 # tests/ros. `make test` skips the node test (with its reason) where rospy is not importable.
 ROS_DEBS := ros-core python3-rospy python3-sensor-msgs python3-std-msgs
-test-ros: install
+test-ros: install-test
 	command -v roscore >/dev/null || apt-get install -y --no-install-recommends $(ROS_DEBS)
 	$(BIN)/python -c "import site, pathlib; pathlib.Path(site.getsitepackages()[0], 'zz-debian-ros.pth').write_text('/usr/lib/python3/dist-packages\n')"
 	$(BIN)/python -m pytest tests/ros
 
-.PHONY: install demo test test-quick test-ros
+.PHONY: install install-test demo test test-quick test-ros
