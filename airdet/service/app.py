@@ -162,6 +162,26 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
                               f"image/jpeg or image/png (got {ctype or 'none'!r})", status=415)
         return decode_upload(data, cfg.max_upload_bytes, cfg.max_pixels, "image")
 
+    async def shots_form(request: Request, route: str, fields: str) -> tuple[Any, list, list]:
+        """A multipart form of K shots: (the form, K decoded images, K boxes), every field checked."""
+        if not request.headers.get("content-type", "").startswith(("multipart/form-data",
+                                                                    "application/x-www-form-urlencoded")):
+            raise UploadError(f"{route} takes multipart/form-data: {fields}", 415)
+        form = await bounded(request, cfg.max_shots * cfg.max_upload_bytes + 64 * 1024).form(
+            max_files=cfg.max_shots, max_part_size=cfg.max_upload_bytes + 1)
+        raw = form.get("boxes")
+        if not isinstance(raw, str) or not raw:
+            raise ValueError("field 'boxes': a JSON list of [x1, y1, x2, y2] boxes, one per image")
+        boxes = bounded_json(raw, "field 'boxes'", max_depth=3)
+        uploads = [f for f in form.getlist("images") if not isinstance(f, str)]
+        if not uploads:
+            raise ValueError("field 'images': at least one image file")
+        if not isinstance(boxes, list) or len(boxes) != len(uploads):
+            raise ValueError(f"field 'boxes': one box per image ({len(uploads)} images)")
+        images = [decode_upload(await f.read(), cfg.max_upload_bytes, cfg.max_pixels, f"images[{i}]")
+                  for i, f in enumerate(uploads)]
+        return form, images, boxes
+
     def threshold(value: str | None) -> float | None:
         if value is None:
             return None
@@ -200,28 +220,23 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
     async def add_class(request: Request) -> dict:
         """Multipart: ``name``, ``boxes`` (JSON list of [x1, y1, x2, y2], one per image), ``images`` (1-K files),
         optional ``replace`` ("true")."""
-        if not request.headers.get("content-type", "").startswith(("multipart/form-data",
-                                                                    "application/x-www-form-urlencoded")):
-            raise UploadError("POST /classes takes multipart/form-data: name, boxes (JSON), images (files)", 415)
-        form = await bounded(request, cfg.max_shots * cfg.max_upload_bytes + 64 * 1024).form(
-            max_files=cfg.max_shots, max_part_size=cfg.max_upload_bytes + 1)
+        form, images, boxes = await shots_form(request, "POST /classes", "name, boxes (JSON), images (files)")
         name = form.get("name")
         if not isinstance(name, str) or not name.strip():
             raise ValueError("field 'name': a non-empty class name is required")
-        raw = form.get("boxes")
-        if not isinstance(raw, str) or not raw:
-            raise ValueError("field 'boxes': a JSON list of [x1, y1, x2, y2] boxes, one per image")
-        boxes = bounded_json(raw, "field 'boxes'", max_depth=3)
-        uploads = [f for f in form.getlist("images") if not isinstance(f, str)]
-        if not uploads:
-            raise ValueError("field 'images': at least one image file")
-        if not isinstance(boxes, list) or len(boxes) != len(uploads):
-            raise ValueError(f"field 'boxes': one box per image ({len(uploads)} images)")
-        images = [decode_upload(await f.read(), cfg.max_upload_bytes, cfg.max_pixels, f"images[{i}]")
-                  for i, f in enumerate(uploads)]
         replace = str(form.get("replace", "false")).lower() == "true"
         await run(console.add_class, name.strip(), images, boxes, replace)
         return {"name": name.strip(), "shots": len(images), "classes": console.detector.classes}
+
+    @app.post("/classes/{name:path}/shots", dependencies=[Depends(check_write)])
+    async def add_shots(name: str, request: Request) -> dict:
+        """Multipart: ``boxes`` (JSON list of [x1, y1, x2, y2], one per image), ``images`` (1-K files): more shots
+        for a registered class, re-encoded over all of them (a detection marked right in the console)."""
+        if name not in console.detector.classes:
+            raise KeyError(f"no class named {name!r}; registered: {console.detector.classes}")
+        _, images, boxes = await shots_form(request, "POST /classes/NAME/shots", "boxes (JSON), images (files)")
+        shots = await run(console.add_shots, name, images, boxes)
+        return {"name": name, "shots": shots, "added": len(images)}
 
     @app.delete("/classes/{name:path}", dependencies=[Depends(check_write)])
     async def remove_class(name: str) -> dict:
@@ -281,10 +296,11 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
     @app.get("/stream/frame.jpg", dependencies=[Depends(check_read)])
     async def frame(raw: bool = False) -> Response:
         with console.lock:
-            data = console.latest["raw_jpeg" if raw else "jpeg"]
+            data, seq = console.latest["raw_jpeg" if raw else "jpeg"], console.latest["seq"]
         if data is None:
             raise HTTPException(404, "no frame yet: POST /frames or start with --source")
-        return Response(data, media_type="image/jpeg", headers={"Cache-Control": "no-store"})
+        # the frame's number, so a client can pair it with that frame's detections (GET /stream/latest)
+        return Response(data, media_type="image/jpeg", headers={"Cache-Control": "no-store", "X-Frame-Seq": str(seq)})
 
     @app.get("/stream", dependencies=[Depends(check_read)])
     async def stream(request: Request) -> StreamingResponse:

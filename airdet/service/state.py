@@ -15,7 +15,7 @@ from PIL import Image
 from ..defaults import SCORE_THRESHOLD
 from ..slot import FrameSlot
 from ..api import Detector
-from ..bank_tools import add_and_persist, remove_and_persist
+from ..bank_tools import add_and_persist, change_and_persist, remove_and_persist
 from ..images import load_image
 from ..visualize import draw_detections
 
@@ -115,6 +115,12 @@ class Console:
     def add_class(self, name: str, images: list[np.ndarray], boxes: list[list[float]], replace: bool = False) -> None:
         """Register and persist; on a failed save the class is taken out again (memory and disk agree)."""
         add_and_persist(self.detector, self.bank_path, name, images, boxes, replace)
+
+    def add_shots(self, name: str, images: list[np.ndarray], boxes: list[list[float]]) -> int:
+        """More shots for a registered class (a detection the operator marked right), persisted all or nothing;
+        returns the class's shot count."""
+        change_and_persist(self.detector, self.bank_path, lambda: self.detector.add_shots(name, images, boxes))
+        return next(e.shots for e in self.detector.class_entries() if e.name == name)
 
     def remove_class(self, name: str) -> None:
         """Unregister and persist, all or nothing (a failed save puts the class back)."""

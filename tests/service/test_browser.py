@@ -1,6 +1,7 @@
 """The console page in a real browser (Debian's Chromium driven by Playwright): box an object on a paused frame,
-name it, submit, and see a detection of that class on a later frame. Writes docs/img/console.png when asked
-(AIRDET_CONSOLE_SCREENSHOT=path)."""
+name it, submit, see a detection of that class on a later frame, pause on it and mark the detection right (a
+second shot). Writes docs/img/console.png when asked (AIRDET_CONSOLE_SCREENSHOT=path): the paused frame with its
+detections and their buttons."""
 from __future__ import annotations
 
 import json
@@ -82,10 +83,19 @@ def test_box_a_class_in_the_browser_and_see_it_detected(tmp_path):
             post("00003.jpg")
             page.wait_for_function("[...document.querySelectorAll('#detections li')]"
                                    ".some((li) => li.textContent.startsWith('satellite antenna'))", timeout=120_000)
+            # pause on it and mark the detection right: its box on this frame becomes the class's second shot
+            page.click("#pause")
+            button = page.locator("#detections li", has_text="satellite antenna").locator("button.mark-right").first
+            button.wait_for(timeout=60_000)
             shot = os.environ.get("AIRDET_CONSOLE_SCREENSHOT")
             page.screenshot(path=shot or str(tmp_path / "console.png"))
+            button.click()
+            page.wait_for_function("document.getElementById('message').textContent.includes('2 shots')",
+                                   timeout=60_000)
             browser.close()
-        latest = httpx.get(base + "/stream/latest", timeout=10).json()
+        assert httpx.get(base + "/classes", timeout=10).json()["classes"] == [{"name": "satellite antenna",
+                                                                               "shots": 2}]
+        latest = httpx.get(base + "/stream/latest", timeout=10).json()  # (the stream's last frame, not the pause)
         assert any(d["name"] == "satellite antenna" for d in latest["detections"]), json.dumps(latest)
     finally:
         proc.terminate()

@@ -304,3 +304,26 @@ def test_a_decompression_bomb_upload_is_413(service):
     Image.new("1", (20_000, 20_000)).save(buf, format="PNG")  # 400 Mpx of 1-bit pixels: a few kB of file
     r = client.post("/detect", content=buf.getvalue(), headers={**AUTH, "Content-Type": "image/png"})
     assert r.status_code == 413 and ("bomb" in r.json()["detail"] or "over the limit" in r.json()["detail"])
+
+
+def test_a_detection_marked_right_becomes_a_shot_and_survives_a_restart(service, model):
+    client, console, bank = service
+    assert add(client).status_code == 201
+    frame = scene_frames(1, seed=3)[0]
+    files = [("images", ("f.png", png(frame), "image/png"))]
+    r = client.post("/classes/star/shots", data={"boxes": json.dumps([[5, 5, 70, 70]])}, files=files)
+    assert r.status_code == 401  # a write needs the token
+    r = client.post("/classes/star/shots", data={"boxes": json.dumps([[5, 5, 70, 70]])}, files=files, headers=AUTH)
+    assert r.status_code == 200, r.text
+    assert r.json() == {"name": "star", "shots": 3, "added": 1}
+    assert client.get("/classes").json() == {"classes": [{"name": "star", "shots": 3}]}
+    again = Console(Detector.from_checkpoint(model), bank)  # on disk before the answer
+    assert [e.shots for e in again.detector.class_entries()] == [3]
+    again.close()
+    before = bank.read_bytes()
+    for name, boxes, code, message in (("ring", [[5, 5, 70, 70]], 404, "no class named 'ring'"),
+                                       ("star", [[5, 5, 7000, 70]], 422, "outside"),
+                                       ("star", [[5, 5, 70, 70], [1, 1, 9, 9]], 422, "one box per image")):
+        r = client.post(f"/classes/{name}/shots", data={"boxes": json.dumps(boxes)}, files=files, headers=AUTH)
+        assert r.status_code == code and message in r.json()["detail"], r.text
+    assert bank.read_bytes() == before

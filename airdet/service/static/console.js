@@ -45,15 +45,47 @@ async function refreshClasses() {
   $("download").href = q("bank");
 }
 
-function showDetections(dets, ms) {
+// On a paused frame each detection can be marked right: its box on that frame becomes one more shot of its class.
+function showDetections(dets, ms, frozen) {
   const list = $("detections");
   list.innerHTML = "";
   for (const d of dets) {
     const li = document.createElement("li");
-    li.textContent = `${d.name} ${d.score.toFixed(2)} [${d.box.map((v) => Math.round(v)).join(", ")}]`;
+    li.textContent = `${d.name} ${d.score.toFixed(2)} [${d.box.map((v) => Math.round(v)).join(", ")}] `;
+    if (frozen) {
+      const right = document.createElement("button");
+      right.textContent = "right: add as a shot";
+      right.className = "mark-right";
+      right.onclick = async () => {
+        const form = new FormData();
+        form.append("boxes", JSON.stringify([d.box]));
+        form.append("images", frozen, "frame.jpg");
+        try {
+          const r = await call("POST", "classes/" + encodeURIComponent(d.name) + "/shots", form);
+          message(`${d.name}: ${r.shots} shot${r.shots === 1 ? "" : "s"}`); right.disabled = true; refreshClasses();
+        } catch (e) { message(e.message); }
+      };
+      li.appendChild(right);
+    }
     list.appendChild(li);
   }
-  $("status").textContent = `live: ${dets.length} detections, ${ms} ms`;
+  const n = `${dets.length} detection${dets.length === 1 ? "" : "s"}`;
+  $("status").textContent = frozen ? `paused: ${n} on this frame` : `live: ${n}, ${ms} ms`;
+}
+
+// The paused frame's detections: the stream's own for that frame where it is the latest processed one (the JPEG the
+// page holds is a re-encoding, which moves scores near the threshold), else a detect call on the image.
+async function detectFrozen(blob, seq) {
+  if (seq !== undefined) {
+    try {
+      const latest = await call("GET", "stream/latest");
+      if (String(latest.seq) === seq) { showDetections(latest.detections, latest.ms, blob); return; }
+    } catch (e) { /* fall back to a detect call */ }
+  }
+  const form = new FormData();
+  form.append("image", blob, "frame.jpg");
+  try { const r = await call("POST", "detect", form); showDetections(r.detections, r.ms, blob); }
+  catch (e) { showDetections([], 0, blob); }
 }
 
 function connect() {
@@ -65,7 +97,7 @@ function connect() {
   events.onerror = () => { $("status").textContent = "stream disconnected, retrying..."; };
 }
 
-async function freeze(blob) {
+async function freeze(blob, seq) {
   paused = true;
   frameBlob = blob;
   const url = URL.createObjectURL(blob);
@@ -74,6 +106,7 @@ async function freeze(blob) {
   c.width = img.naturalWidth; c.height = img.naturalHeight;
   c.style.width = img.clientWidth + "px"; c.style.height = img.clientHeight + "px";
   c.hidden = false; $("adding").hidden = false; box = null; redraw();
+  detectFrozen(blob, seq);
 }
 
 function redraw() {
@@ -99,7 +132,11 @@ window.addEventListener("mouseup", () => { drag = null; if (box && (box[2] - box
 $("class-name").addEventListener("input", redraw);
 
 $("pause").onclick = async () => {
-  try { const r = await fetch(q("stream/frame.jpg", { raw: "true" })); if (!r.ok) throw new Error("no frame yet"); freeze(await r.blob()); }
+  try {
+    const r = await fetch(q("stream/frame.jpg", { raw: "true" }));
+    if (!r.ok) throw new Error("no frame yet");
+    freeze(await r.blob(), r.headers.get("X-Frame-Seq") ?? undefined);
+  }
   catch (e) { message(e.message); }
 };
 $("upload").onchange = (e) => { if (e.target.files[0]) freeze(e.target.files[0]); };
