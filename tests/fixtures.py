@@ -98,7 +98,7 @@ def compressed_message(store, rgb: np.ndarray, stamp: tuple[int, int], ros2: boo
 
 
 def write_bag(path: Path, frames: list[np.ndarray], ros2: bool, raw_encoding: str = "rgb8",
-              storage: str = "sqlite3") -> Path:
+              storage: str = "sqlite3", version: int = 9) -> Path:
     """A bag with ``/camera/image_raw`` (raw, ``raw_encoding``), ``/camera/image/compressed`` (PNG) and an IMU-like
     ``/chatter`` string topic, 10 Hz from t = 100 s."""
     from rosbags.typesys import Stores, get_typestore
@@ -109,7 +109,7 @@ def write_bag(path: Path, frames: list[np.ndarray], ros2: bool, raw_encoding: st
         from rosbags.rosbag2 import StoragePlugin, Writer
 
         plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-        writer = Writer(path, version=9, storage_plugin=plugin)
+        writer = Writer(path, version=version, storage_plugin=plugin)
     else:
         from rosbags.rosbag1 import Writer
 

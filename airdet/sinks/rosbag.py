@@ -12,6 +12,19 @@ from .result import FrameResult, Sink
 from .ros_messages import DETECTION_ARRAY, detection_array, serialize, typestore
 
 
+def ros2_writable_version(bag: Path) -> int:
+    """The rosbag2 format version to write a copy of ``bag`` in: the input's own where rosbags can write it (8 or
+    9); 8, the oldest it writes, for older bags; 9 where the metadata does not say."""
+    import yaml
+
+    try:
+        meta = yaml.safe_load((bag / "metadata.yaml").read_text())
+        version = int(meta["rosbag2_bagfile_information"]["version"])
+    except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError):
+        return 9
+    return min(max(version, 8), 9)
+
+
 class BagSink(Sink):
     """Collects one ``Detection2DArray`` per processed frame (stamped with the image's header, written at the image
     message's bag time), then writes input + detections to a temporary path and renames it onto ``out``.
@@ -56,10 +69,14 @@ class BagSink(Sink):
             with AnyReader([self.source], default_typestore=self.store) as reader:
                 start = min((t for t, _ in self.messages), default=reader.start_time)
                 if self.ros2:
-                    self._write_ros2(reader, tmp)
+                    # a ROS 2 bag names its data file after its folder: write it as <hidden tmp>/NAME/NAME.db3,
+                    # so the renamed folder holds NAME.db3, not a temporary name
+                    tmp.mkdir()
+                    self._write_ros2(reader, tmp / self.out.name)
+                    os.replace(tmp / self.out.name, self.out)
                 else:
                     self._write_ros1(reader, tmp, start)
-            os.replace(tmp, self.out)
+                    os.replace(tmp, self.out)
         finally:
             if tmp.is_dir():
                 shutil.rmtree(tmp)
@@ -85,7 +102,7 @@ class BagSink(Sink):
 
         mcap = any(p.suffix == ".mcap" for p in self.source.iterdir())
         plugin = StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3
-        with Writer(tmp, version=9, storage_plugin=plugin) as writer:
+        with Writer(tmp, version=ros2_writable_version(self.source), storage_plugin=plugin) as writer:
             conns = {}
             for c in reader.connections:
                 if c.digest and c.msgdef.data:

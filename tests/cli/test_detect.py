@@ -101,6 +101,13 @@ def test_bag_in_bag_out_opens_in_rosbags_with_the_detections(setup, tmp_path, ca
     assert_same(lines, [det.detect(f, score_threshold=0.0) for f in frames])
     assert [line["timestamp"] for line in lines] == pytest.approx([100.0, 100.1, 100.2])
     assert (out / "annotated.mp4").is_file()
+    if ros2:  # the copy's data file is named after its folder, and it keeps the input's format version
+        import yaml
+
+        assert sorted(p.name for p in out_bag.iterdir()) == ["metadata.yaml", "with_dets.db3"]
+        version = [yaml.safe_load((b / "metadata.yaml").read_text())["rosbag2_bagfile_information"]["version"]
+                   for b in (bag, out_bag)]
+        assert version[0] == version[1]
     with AnyReader([out_bag], default_typestore=typestore(ros2)) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
         assert counts["/camera/image_raw"] == counts["/camera/image/compressed"] == counts["/chatter"] == 3

@@ -66,3 +66,17 @@ def test_frames_of_one_name_and_two_formats_do_not_overwrite_each_other(tmp_path
     for i, name in enumerate(["a.jpg", "a.png", "a.JPG", "b"]):
         sink.write(result(i, name, [], [], []))
     assert sorted(p.name for p in (tmp_path / "frames").iterdir()) == ["a.JPG", "a.jpg", "a.png.jpg", "b.jpg"]
+
+
+def test_a_ros2_copy_keeps_the_input_bag_version_where_rosbags_writes_it(tmp_path):
+    from airdet.sinks.rosbag import ros2_writable_version
+    from tests.fixtures import scene_frames, write_bag
+
+    for version in (8, 9):
+        bag = write_bag(tmp_path / f"v{version}", scene_frames(1), ros2=True, version=version)
+        assert ros2_writable_version(bag) == version
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "metadata.yaml").write_text("rosbag2_bagfile_information:\n  version: 4\n")
+    assert ros2_writable_version(tmp_path / "old") == 8  # the oldest rosbags writes
+    (tmp_path / "none").mkdir()
+    assert ros2_writable_version(tmp_path / "none") == 9
