@@ -346,3 +346,19 @@ def test_a_full_class_drops_its_most_redundant_old_shot_and_keeps_the_new(det, r
     with pytest.raises(ValueError, match="support 0"):  # a bad box: the class is unchanged
         det.add_shots("c", ims[:1], [[10, 10, 500, 80]])
     assert det.class_entries()[0].shots == 3 and before.shots == 3
+
+
+def test_captions_stay_inside_the_image_and_off_each_other():
+    from airdet.visualize import PALETTE, draw_detections
+
+    image = np.zeros((100, 120, 3), np.uint8)
+    # two classes on one box at the top-right corner: both captions would go above it, off the image, one on the other
+    dets = Detections(np.array([[90, 0, 120, 40], [90, 0, 120, 40]], np.float32), np.array([0.9, 0.8], np.float32),
+                      np.array([0, 1]), ["first", "second"])
+    drawn = np.asarray(draw_detections(image, dets))
+    rows = {c: np.nonzero((drawn == PALETTE[c]).all(axis=2).sum(axis=1) > 20)[0] for c in (0, 1)}
+    # each caption's fill is a band of its colour, wider than the box line, inside the image and apart
+    assert len(rows[0]) and len(rows[1])
+    assert set(rows[0]).isdisjoint(rows[1])
+    cols = np.nonzero((drawn == PALETTE[1]).all(axis=2).any(axis=0))[0]
+    assert cols.max() < 120 and cols.min() < 90  # pulled left to fit, not cut at the right edge
