@@ -19,7 +19,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--source", help="feed the live stream from any airdet detect source (video, camera, bag, ...)")
     p.add_argument("--topic", help="image topic of a bag --source")
     p.add_argument("--stride", type=positive_int, default=1)
-    p.add_argument("--max-fps", type=frame_rate, default=10.0, help="rate at which --source frames are posted")
+    p.add_argument("--max-fps", type=frame_rate, default=None,
+                   help="rate at which --source frames are posted (default: a camera's own; 2 for a folder, video "
+                        "or bag, so that an operator can follow it)")
+    p.add_argument("--no-loop", dest="loop", action="store_false", default=None,
+                   help="play a folder, video or bag --source once (default: over and over)")
     add_score_threshold(p, "initial score threshold", old=("--score",))
     add_engine_options(p)
     p.set_defaults(func=run)
@@ -36,7 +40,8 @@ def run(args: argparse.Namespace) -> int:
     check_bind(args.host, args.port)  # before the model loads: a port in use is one line, not uvicorn's exit 3
     det = open_model(args)
     serve(det, args.bank, host=args.host, port=args.port, token_file=args.token_file, source=args.source,
-          topic=args.topic, stride=args.stride, max_fps=args.max_fps, score_threshold=args.score_threshold)
+          topic=args.topic, stride=args.stride, max_fps=args.max_fps, score_threshold=args.score_threshold,
+          loop=args.loop)
     return 0
 
 

@@ -12,26 +12,44 @@ from .auth import allowed_host_names, is_loopback, load_or_create_token
 from .state import Console
 
 
-def feed(console: Console, spec: str, stride: int = 1, topic: str | None = None, max_fps: float | None = None,
-         stop: threading.Event | None = None) -> threading.Thread:
-    """A thread that posts every frame of an ``airdet detect`` source to the console's stream (videos and bags at
-    most at ``max_fps``; the stream's latest-frame policy drops what the detector cannot keep up with)."""
-    from ..sources import open_source
+# Recorded sources (image folders, videos, bags) play at this rate by default, so an operator can follow them; a
+# camera posts every frame it delivers (the stream keeps the newest).
+PLAYBACK_FPS = 2.0
 
+
+def feed(console: Console, spec: str, stride: int = 1, topic: str | None = None, max_fps: float | None = None,
+         stop: threading.Event | None = None, loop: bool | None = None) -> threading.Thread:
+    """A thread that posts the frames of an ``airdet detect`` source to the console's stream, at most ``max_fps``
+    (default: a camera's own rate, ``PLAYBACK_FPS`` for a recording), a recording over and over unless ``loop`` is
+    False (default: loop recordings); the stream's latest-frame policy drops what the detector cannot keep up with.
+    The source is opened here, so a bad one is an error before the server starts."""
+    from ..sources import open_source, source_kind
+
+    live = source_kind(spec) == "camera"
+    rate = max_fps if max_fps is not None else (None if live else PLAYBACK_FPS)
+    again = (not live) if loop is None else loop
     source = open_source(spec, stride=stride, topic=topic)
     stop = stop or threading.Event()
 
     def run() -> None:
+        current = source
         try:
-            for frame in source:
-                if stop.is_set():
+            while not stop.is_set():
+                posted = 0
+                for frame in current:
+                    if stop.is_set():
+                        break
+                    t0 = time.perf_counter()
+                    console.post_frame(frame.image)
+                    posted += 1
+                    if rate:
+                        stop.wait(max(0.0, 1.0 / rate - (time.perf_counter() - t0)))
+                current.close()
+                if not again or posted == 0:
                     break
-                t0 = time.perf_counter()
-                console.post_frame(frame.image)
-                if max_fps:
-                    time.sleep(max(0.0, 1.0 / max_fps - (time.perf_counter() - t0)))
+                current = open_source(spec, stride=stride, topic=topic)
         finally:
-            source.close()
+            current.close()
 
     thread = threading.Thread(target=run, name="airdet-feed", daemon=True)
     thread.start()
@@ -39,8 +57,8 @@ def feed(console: Console, spec: str, stride: int = 1, topic: str | None = None,
 
 
 def serve(detector, bank: str | None, host: str = "127.0.0.1", port: int = 8000, token_file: str | None = None,
-          source: str | None = None, topic: str | None = None, stride: int = 1, max_fps: float | None = 10.0,
-          score_threshold: float = SCORE_THRESHOLD) -> None:
+          source: str | None = None, topic: str | None = None, stride: int = 1, max_fps: float | None = None,
+          score_threshold: float = SCORE_THRESHOLD, loop: bool | None = None) -> None:
     import uvicorn
 
     token_path = Path(token_file) if token_file else Path.home() / ".config" / "airdet" / "console.token"
@@ -60,7 +78,7 @@ def serve(detector, bank: str | None, host: str = "127.0.0.1", port: int = 8000,
               "anyone on the network can try it", file=sys.stderr)
     stop = threading.Event()
     if source:
-        feed(console, source, stride=stride, topic=topic, max_fps=max_fps, stop=stop)
+        feed(console, source, stride=stride, topic=topic, max_fps=max_fps, stop=stop, loop=loop)
     try:
         uvicorn.run(app, host=host, port=port, log_level="warning")
     finally:

@@ -172,7 +172,7 @@ def test_a_source_feeds_the_stream(service, tmp_path):
     frames.mkdir()
     for i, f in enumerate(scene_frames(5, seed=12)):
         Image.fromarray(f).save(frames / f"{i}.png")
-    thread = feed(console, str(frames), max_fps=50)
+    thread = feed(console, str(frames), max_fps=50, loop=False)
     thread.join(timeout=30)
     deadline = time.time() + 30
     while time.time() < deadline and console.metrics()["frames_done"] + console.metrics()["frames_dropped"] < 5:
@@ -180,6 +180,27 @@ def test_a_source_feeds_the_stream(service, tmp_path):
     m = console.metrics()
     assert m["frames_posted"] == 5 and m["frames_done"] + m["frames_dropped"] == 5 and m["frames_done"] >= 1
     assert client.get("/stream/latest").json()["seq"] == 5  # the last frame is always processed
+
+
+def test_a_recording_plays_at_the_playback_rate_and_loops_until_stopped(service, tmp_path):
+    import threading
+
+    from airdet.service.server import feed
+
+    _, console, _ = service
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i, f in enumerate(scene_frames(2, seed=12)):
+        Image.fromarray(f).save(frames / f"{i}.png")
+    stop = threading.Event()
+    t0 = time.perf_counter()
+    thread = feed(console, str(frames), max_fps=20, stop=stop)  # loops by default: 2 frames, over and over
+    while console.metrics()["frames_posted"] < 5 and time.perf_counter() - t0 < 20:
+        time.sleep(0.01)
+    stop.set()
+    thread.join(timeout=10)
+    assert not thread.is_alive() and console.metrics()["frames_posted"] >= 5  # past the folder's 2 frames
+    assert time.perf_counter() - t0 >= 4 / 20  # at most 20 frames a second
 
 
 def test_a_frame_that_fails_costs_that_frame_only_and_health_reports_it(service, monkeypatch):
