@@ -74,7 +74,7 @@ def test_scs_matches_the_release_apn():
          "res4": torch.randn(2, c4, 6, 8, generator=g)}
     k = {lv: torch.randn(2, q[lv].shape[1], generator=g) for lv in q}
     with torch.no_grad():
-        got = ours(q, k)
+        (got,) = ours(q, k)
         # the release's APN: correlations, r1 (nearest up, conv) on res3, cat(res3, res2), GConv, r3 (bicubic, conv)
         corr = {lv: q[lv] * k[lv][:, :, None, None] for lv in q}
         up = F.interpolate(corr["res3"], size=corr["res2"].shape[-2:], mode="nearest")
