@@ -96,11 +96,7 @@ class DetectorNode:
                   replace: bool = False) -> list[str]:
         """Register ``name`` from boxes on ``images`` (paths or arrays), or with no images, on the last received
         frame (one box = one shot). Saved before returning; on a failed save the class is taken out again."""
-        if images is None:
-            if self._last_frame is None:
-                raise ValueError("no frame received yet: the boxes need a frame (or give image paths)")
-            images = [self._last_frame] * len(boxes)
-        images = [load_image(im, what=f"class {name!r} image {i}") for i, im in enumerate(images)]
+        images = self._shot_images(name, boxes, images)
         with self._model:
             add_and_persist(self.detector, self.bank, name, images, boxes, replace)
         return self.detector.classes
@@ -108,14 +104,18 @@ class DetectorNode:
     def add_shots(self, name: str, boxes: list[list[float]], images: list[Any] | None = None) -> int:
         """Append shots to class ``name`` (``Detector.add_shots``), from boxes on ``images`` or, with no images, on
         the last received frame; saved before returning (all or nothing). Returns the class's shot count."""
+        images = self._shot_images(name, boxes, images)
+        with self._model:
+            change_and_persist(self.detector, self.bank, lambda: self.detector.add_shots(name, images, boxes))
+        return next(e.shots for e in self.detector.class_entries() if e.name == name)
+
+    def _shot_images(self, name: str, boxes: list[list[float]], images: list[Any] | None) -> list[np.ndarray]:
+        """The decoded image of each box: ``images`` (paths or arrays), or the last received frame for every box."""
         if images is None:
             if self._last_frame is None:
                 raise ValueError("no frame received yet: the boxes need a frame (or give image paths)")
             images = [self._last_frame] * len(boxes)
-        images = [load_image(im, what=f"class {name!r} image {i}") for i, im in enumerate(images)]
-        with self._model:
-            change_and_persist(self.detector, self.bank, lambda: self.detector.add_shots(name, images, boxes))
-        return next(e.shots for e in self.detector.class_entries() if e.name == name)
+        return [load_image(im, what=f"class {name!r} image {i}") for i, im in enumerate(images)]
 
     def remove_class(self, name: str) -> list[str]:
         with self._model:
