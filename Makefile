@@ -1,6 +1,7 @@
 # Two entry points that do all set-up on a fresh machine (Python 3.10+ with venv and pip):
 #   make demo   - install the package into .venv and run the main job (`airdet demo`) on the embedded default
-#   make test   - install into .venv with the test extras and run the test suite (make test-quick: without slow tests)
+#   make test   - install into .venv with the test extras and run the test suite (make test-quick: without slow tests);
+#                 it also builds .venv-runtime (the torch-free runtime, airdet[runtime]) that one test runs in
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -15,7 +16,7 @@ $(VENV)/.installed: $(BIN)/python pyproject.toml
 	$(BIN)/pip install --progress-bar on --upgrade pip
 	# torch/torchvision pinned to the versions served locally on the project's machines; any >=2.1 works.
 	$(BIN)/pip install --progress-bar on torch==2.14.1 torchvision==0.29.1
-	$(BIN)/pip install --progress-bar on -e .
+	$(BIN)/pip install --progress-bar on -e '.[torch]'
 	touch $@
 
 $(VENV)/.installed-test: $(VENV)/.installed
@@ -23,14 +24,25 @@ $(VENV)/.installed-test: $(VENV)/.installed
 	$(BIN)/pip install --progress-bar on -e '.[test]'
 	touch $@
 
+# The light install for a robot's computer: numpy, Pillow, ONNX Runtime, OpenCV; no torch (docs/runtime.md).
+RT_VENV ?= .venv-runtime
+$(RT_VENV)/.installed: pyproject.toml
+	@echo "make: installing the torch-free runtime (airdet[runtime]) into $(RT_VENV)"
+	$(PY) -m venv $(RT_VENV)
+	$(RT_VENV)/bin/pip install --progress-bar on --upgrade pip
+	$(RT_VENV)/bin/pip install --progress-bar on -e '.[runtime]'
+	touch $@
+
 install: $(VENV)/.installed
 
 install-test: $(VENV)/.installed-test
 
+runtime-venv: $(RT_VENV)/.installed
+
 demo: install
 	$(BIN)/airdet demo
 
-test: install-test
+test: install-test runtime-venv
 	$(BIN)/python -m pytest --durations=20
 
 # The quick tier for development: everything but the tests marked slow (make test runs them all, as CI does).
@@ -45,4 +57,4 @@ test-ros: install-test
 	$(BIN)/python -c "import site, pathlib; pathlib.Path(site.getsitepackages()[0], 'zz-debian-ros.pth').write_text('/usr/lib/python3/dist-packages\n')"
 	$(BIN)/python -m pytest tests/ros
 
-.PHONY: install install-test demo test test-quick test-ros
+.PHONY: install install-test runtime-venv demo test test-quick test-ros

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -10,14 +11,15 @@ from torch import Tensor
 
 from .build import build_model
 from .checkpoint import load_checkpoint, model_fingerprint, save_checkpoint
-from .class_bank import BankEntry, ClassBank, SupportCrops
+from .class_bank import ClassBank
 from .config import AirDetConfig, load_config
-from .defaults import MAX_SHOTS, SCORE_THRESHOLD
-from .images import ImageLike, load_image, support_tensors
+from .defaults import SCORE_THRESHOLD
+from .images import ImageLike, load_image
 from .model.airdet import AirDet
 from .model.transform import to_unit_float
+from .registry import ClassRegistry
 from .runtime.engine import ENGINES, Engine, open_engine
-from .structures import ClassPrototypes, Detections, check_box, check_score_threshold
+from .structures import ClassPrototypes, Detections, check_score_threshold
 
 
 def _check_image_tensors(images: Tensor | Sequence[Tensor]) -> list[Tensor]:
@@ -38,8 +40,8 @@ def _check_image_tensors(images: Tensor | Sequence[Tensor]) -> list[Tensor]:
     return list(images)
 
 
-class Detector:
-    """Few-shot detector with a run-time class bank.
+class Detector(ClassRegistry):
+    """Few-shot detector with a run-time class bank (``ClassRegistry``: add_class, add_shots, load / save_classes).
 
     Example:
         >>> det = Detector.from_pretrained("airdet_lite0")  # the shipped, trained model
@@ -65,12 +67,15 @@ class Detector:
 
     def __init__(self, model: AirDet, config: AirDetConfig, device: str | torch.device = "cpu",
                  engine: str = "torch", onnx_dir: str | Path | None = None) -> None:
+        super().__init__()
         self.device = torch.device(device)
+        self._bank_device = self.device
         self.model = model.eval().to(self.device)
         self.config = config
         self.fingerprint = model_fingerprint(self.model)
         self.model_name = config.name  # named in class-bank files and in the errors about them
-        self._bank = ClassBank()
+        self.support_size = config.model.input.support_size
+        self.support_context = config.model.input.support_context
         self._layout: dict[str, tuple[int, ...]] | None = None
         self._engine: Engine
         self.set_engine(engine, onnx_dir)
@@ -83,7 +88,7 @@ class Detector:
     def set_engine(self, engine: str, onnx_dir: str | Path | None = None) -> None:
         """Switch what runs ``detect`` (see the class's ``engine`` argument); the class bank is kept."""
         # onnxruntime and torch.compile load only when asked for
-        self._engine = open_engine(engine, self.model, onnx_dir)
+        self._engine = open_engine(engine, self.model, onnx_dir, (self.support_size, self.support_context))
 
     @classmethod
     def from_preset(cls, name: str = "airdet_lite0", device: str | torch.device = "cpu",
@@ -121,129 +126,25 @@ class Detector:
         """Save the model (not the classes; see ``save_classes``)."""
         return save_checkpoint(path, self.model, self.config, half=half)
 
-    @property
-    def classes(self) -> list[str]:
-        """Registered class names, in registration order (= the label order of detections)."""
-        return self._bank.names
+    @classmethod
+    def from_onnx(cls, onnx_dir: str | Path, threads: int | None = None, verify: bool = True) -> Any:
+        """The torch-free detector over graphs ``airdet export-onnx`` wrote (``airdet.runtime.OnnxDetector``): the
+        same class-bank and detection API, for machines that carry ONNX Runtime but not torch."""
+        from .runtime.onnx_detector import OnnxDetector
+
+        return OnnxDetector(onnx_dir, threads=threads, verify=verify)
 
     @torch.no_grad()
-    def add_class(self, name: str, images: Sequence[ImageLike] | ImageLike,
-                  boxes: Sequence[Sequence[float]], replace: bool = False) -> None:
-        """Register a class from K shots: one box per support image. Encodes the supports once; no training.
-
-        Args:
-            name: class name (non-empty string).
-            images: K support images (paths, PIL images or HWC arrays; gray, RGBA and 16-bit are converted).
-                A single image with a single box is accepted too.
-            boxes: K boxes, XYXY in pixels of their images (one per image).
-            replace: replace a class of the same name instead of raising.
-
-        Raises:
-            ValueError: an empty or mismatched support list, a box outside its image or of zero area, an
-                undecodable image, a duplicate name without ``replace``. The class bank is then unchanged.
-        """
-        self._bank.check_new(name, replace)
-        crops, crop_boxes = self._support_shots(name, images, boxes)
-        prototype, _ = self._encode(crops, crop_boxes)
-        supports = SupportCrops(crops.permute(0, 2, 3, 1).numpy(), crop_boxes.numpy())
-        self._bank.add(name, prototype, shots=len(crops), replace=replace, supports=supports)
-
-    @torch.no_grad()
-    def add_shots(self, name: str, images: Sequence[ImageLike] | ImageLike, boxes: Sequence[Sequence[float]],
-                  max_shots: int = MAX_SHOTS) -> int:
-        """Append shots to a registered class and re-encode its prototype over all of them: GLR aggregates every
-        shot, so the prototype is the one ``add_class`` gives for the old and new shots together (exactly while
-        the class is in memory; a class loaded from a bank file is re-encoded from its stored crops, which the file
-        keeps as JPEG).
-
-        When the class would hold more than ``max_shots``, earlier shots are dropped, the one most like the
-        others first (the highest mean cosine similarity of its res4 RPN kernel to the other kept shots'): a
-        near-duplicate view adds least to the prototype. The new shots are always kept.
-
-        Args:
-            name: a registered class.
-            images, boxes: as ``add_class`` (one box per image).
-            max_shots: the most shots the class keeps (>= the number of new shots).
-
-        Returns:
-            The class's shot count afterwards.
-
-        Raises:
-            KeyError: no class of that name.
-            ValueError: bad images or boxes (as ``add_class``), more new shots than ``max_shots``, or a class
-                loaded from a bank that stored no support crops (re-register it). The class is then unchanged.
-        """
-        entry = next((e for e in self._bank.entries() if e.name == name), None)
-        if entry is None:
-            raise KeyError(f"no class named {name!r}; registered: {self.classes}")
-        if entry.supports is None:
-            raise ValueError(f"class {name!r} came from a bank that stored no support crops, so its shots cannot "
-                             "be re-encoded with new ones; register it again with add_class(..., replace=True)")
-        new_crops, new_boxes = self._support_shots(name, images, boxes)
-        if len(new_crops) > max_shots:
-            raise ValueError(f"class {name!r}: {len(new_crops)} new shots but max_shots is {max_shots}")
-        old_crops = torch.from_numpy(entry.supports.crops).permute(0, 3, 1, 2)
-        crops = torch.cat([old_crops, new_crops])
-        crop_boxes = torch.cat([torch.from_numpy(entry.supports.boxes), new_boxes])
-        prototype, kernels = self._encode(crops, crop_boxes)
-        keep = torch.arange(len(crops))
-        if len(crops) > max_shots:
-            keep = shots_to_keep(kernels, len(old_crops), max_shots)
-            crops, crop_boxes = crops[keep], crop_boxes[keep]
-            prototype, _ = self._encode(crops, crop_boxes)
-        supports = SupportCrops(crops.permute(0, 2, 3, 1).contiguous().numpy(), crop_boxes.numpy())
-        self._bank.add(name, prototype, shots=len(keep), replace=True, supports=supports)
-        return len(keep)
-
-    def _support_shots(self, name: str, images: Sequence[ImageLike] | ImageLike, boxes: Sequence[Sequence[float]]
-                       ) -> tuple[Tensor, Tensor]:
-        """Validated shots -> their support crops [K, 3, S, S] uint8 and boxes in crop pixels [K, 4]."""
-        if isinstance(images, (str, Path, np.ndarray)) or hasattr(images, "convert"):
-            images = [images]
-            if len(boxes) == 4 and all(isinstance(v, (int, float, np.number)) for v in boxes):
-                boxes = [boxes]
-        for what, value in (("images", images), ("boxes", boxes)):
-            if value is None or isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
-                raise ValueError(f"class {name!r}: {what} must be a list (one per support), got "
-                                 f"{type(value).__name__}")
-        images, boxes = list(images), list(boxes)
-        if not images:
-            raise ValueError(f"class {name!r}: the support list is empty; give at least one image and box")
-        if len(images) != len(boxes):
-            raise ValueError(f"class {name!r}: {len(images)} images but {len(boxes)} boxes (one box per image)")
-        size, context = self.config.model.input.support_size, self.config.model.input.support_context
-        shots = []
-        for i, (img, box) in enumerate(zip(images, boxes)):
-            arr = load_image(img, what=f"class {name!r} support {i}")
-            shots.append((arr, check_box(box, arr.shape[0], arr.shape[1], f"class {name!r} support {i}")))
-        return support_tensors(shots, size, context)
-
-    def _encode(self, crops: Tensor, crop_boxes: Tensor) -> tuple[ClassPrototypes, Tensor]:
-        """Support crops [K, 3, S, S] uint8 and boxes [K, 4] -> (the class's prototype, each shot's res4 RPN kernel
+    def _encode(self, crops: np.ndarray, crop_boxes: np.ndarray) -> tuple[ClassPrototypes, np.ndarray]:
+        """Support crops [K, S, S, 3] uint8 and boxes [K, 4] -> (the class's prototype, each shot's res4 RPN kernel
         [K, C4]). An engine may run the support backbone itself (the same network, faster)."""
         m = self.model
-        x = to_unit_float(crops[None], self.device)
-        b = crop_boxes[None].to(self.device)
+        x = to_unit_float(torch.from_numpy(np.ascontiguousarray(crops)).permute(0, 3, 1, 2)[None], self.device)
+        b = torch.from_numpy(np.asarray(crop_boxes, np.float32))[None].to(self.device)
         feats = (self._engine.support_backbone or m.backbone)(m.transform.normalize(x.flatten(0, 1)))
         kernels = m.support_kernels(feats, b)
-        return m.encode_support_features(kernels, feats["res4"], b).detach(), kernels["res4"][0]
-
-    def class_entries(self) -> list[BankEntry]:
-        """A consistent copy of the registered classes: name, prototype, shots and support crops of each."""
-        return self._bank.entries()
-
-    def replace_classes(self, entries: list[BankEntry]) -> None:
-        """Make ``entries`` (e.g. an earlier ``class_entries()``) the registered classes, in their order."""
-        self._bank.replace_all(list(entries))
-
-    def class_supports(self, name: str) -> SupportCrops | None:
-        """The support crops class ``name`` was encoded from ([K, S, S, 3] uint8 and [K, 4] boxes in crop pixels),
-        or None for a class loaded from an older bank file that stored none. Raises KeyError for an unknown name.
-        """
-        for e in self._bank.entries():
-            if e.name == name:
-                return e.supports
-        raise KeyError(f"no class named {name!r}; registered: {self.classes}")
+        return (m.encode_support_features(kernels, feats["res4"], b).detach(),
+                kernels["res4"][0].detach().cpu().numpy())
 
     @torch.no_grad()
     def prototype_layout(self) -> dict[str, tuple[int, ...]]:
@@ -258,33 +159,14 @@ class Detector:
                             **{f"kernel.{k}": tuple(v.shape[1:]) for k, v in p.rpn_kernels.items()}}
         return self._layout
 
-    def remove_class(self, name: str) -> None:
-        """Unregister a class. Raises KeyError if there is none of that name."""
-        self._bank.remove(name)
-
-    def save_classes(self, path: str | Path) -> None:
-        """Write the class bank (safetensors, atomically), tagged with this model's fingerprint."""
-        self._bank.save(path, self.fingerprint, self.model_name)
-
-    def load_classes(self, path: str | Path, merge: bool = False) -> None:
-        """Load a class bank saved by this model: replaces the registered classes (or adds to them with ``merge``).
-
-        Raises:
-            ClassBankError: a corrupt file or one made by a different model (the bank is then unchanged).
-        """
-        fingerprint = self.fingerprint
+    def _bank_fingerprint(self, path: str | Path) -> str:
         try:
             theirs = ClassBank.read_metadata(path).get("model_fingerprint")
         except (OSError, ValueError):
-            theirs = None  # ClassBank.read below names the problem
-        if theirs not in (None, fingerprint) and theirs == model_fingerprint(self.model, legacy=True):
-            fingerprint = theirs  # a bank written before the fingerprint summed in float64
-        entries = ClassBank.read(path, fingerprint, self.device, self.model_name, layout=self.prototype_layout())
-        if merge:
-            for e in entries:
-                self._bank.add(e.name, e.prototype, e.shots, replace=True, supports=e.supports)
-        else:
-            self._bank.replace_all(entries)
+            return self.fingerprint  # ClassBank.read names the problem
+        if theirs != self.fingerprint and theirs == model_fingerprint(self.model, legacy=True):
+            return theirs  # a bank written before the fingerprint summed in float64
+        return self.fingerprint
 
     def detect(self, image: ImageLike, score_threshold: float = SCORE_THRESHOLD) -> Detections:
         """Detect every registered class in one image.
@@ -324,31 +206,14 @@ class Detector:
         """
         check_score_threshold(score_threshold)
         images = _check_image_tensors(images)
-        names, prototypes = self._bank.snapshot()
-        if prototypes is None:
-            raise RuntimeError("no class registered: call add_class(name, images, boxes) or load_classes(path) first")
+        dset = self._detection_set()
         if not images:
             return []
         images = [im.to(self.device) for im in images]
-        results = self._engine.detect(images, prototypes, score_threshold=float(score_threshold))
-        return [Detections(d["boxes"].cpu().numpy().astype(np.float32), d["scores"].cpu().numpy().astype(np.float32),
-                           d["labels"].cpu().numpy().astype(np.int64), list(names)) for d in results]
-
-
-def shots_to_keep(kernels: Tensor, num_old: int, max_shots: int) -> Tensor:
-    """Which of K shots a class keeps (``Detector.add_shots``' rule): kernels [K, C] of the old shots then the new
-    ones -> sorted indices [max_shots]. Every new shot is kept; old shots are dropped one at a time, each time the
-    one whose mean cosine similarity to the other kept shots is highest."""
-    unit = torch.nn.functional.normalize(kernels.float(), dim=1)
-    sim = unit @ unit.T
-    keep = list(range(len(kernels)))
-    while len(keep) > max_shots:
-        sub = sim[keep][:, keep]
-        mean_other = (sub.sum(1) - sub.diagonal()) / max(len(keep) - 1, 1)
-        old = [i for i, k in enumerate(keep) if k < num_old]
-        drop = max(old, key=lambda i: float(mean_other[i]))
-        keep.pop(drop)
-    return torch.tensor(keep)
+        # the classes, then their negatives as pseudo-classes (``ClassRegistry.add_negatives``)
+        results = self._engine.detect(images, dset.prototypes, score_threshold=float(score_threshold))
+        return [self._detections(dset, d["boxes"].cpu().numpy(), d["scores"].cpu().numpy(), d["labels"].cpu().numpy())
+                for d in results]
 
 
 def open_detector(checkpoint: str | Path | None = None, preset: str | None = None, device: str = "cpu",

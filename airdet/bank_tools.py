@@ -59,12 +59,15 @@ def change_and_persist(det: Any, bank: str | Path | None, change) -> None:
     """Apply ``change()`` to ``det``'s classes, then ``persist_bank``; if the save fails every class is put back as
     it was (replaced classes included, in their order), so memory always agrees with the disk (the console and the
     ROS node change classes this way)."""
-    before = det.class_entries()
+    before = det.bank_state() if hasattr(det, "bank_state") else det.class_entries()
     change()
     try:
         persist_bank(det, bank)
     except BaseException:
-        det.replace_classes(before)
+        if hasattr(det, "bank_state"):
+            det.restore_bank_state(before)
+        else:  # a classical baseline: classes only
+            det.replace_classes(before)
         raise
 
 
@@ -72,6 +75,14 @@ def add_and_persist(det: Any, bank: str | Path | None, name: str, images: list, 
                     replace: bool = False) -> None:
     """``det.add_class`` then ``persist_bank``, all or nothing (``change_and_persist``)."""
     change_and_persist(det, bank, lambda: det.add_class(name, images, boxes, replace=replace))
+
+
+def add_negatives_and_persist(det: Any, bank: str | Path | None, name: str | None, images: list, boxes: list
+                              ) -> int:
+    """``det.add_negatives`` then ``persist_bank``, all or nothing; returns the negative count afterwards."""
+    out: list[int] = []
+    change_and_persist(det, bank, lambda: out.append(det.add_negatives(name, images, boxes)))
+    return out[0]
 
 
 def remove_and_persist(det: Any, bank: str | Path | None, name: str) -> None:
@@ -147,18 +158,20 @@ def add_from_coco(det: Any, coco_json: str | Path, images: str | Path | None = N
 def bank_entries(bank: str | Path) -> tuple[dict[str, Any], list[BankEntry]]:
     """(header, entries) of a bank file, without a model (its own fingerprint is taken as given)."""
     meta = ClassBank.read_metadata(bank)
-    return meta, ClassBank.read(bank, meta["model_fingerprint"], "cpu", meta["model_name"])
+    return meta, ClassBank.read(bank, meta["model_fingerprint"], None, meta["model_name"])
 
 
 def remove_from_bank(bank: str | Path, name: str) -> list[str]:
     """Remove one class from a bank file in place (atomically). Returns the classes left."""
-    meta, entries = bank_entries(bank)
+    meta = ClassBank.read_metadata(bank)
+    entries, shared = ClassBank.read_bank(bank, meta["model_fingerprint"], None, meta["model_name"])
     if name not in meta["names"]:
         raise KeyError(f"no class named {name!r} in {bank}; it has {meta['names']}")
     rest = ClassBank()
     for e in entries:
         if e.name != name:
-            rest.add(e.name, e.prototype, e.shots, supports=e.supports)
+            rest.add(e.name, e.prototype, e.shots, supports=e.supports, negatives=e.negatives)
+    rest.set_negatives(None, shared)
     if not len(rest):
         raise ValueError(f"{name!r} is the last class of {bank}; delete the file to remove them all")
     rest.save(bank, meta["model_fingerprint"], meta["model_name"])
@@ -197,5 +210,5 @@ def contact_sheet(entries: list[BankEntry], out: str | Path, thumb: int = 128, t
     return Path(out)
 
 
-__all__ = ["load_bank_into", "persist_bank", "add_and_persist", "remove_and_persist", "change_and_persist", "BankSaveError", "parse_box", "add_from_coco", "bank_entries", "remove_from_bank",
+__all__ = ["load_bank_into", "persist_bank", "add_and_persist", "add_negatives_and_persist", "remove_and_persist", "change_and_persist", "BankSaveError", "parse_box", "add_from_coco", "bank_entries", "remove_from_bank",
            "contact_sheet", "ClassBankError"]

@@ -14,16 +14,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from PIL import Image
 from safetensors import SafetensorError, safe_open
-from safetensors.torch import load as load_safetensors
-from safetensors.torch import save as save_safetensors
+from safetensors.numpy import load as load_safetensors
+from safetensors.numpy import save as save_safetensors
 
 from .images import atomic_write_bytes
 from .structures import ClassPrototypes, check_class_name
 
-FORMAT = "airdet-classes/1"
+FORMAT = "airdet-classes/2"  # 2: negatives; files of format 1 (no negatives) load as they are
+READABLE_FORMATS = ("airdet-classes/1", FORMAT)
+SHARED = "shared"  # the tensor-name key of the negatives that guard every class
 
 
 class ClassBankError(ValueError):
@@ -44,35 +45,106 @@ class SupportCrops:
 
 
 @dataclass
+class Negatives:
+    """Regions that look like a class but are not (``ClassRegistry.add_negatives``): each encoded alone, as a
+    one-shot prototype, and kept with its crop so that an operator can see what was marked.
+
+    Attributes:
+        prototypes: M one-shot encodings (ClassPrototypes with M rows).
+        crops: the M crops and boxes they were encoded from.
+    """
+
+    prototypes: ClassPrototypes
+    crops: SupportCrops
+
+    def __len__(self) -> int:
+        return len(self.prototypes)
+
+    def keep_last(self, m: int) -> Negatives:
+        """The newest ``m`` negatives (a full set drops its oldest first)."""
+        idx = list(range(max(len(self) - m, 0), len(self)))
+        return Negatives(self.prototypes.index(idx), SupportCrops(self.crops.crops[idx], self.crops.boxes[idx]))
+
+    @staticmethod
+    def cat(parts: list[Negatives]) -> Negatives:
+        return Negatives(ClassPrototypes.cat([n.prototypes for n in parts]),
+                         SupportCrops(np.concatenate([n.crops.crops for n in parts]),
+                                      np.concatenate([np.asarray(n.crops.boxes, np.float32) for n in parts])))
+
+
+@dataclass
 class BankEntry:
-    """One class of a bank: its prototype (or a baseline's encoding), shot count and optional support crops."""
+    """One class of a bank: its prototype (or a baseline's encoding), shot count, optional support crops, and the
+    negatives that guard it."""
 
     name: str
     prototype: Any
     shots: int
     supports: SupportCrops | None = None
+    negatives: Negatives | None = None
 
 
-def content_sha256(tensors: dict[str, torch.Tensor]) -> str:
+@dataclass
+class DetectionSet:
+    """What a detection run feeds the engine: the classes' prototypes followed by every negative as a pseudo-class.
+
+    Attributes:
+        names: the N class names (labels 0..N-1).
+        prototypes: N + M rows: the classes, then the negatives.
+        guards: [M] int64, the class each negative guards (-1: every class).
+    """
+
+    names: list[str]
+    prototypes: ClassPrototypes
+    guards: np.ndarray
+
+
+def as_array(t: Any) -> np.ndarray:
+    """A torch tensor or array -> a C-contiguous numpy array (bank files are written and read as numpy, so the
+    torch-free runtime reads and writes the same files)."""
+    if hasattr(t, "detach"):
+        t = t.detach().cpu().numpy()
+    return np.ascontiguousarray(t)
+
+
+def content_sha256(tensors: dict[str, Any]) -> str:
     """SHA-256 over every tensor's name, dtype, shape and bytes, in name order: what a bank file's header records,
-    so a changed byte anywhere in the tensors (not only a malformed file) is caught on load."""
+    so a changed byte anywhere in the tensors (not only a malformed file) is caught on load. The dtype is spelled
+    as torch spells it ("torch.float32"), as in the files written before the runtime read them with numpy."""
     h = hashlib.sha256()
     for k in sorted(tensors):
-        t = tensors[k].contiguous()
-        h.update(f"{k}:{t.dtype}:{tuple(t.shape)}:".encode())
-        h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+        t = as_array(tensors[k])
+        h.update(f"{k}:torch.{t.dtype}:{tuple(t.shape)}:".encode())
+        h.update(t.view(np.uint8).tobytes() if t.size else b"")
     return h.hexdigest()
 
 
-def _encode_jpeg(crop: np.ndarray) -> torch.Tensor:
+def _encode_jpeg(crop: np.ndarray) -> np.ndarray:
     buf = io.BytesIO()
     Image.fromarray(crop).save(buf, format="JPEG", quality=95)
-    return torch.frombuffer(bytearray(buf.getvalue()), dtype=torch.uint8)
+    return np.frombuffer(buf.getvalue(), dtype=np.uint8)
 
 
-def _decode_jpeg(data: torch.Tensor) -> np.ndarray:
-    with Image.open(io.BytesIO(data.numpy().tobytes())) as img:
+def _decode_jpeg(data: np.ndarray) -> np.ndarray:
+    with Image.open(io.BytesIO(data.tobytes())) as img:
         return np.asarray(img.convert("RGB"))
+
+
+def shots_to_keep(kernels: Any, num_old: int, max_shots: int) -> np.ndarray:
+    """Which of K shots a class keeps when it would exceed ``max_shots`` (``add_shots``' rule): kernels [K, C] (each
+    shot's res4 RPN kernel) of the old shots then the new ones -> sorted indices [max_shots]. Every new shot is
+    kept; old shots are dropped one at a time, each time the one whose mean cosine similarity to the other kept
+    shots is highest (a near-duplicate view adds least to the prototype)."""
+    k = as_array(kernels).astype(np.float64)
+    unit = k / np.maximum(np.linalg.norm(k, axis=1, keepdims=True), 1e-12)
+    sim = unit @ unit.T
+    keep = list(range(len(k)))
+    while len(keep) > max_shots:
+        sub = sim[np.ix_(keep, keep)]
+        mean_other = (sub.sum(1) - sub.diagonal()) / max(len(keep) - 1, 1)
+        old = [i for i, j in enumerate(keep) if j < num_old]
+        keep.pop(max(old, key=lambda i: float(mean_other[i])))
+    return np.asarray(keep, dtype=np.int64)
 
 
 class ClassBank:
@@ -85,7 +157,9 @@ class ClassBank:
     def __init__(self) -> None:
         self._lock = threading.RLock()
         self._items: dict[str, BankEntry] = {}
+        self._shared: Negatives | None = None
         self._snapshot: tuple[list[str], ClassPrototypes | None] | None = None
+        self._detection_set: DetectionSet | None = None
 
     @property
     def names(self) -> list[str]:
@@ -105,11 +179,51 @@ class ClassBank:
             raise ValueError(f"class {name!r} is already registered; pass replace=True to replace it")
 
     def add(self, name: str, prototype: Any, shots: int, replace: bool = False,
-            supports: SupportCrops | None = None) -> None:
+            supports: SupportCrops | None = None, negatives: Negatives | None = None) -> None:
         with self._lock:
             self.check_new(name, replace)
-            self._items[name] = BankEntry(name, prototype, shots, supports)
-            self._snapshot = None
+            self._items[name] = BankEntry(name, prototype, shots, supports, negatives)
+            self._changed()
+
+    def _changed(self) -> None:
+        self._snapshot = None
+        self._detection_set = None
+
+    @property
+    def shared_negatives(self) -> Negatives | None:
+        """The negatives that guard every class (None: none)."""
+        return self._shared
+
+    def set_negatives(self, name: str | None, negatives: Negatives | None) -> None:
+        """Replace the negatives of class ``name`` (None: the shared ones that guard every class)."""
+        with self._lock:
+            if name is None:
+                self._shared = negatives
+            else:
+                if name not in self._items:
+                    raise KeyError(f"no class named {name!r}; registered: {list(self._items)}")
+                e = self._items[name]
+                self._items[name] = BankEntry(e.name, e.prototype, e.shots, e.supports, negatives)
+            self._changed()
+
+    def detection_set(self) -> DetectionSet | None:
+        """The classes and every negative stacked for one engine run (None: no class), cached until a change."""
+        with self._lock:
+            if self._detection_set is None:
+                names, stacked = self.snapshot()
+                if stacked is None:
+                    return None
+                parts, guards = [stacked], []
+                for i, e in enumerate(self._items.values()):
+                    if e.negatives is not None and len(e.negatives):
+                        parts.append(e.negatives.prototypes)
+                        guards += [i] * len(e.negatives)
+                if self._shared is not None and len(self._shared):
+                    parts.append(self._shared.prototypes)
+                    guards += [-1] * len(self._shared)
+                self._detection_set = DetectionSet(list(names), ClassPrototypes.cat(parts) if guards else stacked,
+                                                   np.asarray(guards, dtype=np.int64))
+            return self._detection_set
 
     def items(self) -> list[tuple[str, Any, int]]:
         """A consistent copy of (name, prototype or encoding, shots), in registration order."""
@@ -126,7 +240,7 @@ class ClassBank:
             if name not in self._items:
                 raise KeyError(f"no class named {name!r}; registered: {list(self._items)}")
             del self._items[name]
-            self._snapshot = None
+            self._changed()
 
     def snapshot(self) -> tuple[list[str], ClassPrototypes | None]:
         """(names, prototypes stacked over classes), cached until the next change."""
@@ -142,17 +256,28 @@ class ClassBank:
         with self._lock:
             names, stacked = self.snapshot()
             entries = [self._items[n] for n in names]
+            shared = self._shared
         if stacked is None:
             raise ValueError("no classes registered: nothing to save")
-        tensors = {f"kernel.{k}": v.detach().cpu().contiguous() for k, v in stacked.rpn_kernels.items()}
-        tensors["roi"] = stacked.roi.detach().cpu().contiguous()
+        tensors = {f"kernel.{k}": as_array(v) for k, v in stacked.rpn_kernels.items()}
+        tensors["roi"] = as_array(stacked.roi)
         for i, e in enumerate(entries):
             if e.supports is not None:
                 for k, crop in enumerate(e.supports.crops):
                     tensors[f"support.{i}.{k}"] = _encode_jpeg(crop)
-                tensors[f"support_boxes.{i}"] = torch.from_numpy(np.asarray(e.supports.boxes, np.float32))
+                tensors[f"support_boxes.{i}"] = np.ascontiguousarray(e.supports.boxes, np.float32)
+        for key, neg in [*((str(i), e.negatives) for i, e in enumerate(entries)), (SHARED, shared)]:
+            if neg is not None and len(neg):
+                tensors.update({f"negative.{key}.kernel.{k}": as_array(v)
+                                for k, v in neg.prototypes.rpn_kernels.items()})
+                tensors[f"negative.{key}.roi"] = as_array(neg.prototypes.roi)
+                tensors[f"negative_boxes.{key}"] = np.ascontiguousarray(neg.crops.boxes, np.float32)
+                for j, crop in enumerate(neg.crops.crops):
+                    tensors[f"negative_crop.{key}.{j}"] = _encode_jpeg(crop)
+        counts = [len(e.negatives) if e.negatives is not None else 0 for e in entries]
         meta = {"format": FORMAT, "model_fingerprint": fingerprint, "model_name": model_name,
                 "names": json.dumps(names), "shots": json.dumps([e.shots for e in entries]),
+                "negatives": json.dumps(counts), "shared_negatives": str(len(shared) if shared is not None else 0),
                 "content_sha256": content_sha256(tensors)}
         atomic_write_bytes(path, save_safetensors(tensors, metadata=meta))
 
@@ -163,11 +288,11 @@ class ClassBank:
         if not path.is_file():
             raise FileNotFoundError(f"no class-bank file at {path}")
         try:
-            with safe_open(str(path), framework="pt") as f:
+            with safe_open(str(path), framework="numpy") as f:
                 meta = f.metadata() or {}
         except (SafetensorError, ValueError, OSError) as e:
             raise ClassBankError(f"{path} is not a readable class-bank file ({e})") from e
-        if meta.get("format") != FORMAT:
+        if meta.get("format") not in READABLE_FORMATS:
             raise ClassBankError(f"{path} is not an airdet class bank (format {meta.get('format')!r})")
         try:
             names, shots = json.loads(meta["names"]), json.loads(meta["shots"])
@@ -180,19 +305,38 @@ class ClassBank:
                 isinstance(s, int) and not isinstance(s, bool) and s >= 1 for s in shots):
             raise ClassBankError(f"{path}: need one positive shot count per class ({len(names)} classes), got "
                                  f"{shots!r}")
+        try:  # format 1 has no negatives
+            negatives = json.loads(meta.get("negatives", json.dumps([0] * len(names))))
+            shared = int(meta.get("shared_negatives", "0"))
+        except ValueError as e:
+            raise ClassBankError(f"{path}: the negative counts in its header are not numbers ({e})") from e
+        if (not isinstance(negatives, list) or len(negatives) != len(names) or shared < 0
+                or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in negatives)):
+            raise ClassBankError(f"{path}: need one negative count >= 0 per class ({len(names)} classes), got "
+                                 f"{negatives!r} (shared {shared})")
         return {"format": meta["format"], "model_fingerprint": meta.get("model_fingerprint", ""),
                 "model_name": meta.get("model_name", ""), "names": names, "shots": shots,
-                "content_sha256": meta.get("content_sha256")}
+                "negatives": negatives, "shared_negatives": shared, "content_sha256": meta.get("content_sha256")}
 
     @staticmethod
-    def read(path: str | Path, fingerprint: str, device: torch.device | str = "cpu", model_name: str = "",
+    def read(path: str | Path, fingerprint: str, device: Any = None, model_name: str = "",
              layout: dict[str, tuple[int, ...]] | None = None) -> list[BankEntry]:
-        """Read a class-bank file, refusing one made by a different model or whose contents disagree.
+        """The classes of a bank file (``read_bank`` without the shared negatives)."""
+        return ClassBank.read_bank(path, fingerprint, device, model_name, layout)[0]
+
+    @staticmethod
+    def read_bank(path: str | Path, fingerprint: str, device: Any = None, model_name: str = "",
+                  layout: dict[str, tuple[int, ...]] | None = None) -> tuple[list[BankEntry], Negatives | None]:
+        """Read a class-bank file, refusing one made by a different model or whose contents disagree: (its classes,
+        the negatives that guard every class or None).
 
         Everything is checked before anything is returned: the header (names: distinct non-empty strings, one per
         prototype row; one positive shot count per class; the model's fingerprint), every tensor's name, kind and
         shape (``layout``: tensor name -> the shape of one class's row, from the model), no missing or extra
-        tensor, finite values, and the stored support crops (K JPEGs and a [K, 4] box array per class).
+        tensor, finite values, the stored support crops (K JPEGs and a [K, 4] box array per class), and each set of
+        negatives (one row per negative in every prototype tensor, of the classes' layout, with its crops).
+        The prototypes come as numpy arrays with ``device`` None, else as torch tensors on it. Files of format 1
+        (before negatives) load as they are.
 
         Raises:
             FileNotFoundError: no such file.
@@ -217,11 +361,11 @@ class ClassBank:
         roi = tensors.get("roi")
         n = len(names)
         for key, t in [("roi", roi), *((f"kernel.{k}", v) for k, v in kernels.items())]:
-            if t is None or not t.is_floating_point() or t.dim() < 2 or t.shape[0] != n:
+            if t is None or not np.issubdtype(t.dtype, np.floating) or t.ndim < 2 or t.shape[0] != n:
                 what = "missing" if t is None else f"{t.dtype} of shape {tuple(t.shape)}"
                 raise ClassBankError(f"{path}: tensor {key!r} should be floats with one row per class ({n}), got "
                                      f"{what}")
-            if not torch.isfinite(t).all():
+            if not np.isfinite(t).all():
                 raise ClassBankError(f"{path}: tensor {key!r} holds non-finite values")
         if not kernels:
             raise ClassBankError(f"{path}: no RPN kernels (kernel.*) in the file")
@@ -238,28 +382,61 @@ class ClassBank:
         for i, k in enumerate(shots):
             if f"support_boxes.{i}" in tensors:
                 allowed |= {f"support_boxes.{i}", *(f"support.{i}.{j}" for j in range(k))}
+        counts = {**{str(i): c for i, c in enumerate(meta["negatives"])}, SHARED: meta["shared_negatives"]}
+        negatives: dict[str, Negatives] = {}
+        for key, m in counts.items():
+            if not m:
+                continue
+            names_of = {"roi": f"negative.{key}.roi", **{f"kernel.{k}": f"negative.{key}.kernel.{k}" for k in kernels}}
+            rows = {}
+            for what, tname in names_of.items():
+                t = tensors.get(tname)
+                want = (m, *(roi.shape[1:] if what == "roi" else kernels[what.split(".", 1)[1]].shape[1:]))
+                if t is None or not np.issubdtype(t.dtype, np.floating) or tuple(t.shape) != want \
+                        or not np.isfinite(t).all():
+                    got = "missing" if t is None else f"{t.dtype} {tuple(t.shape)}"
+                    raise ClassBankError(f"{path}: tensor {tname!r} should be {want} finite floats (its header "
+                                         f"counts {m} negatives), got {got}")
+                rows[what] = t
+            boxes = tensors.get(f"negative_boxes.{key}")
+            try:
+                if boxes is None or boxes.shape != (m, 4) or not np.isfinite(boxes).all():
+                    raise ValueError(f"negative_boxes.{key} should be {m}x4 finite floats")
+                crops = np.stack([_decode_jpeg(tensors[f"negative_crop.{key}.{j}"]) for j in range(m)])
+            except (KeyError, OSError, ValueError, TypeError, RuntimeError, AttributeError) as e:
+                raise ClassBankError(f"{path}: the negative crops of {key} are damaged ({e})") from e
+            protos = ClassPrototypes({k.split(".", 1)[1]: v for k, v in rows.items() if k != "roi"}, rows["roi"])
+            negatives[key] = Negatives(protos.torch(device) if device is not None else protos,
+                                       SupportCrops(crops, boxes))
+            allowed |= {*names_of.values(), f"negative_boxes.{key}", *(f"negative_crop.{key}.{j}" for j in range(m))}
         extra = sorted(set(tensors) - allowed)
         if extra:
-            raise ClassBankError(f"{path}: unexpected tensors {extra[:5]} (a bank holds kernel.*, roi and the support "
-                                 "crops of its classes)")
-        stacked = ClassPrototypes({k: v.to(device) for k, v in kernels.items()}, roi.to(device))
+            raise ClassBankError(f"{path}: unexpected tensors {extra[:5]} (a bank holds kernel.*, roi, the support "
+                                 "crops of its classes and their negatives)")
+        stacked = ClassPrototypes(kernels, roi)
+        if device is not None:
+            stacked = stacked.torch(device)
         entries = []
         for i, (name, k) in enumerate(zip(names, shots)):
             supports = None
             if f"support_boxes.{i}" in tensors:
                 boxes = tensors[f"support_boxes.{i}"]
                 try:
-                    if boxes.shape != (k, 4) or not boxes.is_floating_point() or not torch.isfinite(boxes).all():
+                    if (boxes.shape != (k, 4) or not np.issubdtype(boxes.dtype, np.floating)
+                            or not np.isfinite(boxes).all()):
                         raise ValueError(f"support_boxes.{i} should be {k}x4 finite floats, got {boxes.dtype} "
                                          f"{tuple(boxes.shape)}")
                     crops = np.stack([_decode_jpeg(tensors[f"support.{i}.{j}"]) for j in range(k)])
                 except (KeyError, OSError, ValueError, TypeError, RuntimeError) as e:
                     raise ClassBankError(f"{path}: the support crops of class {name!r} are damaged ({e})") from e
-                supports = SupportCrops(crops, boxes.numpy())
-            entries.append(BankEntry(name, stacked.index([i]), k, supports))
-        return entries
+                supports = SupportCrops(crops, boxes)
+            entries.append(BankEntry(name, stacked.index([i]), k, supports, negatives.get(str(i))))
+        return entries, negatives.get(SHARED)
 
-    def replace_all(self, entries: list[BankEntry]) -> None:
+    def replace_all(self, entries: list[BankEntry], shared: Negatives | None | str = "keep") -> None:
+        """Make ``entries`` the classes (and ``shared`` the shared negatives, unless "keep")."""
         with self._lock:
             self._items = {e.name: e for e in entries}
-            self._snapshot = None
+            if not isinstance(shared, str):
+                self._shared = shared
+            self._changed()

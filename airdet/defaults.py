@@ -13,3 +13,12 @@ EVAL_SCORE_THRESHOLD = 0.05
 # The most shots a class keeps when shots are appended to it (Detector.add_shots): GLR weighs every shot, and a
 # prototype of more views costs nothing at detection, but each encoding runs the backbone on all of them.
 MAX_SHOTS = 10
+
+# Negatives (ClassRegistry.add_negatives): the most a class (or the shared set) keeps, the newest kept; a detection
+# goes when a negative that guards its class detects a box overlapping it at least this much with a higher score.
+MAX_NEGATIVES = 10
+NEGATIVE_IOU = 0.5
+# A negative this like one of the class's own shots (cosine of their res4 support kernels) is refused: marking the
+# class's own example wrong would suppress the class (an operator's slip, not a look-alike).
+NEGATIVE_SAME_AS_SHOT = 0.995
+NEGATIVE_SAME_PIXELS = 4.0  # or the same support crop: mean absolute difference in levels (a bank's JPEG moves ~1-2)

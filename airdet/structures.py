@@ -5,9 +5,14 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from typing import TYPE_CHECKING, Union
+
 import numpy as np
-import torch
-from torch import Tensor
+
+if TYPE_CHECKING:  # torch is imported where a method needs it: the ONNX runtime install has none
+    from torch import Tensor
+
+Array = Union["Tensor", np.ndarray]
 
 
 @dataclass
@@ -42,19 +47,27 @@ class Detections:
 class ClassPrototypes:
     """Encoded supports of N classes, the only per-class state the model needs at inference.
 
+    The tensors are torch tensors in the PyTorch engines and numpy arrays in the torch-free ONNX runtime
+    (``airdet.runtime.onnx_detector``); ``index`` and ``cat`` serve both, ``to`` and ``detach`` torch only.
+
     Attributes:
         rpn_kernels: level name -> [N, C_l], the support vector of each class for SCS (or A-RPN's res4 attention).
         roi: [N, C5, a, a] the aggregated prototype (GLR or mean) used by the relation head and PRE.
     """
 
-    rpn_kernels: dict[str, Tensor]
-    roi: Tensor
+    rpn_kernels: dict[str, Array]
+    roi: Array
 
     def __len__(self) -> int:
         return self.roi.shape[0]
 
-    def index(self, idx: Tensor | list[int]) -> ClassPrototypes:
-        idx = torch.as_tensor(idx, dtype=torch.long, device=self.roi.device)
+    def index(self, idx: Array | list[int]) -> ClassPrototypes:
+        if isinstance(self.roi, np.ndarray):
+            idx = np.asarray(idx, dtype=np.int64)
+        else:
+            import torch
+
+            idx = torch.as_tensor(idx, dtype=torch.long, device=self.roi.device)
         return ClassPrototypes({k: v[idx] for k, v in self.rpn_kernels.items()}, self.roi[idx])
 
     def to(self, device: torch.device | str) -> ClassPrototypes:
@@ -68,8 +81,28 @@ class ClassPrototypes:
         if not items:
             raise ValueError("cannot concatenate an empty list of prototypes")
         keys = items[0].rpn_kernels.keys()
-        return ClassPrototypes({k: torch.cat([p.rpn_kernels[k] for p in items]) for k in keys},
-                               torch.cat([p.roi for p in items]))
+        if isinstance(items[0].roi, np.ndarray):
+            cat = np.concatenate
+        else:
+            import torch
+
+            cat = torch.cat
+        return ClassPrototypes({k: cat([p.rpn_kernels[k] for p in items]) for k in keys},
+                               cat([p.roi for p in items]))
+
+    def numpy(self) -> ClassPrototypes:
+        """The same prototypes as float32 numpy arrays (a bank file's and the ONNX graphs' form)."""
+        def arr(v: Array) -> np.ndarray:
+            return v if isinstance(v, np.ndarray) else v.detach().float().cpu().numpy()
+        return ClassPrototypes({k: arr(v) for k, v in self.rpn_kernels.items()}, arr(self.roi))
+
+    def torch(self, device: object = "cpu") -> ClassPrototypes:
+        """The same prototypes as torch tensors on ``device``."""
+        import torch
+
+        def ten(v: Array) -> Tensor:
+            return (torch.from_numpy(np.ascontiguousarray(v)) if isinstance(v, np.ndarray) else v).to(device)
+        return ClassPrototypes({k: ten(v) for k, v in self.rpn_kernels.items()}, ten(self.roi))
 
 
 def check_box(box: Sequence[float], height: int, width: int, what: str) -> np.ndarray:

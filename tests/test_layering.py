@@ -81,3 +81,43 @@ def test_leaves_import_nothing_of_the_package_and_nothing_imports_the_root():
         assert MODULES[leaf] == set(), f"{leaf} imports {MODULES[leaf]}"
     rooted = sorted(n for n, t in MODULES.items() if "airdet" in t and n != "airdet")
     assert not rooted, f"{rooted} import the package root (an arrow that runs up): import the defining module"
+
+
+def top_level_imports(path: Path) -> tuple[set[str], set[str]]:
+    """(third-party top-level modules, airdet modules) that ``path`` imports at module level: not inside functions
+    or ``if TYPE_CHECKING``, where the runtime install never runs them."""
+    name = module_name(path)
+    package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    outside, ours = set(), set()
+    for node in ast.parse(path.read_text(), str(path)).body:
+        if isinstance(node, ast.Import):
+            outside |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level:
+            base = package.split(".")[: len(package.split(".")) - node.level + 1]
+            target = ".".join(base + ([node.module] if node.module else []))
+            ours |= {target} | {f"{target}.{a.name}" for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            outside.add(node.module.split(".")[0])
+    return outside - {"airdet"}, {t for t in ours if t in MODULES}
+
+
+def test_the_torch_free_runtime_imports_no_torch_at_module_level():
+    # everything OnnxDetector and `airdet detect --onnx-dir` load, followed through the package's own imports;
+    # tests/runtime/test_torch_free.py runs them in a venv without torch
+    roots = ["airdet.runtime.onnx_detector", "airdet.cli", "airdet.cli.detect", "airdet.cli.classes", "airdet.stream",
+             "airdet.sources", "airdet.sinks", "airdet.bank_tools"]
+    seen, todo = set(), list(roots)
+    while todo:
+        name = todo.pop()
+        if name in seen or name not in MODULES:
+            continue
+        seen.add(name)
+        path = PACKAGE.parent / (name.replace(".", "/") + ".py")
+        if not path.is_file():
+            path = PACKAGE.parent / name.replace(".", "/") / "__init__.py"
+        outside, ours = top_level_imports(path)
+        heavy = outside & {"torch", "torchvision", "pycocotools", "matplotlib", "tensorboard"}
+        assert not heavy, f"{name} imports {sorted(heavy)} at module level: the runtime install has none"
+        # a package's __init__ runs before any of its modules
+        todo += [t for t in ours if t != name] + [name.rsplit(".", 1)[0]]
+    assert "airdet.registry" in seen and "airdet.class_bank" in seen

@@ -6,13 +6,14 @@ import argparse
 from pathlib import Path
 
 from ..defaults import MAX_SHOTS
-from .options import add_model_options, add_progress, open_model, positive_int
+from .options import add_model_options, add_onnx_dir, add_progress, open_model, positive_int
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("classes", help="class banks: add classes from a few boxes or a COCO file, list, remove, "
                                        "show their support crops")
-    cls = p.add_subparsers(dest="classes_command", required=True, metavar="{add,add-shots,list,remove,show}")
+    cls = p.add_subparsers(dest="classes_command", required=True,
+                           metavar="{add,add-shots,add-negatives,list,remove,show}")
     c = cls.add_parser("add", help="add a class from K (image, box) shots, or every category of a COCO file")
     c.add_argument("name", nargs="?", help="the class name (not with --from-coco)")
     c.add_argument("--image", action="append", help="a support image (repeat for more shots)")
@@ -22,6 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--shots", type=positive_int, default=5, help="boxes per category with --from-coco")
     c.add_argument("--bank", required=True, help="the bank file (created if missing), e.g. site.classes")
     add_model_options(c)
+    add_onnx_dir(c)
     c.add_argument("--replace", action="store_true", help="replace a class of the same name")
     add_progress(c)
     c.set_defaults(func=add)
@@ -34,7 +36,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--bank", required=True, help="the bank file")
     c.add_argument("--max-shots", type=positive_int, default=MAX_SHOTS, help="the most shots the class keeps")
     add_model_options(c)
+    add_onnx_dir(c)
     c.set_defaults(func=add_shots)
+    c = cls.add_parser("add-negatives", help="mark (image, box) regions that look like a class but are not: "
+                                             "detections more like one of them than like the class are dropped")
+    c.add_argument("name", nargs="?", help="a class of the bank (omit with --all)")
+    c.add_argument("--all", action="store_true", help="background that guards every class, later ones included")
+    c.add_argument("--image", action="append", required=True, help="an image (repeat for more regions)")
+    c.add_argument("--box", action="append", required=True, help="its box X1,Y1,X2,Y2 in pixels (one per --image)")
+    c.add_argument("--bank", required=True, help="the bank file")
+    add_model_options(c)
+    add_onnx_dir(c)
+    c.set_defaults(func=add_negatives)
     c = cls.add_parser("list", help="the classes of a bank and the model that made it")
     c.add_argument("--bank", required=True)
     c.set_defaults(func=list_)
@@ -100,15 +113,39 @@ def add_shots(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_negatives(args: argparse.Namespace) -> int:
+    from ..bank_tools import load_bank_into, parse_box
+
+    if bool(args.name) == args.all:
+        raise ValueError("give a class NAME, or --all for negatives that guard every class")
+    if len(args.image) != len(args.box):
+        raise ValueError(f"give one --box per --image (got {len(args.image)} images and {len(args.box)} boxes)")
+    if not Path(args.bank).is_file():
+        raise ValueError(f"--bank {args.bank}: no such bank file (create it with `airdet classes add`)")
+    det = open_model(args, engine=False)
+    load_bank_into(det, args.bank)
+    if args.name and args.name not in det.classes:
+        raise ValueError(f"{args.bank} has no class {args.name!r}; its classes: {', '.join(det.classes)}")
+    count = det.add_negatives(args.name, args.image, [parse_box(b) for b in args.box])
+    det.save_classes(args.bank)
+    whose = repr(args.name) if args.name else "every class"
+    print(f"{whose}: {count} negative{'s' if count != 1 else ''} (added {len(args.image)}); {args.bank}: "
+          f"{_classes(len(det.classes))}")
+    return 0
+
+
 def list_(args: argparse.Namespace) -> int:
     from ..class_bank import ClassBank
 
     meta = ClassBank.read_metadata(args.bank)
     print(f"{args.bank}: {_classes(len(meta['names']))}, model {meta['model_name'] or '?'} "
           f"(fingerprint {meta['model_fingerprint']})")
-    for name, k in zip(meta["names"], meta["shots"]):
+    for name, k, m in zip(meta["names"], meta["shots"], meta["negatives"]):
         # a bank written elsewhere may hold any string: escapes are shown, never sent to the terminal
-        print(f"  {name if name.isprintable() else ascii(name)}  ({_shots(k)})")
+        neg = f", {m} negative{'s' if m != 1 else ''}" if m else ""
+        print(f"  {name if name.isprintable() else ascii(name)}  ({_shots(k)}{neg})")
+    if meta["shared_negatives"]:
+        print(f"  negatives guarding every class: {meta['shared_negatives']}")
     return 0
 
 

@@ -10,10 +10,10 @@ from .options import add_model_options, open_model, positive_int
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("export-onnx", help="a model -> two ONNX graphs (query image; classes as inputs) for --engine "
-                                           "onnxruntime")
+    p = sub.add_parser("export-onnx", help="a model -> ONNX graphs (query image; classes as inputs; supports) for "
+                                           "--engine onnxruntime and the torch-free runtime")
     add_model_options(p, device=False)
-    p.add_argument("--out", required=True, help="output folder (query.onnx, classes.onnx, manifest.json)")
+    p.add_argument("--out", required=True, help="output folder (query.onnx, classes.onnx, supports.onnx, manifest.json)")
     p.add_argument("--int8", metavar="IMAGES",
                    help="quantise the query graph to int8 (QDQ, per-channel weights), calibrated on the images in "
                         "this folder (recursive): frames like the robot's, never a test set")
@@ -50,14 +50,14 @@ def export_onnx(args: argparse.Namespace) -> int:
             raise ValueError(f"--int8 {folder}: no .jpg / .png / .bmp image in it")
         files = files[:: max(1, len(files) // args.calibration_images)][: args.calibration_images]
         print(f"calibrating the int8 query graph on {len(files)} images of {folder}")
-        manifest = quantize_engine(det.model, args.out, files)
+        manifest = quantize_engine(det.model, args.out, files, support_crop=(det.support_size, det.support_context))
     else:
-        manifest = export(det.model, args.out)
+        manifest = export(det.model, args.out, support_crop=(det.support_size, det.support_context))
     for name, rec in manifest["files"].items():
         print(f"wrote {Path(args.out) / name} ({rec['bytes'] / 2**20:.1f} MiB)")
     print(json.dumps({k: manifest[k] for k in ("fingerprint", "opset")}))
-    print(f"use it: airdet detect --engine onnxruntime --onnx-dir {args.out} --bank BANK --source SRC "
-          f"(the bank's classes are fed at run time; adding one needs no re-export)")
+    print(f"use it: airdet detect --onnx-dir {args.out} --bank BANK --source SRC (the bank's classes are fed at "
+          f"run time; adding one needs no re-export; on a machine without torch: pip install 'airdet[runtime]')")
     return 0
 
 

@@ -82,11 +82,18 @@ def add_model_options(p: argparse.ArgumentParser, device: bool = True, preset: b
 
 def add_engine_options(p: argparse.ArgumentParser, what: str = "detection") -> None:
     """``--engine`` and ``--onnx-dir``, the same for every command that detects (``Detector``'s arguments)."""
-    p.add_argument("--engine", choices=("torch", "torch-compile", "onnxruntime"), default="torch",
+    p.add_argument("--engine", choices=("torch", "torch-compile", "onnxruntime"), default=None,
                    help=f"what runs {what}: PyTorch, PyTorch with a compiled backbone (the first frame compiles, "
-                        "~1.5 min), or ONNX Runtime (CPU; pip install 'airdet[onnx]')")
-    p.add_argument("--onnx-dir", help="the --engine onnxruntime graphs (airdet export-onnx); default: exported once "
-                                      "into ~/.cache/airdet/onnx/")
+                        "~1.5 min), or ONNX Runtime (CPU; pip install 'airdet[onnx]') (default: torch; onnxruntime "
+                        "with --onnx-dir)")
+    add_onnx_dir(p)
+
+
+def add_onnx_dir(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--onnx-dir", help="graphs written by airdet export-onnx. Alone (no --checkpoint / --preset), "
+                                      "ONNX Runtime runs them without torch (pip install 'airdet[runtime]'); with "
+                                      "--engine onnxruntime and no folder, the model is exported once into "
+                                      "~/.cache/airdet/onnx/")
 
 
 def add_score_threshold(p: argparse.ArgumentParser, help: str, default: float = SCORE_THRESHOLD,
@@ -105,16 +112,35 @@ def set_threads(n: int) -> None:
     """Use n CPU threads: the environment for OpenMP / MKL pools not yet started, and torch's own setting."""
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = str(n)
-    import torch
-
+    try:
+        import torch
+    except ImportError:  # the torch-free runtime: ONNX Runtime reads OMP_NUM_THREADS
+        return
     torch.set_num_threads(n)
 
 
 def open_model(args: argparse.Namespace, overrides: list[str] | None = None, engine: bool = True) -> Any:
-    """The detector the model options name (``airdet.api.open_detector``)."""
-    from ..api import open_detector
+    """The detector the model options name: ``--onnx-dir`` alone is the torch-free ``OnnxDetector`` over those
+    graphs; anything else ``airdet.api.open_detector`` (``engine=False``: the torch engine)."""
+    onnx_dir = getattr(args, "onnx_dir", None)
+    name = getattr(args, "engine", None)
+    if onnx_dir and not args.checkpoint and not getattr(args, "preset", None) and name in (None, "onnxruntime"):
+        if args.model_overrides or overrides:
+            raise ValueError("--set does not apply to exported graphs (their inference settings are baked in): "
+                             "export again with the setting (airdet export-onnx --set KEY=VALUE --out DIR)")
+        if getattr(args, "device", "cpu") != "cpu":
+            raise ValueError("--onnx-dir runs on the CPU (ONNX Runtime); drop --device")
+        from ..runtime.onnx_detector import OnnxDetector
 
+        return OnnxDetector(onnx_dir)
+    try:
+        from ..api import open_detector
+    except ImportError as e:
+        if getattr(e, "name", None) in ("torch", "torchvision"):
+            raise ImportError("this command needs torch (pip install 'airdet[torch]'); without torch, run exported "
+                              "graphs: --onnx-dir DIR (airdet export-onnx on a machine with torch)") from e
+        raise
+    name = name or ("onnxruntime" if onnx_dir else "torch")
     return open_detector(args.checkpoint, getattr(args, "preset", None), getattr(args, "device", "cpu"),
-                         getattr(args, "engine", "torch") if engine else "torch",
-                         getattr(args, "onnx_dir", None) if engine else None,
+                         name if engine else "torch", onnx_dir if engine else None,
                          overrides=[*args.model_overrides, *(overrides or [])] or None)

@@ -63,7 +63,7 @@ def shot_kernels(feats: dict[str, Tensor], boxes: Tensor, levels: tuple[str, ...
     rois = torch.cat([idx, boxes.reshape(-1, 4)], dim=1)
     s = pooler_size
     return {level: roi_align_c4(feats[level], rois, (s, s), 1.0 / STRIDES[level])
-            .mean(dim=(2, 3)).unflatten(0, (n, k)) for level in levels}
+            .mean(dim=(2, 3)).unflatten(0, (n, -1)) for level in levels}
 
 
 class AirDet(nn.Module):
@@ -230,7 +230,8 @@ class AirDet(nn.Module):
         rois = torch.cat([idx, boxes.reshape(-1, 4)], dim=1)
         with torch.no_grad() if self.roi_pooling == "shared" and not support_res5_grad else contextlib.nullcontext():
             source = self.roi_source(res4)
-        shots = self.pool(source, rois).unflatten(0, (n, k))  # [N, K, C5, a, a]
+        # [N, K, C5, a, a]; K as -1: a trace keeps it dynamic (the support graph takes any number of shots)
+        shots = self.pool(source, rois).unflatten(0, (n, -1))
         # the mean over shots of each shot's kernel (reference notes)
         return ClassPrototypes({lv: kv.mean(dim=1) for lv, kv in kernels.items()}, self.aggregator(shots))
 

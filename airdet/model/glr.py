@@ -52,11 +52,11 @@ class ShotsAggregator(nn.Module):
 
     def shot_weights(self, shots: Tensor) -> Tensor:
         """Confidence maps M: [N, K, C, h, w] -> [N, K, 1, h, w], summing to 1 over K."""
-        n, k, c, h, w = shots.shape
-        x = self.conv(shots.flatten(0, 1)).unflatten(0, (n, k))  # [N, K, C', h, w]
+        n = shots.shape[0]  # K as -1 below: a trace keeps it dynamic (the support graph takes any number of shots)
+        x = self.conv(shots.flatten(0, 1)).unflatten(0, (n, -1))  # [N, K, C', h, w]
         mean = x.mean(dim=1, keepdim=True).expand_as(x)
         f = self.relation(x.flatten(0, 1), mean.flatten(0, 1))  # [N*K, C_r, h, w]
-        logits = self.mlp(f).unflatten(0, (n, k))  # [N, K, 1, h, w]
+        logits = self.mlp(f).unflatten(0, (n, -1))  # [N, K, 1, h, w]
         if self.logit_relu:
             logits = torch.relu(logits)
         return torch.softmax(logits, dim=1)

@@ -19,7 +19,7 @@ import numpy as np
 from ..defaults import SCORE_THRESHOLD
 from ..slot import FrameSlot
 from ..api import Detector
-from ..bank_tools import add_and_persist, change_and_persist, remove_and_persist
+from ..bank_tools import add_negatives_and_persist, add_and_persist, change_and_persist, remove_and_persist
 from ..images import load_image
 from ..structures import Detections
 from ..visualize import draw_detections
@@ -108,6 +108,13 @@ class DetectorNode:
         with self._model:
             change_and_persist(self.detector, self.bank, lambda: self.detector.add_shots(name, images, boxes))
         return next(e.shots for e in self.detector.class_entries() if e.name == name)
+
+    def add_negatives(self, name: str | None, boxes: list[list[float]], images: list[Any] | None = None) -> int:
+        """Negatives for class ``name`` (None: every class; ``Detector.add_negatives``), from boxes on ``images``
+        or on the last received frame; saved before returning (all or nothing). Returns the negative count."""
+        images = self._shot_images(name or "negatives", boxes, images)
+        with self._model:
+            return add_negatives_and_persist(self.detector, self.bank, name, images, boxes)
 
     def _shot_images(self, name: str, boxes: list[list[float]], images: list[Any] | None) -> list[np.ndarray]:
         """The decoded image of each box: ``images`` (paths or arrays), or the last received frame for every box."""

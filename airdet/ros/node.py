@@ -7,6 +7,9 @@ is needed), ``~image_annotated`` (sensor_msgs/Image rgb8), ``~diagnostics`` (std
   each box is on the last received frame), "replace": false}``
 - ``~add_shots``: ``{"name": "helmet", "boxes": [...], "images": [...] (optional, as for add_class)}``: more shots
   for a registered class (at most 10 kept; the earlier shot most like the others goes first)
+- ``~add_negatives``: ``{"name": "helmet" or null, "boxes": [...], "images": [...] (optional)}``: regions that look
+  like the class but are not (null: background that guards every class); detections more like one of them than
+  like their class are dropped from then on
 - ``~remove_class``: ``{"name": "helmet"}``
 
 Each command's outcome goes to ``~events`` (JSON ``{"ok": true|false, "command", "name", "classes"|"error"}``).
@@ -99,13 +102,17 @@ def main() -> None:
         def handle(msg: String) -> None:
             try:
                 req = json.loads(msg.data)
-                if not isinstance(req, dict) or not isinstance(req.get("name"), str):
+                if not isinstance(req, dict) or not (isinstance(req.get("name"), str) or (
+                        kind == "add_negatives" and "name" in req and req["name"] is None)):
                     raise ValueError('expected JSON {"name": ..., ...}')
                 if kind == "add_class":
                     classes = core.add_class(req["name"], req.get("boxes") or [], req.get("images"),
                                              bool(req.get("replace", False)))
                 elif kind == "add_shots":
                     core.add_shots(req["name"], req.get("boxes") or [], req.get("images"))
+                    classes = core.classes()
+                elif kind == "add_negatives":
+                    core.add_negatives(req["name"], req.get("boxes") or [], req.get("images"))
                     classes = core.classes()
                 else:
                     classes = core.remove_class(req["name"])
@@ -120,6 +127,7 @@ def main() -> None:
     rospy.Subscriber(topic, CompressedImage if compressed else Image, on_image, queue_size=1, buff_size=2**24)
     rospy.Subscriber("~add_class", String, command("add_class"), queue_size=10)
     rospy.Subscriber("~add_shots", String, command("add_shots"), queue_size=10)
+    rospy.Subscriber("~add_negatives", String, command("add_negatives"), queue_size=10)
     rospy.Subscriber("~remove_class", String, command("remove_class"), queue_size=10)
     rospy.Timer(rospy.Duration(1.0), lambda _: pub_diag.publish(String(json.dumps(core.diagnostics()))))
     rospy.loginfo(f"airdet: {len(core.classes())} classes, listening on {topic}")

@@ -65,7 +65,8 @@ def default_onnx_dir(model: AirDet) -> Path:
     return Path.home() / ".cache" / "airdet" / "onnx" / f"{model_fingerprint(model)}-{settings}"
 
 
-def open_engine(name: str, model: AirDet, onnx_dir: str | Path | None = None) -> Engine:
+def open_engine(name: str, model: AirDet, onnx_dir: str | Path | None = None,
+                support_crop: tuple[int, int] = (320, 16)) -> Engine:
     """The engine ``name`` for ``model``.
 
     Args:
@@ -74,6 +75,7 @@ def open_engine(name: str, model: AirDet, onnx_dir: str | Path | None = None) ->
         model: the model, in eval mode.
         onnx_dir: with "onnxruntime", the folder ``airdet export-onnx`` wrote; None exports once into
             ``default_onnx_dir(model)`` and reuses it while it is intact and traced from this package's code.
+        support_crop: (side, context) of the support crops, recorded in an export (``export_onnx``).
 
     Raises:
         ValueError: an unknown name, ``onnx_dir`` with another engine, or "onnxruntime" off the CPU.
@@ -104,5 +106,5 @@ def open_engine(name: str, model: AirDet, onnx_dir: str | Path | None = None) ->
         except OnnxEngineError:
             stale = True
         if stale:
-            export_onnx(model, onnx_dir)
+            export_onnx(model, onnx_dir, support_crop=support_crop)
     return OnnxRuntimeEngine(model, onnx_dir)

@@ -1,8 +1,9 @@
-"""The two halves of AirDet's inference as export-friendly modules: what depends on the query image only, and what
-depends on the image *and* the registered classes.
+"""AirDet's inference as export-friendly modules: what depends on the query image only, what depends on the image
+*and* the registered classes, and what turns a class's support crops into its prototype.
 
 ``QueryGraph`` runs once per frame whatever the classes; ``ClassGraph`` takes the class bank's prototype tensors as
-inputs, with a dynamic class axis, so adding or removing a class never re-exports anything. Both compose the
+inputs, with a dynamic class axis, so adding or removing a class never re-exports anything; ``SupportGraph``
+encodes one class's shots (K dynamic), so that registering a class needs no torch. All compose the
 model's own inference stages (``AirDet.query_features`` .. ``RelationROIHeads.postprocess``, written with tensor
 operations alone so that a trace keeps them); nothing of the pipeline is restated here, so the exported engine
 gives the PyTorch engine's detections.
@@ -75,3 +76,28 @@ class ClassGraph(nn.Module):
                                                 ClassPrototypes(dict(zip(self.levels, kernels)), prototypes),
                                                 query_index, score_threshold, chunked=False)
         return boxes, scores, branch
+
+
+def support_output_names(model: AirDet) -> list[str]:
+    """Names of ``SupportGraph``'s outputs: ``class_input_names`` (one class's row of each), then ``shot_kernels``."""
+    return [*class_input_names(model), "shot_kernels"]
+
+
+class SupportGraph(nn.Module):
+    """One class's K support crops -> its prototype (``AirDet.encode_supports`` for N = 1, K dynamic).
+
+    Inputs: ``crops`` [K, 3, S, S] RGB in [0, 1], ``boxes`` [K, 4] XYXY in crop pixels. Outputs: the class's row of
+    each ``ClassGraph`` prototype input (``kernel_<level>`` [1, C_level], ``prototypes`` [1, C5, a, a]) and
+    ``shot_kernels`` [K, C4], each shot's res4 RPN kernel (what ``add_shots``' rule compares).
+    """
+
+    def __init__(self, model: AirDet) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, crops: Tensor, boxes: Tensor) -> tuple[Tensor, ...]:
+        m = self.model
+        feats = m.backbone(m.transform.normalize(crops))
+        kernels = m.support_kernels(feats, boxes[None])
+        p = m.encode_support_features(kernels, feats["res4"], boxes[None])
+        return (*[p.rpn_kernels[lv] for lv in m.fusion.levels], p.roi, kernels["res4"][0])

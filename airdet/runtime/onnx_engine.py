@@ -6,8 +6,9 @@
 
 ``query.onnx``: the normalised, padded query [1, 3, H, W] (H, W dynamic) -> the fusion's maps and the ROI source.
 ``classes.onnx``: those maps, the resized image size, the prototypes (N dynamic) and the score threshold -> boxes,
-scores, labels. The image resizing and normalisation stay in PyTorch (``ImageTransform``), so both engines see
-the same input tensors.
+scores, labels. ``supports.onnx``: one class's K support crops (K dynamic) -> its prototype, for the torch-free
+``OnnxDetector``. Here the image resizing and normalisation stay in PyTorch (``ImageTransform``), so both engines
+see the same input tensors; the manifest records them for the torch-free runtime (``preprocess``).
 """
 from __future__ import annotations
 
@@ -27,11 +28,15 @@ from ..images import atomic_write_bytes, file_sha256
 from ..model.airdet import AirDet
 from ..version import __version__
 from ..structures import ClassPrototypes
-from .graphs import ClassGraph, QueryGraph, class_input_names, query_output_names
+from .graph_files import (CLASSES_FILE, FORMAT, MANIFEST_FILE, OPTIMIZATION_LEVELS, QUERY_FILE, SUPPORTS_FILE,
+                          OnnxEngineError,
+                          check_query_size, open_sessions, read_manifest, run_class_graph, verify_files)
+from .graphs import (ClassGraph, QueryGraph, SupportGraph, class_input_names, query_output_names,
+                     support_output_names)
 
-FORMAT = "airdet-onnx/1"
 OPSET = 17
-QUERY_FILE, CLASSES_FILE, MANIFEST_FILE = "query.onnx", "classes.onnx", "manifest.json"
+__all__ = ["CLASSES_FILE", "FORMAT", "MANIFEST_FILE", "QUERY_FILE", "SUPPORTS_FILE", "OnnxEngineError",
+           "OnnxRuntimeEngine", "export_onnx", "read_manifest"]
 
 
 def code_hash() -> str:
@@ -56,10 +61,6 @@ def inference_settings(model: AirDet) -> dict:
             **({"fine_pre_nms_top_n": rpn.fine_pre_nms_top_n["test"]} if rpn.fine else {}),
             **({"fine_pooling_below": model.pyramid.fine_below} if model.pyramid is not None else {}),
             **({f"shared_{k}": v for k, v in model.shared._asdict().items()} if model.proposals == "shared" else {})}
-
-
-class OnnxEngineError(RuntimeError):
-    """An exported engine that is missing, damaged, or made from another model."""
 
 
 def _export(module: torch.nn.Module, args: tuple, path: Path, input_names: list[str], output_names: list[str],
@@ -90,13 +91,17 @@ def _sample_prototypes(model: AirDet, n: int, feats: tuple[Tensor, ...]) -> list
 
 
 @torch.no_grad()
-def export_onnx(model: AirDet, out_dir: str | Path, sample_size: tuple[int, int] = (480, 640)) -> dict:
-    """Write ``query.onnx``, ``classes.onnx`` and ``manifest.json`` for ``model`` (fp32) into ``out_dir``.
+def export_onnx(model: AirDet, out_dir: str | Path, sample_size: tuple[int, int] = (480, 640),
+                support_crop: tuple[int, int] = (320, 16)) -> dict:
+    """Write ``query.onnx``, ``classes.onnx``, ``supports.onnx`` and ``manifest.json`` for ``model`` (fp32) into
+    ``out_dir``.
 
     Args:
         model: the model to export (its weights are baked into the graphs; its prototypes are not).
         out_dir: created if needed; files are replaced atomically.
         sample_size: (h, w) of the tracing input; the graphs accept any size.
+        support_crop: (side, context) of the support crops (the config's ``model.input.support_size`` and
+            ``support_context``), recorded for the torch-free runtime, which cuts the crops itself.
 
     Returns:
         The manifest (also written): format, model fingerprint, opset, input / output names, file sizes and SHA-256.
@@ -121,31 +126,32 @@ def export_onnx(model: AirDet, out_dir: str | Path, sample_size: tuple[int, int]
     axes = {**level_axes, **{name: {0: "classes"} for name in pnames},
             "boxes": {0: "detections"}, "scores": {0: "detections"}, "labels": {0: "detections"}}
     _export(ClassGraph(model).eval(), args, out / CLASSES_FILE, in_names, ["boxes", "scores", "labels"], axes)
+    s, context = support_crop
+    snames = support_output_names(model)
+    crops = torch.rand(2, 3, s, s, generator=torch.Generator().manual_seed(0))
+    shot_boxes = torch.tensor([[s * 0.2, s * 0.25, s * 0.8, s * 0.7], [s * 0.1, s * 0.1, s * 0.6, s * 0.9]])
+    _export(SupportGraph(model).eval(), (crops, shot_boxes), out / SUPPORTS_FILE, ["crops", "boxes"], snames,
+            {"crops": {0: "shots"}, "boxes": {0: "shots"}, "shot_kernels": {0: "shots"}})
+    t = model.transform
     manifest = {
         "format": FORMAT, "fingerprint": model_fingerprint(model), "opset": OPSET, "torch": torch.__version__,
         "airdet": __version__, "code": code_hash(), "settings": inference_settings(model),
         "query": {"file": QUERY_FILE, "inputs": ["image"], "outputs": qnames},
         "classes": {"file": CLASSES_FILE, "inputs": in_names, "outputs": ["boxes", "scores", "labels"]},
+        "supports": {"file": SUPPORTS_FILE, "inputs": ["crops", "boxes"], "outputs": snames},
         "pre_nms_top_n": model.rpn.pre_nms_top_n["test"], "num_anchors": int(model.rpn.base_anchors.shape[0]),
+        "rpn_stride": model.rpn.stride, "detections_per_image": model.roi_heads.detections_per_image,
+        # what the torch-free runtime restates in numpy (airdet.runtime.preprocess), and the bank files it reads
+        "preprocess": {"pixel_mean": t.mean.flatten().tolist(), "pixel_std": t.std.flatten().tolist(),
+                       "channel_order": t.channel_order, "min_size_test": t.min_size_test,
+                       "max_size": t.max_size, "size_divisible": t.size_divisible,
+                       "support_size": s, "support_context": context},
+        "layout": {"roi": list(protos[-1].shape[1:]),
+                   **{f"kernel.{lv}": [int(k.shape[1])] for lv, k in zip(model.fusion.levels, protos)}},
         "files": {f: {"bytes": (out / f).stat().st_size, "sha256": file_sha256(out / f)}
-                  for f in (QUERY_FILE, CLASSES_FILE)},
+                  for f in (QUERY_FILE, CLASSES_FILE, SUPPORTS_FILE)},
     }
     atomic_write_bytes(out / MANIFEST_FILE, (json.dumps(manifest, indent=2) + "\n").encode())
-    return manifest
-
-
-def read_manifest(onnx_dir: str | Path) -> dict:
-    """The manifest of an exported engine; OnnxEngineError naming what is wrong if the folder is not one."""
-    path = Path(onnx_dir) / MANIFEST_FILE
-    if not path.is_file():
-        raise OnnxEngineError(f"{onnx_dir}: no {MANIFEST_FILE}; write the engine with "
-                              f"`airdet export-onnx --checkpoint MODEL --out {onnx_dir}`")
-    try:
-        manifest = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise OnnxEngineError(f"{path}: unreadable manifest ({e})") from e
-    if manifest.get("format") != FORMAT:
-        raise OnnxEngineError(f"{path}: format {manifest.get('format')!r}, expected {FORMAT!r}")
     return manifest
 
 
@@ -167,15 +173,10 @@ class OnnxRuntimeEngine:
     """
 
     name = "onnxruntime"
-    LEVELS = ("disable", "basic", "extended", "all")
+    LEVELS = OPTIMIZATION_LEVELS
 
     def __init__(self, model: AirDet, onnx_dir: str | Path, threads: int | None = None, optimization: str = "all",
                  verify: bool = True, class_chunk: int = 8) -> None:
-        try:
-            import onnxruntime as ort
-        except ImportError as e:
-            raise OnnxEngineError("the onnxruntime engine needs the onnxruntime package: pip install 'airdet[onnx]'"
-                                  ) from e
         if optimization not in self.LEVELS:
             raise ValueError(f"optimization must be one of {self.LEVELS}, got {optimization!r}")
         if class_chunk < 0:
@@ -195,40 +196,16 @@ class OnnxRuntimeEngine:
             raise OnnxEngineError(f"{onnx_dir} was exported with other inference settings ({diff}: the graph's vs "
                                   f"this model's); re-export it")
         if verify:
-            for name, rec in self.manifest["files"].items():
-                path = self.onnx_dir / name
-                if not path.is_file() or file_sha256(path) != rec["sha256"]:
-                    raise OnnxEngineError(f"{path}: missing or changed since export (SHA-256 differs from the "
-                                          f"manifest); re-export the engine")
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = threads if threads is not None else torch.get_num_threads()
-        opts.inter_op_num_threads = 1
-        opts.graph_optimization_level = {
-            "disable": ort.GraphOptimizationLevel.ORT_DISABLE_ALL, "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
-            "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED, "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL,
-        }[optimization]
-        providers = ["CPUExecutionProvider"]
-        sessions = []
-        for name in (QUERY_FILE, CLASSES_FILE):
-            try:
-                sessions.append(ort.InferenceSession(str(self.onnx_dir / name), opts, providers=providers))
-            except Exception as e:  # onnxruntime raises its own classes (NotImplemented, Fail, InvalidGraph)
-                what = self.manifest.get("quantized", {}).get(name.split(".")[0])
-                hint = (f"its {what} graph needs kernels this ONNX Runtime build lacks: re-export without --int8"
-                        if what else "re-export it with this version of airdet")
-                raise OnnxEngineError(f"{self.onnx_dir / name}: ONNX Runtime {ort.__version__} cannot load it "
-                                      f"({type(e).__name__}: {str(e).splitlines()[0][:200]}); {hint}") from e
+            verify_files(self.onnx_dir, self.manifest)
+        sessions = open_sessions(self.onnx_dir, self.manifest, (QUERY_FILE, CLASSES_FILE),
+                                 threads if threads is not None else torch.get_num_threads(), optimization)
         self.query, self.classes = sessions
         self.query_outputs = self.manifest["query"]["outputs"]
         self.levels = [name for name in self.query_outputs if not name.startswith("roi_")]
 
     def check_size(self, height: int, width: int) -> None:
         """The class graph takes the top pre_nms_top_n anchors of each branch: the res4 map must have that many."""
-        stride = self.model.rpn.stride
-        anchors = (height // stride) * (width // stride) * self.manifest["num_anchors"]
-        if anchors < self.manifest["pre_nms_top_n"]:
-            raise ValueError(f"query resized to {height}x{width} has {anchors} anchors, fewer than the exported "
-                             f"pre_nms_top_n {self.manifest['pre_nms_top_n']}: use a larger image")
+        check_query_size(self.manifest, height, width, self.model.rpn.stride)
 
     def run_query(self, batch: Tensor) -> dict[str, np.ndarray]:
         """[1, 3, H, W] normalised, padded -> the query graph's outputs by name."""
@@ -246,25 +223,9 @@ class OnnxRuntimeEngine:
     def run_classes(self, maps: dict[str, np.ndarray], image_size: tuple[int, int], prototypes: ClassPrototypes,
                     score_threshold: float) -> list[np.ndarray]:
         """The class graph on one image's maps: [boxes [D, 4] resized pixels, scores [D], labels [D]], by score."""
-        feeds = dict(maps)
-        feeds["image_size"] = np.asarray(image_size, dtype=np.float32)
-        feeds["score_threshold"] = np.asarray(score_threshold, dtype=np.float32)
         kernels = {lv: prototypes.rpn_kernels[lv].float().cpu().numpy() for lv in self.levels}
-        protos = prototypes.roi.float().cpu().numpy()
-        n = len(protos)
-        step = self.class_chunk or n
-        parts = []
-        for s in range(0, n, step):
-            for lv in self.levels:
-                feeds[f"kernel_{lv}"] = kernels[lv][s: s + step]
-            feeds["prototypes"] = protos[s: s + step]
-            boxes, scores, labels = self.classes.run(None, feeds)
-            parts.append((boxes, scores, labels.astype(np.int64) + s))
-        if len(parts) == 1:
-            return list(parts[0])
-        boxes, scores, labels = (np.concatenate(x) for x in zip(*parts))
-        top = np.argsort(-scores, kind="stable")[: self.model.roi_heads.detections_per_image]
-        return [boxes[top], scores[top], labels[top]]
+        return run_class_graph(self.classes, maps, image_size, kernels, prototypes.roi.float().cpu().numpy(),
+                               score_threshold, self.model.roi_heads.detections_per_image, self.class_chunk)
 
     @torch.no_grad()
     def detect(self, images: list[Tensor], prototypes: ClassPrototypes, score_threshold: float | None = None

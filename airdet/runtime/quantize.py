@@ -20,7 +20,8 @@ import torch
 
 from ..images import atomic_write_bytes, file_sha256, load_image
 from ..model.airdet import AirDet
-from .onnx_engine import CLASSES_FILE, MANIFEST_FILE, QUERY_FILE, OnnxEngineError, export_onnx, read_manifest
+from .onnx_engine import (CLASSES_FILE, MANIFEST_FILE, QUERY_FILE, SUPPORTS_FILE, OnnxEngineError, export_onnx,
+                          read_manifest)
 
 
 def calibration_batches(model: AirDet, images: Iterable[np.ndarray | str | Path]) -> list[np.ndarray]:
@@ -35,7 +36,8 @@ def calibration_batches(model: AirDet, images: Iterable[np.ndarray | str | Path]
 
 
 def quantize_engine(model: AirDet, out_dir: str | Path, calibration: Iterable[np.ndarray | str | Path],
-                    onnx_dir: str | Path | None = None, method: str = "minmax") -> dict:
+                    onnx_dir: str | Path | None = None, method: str = "minmax",
+                    support_crop: tuple[int, int] = (320, 16)) -> dict:
     """Write an engine folder whose query graph is int8 (QDQ), from ``onnx_dir`` (an fp32 export of ``model``; None:
     exported here first).
 
@@ -69,7 +71,7 @@ def quantize_engine(model: AirDet, out_dir: str | Path, calibration: Iterable[np
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(onnx_dir) if onnx_dir is not None else Path(tmp) / "fp32"
         if onnx_dir is None:
-            export_onnx(model, src)
+            export_onnx(model, src, support_crop=support_crop)
         manifest = read_manifest(src)
 
         class Reader(CalibrationDataReader):
@@ -87,12 +89,15 @@ def quantize_engine(model: AirDet, out_dir: str | Path, calibration: Iterable[np
                         activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
                         calibrate_method=methods[method])
         atomic_write_bytes(out / QUERY_FILE, quantized.read_bytes())
+        # the class and support graphs stay fp32 (copied as they are)
+        others = [f for f in (CLASSES_FILE, SUPPORTS_FILE) if f in manifest["files"]]
         if src.resolve() != out.resolve():
-            shutil.copyfile(src / CLASSES_FILE, out / f".{CLASSES_FILE}.tmp")
-            (out / f".{CLASSES_FILE}.tmp").replace(out / CLASSES_FILE)
+            for f in others:
+                shutil.copyfile(src / f, out / f".{f}.tmp")
+                (out / f".{f}.tmp").replace(out / f)
     manifest["quantized"] = {"query": "int8 QDQ (per-channel int8 weights, uint8 activations)",
                              "calibration_images": len(batches), "method": method}
     manifest["files"] = {f: {"bytes": (out / f).stat().st_size, "sha256": file_sha256(out / f)}
-                         for f in (QUERY_FILE, CLASSES_FILE)}
+                         for f in (QUERY_FILE, *others)}
     atomic_write_bytes(out / MANIFEST_FILE, (json.dumps(manifest, indent=2) + "\n").encode())
     return manifest

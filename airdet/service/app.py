@@ -214,7 +214,8 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
     @app.get("/classes", dependencies=[Depends(check_read)])
     async def list_classes() -> dict:
         entries = console.detector.class_entries()
-        return {"classes": [{"name": e.name, "shots": e.shots} for e in entries]}
+        return {"classes": [{"name": e.name, "shots": e.shots,
+                             "negatives": len(e.negatives) if e.negatives is not None else 0} for e in entries]}
 
     @app.post("/classes", status_code=201, dependencies=[Depends(check_write)])
     async def add_class(request: Request) -> dict:
@@ -237,6 +238,17 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
         _, images, boxes = await shots_form(request, "POST /classes/NAME/shots", "boxes (JSON), images (files)")
         shots = await run(console.add_shots, name, images, boxes)
         return {"name": name, "shots": shots, "added": len(images)}
+
+    @app.post("/classes/{name:path}/negatives", dependencies=[Depends(check_write)])
+    async def add_negatives(name: str, request: Request) -> dict:
+        """Multipart: ``boxes`` (JSON list of [x1, y1, x2, y2], one per image), ``images`` (1-K files): regions that
+        look like the class but are not (a detection marked wrong in the console); detections the relation head
+        finds more like one of them than like the class are dropped from then on."""
+        if name not in console.detector.classes:
+            raise KeyError(f"no class named {name!r}; registered: {console.detector.classes}")
+        _, images, boxes = await shots_form(request, "POST /classes/NAME/negatives", "boxes (JSON), images (files)")
+        count = await run(console.add_negatives, name, images, boxes)
+        return {"name": name, "negatives": count, "added": len(images)}
 
     @app.delete("/classes/{name:path}", dependencies=[Depends(check_write)])
     async def remove_class(name: str) -> dict:

@@ -15,7 +15,7 @@ from PIL import Image
 from ..defaults import SCORE_THRESHOLD
 from ..slot import FrameSlot
 from ..api import Detector
-from ..bank_tools import add_and_persist, change_and_persist, remove_and_persist
+from ..bank_tools import add_and_persist, add_negatives_and_persist, change_and_persist, remove_and_persist
 from ..images import load_image
 from ..visualize import draw_detections
 
@@ -121,6 +121,11 @@ class Console:
         returns the class's shot count."""
         change_and_persist(self.detector, self.bank_path, lambda: self.detector.add_shots(name, images, boxes))
         return next(e.shots for e in self.detector.class_entries() if e.name == name)
+
+    def add_negatives(self, name: str, images: list[np.ndarray], boxes: list[list[float]]) -> int:
+        """Negatives for a registered class (a detection the operator marked wrong), persisted all or nothing;
+        returns the class's negative count."""
+        return add_negatives_and_persist(self.detector, self.bank_path, name, images, boxes)
 
     def remove_class(self, name: str) -> None:
         """Unregister and persist, all or nothing (a failed save puts the class back)."""

@@ -174,3 +174,33 @@ def test_add_shots_appends_to_a_banked_class(ckpts, tmp_path, capsys):
     assert "no such bank file" in capsys.readouterr().err and bank.read_bytes() == before
     assert main(["classes", "add-shots", "helmet", *args[:4], "--max-shots", "2", "--bank", str(bank), *ck]) == 0
     assert ClassBank.read_metadata(bank)["shots"] == [2]
+
+
+def test_add_negatives_to_a_class_and_to_every_class(ckpts, tmp_path, capsys):
+    a, _, coco = ckpts
+    data = json.loads(coco.read_text())
+    imgs = {i["id"]: coco.parent / "images" / i["file_name"] for i in data["images"]}
+    shots = []
+    for x in [x for x in data["annotations"] if x["category_id"] == 1][:2]:
+        bx, by, bw, bh = x["bbox"]
+        shots += ["--image", str(imgs[x["image_id"]]), "--box", f"{bx},{by},{bx + bw},{by + bh}"]
+    bank, ck = tmp_path / "site.classes", ["--checkpoint", str(a)]
+    assert main(["classes", "add", "helmet", *shots, "--bank", str(bank), *ck]) == 0
+    other = ["--image", str(next(iter(imgs.values()))), "--box", "0,0,30,30"]
+    assert main(["classes", "add-negatives", "helmet", *other, "--bank", str(bank), *ck]) == 0
+    assert "'helmet': 1 negative (added 1)" in capsys.readouterr().out
+    assert main(["classes", "add-negatives", "--all", *other, *other, "--bank", str(bank), *ck]) == 0
+    assert "every class: 2 negatives (added 2)" in capsys.readouterr().out
+    assert main(["classes", "list", "--bank", str(bank)]) == 0
+    out = capsys.readouterr().out
+    assert "helmet  (2 shots, 1 negative)" in out and "negatives guarding every class: 2" in out
+    det = Detector.from_checkpoint(a)
+    det.load_classes(bank)
+    assert det.negative_counts() == {"helmet": 1, None: 2}
+    # refused, the bank unchanged: the class's own shot, no name and no --all, both
+    before = bank.read_bytes()
+    assert main(["classes", "add-negatives", "helmet", *shots[:4], "--bank", str(bank), *ck]) == 2
+    assert "own shot 0" in capsys.readouterr().err
+    assert main(["classes", "add-negatives", *other, "--bank", str(bank), *ck]) == 2
+    assert main(["classes", "add-negatives", "helmet", "--all", *other, "--bank", str(bank), *ck]) == 2
+    assert "or --all" in capsys.readouterr().err and bank.read_bytes() == before

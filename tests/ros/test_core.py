@@ -77,3 +77,22 @@ def test_add_shots_on_the_last_frame_is_saved(ckpt, tmp_path):
     with pytest.raises(ValueError, match="outside"):
         node.add_shots("star", [[0, 0, 900, 900]])
     assert bank.read_bytes() == before
+
+
+def test_add_negatives_on_the_last_frame_is_saved(ckpt, tmp_path):
+    from airdet.class_bank import ClassBank
+
+    bank = tmp_path / "node.classes"
+    node = DetectorNode(Detector.from_checkpoint(ckpt), bank, score_threshold=0.0)
+    frames = scene_frames(2, seed=5)
+    node.submit(frames[0], stamp=1, frame_id="cam")
+    node.add_class("star", [[10, 10, 60, 60]])
+    node.submit(frames[1], stamp=2, frame_id="cam")
+    assert node.add_negatives("star", [[40, 40, 100, 100]]) == 1
+    assert node.add_negatives(None, [[0, 0, 50, 50], [60, 10, 120, 70]]) == 2  # guards every class
+    meta = ClassBank.read_metadata(bank)
+    assert meta["negatives"] == [1] and meta["shared_negatives"] == 2
+    before = bank.read_bytes()
+    with pytest.raises(KeyError, match="no class named 'ring'"):
+        node.add_negatives("ring", [[10, 10, 60, 60]])
+    assert bank.read_bytes() == before

@@ -235,8 +235,15 @@ def test_cli_export_onnx_and_detect_with_the_onnxruntime_engine(tmp_path, capsys
     for a, b in zip(outs["torch"], outs["onnxruntime"]):
         assert a["names"] == b["names"] and len(a["names"]) > 0
         assert np.abs(np.array(a["boxes"]) - np.array(b["boxes"])).max() <= 1.0
+    # --onnx-dir alone: the torch-free detector over the same graphs, the same boxes
+    assert main(["detect", "--bank", str(bank), "--source", str(src), "--out", str(tmp_path / "alone"), "--draw",
+                 "none", "--score-threshold", "0.1", "--no-progress", "--onnx-dir", str(tmp_path / "g")]) == 0
+    alone = [json.loads(line) for line in (tmp_path / "alone" / "detections.jsonl").read_text().splitlines()]
+    for a, b in zip(outs["onnxruntime"], alone):
+        assert a["names"] == b["names"] and np.abs(np.array(a["boxes"]) - np.array(b["boxes"])).max() <= 1.0
     capsys.readouterr()
-    assert main(["detect", "--bank", str(bank), "--source", str(src), "--onnx-dir", str(tmp_path / "g")]) != 0
+    assert main(["detect", "--bank", str(bank), "--source", str(src), "--engine", "torch", "--onnx-dir",
+                 str(tmp_path / "g")]) != 0
     assert "--onnx-dir goes with --engine onnxruntime" in capsys.readouterr().err
 
 

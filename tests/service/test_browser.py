@@ -78,7 +78,7 @@ def test_box_a_class_in_the_browser_and_see_it_detected(tmp_path):
             page.click("#submit")
             page.wait_for_selector("#classes li[data-name='satellite antenna'] img", timeout=60_000)
             classes = httpx.get(base + "/classes", timeout=10).json()["classes"]
-            assert classes == [{"name": "satellite antenna", "shots": 1}]
+            assert classes == [{"name": "satellite antenna", "shots": 1, "negatives": 0}]
             # a later frame with the antenna (00003: at a different place and size)
             post("00003.jpg")
             page.wait_for_function("[...document.querySelectorAll('#detections li')]"
@@ -92,9 +92,31 @@ def test_box_a_class_in_the_browser_and_see_it_detected(tmp_path):
             button.click()
             page.wait_for_function("document.getElementById('message').textContent.includes('2 shots')",
                                    timeout=60_000)
+            # a frame without an antenna where the model sees one (00001: a look-alike at 0.99 with one shot):
+            # mark it wrong, and it becomes a negative of the class
+            page.click("#resume")
+            seen = httpx.get(base + "/stream/latest", timeout=10).json()["seq"]
+            post("00001.jpg")
+            deadline = time.time() + 120
+            while httpx.get(base + "/stream/latest", timeout=10).json()["seq"] == seen and time.time() < deadline:
+                time.sleep(0.2)
+            page.wait_for_function("document.getElementById('status').textContent.startsWith('live')"
+                                   " && [...document.querySelectorAll('#detections li')]"
+                                   ".some((li) => li.textContent.startsWith('satellite antenna'))", timeout=120_000)
+            page.wait_for_timeout(1500)  # the page's poll shows the new frame
+            page.click("#pause")
+            wrong = page.locator("#detections li", has_text="satellite antenna").locator("button.mark-wrong").first
+            wrong.wait_for(timeout=60_000)
+            wrong.click()
+            page.wait_for_function("document.getElementById('message').textContent.includes('1 negative')",
+                                   timeout=60_000)
+            page.wait_for_function("document.querySelector(\"#classes li[data-name='satellite antenna']\")"
+                                   ".textContent.includes('1 negative')", timeout=60_000)
+            shot = os.environ.get("AIRDET_CONSOLE_SCREENSHOT_WRONG")
+            page.screenshot(path=shot or str(tmp_path / "console_wrong.png"))
             browser.close()
         assert httpx.get(base + "/classes", timeout=10).json()["classes"] == [{"name": "satellite antenna",
-                                                                               "shots": 2}]
+                                                                               "shots": 2, "negatives": 1}]
         latest = httpx.get(base + "/stream/latest", timeout=10).json()  # (the stream's last frame, not the pause)
         assert any(d["name"] == "satellite antenna" for d in latest["detections"]), json.dumps(latest)
     finally:

@@ -60,7 +60,7 @@ def test_classes_detect_and_persistence(service, model):
     r = add(client)
     assert r.status_code == 201 and r.json()["classes"] == ["star"]
     assert bank.is_file()
-    assert client.get("/classes").json() == {"classes": [{"name": "star", "shots": 2}]}
+    assert client.get("/classes").json() == {"classes": [{"name": "star", "shots": 2, "negatives": 0}]}
     r = client.get("/classes/star/supports")
     assert r.status_code == 200 and r.headers["content-type"] == "image/png"
     ref = Detector.from_checkpoint(model)
@@ -337,7 +337,7 @@ def test_a_detection_marked_right_becomes_a_shot_and_survives_a_restart(service,
     r = client.post("/classes/star/shots", data={"boxes": json.dumps([[5, 5, 70, 70]])}, files=files, headers=AUTH)
     assert r.status_code == 200, r.text
     assert r.json() == {"name": "star", "shots": 3, "added": 1}
-    assert client.get("/classes").json() == {"classes": [{"name": "star", "shots": 3}]}
+    assert client.get("/classes").json() == {"classes": [{"name": "star", "shots": 3, "negatives": 0}]}
     again = Console(Detector.from_checkpoint(model), bank)  # on disk before the answer
     assert [e.shots for e in again.detector.class_entries()] == [3]
     again.close()

@@ -30,7 +30,8 @@ async function refreshClasses() {
   for (const c of classes) {
     const li = document.createElement("li");
     li.dataset.name = c.name;
-    li.innerHTML = `<b></b> (${c.shots} shot${c.shots > 1 ? "s" : ""}) <button>remove</button>`;
+    const neg = c.negatives ? `, ${c.negatives} negative${c.negatives > 1 ? "s" : ""}` : "";
+    li.innerHTML = `<b></b> (${c.shots} shot${c.shots > 1 ? "s" : ""}${neg}) <button>remove</button>`;
     li.querySelector("b").textContent = c.name;
     li.querySelector("button").onclick = async () => {
       try { await call("DELETE", "classes/" + encodeURIComponent(c.name)); refreshClasses(); }
@@ -45,7 +46,24 @@ async function refreshClasses() {
   $("download").href = q("bank");
 }
 
-// On a paused frame each detection can be marked right: its box on that frame becomes one more shot of its class.
+// On a paused frame each detection can be marked right (its box on that frame becomes one more shot of its class) or
+// wrong (a negative of its class: a region like it that is not it, suppressed from then on).
+function markButton(d, frozen, label, cls, route, done) {
+  const b = document.createElement("button");
+  b.textContent = label;
+  b.className = cls;
+  b.onclick = async () => {
+    const form = new FormData();
+    form.append("boxes", JSON.stringify([d.box]));
+    form.append("images", frozen, "frame.jpg");
+    try {
+      const r = await call("POST", "classes/" + encodeURIComponent(d.name) + "/" + route, form);
+      message(done(r)); b.disabled = true; refreshClasses();
+    } catch (e) { message(e.message); }
+  };
+  return b;
+}
+
 function showDetections(dets, ms, frozen) {
   const list = $("detections");
   list.innerHTML = "";
@@ -53,19 +71,10 @@ function showDetections(dets, ms, frozen) {
     const li = document.createElement("li");
     li.textContent = `${d.name} ${d.score.toFixed(2)} [${d.box.map((v) => Math.round(v)).join(", ")}] `;
     if (frozen) {
-      const right = document.createElement("button");
-      right.textContent = "right: add as a shot";
-      right.className = "mark-right";
-      right.onclick = async () => {
-        const form = new FormData();
-        form.append("boxes", JSON.stringify([d.box]));
-        form.append("images", frozen, "frame.jpg");
-        try {
-          const r = await call("POST", "classes/" + encodeURIComponent(d.name) + "/shots", form);
-          message(`${d.name}: ${r.shots} shot${r.shots === 1 ? "" : "s"}`); right.disabled = true; refreshClasses();
-        } catch (e) { message(e.message); }
-      };
-      li.appendChild(right);
+      li.appendChild(markButton(d, frozen, "right: add as a shot", "mark-right", "shots",
+        (r) => `${d.name}: ${r.shots} shot${r.shots === 1 ? "" : "s"}`));
+      li.appendChild(markButton(d, frozen, "wrong: add as a negative", "mark-wrong", "negatives",
+        (r) => `${d.name}: ${r.negatives} negative${r.negatives === 1 ? "" : "s"}`));
     }
     list.appendChild(li);
   }

@@ -1,0 +1,308 @@
+"""The class-bank half of a detector, the same whatever runs the network: validating shots, registering classes,
+appending shots, and reading and writing bank files.
+
+``Detector`` (PyTorch engines, ``airdet.api``) and ``OnnxDetector`` (the torch-free ONNX runtime,
+``airdet.runtime.onnx_detector``) both derive from ``ClassRegistry`` and differ only in how they encode support
+crops (``_encode``) and detect. Nothing here imports torch.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .class_bank import BankEntry, ClassBank, DetectionSet, Negatives, SupportCrops, as_array, shots_to_keep
+from .defaults import MAX_NEGATIVES, MAX_SHOTS, NEGATIVE_IOU, NEGATIVE_SAME_AS_SHOT, NEGATIVE_SAME_PIXELS
+from .images import ImageLike, crop_support, load_image
+from .structures import ClassPrototypes, Detections, check_box
+
+
+def support_shots(name: str, images: Sequence[ImageLike] | ImageLike, boxes: Sequence[Sequence[float]], size: int,
+                  context: int) -> tuple[np.ndarray, np.ndarray]:
+    """Validated shots of class ``name`` -> their support crops [K, S, S, 3] uint8 and boxes in crop pixels [K, 4]
+    float32. A single image with a single box is accepted too.
+
+    Raises:
+        ValueError: an empty or mismatched support list, a box outside its image or of zero area, an undecodable
+            image, naming the class and the shot.
+    """
+    if isinstance(images, (str, Path, np.ndarray)) or hasattr(images, "convert"):
+        images = [images]
+        if len(boxes) == 4 and all(isinstance(v, (int, float, np.number)) for v in boxes):
+            boxes = [boxes]
+    for what, value in (("images", images), ("boxes", boxes)):
+        if value is None or isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+            raise ValueError(f"class {name!r}: {what} must be a list (one per support), got {type(value).__name__}")
+    images, boxes = list(images), list(boxes)
+    if not images:
+        raise ValueError(f"class {name!r}: the support list is empty; give at least one image and box")
+    if len(images) != len(boxes):
+        raise ValueError(f"class {name!r}: {len(images)} images but {len(boxes)} boxes (one box per image)")
+    crops, crop_boxes = [], []
+    for i, (img, box) in enumerate(zip(images, boxes)):
+        arr = load_image(img, what=f"class {name!r} support {i}")
+        crop, b = crop_support(arr, check_box(box, arr.shape[0], arr.shape[1], f"class {name!r} support {i}"),
+                               size, context)
+        crops.append(crop)
+        crop_boxes.append(b)
+    return np.stack(crops), np.stack(crop_boxes).astype(np.float32)
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of XYXY boxes [A, 4] x [B, 4] -> [A, B]."""
+    lt = np.maximum(a[:, None, :2], b[None, :, :2])
+    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
+    inter = np.clip(rb - lt, 0, None).prod(-1)
+    area = lambda x: np.clip(x[:, 2] - x[:, 0], 0, None) * np.clip(x[:, 3] - x[:, 1], 0, None)  # noqa: E731
+    return inter / np.maximum(area(a)[:, None] + area(b)[None, :] - inter, 1e-9)
+
+
+def suppress_by_negatives(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, num_classes: int,
+                          guards: np.ndarray, iou: float = NEGATIVE_IOU) -> np.ndarray:
+    """Which detections survive the negatives: the engine ran the N classes and then M negatives as pseudo-classes
+    (labels >= N); a class's detection goes when a negative that guards its class (``guards``: the class index, or
+    -1 for every class) detected a box overlapping it at IoU >= ``iou`` with a higher score, i.e. the relation head
+    found the region more like the negative than like the class. The negatives' own detections never survive.
+
+    Returns:
+        [D] bool, the detections to keep.
+    """
+    real = labels < num_classes
+    if real.all():
+        return real
+    neg = np.flatnonzero(~real)
+    keep = real.copy()
+    r = np.flatnonzero(real)
+    if len(r):
+        g = guards[labels[neg] - num_classes]
+        applies = (g[None, :] == -1) | (g[None, :] == labels[r][:, None])
+        beaten = applies & (box_iou(boxes[r], boxes[neg]) >= iou) & (scores[neg][None, :] > scores[r][:, None])
+        keep[r[beaten.any(1)]] = False
+    return keep
+
+
+class ClassRegistry:
+    """Registered classes of one model, in registration order (= the label order of detections).
+
+    A subclass sets ``fingerprint``, ``model_name``, ``support_size`` and ``support_context`` and implements
+    ``_encode`` and ``prototype_layout``; ``_bank_device`` is where loaded prototypes go (None: numpy arrays).
+    """
+
+    fingerprint: str
+    model_name: str
+    support_size: int
+    support_context: int
+    _bank_device: Any = None
+
+    def __init__(self) -> None:
+        self._bank = ClassBank()
+
+    def _encode(self, crops: np.ndarray, boxes: np.ndarray) -> tuple[ClassPrototypes, np.ndarray]:
+        """Support crops [K, S, S, 3] uint8 and boxes [K, 4] (crop pixels) -> (the class's prototype, each shot's
+        res4 RPN kernel [K, C4], which ``add_shots``' rule compares)."""
+        raise NotImplementedError
+
+    def prototype_layout(self) -> dict[str, tuple[int, ...]]:
+        """Bank tensor name -> the shape of one class's row: what bank files are checked against."""
+        raise NotImplementedError
+
+    @property
+    def classes(self) -> list[str]:
+        """Registered class names, in registration order (= the label order of detections)."""
+        return self._bank.names
+
+    def add_class(self, name: str, images: Sequence[ImageLike] | ImageLike,
+                  boxes: Sequence[Sequence[float]], replace: bool = False) -> None:
+        """Register a class from K shots: one box per support image. Encodes the supports once; no training.
+
+        Args:
+            name: class name (non-empty string).
+            images: K support images (paths, PIL images or HWC arrays; gray, RGBA and 16-bit are converted).
+                A single image with a single box is accepted too.
+            boxes: K boxes, XYXY in pixels of their images (one per image).
+            replace: replace a class of the same name instead of raising.
+
+        Raises:
+            ValueError: an empty or mismatched support list, a box outside its image or of zero area, an
+                undecodable image, a duplicate name without ``replace``. The class bank is then unchanged.
+        """
+        self._bank.check_new(name, replace)
+        crops, crop_boxes = support_shots(name, images, boxes, self.support_size, self.support_context)
+        prototype, _ = self._encode(crops, crop_boxes)
+        self._bank.add(name, prototype, shots=len(crops), replace=replace, supports=SupportCrops(crops, crop_boxes))
+
+    def add_shots(self, name: str, images: Sequence[ImageLike] | ImageLike, boxes: Sequence[Sequence[float]],
+                  max_shots: int = MAX_SHOTS) -> int:
+        """Append shots to a registered class and re-encode its prototype over all of them: GLR aggregates every
+        shot, so the prototype is the one ``add_class`` gives for the old and new shots together (exactly while
+        the class is in memory; a class loaded from a bank file is re-encoded from its stored crops, which the file
+        keeps as JPEG).
+
+        When the class would hold more than ``max_shots``, earlier shots are dropped by ``shots_to_keep``'s rule
+        (the one most like the other kept shots first; the new shots are always kept).
+
+        Args:
+            name: a registered class.
+            images, boxes: as ``add_class`` (one box per image).
+            max_shots: the most shots the class keeps (>= the number of new shots).
+
+        Returns:
+            The class's shot count afterwards.
+
+        Raises:
+            KeyError: no class of that name.
+            ValueError: bad images or boxes (as ``add_class``), more new shots than ``max_shots``, or a class
+                loaded from a bank that stored no support crops (re-register it). The class is then unchanged.
+        """
+        entry = next((e for e in self._bank.entries() if e.name == name), None)
+        if entry is None:
+            raise KeyError(f"no class named {name!r}; registered: {self.classes}")
+        if entry.supports is None:
+            raise ValueError(f"class {name!r} came from a bank that stored no support crops, so its shots cannot "
+                             "be re-encoded with new ones; register it again with add_class(..., replace=True)")
+        new_crops, new_boxes = support_shots(name, images, boxes, self.support_size, self.support_context)
+        if len(new_crops) > max_shots:
+            raise ValueError(f"class {name!r}: {len(new_crops)} new shots but max_shots is {max_shots}")
+        crops = np.concatenate([entry.supports.crops, new_crops])
+        crop_boxes = np.concatenate([np.asarray(entry.supports.boxes, np.float32), new_boxes])
+        prototype, kernels = self._encode(crops, crop_boxes)
+        if len(crops) > max_shots:
+            keep = shots_to_keep(kernels, len(entry.supports.crops), max_shots)
+            crops, crop_boxes = crops[keep], crop_boxes[keep]
+            prototype, _ = self._encode(crops, crop_boxes)
+        self._bank.add(name, prototype, shots=len(crops), replace=True,
+                       supports=SupportCrops(np.ascontiguousarray(crops), crop_boxes), negatives=entry.negatives)
+        return len(crops)
+
+    def add_negatives(self, name: str | None, images: Sequence[ImageLike] | ImageLike,
+                      boxes: Sequence[Sequence[float]], max_negatives: int = MAX_NEGATIVES) -> int:
+        """Mark regions that look like class ``name`` but are not ("this is not a helmet"); ``name`` None marks
+        background that guards every class, those registered later included.
+
+        Each region is encoded alone, as a one-shot prototype, and detection runs it beside the classes: a
+        detection goes when a negative that guards its class scores an overlapping box (IoU >= ``NEGATIVE_IOU``)
+        higher than the class scores it (``suppress_by_negatives``). A negative costs what a class costs at
+        detection. A class keeps at most ``max_negatives``, the newest.
+
+        A region that is one of the class's own shots (the same support crop within ``NEGATIVE_SAME_PIXELS`` mean
+        levels, or a cosine of their res4 support kernels >= ``NEGATIVE_SAME_AS_SHOT``; for ``name`` None, of any
+        class's) is refused: marking the class's own example wrong would suppress the class itself.
+
+        Returns:
+            The class's (or the shared set's) negative count afterwards.
+
+        Raises:
+            KeyError: no class of that name.
+            ValueError: bad images or boxes (as ``add_class``), or a region that is a shot of the class. The bank
+                is then unchanged.
+        """
+        entries = self._bank.entries()
+        if name is not None and name not in self._bank:
+            raise KeyError(f"no class named {name!r}; registered: {self.classes}")
+        what = f"negatives of {name!r}" if name is not None else "shared negatives"
+        crops, crop_boxes = support_shots(what, images, boxes, self.support_size, self.support_context)
+        protos, kernels = [], []
+        for i in range(len(crops)):
+            p, k = self._encode(crops[i: i + 1], crop_boxes[i: i + 1])
+            protos.append(p)
+            kernels.append(as_array(k)[0])
+        guarded = [e for e in entries if name is None or e.name == name]
+        for e in guarded:
+            if e.supports is None:
+                continue
+            shots = as_array(self._encode(e.supports.crops, e.supports.boxes)[1]).astype(np.float64)
+            shots /= np.maximum(np.linalg.norm(shots, axis=1, keepdims=True), 1e-12)
+            for i, k in enumerate(kernels):
+                cos = shots @ (k / max(np.linalg.norm(k), 1e-12))
+                # the same crop (a bank keeps its crops as JPEG, within a few levels), or the same to the network
+                pixels = np.abs(e.supports.crops.astype(np.int16) - crops[i].astype(np.int16)).mean(axis=(1, 2, 3))
+                same = np.flatnonzero((cos >= NEGATIVE_SAME_AS_SHOT) | (pixels < NEGATIVE_SAME_PIXELS))
+                if len(same):
+                    raise ValueError(f"{what}: region {i} is class {e.name!r}'s own shot {int(same[0])} (cosine "
+                                     f"{cos[same[0]]:.3f}, mean pixel difference {pixels[same[0]]:.1f}); a "
+                                     "negative is a look-alike, not an example")
+        new = Negatives(ClassPrototypes.cat(protos), SupportCrops(crops, crop_boxes))
+        old = self._bank.shared_negatives if name is None else next(e for e in entries if e.name == name).negatives
+        merged = (Negatives.cat([old, new]) if old is not None and len(old) else new).keep_last(max_negatives)
+        self._bank.set_negatives(name, merged)
+        return len(merged)
+
+    def clear_negatives(self, name: str | None) -> None:
+        """Forget the negatives of class ``name`` (None: the shared ones)."""
+        self._bank.set_negatives(name, None)
+
+    def negative_counts(self) -> dict[str | None, int]:
+        """Negatives per class, and under None the shared ones."""
+        shared = self._bank.shared_negatives
+        return {**{e.name: len(e.negatives) if e.negatives is not None else 0 for e in self._bank.entries()},
+                None: len(shared) if shared is not None else 0}
+
+    def bank_state(self) -> tuple[list[BankEntry], Negatives | None]:
+        """Everything the bank holds (classes and shared negatives), to put back with ``restore_bank_state``."""
+        return self._bank.entries(), self._bank.shared_negatives
+
+    def restore_bank_state(self, state: tuple[list[BankEntry], Negatives | None]) -> None:
+        self._bank.replace_all(list(state[0]), shared=state[1])
+
+    def _detection_set(self) -> DetectionSet:
+        """The classes and negatives for one engine run; RuntimeError when no class is registered."""
+        dset = self._bank.detection_set()
+        if dset is None:
+            raise RuntimeError("no class registered: call add_class(name, images, boxes) or load_classes(path) first")
+        return dset
+
+    @staticmethod
+    def _detections(dset: DetectionSet, boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray) -> Detections:
+        """An engine's output over ``dset`` -> the user's Detections (the negatives applied and taken out)."""
+        keep = suppress_by_negatives(boxes, scores, labels, len(dset.names), dset.guards)
+        return Detections(boxes[keep].astype(np.float32), scores[keep].astype(np.float32),
+                          labels[keep].astype(np.int64), list(dset.names))
+
+    def class_entries(self) -> list[BankEntry]:
+        """A consistent copy of the registered classes: name, prototype, shots and support crops of each."""
+        return self._bank.entries()
+
+    def replace_classes(self, entries: list[BankEntry]) -> None:
+        """Make ``entries`` (e.g. an earlier ``class_entries()``) the registered classes, in their order."""
+        self._bank.replace_all(list(entries))
+
+    def class_supports(self, name: str) -> SupportCrops | None:
+        """The support crops class ``name`` was encoded from ([K, S, S, 3] uint8 and [K, 4] boxes in crop pixels),
+        or None for a class loaded from an older bank file that stored none. Raises KeyError for an unknown name.
+        """
+        for e in self._bank.entries():
+            if e.name == name:
+                return e.supports
+        raise KeyError(f"no class named {name!r}; registered: {self.classes}")
+
+    def remove_class(self, name: str) -> None:
+        """Unregister a class. Raises KeyError if there is none of that name."""
+        self._bank.remove(name)
+
+    def save_classes(self, path: str | Path) -> None:
+        """Write the class bank (safetensors, atomically), tagged with this model's fingerprint."""
+        self._bank.save(path, self.fingerprint, self.model_name)
+
+    def _bank_fingerprint(self, path: str | Path) -> str:
+        """The fingerprint a bank file must carry to be loaded (a subclass may accept an older spelling)."""
+        return self.fingerprint
+
+    def load_classes(self, path: str | Path, merge: bool = False) -> None:
+        """Load a class bank saved by this model: replaces the registered classes (or adds to them with ``merge``).
+
+        Raises:
+            ClassBankError: a corrupt file or one made by a different model (the bank is then unchanged).
+        """
+        entries, shared = ClassBank.read_bank(path, self._bank_fingerprint(path), self._bank_device,
+                                              self.model_name, layout=self.prototype_layout())
+        if merge:
+            for e in entries:
+                self._bank.add(e.name, e.prototype, e.shots, replace=True, supports=e.supports,
+                               negatives=e.negatives)
+            if shared is not None:
+                mine = self._bank.shared_negatives
+                self._bank.set_negatives(None, Negatives.cat([mine, shared]) if mine is not None else shared)
+        else:
+            self._bank.replace_all(entries, shared=shared)

@@ -1,0 +1,138 @@
+"""An exported engine folder as files: its manifest, the integrity of its graphs, and ONNX Runtime sessions on them.
+
+Torch-free: the PyTorch-backed ``OnnxRuntimeEngine`` and the torch-free ``OnnxDetector`` both open their graphs here.
+
+A folder holds ``query.onnx`` (the query image's class-independent maps), ``classes.onnx`` (those maps and the class
+bank's prototypes -> detections), ``supports.onnx`` (a class's support crops -> its prototype; since format 2) and
+``manifest.json`` (format, the model's fingerprint, the graphs' inputs and outputs, their SHA-256, and what the
+torch-free runtime needs to prepare inputs: the query resizing, normalisation and support cropping).
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from ..images import file_sha256
+
+FORMAT = "airdet-onnx/2"
+READABLE_FORMATS = ("airdet-onnx/1", FORMAT)  # format 1: no supports.onnx and no preprocessing record
+QUERY_FILE, CLASSES_FILE, SUPPORTS_FILE, MANIFEST_FILE = "query.onnx", "classes.onnx", "supports.onnx", "manifest.json"
+OPTIMIZATION_LEVELS = ("disable", "basic", "extended", "all")
+
+
+class OnnxEngineError(RuntimeError):
+    """An exported engine that is missing, damaged, or made from another model."""
+
+
+def read_manifest(onnx_dir: str | Path) -> dict:
+    """The manifest of an exported engine; OnnxEngineError naming what is wrong if the folder is not one."""
+    path = Path(onnx_dir) / MANIFEST_FILE
+    if not path.is_file():
+        raise OnnxEngineError(f"{onnx_dir}: no {MANIFEST_FILE}; write the engine with "
+                              f"`airdet export-onnx --checkpoint MODEL --out {onnx_dir}`")
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise OnnxEngineError(f"{path}: unreadable manifest ({e})") from e
+    if manifest.get("format") not in READABLE_FORMATS:
+        raise OnnxEngineError(f"{path}: format {manifest.get('format')!r}, expected one of {READABLE_FORMATS}")
+    return manifest
+
+
+def verify_files(onnx_dir: str | Path, manifest: dict) -> None:
+    """Check each graph file's SHA-256 against the manifest; OnnxEngineError naming the first that differs."""
+    for name, rec in manifest["files"].items():
+        path = Path(onnx_dir) / name
+        if not path.is_file() or file_sha256(path) != rec["sha256"]:
+            raise OnnxEngineError(f"{path}: missing or changed since export (SHA-256 differs from the manifest); "
+                                  "re-export the engine")
+
+
+def default_threads() -> int:
+    """ONNX Runtime's intra-op threads when none are given: OMP_NUM_THREADS (``airdet --threads`` sets it), else
+    0 (ONNX Runtime's own choice, one per core)."""
+    try:
+        return max(int(os.environ.get("OMP_NUM_THREADS", "0")), 0)
+    except ValueError:
+        return 0
+
+
+def open_sessions(onnx_dir: str | Path, manifest: dict, files: tuple[str, ...], threads: int | None = None,
+                  optimization: str = "all") -> list[Any]:
+    """ONNX Runtime CPU sessions on ``files`` of an engine folder, in order.
+
+    Raises:
+        OnnxEngineError: onnxruntime is not installed, or a graph it cannot load (naming the file and, for an int8
+            graph, that re-exporting without --int8 helps).
+        ValueError: an unknown optimisation level.
+    """
+    try:
+        import onnxruntime as ort
+    except ImportError as e:
+        raise OnnxEngineError("the onnxruntime engine needs the onnxruntime package: pip install 'airdet[runtime]'"
+                              ) from e
+    if optimization not in OPTIMIZATION_LEVELS:
+        raise ValueError(f"optimization must be one of {OPTIMIZATION_LEVELS}, got {optimization!r}")
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = default_threads() if threads is None else threads
+    opts.inter_op_num_threads = 1
+    opts.graph_optimization_level = {
+        "disable": ort.GraphOptimizationLevel.ORT_DISABLE_ALL, "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
+        "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED, "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL,
+    }[optimization]
+    sessions = []
+    for name in files:
+        try:
+            sessions.append(ort.InferenceSession(str(Path(onnx_dir) / name), opts, providers=["CPUExecutionProvider"]))
+        except Exception as e:  # onnxruntime raises its own classes (NotImplemented, Fail, InvalidGraph)
+            what = manifest.get("quantized", {}).get(name.split(".")[0])
+            hint = (f"its {what} graph needs kernels this ONNX Runtime build lacks: re-export without --int8"
+                    if what else "re-export it with this version of airdet")
+            raise OnnxEngineError(f"{Path(onnx_dir) / name}: ONNX Runtime {ort.__version__} cannot load it "
+                                  f"({type(e).__name__}: {str(e).splitlines()[0][:200]}); {hint}") from e
+    return sessions
+
+
+def check_query_size(manifest: dict, height: int, width: int, stride: int) -> None:
+    """The class graph takes the top ``pre_nms_top_n`` anchors of each branch: the res4 map must have that many."""
+    anchors = (height // stride) * (width // stride) * manifest["num_anchors"]
+    if anchors < manifest["pre_nms_top_n"]:
+        raise ValueError(f"query resized to {height}x{width} has {anchors} anchors, fewer than the exported "
+                         f"pre_nms_top_n {manifest['pre_nms_top_n']}: use a larger image")
+
+
+def run_class_graph(session: Any, maps: dict[str, Any], image_size: tuple[int, int], kernels: dict[str, Any],
+                    prototypes: Any, score_threshold: float, detections_per_image: int, class_chunk: int = 0
+                    ) -> list[Any]:
+    """The class graph on one image's query maps and N classes: [boxes [D, 4] resized pixels, scores [D], labels [D]
+    int64], by score.
+
+    Args:
+        session: the ``classes.onnx`` session.
+        maps: the query graph's outputs by name.
+        image_size: the resized (h, w) before padding.
+        kernels: level -> [N, C_level] float32; prototypes: [N, C5, a, a] float32.
+        class_chunk: run this many classes at a time (0: all at once) and keep the best ``detections_per_image``
+            of the merge: the same detections for per-class proposals (NMS is per class), never for shared ones.
+    """
+    import numpy as np
+
+    feeds = dict(maps)
+    feeds["image_size"] = np.asarray(image_size, dtype=np.float32)
+    feeds["score_threshold"] = np.asarray(score_threshold, dtype=np.float32)
+    n = len(prototypes)
+    step = class_chunk or n
+    parts = []
+    for s in range(0, n, step):
+        for lv, k in kernels.items():
+            feeds[f"kernel_{lv}"] = k[s: s + step]
+        feeds["prototypes"] = prototypes[s: s + step]
+        boxes, scores, labels = session.run(None, feeds)
+        parts.append((boxes, scores, labels.astype(np.int64) + s))
+    if len(parts) == 1:
+        return list(parts[0])
+    boxes, scores, labels = (np.concatenate(x) for x in zip(*parts))
+    top = np.argsort(-scores, kind="stable")[:detections_per_image]
+    return [boxes[top], scores[top], labels[top]]

@@ -1,0 +1,122 @@
+"""Negatives (``add_negatives``): the suppression rule on its own, a marked false positive gone from the shipped
+model's detections and the rest kept, a class's own shot refused, the newest kept, and banks of both formats."""
+import json
+
+import numpy as np
+import pytest
+
+from airdet import Detector
+from airdet.bank_tools import coco_shots
+from airdet.class_bank import ClassBank, ClassBankError
+from airdet.pretrained import DEMO_SET
+from airdet.registry import support_shots, suppress_by_negatives
+
+QUERIES = sorted((DEMO_SET / "queries").glob("*.jpg"))
+
+
+def test_the_rule_drops_a_detection_only_for_a_higher_scoring_overlapping_negative_of_its_class():
+    boxes = np.array([[0, 0, 10, 10], [20, 20, 30, 30], [40, 40, 50, 50], [60, 60, 70, 70], [80, 80, 90, 90],
+                      # the negatives' own detections (labels 2, 3, 4 = negatives 0, 1, 2)
+                      [0, 0, 10, 11], [20, 20, 30, 31], [40, 40, 50, 51], [60, 60, 66, 66], [80, 80, 90, 91]],
+                     np.float32)
+    scores = np.array([0.5, 0.5, 0.5, 0.5, 0.9, 0.6, 0.6, 0.6, 0.9, 0.6], np.float32)
+    labels = np.array([0, 1, 0, 0, 0, 2, 2, 4, 2, 2])
+    guards = np.array([0, 1, -1])  # negative 0 guards class 0, negative 1 class 1, negative 2 every class
+    keep = suppress_by_negatives(boxes, scores, labels, num_classes=2, guards=guards)
+    # 0: beaten by negative 0 (its class); 1: negative 0 guards class 0 only, kept; 2: beaten by the shared one;
+    # 3: the negative's box overlaps it at IoU 0.36 < 0.5, kept; 4: the negative scores lower, kept
+    assert keep.tolist() == [False, True, False, True, True] + [False] * 5
+    no_negatives = suppress_by_negatives(boxes[:5], scores[:5], labels[:5], 2, np.zeros(0, np.int64))
+    assert no_negatives.all()
+
+
+@pytest.fixture(scope="module")
+def demo():
+    det = Detector.from_pretrained()
+    shots = coco_shots(DEMO_SET / "supports" / "instances.json", DEMO_SET / "supports", 3)
+    for name, images, boxes in shots:
+        det.add_class(name, images, boxes)
+    return det, shots
+
+
+def fresh(det):
+    out = Detector(det.model, det.config)
+    out.replace_classes(det.class_entries())
+    out._bank.set_negatives(None, None)
+    for e in out.class_entries():
+        out.clear_negatives(e.name)
+    return out
+
+
+def test_a_detection_marked_wrong_is_gone_and_the_rest_stay(demo, tmp_path):
+    det = fresh(demo[0])
+    q = QUERIES[8]
+    before = det.detect(q, 0.3)
+    assert len(before) >= 4
+    wrong = 0  # mark the top detection wrong, as an operator would in the console
+    det.add_negatives(before.names[wrong], [q], [before.boxes_xyxy[wrong].tolist()])
+    after = det.detect(q, 0.3)
+    ious = [max((float(_iou(b, a)) for a, n in zip(after.boxes_xyxy, after.names) if n == before.names[wrong]),
+                default=0.0) for b in before.boxes_xyxy[:1]]
+    assert ious[0] < 0.5  # the marked box is gone
+    kept = sum(any(n == m and _iou(b, a) > 0.8 for a, m in zip(after.boxes_xyxy, after.names))
+               for b, n in zip(before.boxes_xyxy[1:], before.names[1:]))
+    assert kept >= len(before) - 3  # the other detections stay (the marked class may lose a look-alike too)
+    assert det.negative_counts()[before.names[wrong]] == 1
+    # the bank keeps it: format 2, loaded back into another detector, the same detections
+    det.save_classes(tmp_path / "b.classes")
+    assert ClassBank.read_metadata(tmp_path / "b.classes")["negatives"] == [
+        int(n == before.names[wrong]) for n in det.classes]
+    again = Detector(det.model, det.config)
+    again.load_classes(tmp_path / "b.classes")
+    same = again.detect(q, 0.3)
+    assert same.names == after.names and np.allclose(same.scores, after.scores, atol=1e-4)
+
+
+def _iou(a, b) -> float:
+    lt, rb = np.maximum(a[:2], b[:2]), np.minimum(a[2:], b[2:])
+    inter = np.clip(rb - lt, 0, None).prod()
+    return inter / ((a[2:] - a[:2]).prod() + (b[2:] - b[:2]).prod() - inter)
+
+
+def test_a_negative_that_is_the_class_own_shot_is_refused_and_changes_nothing(demo, tmp_path):
+    det = fresh(demo[0])
+    name, images, boxes = demo[1][0]
+    before = det.detect(QUERIES[3], 0.3)
+    with pytest.raises(ValueError, match=f"class '{name}''s own shot 1"):
+        det.add_negatives(name, [images[1]], [boxes[1]])
+    with pytest.raises(ValueError, match="own shot"):
+        det.add_negatives(None, [images[1]], [boxes[1]])  # shared: checked against every class
+    assert det.negative_counts() == {**{n: 0 for n in det.classes}, None: 0}
+    after = det.detect(QUERIES[3], 0.3)
+    assert after.names == before.names and np.array_equal(after.scores, before.scores)
+    with pytest.raises(KeyError, match="no class named 'ring'"):
+        det.add_negatives("ring", [images[0]], [boxes[0]])
+
+
+def test_shared_negatives_guard_every_class_and_a_full_set_keeps_the_newest(demo, tmp_path):
+    det = fresh(demo[0])
+    q = QUERIES[5]
+    d = det.detect(q, 0.3)
+    assert len(d) >= 2
+    regions = [d.boxes_xyxy[i].tolist() for i in range(min(len(d), 3))]
+    assert det.add_negatives(None, [q] * len(regions), regions, max_negatives=2) == 2
+    shared = det.bank_state()[1]
+    newest, _ = support_shots("x", [q] * 2, regions[-2:], det.support_size, det.support_context)
+    assert np.array_equal(shared.crops.crops, newest)  # the newest two of those marked
+    det.save_classes(tmp_path / "s.classes")
+    meta = ClassBank.read_metadata(tmp_path / "s.classes")
+    assert meta["shared_negatives"] == 2 and meta["format"] == "airdet-classes/2"
+    other = Detector(det.model, det.config)
+    other.load_classes(tmp_path / "s.classes")
+    assert other.negative_counts()[None] == 2
+    # a damaged negative count in the header is refused, named
+    raw = (tmp_path / "s.classes").read_bytes()
+    n = int.from_bytes(raw[:8], "little")
+    header = json.loads(raw[8: 8 + n])
+    header["__metadata__"]["shared_negatives"] = "3"
+    blob = json.dumps(header).encode()
+    (tmp_path / "bad.classes").write_bytes(len(blob).to_bytes(8, "little") + blob + raw[8 + n:])
+    with pytest.raises(ClassBankError, match="negative"):
+        other.load_classes(tmp_path / "bad.classes")
+    assert other.negative_counts()[None] == 2  # unchanged
