@@ -112,11 +112,11 @@ def set_threads(n: int) -> None:
     """Use n CPU threads: the environment for OpenMP / MKL pools not yet started, and torch's own setting."""
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = str(n)
-    try:
-        import torch
-    except ImportError:  # the torch-free runtime: ONNX Runtime reads OMP_NUM_THREADS
-        return
-    torch.set_num_threads(n)
+    # torch takes its thread count from OMP_NUM_THREADS when it is first imported, and ONNX Runtime's sessions read
+    # it too (graph_files.default_threads): only a torch already loaded needs telling, and a command that never
+    # needs torch (--onnx-dir) never pays for importing it
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(n)
 
 
 def open_model(args: argparse.Namespace, overrides: list[str] | None = None, engine: bool = True) -> Any:
