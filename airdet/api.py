@@ -211,9 +211,18 @@ class Detector(ClassRegistry):
             return []
         images = [im.to(self.device) for im in images]
         # the classes, then their negatives as pseudo-classes (``ClassRegistry.add_negatives``)
-        results = self._engine.detect(images, dset.prototypes, score_threshold=float(score_threshold))
-        return [self._detections(dset, d["boxes"].cpu().numpy(), d["scores"].cpu().numpy(), d["labels"].cpu().numpy())
-                for d in results]
+        results = self._engine.detect(images, dset.prototypes,
+                                      score_threshold=self._engine_threshold(dset, float(score_threshold)))
+        return [self._detections(dset, d["boxes"].cpu().numpy(), d["scores"].cpu().numpy(), d["labels"].cpu().numpy(),
+                                 float(score_threshold)) for d in results]
+
+    @torch.no_grad()
+    def _run(self, images: list[np.ndarray], prototypes: ClassPrototypes, score_threshold: float
+             ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        tensors = [to_unit_float(torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1), self.device)
+                   for im in images]
+        out = self._engine.detect(tensors, prototypes.to(self.device), score_threshold=score_threshold)
+        return [(d["boxes"].cpu().numpy(), d["scores"].cpu().numpy(), d["labels"].cpu().numpy()) for d in out]
 
 
 def open_detector(checkpoint: str | Path | None = None, preset: str | None = None, device: str = "cpu",

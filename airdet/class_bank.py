@@ -82,6 +82,7 @@ class BankEntry:
     shots: int
     supports: SupportCrops | None = None
     negatives: Negatives | None = None
+    calibration: float | None = None  # the class's logit shift (ClassRegistry.calibrate); None: not calibrated
 
 
 @dataclass
@@ -92,11 +93,13 @@ class DetectionSet:
         names: the N class names (labels 0..N-1).
         prototypes: N + M rows: the classes, then the negatives.
         guards: [M] int64, the class each negative guards (-1: every class).
+        calibration: [N] float64, each class's logit shift (0 where not calibrated).
     """
 
     names: list[str]
     prototypes: ClassPrototypes
     guards: np.ndarray
+    calibration: np.ndarray
 
 
 def as_array(t: Any) -> np.ndarray:
@@ -179,10 +182,17 @@ class ClassBank:
             raise ValueError(f"class {name!r} is already registered; pass replace=True to replace it")
 
     def add(self, name: str, prototype: Any, shots: int, replace: bool = False,
-            supports: SupportCrops | None = None, negatives: Negatives | None = None) -> None:
+            supports: SupportCrops | None = None, negatives: Negatives | None = None,
+            calibration: float | None = None) -> None:
         with self._lock:
             self.check_new(name, replace)
-            self._items[name] = BankEntry(name, prototype, shots, supports, negatives)
+            self._items[name] = BankEntry(name, prototype, shots, supports, negatives, calibration)
+            self._changed()
+
+    def set_calibration(self, name: str, calibration: float | None) -> None:
+        with self._lock:
+            e = self._items[name]
+            self._items[name] = BankEntry(e.name, e.prototype, e.shots, e.supports, e.negatives, calibration)
             self._changed()
 
     def _changed(self) -> None:
@@ -203,7 +213,7 @@ class ClassBank:
                 if name not in self._items:
                     raise KeyError(f"no class named {name!r}; registered: {list(self._items)}")
                 e = self._items[name]
-                self._items[name] = BankEntry(e.name, e.prototype, e.shots, e.supports, negatives)
+                self._items[name] = BankEntry(e.name, e.prototype, e.shots, e.supports, negatives, e.calibration)
             self._changed()
 
     def detection_set(self) -> DetectionSet | None:
@@ -221,8 +231,9 @@ class ClassBank:
                 if self._shared is not None and len(self._shared):
                     parts.append(self._shared.prototypes)
                     guards += [-1] * len(self._shared)
+                calibration = np.asarray([e.calibration or 0.0 for e in self._items.values()], np.float64)
                 self._detection_set = DetectionSet(list(names), ClassPrototypes.cat(parts) if guards else stacked,
-                                                   np.asarray(guards, dtype=np.int64))
+                                                   np.asarray(guards, dtype=np.int64), calibration)
             return self._detection_set
 
     def items(self) -> list[tuple[str, Any, int]]:
@@ -278,6 +289,7 @@ class ClassBank:
         meta = {"format": FORMAT, "model_fingerprint": fingerprint, "model_name": model_name,
                 "names": json.dumps(names), "shots": json.dumps([e.shots for e in entries]),
                 "negatives": json.dumps(counts), "shared_negatives": str(len(shared) if shared is not None else 0),
+                "calibration": json.dumps([e.calibration for e in entries]),
                 "content_sha256": content_sha256(tensors)}
         atomic_write_bytes(path, save_safetensors(tensors, metadata=meta))
 
@@ -314,9 +326,18 @@ class ClassBank:
                 or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in negatives)):
             raise ClassBankError(f"{path}: need one negative count >= 0 per class ({len(names)} classes), got "
                                  f"{negatives!r} (shared {shared})")
+        try:
+            calibration = json.loads(meta.get("calibration", json.dumps([None] * len(names))))
+        except ValueError as e:
+            raise ClassBankError(f"{path}: the calibration in its header is not JSON ({e})") from e
+        if not isinstance(calibration, list) or len(calibration) != len(names) or not all(
+                c is None or (isinstance(c, (int, float)) and not isinstance(c, bool) and np.isfinite(c))
+                for c in calibration):
+            raise ClassBankError(f"{path}: need one finite calibration (or null) per class, got {calibration!r}")
         return {"format": meta["format"], "model_fingerprint": meta.get("model_fingerprint", ""),
                 "model_name": meta.get("model_name", ""), "names": names, "shots": shots,
-                "negatives": negatives, "shared_negatives": shared, "content_sha256": meta.get("content_sha256")}
+                "negatives": negatives, "shared_negatives": shared, "calibration": calibration,
+                "content_sha256": meta.get("content_sha256")}
 
     @staticmethod
     def read(path: str | Path, fingerprint: str, device: Any = None, model_name: str = "",
@@ -430,7 +451,8 @@ class ClassBank:
                 except (KeyError, OSError, ValueError, TypeError, RuntimeError) as e:
                     raise ClassBankError(f"{path}: the support crops of class {name!r} are damaged ({e})") from e
                 supports = SupportCrops(crops, boxes)
-            entries.append(BankEntry(name, stacked.index([i]), k, supports, negatives.get(str(i))))
+            entries.append(BankEntry(name, stacked.index([i]), k, supports, negatives.get(str(i)),
+                                     meta["calibration"][i]))
         return entries, negatives.get(SHARED)
 
     def replace_all(self, entries: list[BankEntry], shared: Negatives | None | str = "keep") -> None:

@@ -83,6 +83,19 @@ def suppress_by_negatives(boxes: np.ndarray, scores: np.ndarray, labels: np.ndar
     return keep
 
 
+CALIBRATION_FLOOR = 0.01  # the score given to "no box": the engine runs down to it when calibrating
+CALIBRATION_OTHERS = 6  # other classes' first shots scored as wrong examples of a class
+
+
+def _logit(p: np.ndarray) -> np.ndarray:
+    p = np.clip(np.asarray(p, np.float64), 1e-4, 1 - 1e-4)
+    return np.log(p / (1 - p))
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-x))
+
+
 class ClassRegistry:
     """Registered classes of one model, in registration order (= the label order of detections).
 
@@ -95,6 +108,9 @@ class ClassRegistry:
     support_size: int
     support_context: int
     _bank_device: Any = None
+    # Report per-class calibrated scores (``calibrate``): off by default; the model's own scores stay in
+    # ``Detections.raw_scores`` when on. Turning it on calibrates every class that has no calibration yet.
+    calibrated_scores: bool = False
 
     def __init__(self) -> None:
         self._bank = ClassBank()
@@ -106,6 +122,12 @@ class ClassRegistry:
 
     def prototype_layout(self) -> dict[str, tuple[int, ...]]:
         """Bank tensor name -> the shape of one class's row: what bank files are checked against."""
+        raise NotImplementedError
+
+    def _run(self, images: list[np.ndarray], prototypes: ClassPrototypes, score_threshold: float
+             ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """The engine on [H, W, 3] uint8 images and the given prototypes: per image (boxes [D, 4] in its pixels,
+        scores [D], labels [D] indexing the prototypes), by score; no negatives, no calibration."""
         raise NotImplementedError
 
     @property
@@ -132,6 +154,12 @@ class ClassRegistry:
         crops, crop_boxes = support_shots(name, images, boxes, self.support_size, self.support_context)
         prototype, _ = self._encode(crops, crop_boxes)
         self._bank.add(name, prototype, shots=len(crops), replace=replace, supports=SupportCrops(crops, crop_boxes))
+        self._recalibrate(name)
+
+    def _recalibrate(self, name: str) -> None:
+        """A changed class gets a new calibration when calibrated scores are on (the others keep theirs)."""
+        if self.calibrated_scores:
+            self.calibrate([name])
 
     def add_shots(self, name: str, images: Sequence[ImageLike] | ImageLike, boxes: Sequence[Sequence[float]],
                   max_shots: int = MAX_SHOTS) -> int:
@@ -174,6 +202,7 @@ class ClassRegistry:
             prototype, _ = self._encode(crops, crop_boxes)
         self._bank.add(name, prototype, shots=len(crops), replace=True,
                        supports=SupportCrops(np.ascontiguousarray(crops), crop_boxes), negatives=entry.negatives)
+        self._recalibrate(name)
         return len(crops)
 
     def add_negatives(self, name: str | None, images: Sequence[ImageLike] | ImageLike,
@@ -227,6 +256,8 @@ class ClassRegistry:
         old = self._bank.shared_negatives if name is None else next(e for e in entries if e.name == name).negatives
         merged = (Negatives.cat([old, new]) if old is not None and len(old) else new).keep_last(max_negatives)
         self._bank.set_negatives(name, merged)
+        for e in guarded:
+            self._recalibrate(e.name)
         return len(merged)
 
     def clear_negatives(self, name: str | None) -> None:
@@ -246,6 +277,64 @@ class ClassRegistry:
     def restore_bank_state(self, state: tuple[list[BankEntry], Negatives | None]) -> None:
         self._bank.replace_all(list(state[0]), shared=state[1])
 
+    def set_calibrated_scores(self, on: bool = True) -> None:
+        """Report calibrated scores from now on (calibrating each class that has no calibration), or raw ones."""
+        if on:
+            self.calibrate([e.name for e in self._bank.entries() if e.calibration is None])
+        self.calibrated_scores = on
+
+    def calibrate(self, names: list[str] | None = None) -> dict[str, float | None]:
+        """Per-class score calibration, so that one threshold keeps a similar precision for every class.
+
+        For each class (of ``names``; None: all) the model scores what it knows to be right and wrong for it:
+        each of its own shots, from a prototype of its other shots (leave one out), is a positive (the best score
+        of a box on the shot's crop at IoU >= 0.5 with the shot's box); its negatives' crops and the first shots
+        of up to ``CALIBRATION_OTHERS`` other classes are negatives (the best score of any box on them). The
+        class's shift is the midpoint of the two means in logit space, and a calibrated score is
+        ``sigmoid(logit(raw) - shift)``: the point halfway between the class's right and wrong examples becomes 0.5
+        for every class. Deterministic; stored in the bank. A class with one shot, or with nothing wrong to score
+        against, stays uncalibrated (shift 0).
+
+        Returns:
+            name -> its shift (None: left uncalibrated).
+        """
+        entries = self._bank.entries()
+        wanted = [e for e in entries if names is None or e.name in names]
+        out: dict[str, float | None] = {}
+        for e in wanted:
+            out[e.name] = self._calibration_of(e, entries)
+            self._bank.set_calibration(e.name, out[e.name])
+        return out
+
+    def _calibration_of(self, e: BankEntry, entries: list[BankEntry]) -> float | None:
+        if e.supports is None or e.shots < 2:
+            return None
+        crops, boxes = e.supports.crops, np.asarray(e.supports.boxes, np.float32)
+        positives = []
+        for k in range(len(crops)):
+            rest = [j for j in range(len(crops)) if j != k]
+            proto, _ = self._encode(crops[rest], boxes[rest])
+            b, sc, _ = self._run([crops[k]], proto, CALIBRATION_FLOOR)[0]
+            hit = sc[box_iou(b, boxes[k: k + 1])[:, 0] >= 0.5] if len(b) else sc[:0]
+            positives.append(float(hit.max()) if len(hit) else CALIBRATION_FLOOR)
+        wrong = list(e.negatives.crops.crops) if e.negatives is not None else []
+        wrong += [o.supports.crops[0] for o in entries if o.name != e.name and o.supports is not None
+                  ][:CALIBRATION_OTHERS]
+        if not wrong:
+            return None
+        negatives = []
+        for crop in wrong:
+            _, sc, _ = self._run([crop], e.prototype, CALIBRATION_FLOOR)[0]
+            negatives.append(float(sc.max()) if len(sc) else CALIBRATION_FLOOR)
+        return float((_logit(np.asarray(positives)).mean() + _logit(np.asarray(negatives)).mean()) / 2)
+
+    def _engine_threshold(self, dset: DetectionSet, score_threshold: float) -> float:
+        """The raw threshold the engine runs at: with calibrated scores, the lowest raw score that any class
+        calibrates to ``score_threshold``."""
+        if not self.calibrated_scores or score_threshold <= 0:
+            return score_threshold
+        return float(_sigmoid(_logit(np.asarray([score_threshold])) + dset.calibration).min())
+
     def _detection_set(self) -> DetectionSet:
         """The classes and negatives for one engine run; RuntimeError when no class is registered."""
         dset = self._bank.detection_set()
@@ -253,12 +342,19 @@ class ClassRegistry:
             raise RuntimeError("no class registered: call add_class(name, images, boxes) or load_classes(path) first")
         return dset
 
-    @staticmethod
-    def _detections(dset: DetectionSet, boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray) -> Detections:
-        """An engine's output over ``dset`` -> the user's Detections (the negatives applied and taken out)."""
+    def _detections(self, dset: DetectionSet, boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray,
+                    score_threshold: float) -> Detections:
+        """An engine's output over ``dset`` -> the user's Detections: the negatives applied and taken out, and with
+        ``calibrated_scores`` the scores calibrated, thresholded and sorted again."""
         keep = suppress_by_negatives(boxes, scores, labels, len(dset.names), dset.guards)
-        return Detections(boxes[keep].astype(np.float32), scores[keep].astype(np.float32),
-                          labels[keep].astype(np.int64), list(dset.names))
+        boxes, scores, labels = boxes[keep], scores[keep].astype(np.float32), labels[keep].astype(np.int64)
+        if not self.calibrated_scores:
+            return Detections(boxes.astype(np.float32), scores, labels, list(dset.names))
+        cal = _sigmoid(_logit(scores) - dset.calibration[labels]).astype(np.float32)
+        order = np.argsort(-cal, kind="stable")
+        order = order[cal[order] >= score_threshold]
+        return Detections(boxes[order].astype(np.float32), cal[order], labels[order], list(dset.names),
+                          raw_scores=scores[order])
 
     def class_entries(self) -> list[BankEntry]:
         """A consistent copy of the registered classes: name, prototype, shots and support crops of each."""
@@ -300,7 +396,7 @@ class ClassRegistry:
         if merge:
             for e in entries:
                 self._bank.add(e.name, e.prototype, e.shots, replace=True, supports=e.supports,
-                               negatives=e.negatives)
+                               negatives=e.negatives, calibration=e.calibration)
             if shared is not None:
                 mine = self._bank.shared_negatives
                 self._bank.set_negatives(None, Negatives.cat([mine, shared]) if mine is not None else shared)

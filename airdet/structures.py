@@ -21,7 +21,8 @@ class Detections:
 
     Attributes:
         boxes_xyxy: [D, 4] float32, XYXY in pixels of the input image.
-        scores: [D] float32 foreground probabilities, descending.
+        scores: [D] float32 foreground probabilities, descending (per-class calibrated ones where the detector's
+            ``calibrated_scores`` is on, with the model's own in ``raw_scores``).
         labels: [D] int64 index of each box's class in ``class_names``.
         class_names: the names of the classes that were registered when ``detect`` ran.
     """
@@ -30,6 +31,7 @@ class Detections:
     scores: np.ndarray
     labels: np.ndarray
     class_names: list[str] = field(default_factory=list)
+    raw_scores: np.ndarray | None = None  # the model's own scores where ``scores`` are calibrated, else None
 
     def __len__(self) -> int:
         return len(self.scores)

@@ -86,9 +86,14 @@ def at_threshold(results: list[dict], gt: dict, t: float) -> dict:
                 c[0] += 1
     n_gt = len(gt["annotations"])
     precisions = [a / (a + b) for a, b in per_class.values() if a + b]
+    gt_of: dict[int, int] = {}
+    for a in gt["annotations"]:
+        gt_of[a["category_id"]] = gt_of.get(a["category_id"], 0) + 1
+    f1s = [2 * per_class.get(c, [0, 0])[0] / max(2 * per_class.get(c, [0, 0])[0] + per_class.get(c, [0, 0])[1]
+                                                 + (n - per_class.get(c, [0, 0])[0]), 1) for c, n in gt_of.items()]
     return {"fp_per_image": fp / max(len(gt["images"]), 1), "recall": tp / max(n_gt, 1),
             "precision": tp / max(tp + fp, 1), "precision_std_over_classes": float(np.std(precisions)),
-            "f1": 2 * tp / max(2 * tp + fp + (n_gt - tp), 1)}
+            "f1": 2 * tp / max(2 * tp + fp + (n_gt - tp), 1), "f1_mean_over_classes": float(np.mean(f1s))}
 
 
 def main() -> None:

@@ -107,16 +107,20 @@ class OnnxDetector(ClassRegistry):
             raise ValueError(f"images: expected a list of images, got {type(images).__name__}")
         arrays = [load_image(im, what=f"query image {i}") for i, im in enumerate(images)]
         dset = self._detection_set()
-        prototypes = dset.prototypes  # the classes, then their negatives as pseudo-classes
+        # the classes, then their negatives as pseudo-classes
+        raw = self._run(arrays, dset.prototypes, self._engine_threshold(dset, float(score_threshold)))
+        return [self._detections(dset, b, s, lb, float(score_threshold)) for b, s, lb in raw]
+
+    def _run(self, images: list[np.ndarray], prototypes: ClassPrototypes, score_threshold: float
+             ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         kernels = {lv: np.asarray(prototypes.rpn_kernels[lv], np.float32) for lv in self.levels}
         roi = np.asarray(prototypes.roi, np.float32)
         out = []
-        for arr in arrays:
+        for arr in images:
             batch, (h, w), (sx, sy) = prepare_query(arr, self.preprocess)
             check_query_size(self.manifest, h, w, self.manifest["rpn_stride"])
             maps = dict(zip(self.query_outputs, self.query.run(None, {"image": batch})))
             boxes, scores, labels = run_class_graph(self.classes_graph, maps, (h, w), kernels, roi,
                                                     float(score_threshold), self.manifest["detections_per_image"])
-            boxes = boxes / np.asarray([sx, sy, sx, sy], np.float32)
-            out.append(self._detections(dset, boxes, scores, labels))
+            out.append((boxes / np.asarray([sx, sy, sx, sy], np.float32), scores, labels))
         return out

@@ -23,5 +23,5 @@ def test_readme_python_example_runs_and_finds_the_object(tmp_path, monkeypatch):
     iou = box_iou(torch.as_tensor(dets.boxes_xyxy[:1]), torch.tensor([ANTENNA]))
     assert iou.item() >= 0.5, "the top detection of the README example should be the antenna"
     assert namespace["det"].classes == []  # the example ends by removing its class
-    assert "add_shots" in blocks[0]
+    assert "add_shots" in blocks[0] and "add_negatives" in blocks[0]
     assert (tmp_path / "site.classes").is_file()

@@ -1,0 +1,55 @@
+"""Calibrated scores (``calibrate``): deterministic, stored in the bank, monotone within a class (the ranking and so
+COCO AP cannot change), the model's own scores kept, and a class with one shot left uncalibrated."""
+import numpy as np
+import pytest
+
+from airdet import Detector
+from airdet.bank_tools import coco_shots
+from airdet.class_bank import ClassBank
+from airdet.pretrained import DEMO_SET
+
+QUERIES = sorted((DEMO_SET / "queries").glob("*.jpg"))
+
+
+@pytest.fixture(scope="module")
+def two():
+    det = Detector.from_pretrained()
+    for name, images, boxes in coco_shots(DEMO_SET / "supports" / "instances.json", DEMO_SET / "supports", 3)[:2]:
+        det.add_class(name, images, boxes)
+    return det
+
+
+@pytest.mark.slow
+def test_calibration_is_deterministic_stored_and_monotone_within_a_class(two, tmp_path):
+    det = Detector(two.model, two.config)
+    det.replace_classes(two.class_entries())
+    raw = det.detect(QUERIES[8], 0.05)
+    shifts = det.calibrate()
+    assert all(isinstance(v, float) and np.isfinite(v) for v in shifts.values())
+    assert det.calibrate() == shifts  # deterministic
+    det.save_classes(tmp_path / "c.classes")
+    assert ClassBank.read_metadata(tmp_path / "c.classes")["calibration"] == [shifts[n] for n in det.classes]
+    other = Detector(det.model, det.config)
+    other.load_classes(tmp_path / "c.classes")
+    assert [e.calibration for e in other.class_entries()] == [shifts[n] for n in det.classes]
+    other.calibrated_scores = True
+    cal = other.detect(QUERIES[8], 0.05)
+    assert cal.raw_scores is not None and raw.raw_scores is None
+    for c in range(len(det.classes)):
+        mine = cal.labels == c
+        # the same boxes of the class, in the same order: calibration only moves scores, monotonically
+        r = np.sort(cal.raw_scores[mine])[::-1]
+        assert np.all(np.diff(cal.scores[mine][np.argsort(-cal.raw_scores[mine])]) <= 1e-6)
+        expect = 1 / (1 + np.exp(-(np.log(r / (1 - r)) - shifts[det.classes[c]])))
+        assert np.allclose(np.sort(cal.scores[mine])[::-1], expect, atol=1e-4)
+    assert np.all(cal.scores >= 0.05) and np.all(np.diff(cal.scores) <= 1e-6)  # thresholded and sorted again
+
+
+def test_a_class_with_one_shot_stays_uncalibrated(two):
+    det = Detector(two.model, two.config)
+    name, images, boxes = coco_shots(DEMO_SET / "supports" / "instances.json", DEMO_SET / "supports", 3)[2]
+    det.add_class(name, images[:1], boxes[:1])
+    assert det.calibrate() == {name: None}
+    det.calibrated_scores = True
+    d = det.detect(QUERIES[0], 0.3)
+    assert np.allclose(d.scores, d.raw_scores)  # shift 0
