@@ -22,8 +22,6 @@ from pathlib import Path
 import numpy as np
 
 from airdet.api import open_detector
-from airdet.data.dataset import load_coco
-from airdet.data.support import SupportPool
 from airdet.defaults import SCORE_THRESHOLD
 from airdet.engine.coco_metrics import coco_metrics
 from airdet.engine.evaluate import EvalConfig, run_group, sample_support_group
@@ -70,13 +68,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("docs/benchmarks"))
     args = ap.parse_args()
     t_start = time.perf_counter()
-    root = args.bench / args.set
-    test = load_coco(root / "test" / "instances.json")
-    test = test.subset(set(sorted(test.images)[: args.max_images]), name=test.name)
-    source = load_coco(root / "supports" / "instances.json")
-    ids = sorted(test.categories)
-    pool = SupportPool(source, ids)
-    gt = test.to_coco_dict()
+    test, source, ids, pool, gt = _nm.test_set(args.bench / args.set, args.max_images)
     det = open_detector(args.checkpoint, engine=args.engine)
     cfg = EvalConfig(shots=[args.shots], seeds=list(range(args.groups)))
     rows = []

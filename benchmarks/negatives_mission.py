@@ -53,6 +53,16 @@ class WithNegatives:
         return self.det.detect(image, score_threshold)
 
 
+def test_set(root: Path, max_images: int) -> tuple:
+    """A benchmark set as ``airdet eval`` reads it: (test images (the first ``max_images``), support source,
+    category ids, support pool, COCO ground truth)."""
+    test = load_coco(root / "test" / "instances.json")
+    test = test.subset(set(sorted(test.images)[:max_images]), name=test.name)
+    source = load_coco(root / "supports" / "instances.json")
+    ids = sorted(test.categories)
+    return test, source, ids, SupportPool(source, ids), test.to_coco_dict()
+
+
 def at_threshold(results: list[dict], gt: dict, t: float) -> dict:
     """False positives per image, recall and precision of the detections scoring >= t (greedy matching by score,
     IoU >= 0.5 with an unmatched ground-truth box of the same class), and precision per class."""
@@ -110,16 +120,10 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("docs/benchmarks"))
     args = ap.parse_args()
     t_start = time.perf_counter()
-    root = args.bench / args.set
-    test = load_coco(root / "test" / "instances.json")
-    test = test.subset(set(sorted(test.images)[: args.max_images]), name=test.name)
-    source = load_coco(root / "supports" / "instances.json")
+    test, source, ids, pool, gt = test_set(args.bench / args.set, args.max_images)
     mission_root = args.bench / "val_indomain_instance" / "test"  # the validation split (its classes are no test set's)
     mission = load_coco(mission_root / "instances.json")
     mission_ids = sorted(mission.images)[: args.mission_images]
-    ids = sorted(test.categories)
-    pool = SupportPool(source, ids)
-    gt = test.to_coco_dict()
     det = open_detector(args.checkpoint, engine=args.engine)
     cfg = EvalConfig(shots=[args.shots], seeds=list(range(args.groups)))
     rows = []

@@ -96,37 +96,36 @@ def add(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_shots(args: argparse.Namespace) -> int:
+def _banked(args: argparse.Namespace) -> tuple:
+    """(the detector with ``--bank`` loaded, the parsed ``--box`` list) for a command that changes a class of an
+    existing bank; the arguments, the bank and the class (``args.name``, when given) checked first."""
     from ..bank_tools import load_bank_into, parse_box
 
     if len(args.image) != len(args.box):
         raise ValueError(f"give one --box per --image (got {len(args.image)} images and {len(args.box)} boxes)")
     if not Path(args.bank).is_file():
         raise ValueError(f"--bank {args.bank}: no such bank file (create it with `airdet classes add`)")
+    boxes = [parse_box(b) for b in args.box]
     det = open_model(args, engine=False)
     load_bank_into(det, args.bank)
-    if args.name not in det.classes:
+    if args.name and args.name not in det.classes:
         raise ValueError(f"{args.bank} has no class {args.name!r}; its classes: {', '.join(det.classes)}")
-    shots = det.add_shots(args.name, args.image, [parse_box(b) for b in args.box], max_shots=args.max_shots)
+    return det, boxes
+
+
+def add_shots(args: argparse.Namespace) -> int:
+    det, boxes = _banked(args)
+    shots = det.add_shots(args.name, args.image, boxes, max_shots=args.max_shots)
     det.save_classes(args.bank)
     print(f"{args.name!r}: {_shots(shots)} (added {len(args.image)}); {args.bank}: {_classes(len(det.classes))}")
     return 0
 
 
 def add_negatives(args: argparse.Namespace) -> int:
-    from ..bank_tools import load_bank_into, parse_box
-
     if bool(args.name) == args.all:
         raise ValueError("give a class NAME, or --all for negatives that guard every class")
-    if len(args.image) != len(args.box):
-        raise ValueError(f"give one --box per --image (got {len(args.image)} images and {len(args.box)} boxes)")
-    if not Path(args.bank).is_file():
-        raise ValueError(f"--bank {args.bank}: no such bank file (create it with `airdet classes add`)")
-    det = open_model(args, engine=False)
-    load_bank_into(det, args.bank)
-    if args.name and args.name not in det.classes:
-        raise ValueError(f"{args.bank} has no class {args.name!r}; its classes: {', '.join(det.classes)}")
-    count = det.add_negatives(args.name, args.image, [parse_box(b) for b in args.box])
+    det, boxes = _banked(args)
+    count = det.add_negatives(args.name, args.image, boxes)
     det.save_classes(args.bank)
     whose = repr(args.name) if args.name else "every class"
     print(f"{whose}: {count} negative{'s' if count != 1 else ''} (added {len(args.image)}); {args.bank}: "
