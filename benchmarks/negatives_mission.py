@@ -63,6 +63,21 @@ def test_set(root: Path, max_images: int) -> tuple:
     return test, source, ids, SupportPool(source, ids), test.to_coco_dict()
 
 
+def harvest(det, mission, mission_ids: list[int], k: int) -> tuple[dict[str, tuple[list, list]], int]:
+    """The registered classes over the mission images: ({class: (images, boxes) of its top ``k`` detections at the
+    default threshold, every one a false positive}, the number of such detections)."""
+    found: dict[str, list] = {}
+    for iid in mission_ids:
+        d = det.detect(load_image(mission.image_path(iid)), SCORE_THRESHOLD)
+        for box, score, name in zip(d.boxes_xyxy, d.scores, d.names):
+            found.setdefault(name, []).append((float(score), iid, box.tolist()))
+    negatives = {}
+    for name, hits in found.items():
+        top = sorted(hits, key=lambda h: -h[0])[:k]
+        negatives[name] = ([load_image(mission.image_path(i)) for _, i, _ in top], [b for _, _, b in top])
+    return negatives, sum(map(len, found.values()))
+
+
 def at_threshold(results: list[dict], gt: dict, t: float) -> dict:
     """False positives per image, recall and precision of the detections scoring >= t (greedy matching by score,
     IoU >= 0.5 with an unmatched ground-truth box of the same class), and precision per class."""
@@ -135,17 +150,8 @@ def main() -> None:
         for c, shots in supports.items():
             det.add_class(test.categories[c], [load_image(source.image_path(s.image_id)) for s in shots],
                           [s.box_xyxy for s in shots])
-        found: dict[str, list] = {}
-        for iid in mission_ids:
-            image = load_image(mission.image_path(iid))
-            d = det.detect(image, SCORE_THRESHOLD)
-            for box, score, name in zip(d.boxes_xyxy, d.scores, d.names):
-                found.setdefault(name, []).append((float(score), iid, box.tolist()))
-        negatives = {}
-        for name, hits in found.items():
-            top = sorted(hits, key=lambda h: -h[0])[: args.negatives]
-            negatives[name] = ([load_image(mission.image_path(i)) for _, i, _ in top], [b for _, _, b in top])
-        row = {"group": g, "mission_fp_per_image": sum(map(len, found.values())) / len(mission_ids),
+        negatives, found = harvest(det, mission, mission_ids, args.negatives)
+        row = {"group": g, "mission_fp_per_image": found / len(mission_ids),
                "negatives": sum(len(v[1]) for v in negatives.values())}
         for label, method in (("before", det), ("after", WithNegatives(det, negatives))):
             results, t_detect, _ = run_group(method, test, source, supports, cfg)

@@ -1,0 +1,126 @@
+"""Which rule should negatives apply? One engine pass per support group with the harvested negatives as
+pseudo-classes (``benchmarks/negatives_mission.py``'s mission), then every rule applied to the same raw output:
+
+- ``drop m``: a detection goes when an overlapping negative of its class scores more than its score + m (m = 0 is
+  the shipped rule, ``suppress_by_negatives``);
+- ``ratio``: its score becomes s * s / (s + n) where such a negative scores n > s (kept, lower);
+- ``subtract``: its score becomes max(s - (n - s), 0) where n > s.
+
+    python benchmarks/negative_rules.py --bench ~/.cache/airdet/synth_default_val --groups 2 --out docs/benchmarks
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from airdet.api import open_detector
+from airdet.data.dataset import load_coco
+from airdet.defaults import NEGATIVE_IOU, SCORE_THRESHOLD
+from airdet.engine.coco_metrics import coco_metrics
+from airdet.engine.evaluate import sample_support_group
+from airdet.images import load_image
+from airdet.registry import box_iou
+
+_spec = importlib.util.spec_from_file_location("negatives_mission", Path(__file__).with_name("negatives_mission.py"))
+_nm = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_nm)
+
+RULES = [("drop", 0.0), ("drop", 0.1), ("drop", 0.2), ("drop", 0.3), ("ratio", 0.0), ("subtract", 0.0)]
+
+
+def apply_rule(rule: tuple[str, float], boxes, scores, labels, n_classes: int, guards) -> tuple:
+    """One rule on one image's raw output -> (boxes, scores, labels) of the classes."""
+    real = labels < n_classes
+    b, s, lb = boxes[real], scores[real].astype(np.float64), labels[real]
+    neg = ~real
+    if neg.any() and len(b):
+        g = guards[labels[neg] - n_classes]
+        applies = (g[None, :] == -1) | (g[None, :] == lb[:, None])
+        over = applies & (box_iou(b, boxes[neg]) >= NEGATIVE_IOU)
+        n = np.where(over, scores[neg][None, :], 0.0).max(1)
+        kind, m = rule
+        if kind == "drop":
+            keep = ~(n > s + m)
+            b, s, lb = b[keep], s[keep], lb[keep]
+        elif kind == "ratio":
+            s = np.where(n > s, s * s / (s + n), s)
+        else:
+            s = np.where(n > s, np.maximum(s - (n - s), 0.0), s)
+    return b, s, lb
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--bench", type=Path, required=True)
+    ap.add_argument("--set", default="indomain_instance")
+    ap.add_argument("--groups", type=int, default=2)
+    ap.add_argument("--max-images", type=int, default=100)
+    ap.add_argument("--mission-images", type=int, default=60)
+    ap.add_argument("--negatives", type=int, default=3)
+    ap.add_argument("--out", type=Path, default=Path("docs/benchmarks"))
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    test, source, ids, pool, gt = _nm.test_set(args.bench / args.set, args.max_images)
+    mission_root = args.bench / "val_indomain_instance" / "test"
+    mission = load_coco(mission_root / "instances.json")
+    mission_ids = sorted(mission.images)[: args.mission_images]
+    det = open_detector(None, engine="onnxruntime")
+    table: dict[str, list[dict]] = {}
+    for g in range(args.groups):
+        for name in list(det.classes):
+            det.remove_class(name)
+        supports = sample_support_group(pool, ids, 3, g)
+        names = {}
+        for c, shots in supports.items():
+            det.add_class(test.categories[c], [load_image(source.image_path(s.image_id)) for s in shots],
+                          [s.box_xyxy for s in shots])
+            names[len(names)] = c
+        negatives, _ = _nm.harvest(det, mission, mission_ids, args.negatives)
+        for name, (images, boxes) in negatives.items():
+            det.add_negatives(name, images, boxes)
+        dset = det._detection_set()
+        raw = {iid: det._run([load_image(test.image_path(iid))], dset.prototypes, 0.05)[0] for iid in sorted(test.images)}
+        for rule in [("none", 0.0), *RULES]:
+            results = []
+            for iid, (boxes, scores, labels) in raw.items():
+                if rule[0] == "none":
+                    keep = labels < len(dset.names)
+                    b, s, lb = boxes[keep], scores[keep], labels[keep]
+                else:
+                    b, s, lb = apply_rule(rule, boxes, scores, labels, len(dset.names), dset.guards)
+                for box, score, label in zip(b, s, lb):
+                    if score >= 0.05:
+                        x1, y1, x2, y2 = (float(v) for v in box)
+                        results.append({"image_id": iid, "category_id": names[int(label)],
+                                        "bbox": [x1, y1, x2 - x1, y2 - y1], "score": float(score)})
+            stats, _, _ = coco_metrics(gt, results, ids, sorted(test.images))
+            key = f"{rule[0]} {rule[1]:g}" if rule[0] == "drop" else rule[0]
+            table.setdefault(key, []).append({"AP": stats["AP"], **_nm.at_threshold(results, gt, SCORE_THRESHOLD)})
+        print(json.dumps({"group": g, **{k: v[-1] for k, v in table.items()}}), flush=True)
+    cmd = (f"python benchmarks/negative_rules.py --bench {args.bench} --set {args.set} --groups {args.groups} "
+           f"--max-images {args.max_images} --mission-images {args.mission_images} --negatives {args.negatives}")
+    lines = [f"# Rules for negatives: {args.set}", "",
+             f"Measured with `{cmd}` ({time.strftime('%Y-%m-%d')}, {time.perf_counter() - t0:.0f} s): the shipped "
+             f"model, 20 classes, 3 shots, up to {args.negatives} negatives per class from {len(mission_ids)} "
+             f"mission images; mean over {args.groups} groups. 'none': the negatives run but are ignored (the "
+             "classes' own detections; the proposal pool is shared with the negatives, so this differs slightly "
+             "from a run without them).", "",
+             "| rule | AP | false positives per image @0.3 | recall @0.3 | precision @0.3 | F1 @0.3 |",
+             "|---|---|---|---|---|---|"]
+    for key, rows in table.items():
+        m = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+        lines.append(f"| {key} | {m['AP']:.2f} | {m['fp_per_image']:.2f} | {100 * m['recall']:.1f} % | "
+                     f"{100 * m['precision']:.1f} % | {100 * m['f1']:.1f} % |")
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / f"negative_rules_{args.set}.md").write_text("\n".join(lines) + "\n")
+    (args.out / f"negative_rules_{args.set}.json").write_text(json.dumps(table, indent=2) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
