@@ -211,16 +211,14 @@ class Detector(ClassRegistry):
             return []
         images = [im.to(self.device) for im in images]
         # the classes, then their negatives as pseudo-classes (``ClassRegistry.add_negatives``)
-        results = self._engine.detect(images, dset.prototypes,
-                                      score_threshold=self._engine_threshold(dset, float(score_threshold)))
-        return [self._detections(dset, d["boxes"].cpu().numpy(), d["scores"].cpu().numpy(), d["labels"].cpu().numpy(),
-                                 float(score_threshold)) for d in results]
+        return [self._detections(dset, b, s, lb, float(score_threshold))
+                for b, s, lb in self._run_set(images, dset, float(score_threshold))]
 
     @torch.no_grad()
-    def _run(self, images: list[np.ndarray], prototypes: ClassPrototypes, score_threshold: float
+    def _run(self, images: list[np.ndarray] | list[Tensor], prototypes: ClassPrototypes, score_threshold: float
              ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         tensors = [to_unit_float(torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1), self.device)
-                   for im in images]
+                   if isinstance(im, np.ndarray) else im for im in images]
         out = self._engine.detect(tensors, prototypes.to(self.device), score_threshold=score_threshold)
         return [(d["boxes"].cpu().numpy(), d["scores"].cpu().numpy(), d["labels"].cpu().numpy()) for d in out]
 

@@ -87,17 +87,20 @@ class BankEntry:
 
 @dataclass
 class DetectionSet:
-    """What a detection run feeds the engine: the classes' prototypes followed by every negative as a pseudo-class.
+    """What a detection run feeds the engine: the classes' prototypes, and every negative as a pseudo-class run
+    apart (so that the negatives never take the classes' proposals or their places among an image's detections).
 
     Attributes:
         names: the N class names (labels 0..N-1).
-        prototypes: N + M rows: the classes, then the negatives.
+        prototypes: the N classes.
+        negatives: the M negatives (None: none), labelled N..N+M-1 once their run is merged.
         guards: [M] int64, the class each negative guards (-1: every class).
         calibration: [N] float64, each class's logit shift (0 where not calibrated).
     """
 
     names: list[str]
     prototypes: ClassPrototypes
+    negatives: ClassPrototypes | None
     guards: np.ndarray
     calibration: np.ndarray
 
@@ -223,7 +226,7 @@ class ClassBank:
                 names, stacked = self.snapshot()
                 if stacked is None:
                     return None
-                parts, guards = [stacked], []
+                parts, guards = [], []
                 for i, e in enumerate(self._items.values()):
                     if e.negatives is not None and len(e.negatives):
                         parts.append(e.negatives.prototypes)
@@ -232,7 +235,7 @@ class ClassBank:
                     parts.append(self._shared.prototypes)
                     guards += [-1] * len(self._shared)
                 calibration = np.asarray([e.calibration or 0.0 for e in self._items.values()], np.float64)
-                self._detection_set = DetectionSet(list(names), ClassPrototypes.cat(parts) if guards else stacked,
+                self._detection_set = DetectionSet(list(names), stacked, ClassPrototypes.cat(parts) if parts else None,
                                                    np.asarray(guards, dtype=np.int64), calibration)
             return self._detection_set
 

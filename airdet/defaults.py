@@ -15,7 +15,7 @@ EVAL_SCORE_THRESHOLD = 0.05
 MAX_SHOTS = 10
 
 # Negatives (ClassRegistry.add_negatives): the most a class (or the shared set) keeps, the newest kept; a detection
-# goes when a negative that guards its class detects a box overlapping it at least this much with a higher score.
+# goes when a negative that guards its class detects a box overlapping it at least this much, scoring as high.
 MAX_NEGATIVES = 10
 NEGATIVE_IOU = 0.5
 # A negative this like one of the class's own shots (cosine of their res4 support kernels) is refused: marking the

@@ -63,8 +63,9 @@ def suppress_by_negatives(boxes: np.ndarray, scores: np.ndarray, labels: np.ndar
                           guards: np.ndarray, iou: float = NEGATIVE_IOU) -> np.ndarray:
     """Which detections survive the negatives: the engine ran the N classes and then M negatives as pseudo-classes
     (labels >= N); a class's detection goes when a negative that guards its class (``guards``: the class index, or
-    -1 for every class) detected a box overlapping it at IoU >= ``iou`` with a higher score, i.e. the relation head
-    found the region more like the negative than like the class. The negatives' own detections never survive.
+    -1 for every class) detected a box overlapping it at IoU >= ``iou`` with a score at least as high, i.e. the
+    relation head found the region at least as much like the negative as like the class. The negatives' own
+    detections never survive.
 
     Returns:
         [D] bool, the detections to keep.
@@ -78,7 +79,8 @@ def suppress_by_negatives(boxes: np.ndarray, scores: np.ndarray, labels: np.ndar
     if len(r):
         g = guards[labels[neg] - num_classes]
         applies = (g[None, :] == -1) | (g[None, :] == labels[r][:, None])
-        beaten = applies & (box_iou(boxes[r], boxes[neg]) >= iou) & (scores[neg][None, :] > scores[r][:, None])
+        # at least as high: scores saturate at 1.0 in float32, and a look-alike that ties the class there is one
+        beaten = applies & (box_iou(boxes[r], boxes[neg]) >= iou) & (scores[neg][None, :] >= scores[r][:, None])
         keep[r[beaten.any(1)]] = False
     return keep
 
@@ -210,10 +212,10 @@ class ClassRegistry:
         """Mark regions that look like class ``name`` but are not ("this is not a helmet"); ``name`` None marks
         background that guards every class, those registered later included.
 
-        Each region is encoded alone, as a one-shot prototype, and detection runs it beside the classes: a
-        detection goes when a negative that guards its class scores an overlapping box (IoU >= ``NEGATIVE_IOU``)
-        higher than the class scores it (``suppress_by_negatives``). A negative costs what a class costs at
-        detection. A class keeps at most ``max_negatives``, the newest.
+        Each region is encoded alone, as a one-shot prototype, and detection runs the negatives as pseudo-classes
+        in a run of their own: a detection goes when a negative that guards its class scores an overlapping box
+        (IoU >= ``NEGATIVE_IOU``) at least as high as the class scores it (``suppress_by_negatives``). A negative
+        costs what a class costs at detection. A class keeps at most ``max_negatives``, the newest.
 
         A region that is one of the class's own shots (the same support crop within ``NEGATIVE_SAME_PIXELS`` mean
         levels, or a cosine of their res4 support kernels >= ``NEGATIVE_SAME_AS_SHOT``; for ``name`` None, of any
@@ -327,6 +329,22 @@ class ClassRegistry:
             _, sc, _ = self._run([crop], e.prototype, CALIBRATION_FLOOR)[0]
             negatives.append(float(sc.max()) if len(sc) else CALIBRATION_FLOOR)
         return float((_logit(np.asarray(positives)).mean() + _logit(np.asarray(negatives)).mean()) / 2)
+
+    def _run_set(self, images: list, dset: DetectionSet, score_threshold: float
+                 ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """The classes on ``images`` ([H, W, 3] uint8, or what the subclass's ``_run`` takes) and, in a run of
+        their own, the negatives (labels N.. after the classes'):
+        apart, the negatives take none of the classes' shared proposals nor their places among an image's
+        ``detections_per_image``, so without a negative in play the classes' detections are what they would be
+        with no negatives at all."""
+        t = self._engine_threshold(dset, score_threshold)
+        out = self._run(images, dset.prototypes, t)
+        if dset.negatives is None:
+            return out
+        neg = self._run(images, dset.negatives, t)
+        n = len(dset.names)
+        return [(np.concatenate([b, nb]), np.concatenate([s, ns]), np.concatenate([lb, nl + n]))
+                for (b, s, lb), (nb, ns, nl) in zip(out, neg)]
 
     def _engine_threshold(self, dset: DetectionSet, score_threshold: float) -> float:
         """The raw threshold the engine runs at: with calibrated scores, the lowest raw score that any class

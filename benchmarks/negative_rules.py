@@ -1,8 +1,10 @@
 """Which rule should negatives apply? One engine pass per support group with the harvested negatives as
 pseudo-classes (``benchmarks/negatives_mission.py``'s mission), then every rule applied to the same raw output:
 
-- ``drop m``: a detection goes when an overlapping negative of its class scores more than its score + m (m = 0 is
+- ``drop m``: a detection goes when an overlapping negative of its class scores at least its score + m (m = 0 is
   the shipped rule, ``suppress_by_negatives``);
+- ``logit d``: it goes when the negative's logit is at least its own minus d (scores near 1 are far apart in
+  logits: a one-shot negative of the very region scores 0.9977 against the class's 0.998);
 - ``ratio``: its score becomes s * s / (s + n) where such a negative scores n > s (kept, lower);
 - ``subtract``: its score becomes max(s - (n - s), 0) where n > s.
 
@@ -30,7 +32,8 @@ _spec = importlib.util.spec_from_file_location("negatives_mission", Path(__file_
 _nm = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_nm)
 
-RULES = [("drop", 0.0), ("drop", 0.1), ("drop", 0.2), ("drop", 0.3), ("ratio", 0.0), ("subtract", 0.0)]
+RULES = [("drop", 0.0), ("drop", 0.1), ("logit", 0.5), ("logit", 1.0), ("logit", 2.0), ("ratio", 0.0),
+         ("subtract", 0.0)]
 
 
 def apply_rule(rule: tuple[str, float], boxes, scores, labels, n_classes: int, guards) -> tuple:
@@ -44,8 +47,12 @@ def apply_rule(rule: tuple[str, float], boxes, scores, labels, n_classes: int, g
         over = applies & (box_iou(b, boxes[neg]) >= NEGATIVE_IOU)
         n = np.where(over, scores[neg][None, :], 0.0).max(1)
         kind, m = rule
-        if kind == "drop":
-            keep = ~(n > s + m)
+        if kind in ("drop", "logit"):
+            if kind == "drop":
+                keep = ~(over.any(1) & (n >= s + m))
+            else:
+                lg = lambda p: np.log(np.clip(p, 1e-6, 1 - 1e-6) / (1 - np.clip(p, 1e-6, 1 - 1e-6)))  # noqa: E731
+                keep = ~(over.any(1) & (lg(n) >= lg(s) - m))
             b, s, lb = b[keep], s[keep], lb[keep]
         elif kind == "ratio":
             s = np.where(n > s, s * s / (s + n), s)
@@ -84,7 +91,7 @@ def main() -> None:
         for name, (images, boxes) in negatives.items():
             det.add_negatives(name, images, boxes)
         dset = det._detection_set()
-        raw = {iid: det._run([load_image(test.image_path(iid))], dset.prototypes, 0.05)[0] for iid in sorted(test.images)}
+        raw = {iid: det._run_set([load_image(test.image_path(iid))], dset, 0.05)[0] for iid in sorted(test.images)}
         for rule in [("none", 0.0), *RULES]:
             results = []
             for iid, (boxes, scores, labels) in raw.items():
@@ -99,7 +106,7 @@ def main() -> None:
                         results.append({"image_id": iid, "category_id": names[int(label)],
                                         "bbox": [x1, y1, x2 - x1, y2 - y1], "score": float(score)})
             stats, _, _ = coco_metrics(gt, results, ids, sorted(test.images))
-            key = f"{rule[0]} {rule[1]:g}" if rule[0] == "drop" else rule[0]
+            key = f"{rule[0]} {rule[1]:g}" if rule[0] in ("drop", "logit") else rule[0]
             table.setdefault(key, []).append({"AP": stats["AP"], **_nm.at_threshold(results, gt, SCORE_THRESHOLD)})
         print(json.dumps({"group": g, **{k: v[-1] for k, v in table.items()}}), flush=True)
     cmd = (f"python benchmarks/negative_rules.py --bench {args.bench} --set {args.set} --groups {args.groups} "
@@ -108,8 +115,7 @@ def main() -> None:
              f"Measured with `{cmd}` ({time.strftime('%Y-%m-%d')}, {time.perf_counter() - t0:.0f} s): the shipped "
              f"model, 20 classes, 3 shots, up to {args.negatives} negatives per class from {len(mission_ids)} "
              f"mission images; mean over {args.groups} groups. 'none': the negatives run but are ignored (the "
-             "classes' own detections; the proposal pool is shared with the negatives, so this differs slightly "
-             "from a run without them).", "",
+             "classes' own detections, as without negatives: the negatives run apart).", "",
              "| rule | AP | false positives per image @0.3 | recall @0.3 | precision @0.3 | F1 @0.3 |",
              "|---|---|---|---|---|---|"]
     for key, rows in table.items():

@@ -14,7 +14,7 @@ from airdet.registry import support_shots, suppress_by_negatives
 QUERIES = sorted((DEMO_SET / "queries").glob("*.jpg"))
 
 
-def test_the_rule_drops_a_detection_only_for_a_higher_scoring_overlapping_negative_of_its_class():
+def test_the_rule_drops_a_detection_only_for_an_overlapping_negative_of_its_class_scoring_as_high():
     boxes = np.array([[0, 0, 10, 10], [20, 20, 30, 30], [40, 40, 50, 50], [60, 60, 70, 70], [80, 80, 90, 90],
                       # the negatives' own detections (labels 2, 3, 4 = negatives 0, 1, 2)
                       [0, 0, 10, 11], [20, 20, 30, 31], [40, 40, 50, 51], [60, 60, 66, 66], [80, 80, 90, 91]],
@@ -28,6 +28,9 @@ def test_the_rule_drops_a_detection_only_for_a_higher_scoring_overlapping_negati
     assert keep.tolist() == [False, True, False, True, True] + [False] * 5
     no_negatives = suppress_by_negatives(boxes[:5], scores[:5], labels[:5], 2, np.zeros(0, np.int64))
     assert no_negatives.all()
+    # a tie goes (scores saturate at 1.0): the region is as much like the look-alike as like the class
+    tie = suppress_by_negatives(boxes[[0, 5]], np.array([1.0, 1.0], np.float32), np.array([0, 2]), 2, guards)
+    assert tie.tolist() == [False, False]
 
 
 @pytest.fixture(scope="module")

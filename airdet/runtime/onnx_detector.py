@@ -108,8 +108,8 @@ class OnnxDetector(ClassRegistry):
         arrays = [load_image(im, what=f"query image {i}") for i, im in enumerate(images)]
         dset = self._detection_set()
         # the classes, then their negatives as pseudo-classes
-        raw = self._run(arrays, dset.prototypes, self._engine_threshold(dset, float(score_threshold)))
-        return [self._detections(dset, b, s, lb, float(score_threshold)) for b, s, lb in raw]
+        return [self._detections(dset, b, s, lb, float(score_threshold))
+                for b, s, lb in self._run_set(arrays, dset, float(score_threshold))]
 
     def _run(self, images: list[np.ndarray], prototypes: ClassPrototypes, score_threshold: float
              ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
