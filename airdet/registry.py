@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 
 from .class_bank import BankEntry, ClassBank, DetectionSet, Negatives, SupportCrops, as_array, shots_to_keep
-from .defaults import MAX_NEGATIVES, MAX_SHOTS, NEGATIVE_IOU, NEGATIVE_SAME_AS_SHOT, NEGATIVE_SAME_PIXELS
+from .defaults import (MAX_NEGATIVES, MAX_SHOTS, NEGATIVE_IOU, NEGATIVE_LOGIT_MARGIN, NEGATIVE_SAME_AS_SHOT,
+                       NEGATIVE_SAME_PIXELS)
 from .images import ImageLike, crop_support, load_image
 from .structures import ClassPrototypes, Detections, check_box
 
@@ -60,12 +61,14 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def suppress_by_negatives(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, num_classes: int,
-                          guards: np.ndarray, iou: float = NEGATIVE_IOU) -> np.ndarray:
+                          guards: np.ndarray, iou: float = NEGATIVE_IOU,
+                          margin: float = NEGATIVE_LOGIT_MARGIN) -> np.ndarray:
     """Which detections survive the negatives: the engine ran the N classes and then M negatives as pseudo-classes
     (labels >= N); a class's detection goes when a negative that guards its class (``guards``: the class index, or
-    -1 for every class) detected a box overlapping it at IoU >= ``iou`` with a score at least as high, i.e. the
-    relation head found the region at least as much like the negative as like the class. The negatives' own
-    detections never survive.
+    -1 for every class) detected a box overlapping it at IoU >= ``iou`` whose logit is at least the detection's
+    logit minus ``margin``, i.e. the relation head found the region nearly as much like the negative as like the
+    class. Logits, because the head's scores saturate near 1 where a look-alike and the class differ in the third
+    decimal. The negatives' own detections never survive.
 
     Returns:
         [D] bool, the detections to keep.
@@ -79,8 +82,9 @@ def suppress_by_negatives(boxes: np.ndarray, scores: np.ndarray, labels: np.ndar
     if len(r):
         g = guards[labels[neg] - num_classes]
         applies = (g[None, :] == -1) | (g[None, :] == labels[r][:, None])
-        # at least as high: scores saturate at 1.0 in float32, and a look-alike that ties the class there is one
-        beaten = applies & (box_iou(boxes[r], boxes[neg]) >= iou) & (scores[neg][None, :] >= scores[r][:, None])
+        # a tie goes (>=): scores saturate at 1.0 in float32, and a look-alike that ties the class there is one
+        close = _logit(scores[neg])[None, :] >= _logit(scores[r])[:, None] - margin
+        beaten = applies & (box_iou(boxes[r], boxes[neg]) >= iou) & close
         keep[r[beaten.any(1)]] = False
     return keep
 
@@ -214,7 +218,8 @@ class ClassRegistry:
 
         Each region is encoded alone, as a one-shot prototype, and detection runs the negatives as pseudo-classes
         in a run of their own: a detection goes when a negative that guards its class scores an overlapping box
-        (IoU >= ``NEGATIVE_IOU``) at least as high as the class scores it (``suppress_by_negatives``). A negative
+        (IoU >= ``NEGATIVE_IOU``) with a logit no more than ``NEGATIVE_LOGIT_MARGIN`` below the class's
+        (``suppress_by_negatives``). A negative
         costs what a class costs at detection. A class keeps at most ``max_negatives``, the newest.
 
         A region that is one of the class's own shots (the same support crop within ``NEGATIVE_SAME_PIXELS`` mean

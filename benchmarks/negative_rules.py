@@ -3,8 +3,9 @@ pseudo-classes (``benchmarks/negatives_mission.py``'s mission), then every rule 
 
 - ``drop m``: a detection goes when an overlapping negative of its class scores at least its score + m (m = 0 is
   the shipped rule, ``suppress_by_negatives``);
-- ``logit d``: it goes when the negative's logit is at least its own minus d (scores near 1 are far apart in
-  logits: a one-shot negative of the very region scores 0.9977 against the class's 0.998);
+- ``logit d``: it goes when the negative's logit is at least its own minus d (``suppress_by_negatives`` with
+  margin d, the shipped rule with ``NEGATIVE_LOGIT_MARGIN``; near 1 scores saturate: a one-shot negative of the
+  very region scores 0.9977 against the class's 0.998, 0.14 below in logits);
 - ``ratio``: its score becomes s * s / (s + n) where such a negative scores n > s (kept, lower);
 - ``subtract``: its score becomes max(s - (n - s), 0) where n > s.
 
@@ -26,14 +27,14 @@ from airdet.defaults import NEGATIVE_IOU, SCORE_THRESHOLD
 from airdet.engine.coco_metrics import coco_metrics
 from airdet.engine.evaluate import sample_support_group
 from airdet.images import load_image
-from airdet.registry import box_iou
+from airdet.registry import box_iou, suppress_by_negatives
 
 _spec = importlib.util.spec_from_file_location("negatives_mission", Path(__file__).with_name("negatives_mission.py"))
 _nm = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_nm)
 
-RULES = [("drop", 0.0), ("drop", 0.1), ("logit", 0.5), ("logit", 1.0), ("logit", 2.0), ("ratio", 0.0),
-         ("subtract", 0.0)]
+RULES = [("drop", 0.0), ("drop", 0.1), ("logit", 0.25), ("logit", 0.5), ("logit", 1.0), ("logit", 2.0),
+         ("logit", 3.0), ("ratio", 0.0), ("subtract", 0.0)]
 
 
 def apply_rule(rule: tuple[str, float], boxes, scores, labels, n_classes: int, guards) -> tuple:
@@ -47,12 +48,11 @@ def apply_rule(rule: tuple[str, float], boxes, scores, labels, n_classes: int, g
         over = applies & (box_iou(b, boxes[neg]) >= NEGATIVE_IOU)
         n = np.where(over, scores[neg][None, :], 0.0).max(1)
         kind, m = rule
-        if kind in ("drop", "logit"):
-            if kind == "drop":
-                keep = ~(over.any(1) & (n >= s + m))
-            else:
-                lg = lambda p: np.log(np.clip(p, 1e-6, 1 - 1e-6) / (1 - np.clip(p, 1e-6, 1 - 1e-6)))  # noqa: E731
-                keep = ~(over.any(1) & (lg(n) >= lg(s) - m))
+        if kind == "logit":
+            keep = suppress_by_negatives(boxes, scores, labels, n_classes, guards, margin=m)[real]
+            b, s, lb = b[keep], s[keep], lb[keep]
+        elif kind == "drop":
+            keep = ~(over.any(1) & (n >= s + m))
             b, s, lb = b[keep], s[keep], lb[keep]
         elif kind == "ratio":
             s = np.where(n > s, s * s / (s + n), s)
@@ -78,6 +78,8 @@ def main() -> None:
     mission_ids = sorted(mission.images)[: args.mission_images]
     det = open_detector(None, engine="onnxruntime")
     table: dict[str, list[dict]] = {}
+    ms: tuple[list[float], list[float]] = ([], [])  # per group: ms per image of the classes' run, the negatives'
+    counts: list[int] = []  # per group: negatives registered
     for g in range(args.groups):
         for name in list(det.classes):
             det.remove_class(name)
@@ -91,7 +93,21 @@ def main() -> None:
         for name, (images, boxes) in negatives.items():
             det.add_negatives(name, images, boxes)
         dset = det._detection_set()
-        raw = {iid: det._run_set([load_image(test.image_path(iid))], dset, 0.05)[0] for iid in sorted(test.images)}
+        raw, spent = {}, {"classes": 0.0, "negatives": 0.0}
+        for iid in sorted(test.images):
+            image = load_image(test.image_path(iid))
+            t1 = time.perf_counter()
+            out = det._run([image], dset.prototypes, 0.05)[0]
+            t2 = time.perf_counter()
+            neg = (det._run([image], dset.negatives, 0.05)[0] if dset.negatives is not None
+                   else (np.zeros((0, 4), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int64)))
+            spent["classes"] += t2 - t1
+            spent["negatives"] += time.perf_counter() - t2
+            n = len(dset.names)
+            raw[iid] = tuple(np.concatenate([a, b + (n if j == 2 else 0)]) for j, (a, b) in enumerate(zip(out, neg)))
+        ms[0].append(1000 * spent["classes"] / len(raw))
+        ms[1].append(1000 * spent["negatives"] / len(raw))
+        counts.append(sum(v for k, v in det.negative_counts().items()))
         for rule in [("none", 0.0), *RULES]:
             results = []
             for iid, (boxes, scores, labels) in raw.items():
@@ -115,7 +131,9 @@ def main() -> None:
              f"Measured with `{cmd}` ({time.strftime('%Y-%m-%d')}, {time.perf_counter() - t0:.0f} s): the shipped "
              f"model, 20 classes, 3 shots, up to {args.negatives} negatives per class from {len(mission_ids)} "
              f"mission images; mean over {args.groups} groups. 'none': the negatives run but are ignored (the "
-             "classes' own detections, as without negatives: the negatives run apart).", "",
+             "classes' own detections, as without negatives: the negatives run apart). The classes' run took "
+             f"{np.mean(ms[0]):.0f} ms per image, the negatives' run ({np.mean(counts):.0f} negatives) "
+             f"{np.mean(ms[1]):.0f} ms more (one thread).", "",
              "| rule | AP | false positives per image @0.3 | recall @0.3 | precision @0.3 | F1 @0.3 |",
              "|---|---|---|---|---|---|"]
     for key, rows in table.items():
@@ -124,7 +142,9 @@ def main() -> None:
                      f"{100 * m['precision']:.1f} % | {100 * m['f1']:.1f} % |")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"negative_rules_{args.set}.md").write_text("\n".join(lines) + "\n")
-    (args.out / f"negative_rules_{args.set}.json").write_text(json.dumps(table, indent=2) + "\n")
+    (args.out / f"negative_rules_{args.set}.json").write_text(json.dumps(
+        {"command": cmd, "date": time.strftime("%Y-%m-%d"), "ms_per_image_classes": ms[0],
+         "ms_per_image_negatives": ms[1], "negatives": counts, "rules": table}, indent=2) + "\n")
     print("\n".join(lines))
 
 

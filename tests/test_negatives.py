@@ -14,7 +14,7 @@ from airdet.registry import support_shots, suppress_by_negatives
 QUERIES = sorted((DEMO_SET / "queries").glob("*.jpg"))
 
 
-def test_the_rule_drops_a_detection_only_for_an_overlapping_negative_of_its_class_scoring_as_high():
+def test_the_rule_drops_a_detection_only_for_an_overlapping_negative_of_its_class_scoring_nearly_as_high():
     boxes = np.array([[0, 0, 10, 10], [20, 20, 30, 30], [40, 40, 50, 50], [60, 60, 70, 70], [80, 80, 90, 90],
                       # the negatives' own detections (labels 2, 3, 4 = negatives 0, 1, 2)
                       [0, 0, 10, 11], [20, 20, 30, 31], [40, 40, 50, 51], [60, 60, 66, 66], [80, 80, 90, 91]],
@@ -22,15 +22,23 @@ def test_the_rule_drops_a_detection_only_for_an_overlapping_negative_of_its_clas
     scores = np.array([0.5, 0.5, 0.5, 0.5, 0.9, 0.6, 0.6, 0.6, 0.9, 0.6], np.float32)
     labels = np.array([0, 1, 0, 0, 0, 2, 2, 4, 2, 2])
     guards = np.array([0, 1, -1])  # negative 0 guards class 0, negative 1 class 1, negative 2 every class
-    keep = suppress_by_negatives(boxes, scores, labels, num_classes=2, guards=guards)
+    keep = suppress_by_negatives(boxes, scores, labels, num_classes=2, guards=guards, margin=1.0)
     # 0: beaten by negative 0 (its class); 1: negative 0 guards class 0 only, kept; 2: beaten by the shared one;
-    # 3: the negative's box overlaps it at IoU 0.36 < 0.5, kept; 4: the negative scores lower, kept
+    # 3: the negative's box overlaps it at IoU 0.36 < 0.5, kept; 4: the negative's logit is 1.8 below, kept
     assert keep.tolist() == [False, True, False, True, True] + [False] * 5
     no_negatives = suppress_by_negatives(boxes[:5], scores[:5], labels[:5], 2, np.zeros(0, np.int64))
     assert no_negatives.all()
     # a tie goes (scores saturate at 1.0): the region is as much like the look-alike as like the class
     tie = suppress_by_negatives(boxes[[0, 5]], np.array([1.0, 1.0], np.float32), np.array([0, 2]), 2, guards)
     assert tie.tolist() == [False, False]
+    # near 1 a negative of the very region scores a hair lower (0.9977 against 0.998): within the margin in logits,
+    # it goes; with no margin it would stay
+    near = np.array([0.998, 0.9977], np.float32)
+    assert suppress_by_negatives(boxes[[0, 5]], near, np.array([0, 2]), 2, guards, margin=0.5).tolist() == [False] * 2
+    assert suppress_by_negatives(boxes[[0, 5]], near, np.array([0, 2]), 2, guards, margin=0.0).tolist() == [True, False]
+    # a negative well below the class (0.5 against 0.9: 2.2 in logits) leaves it at any margin below that
+    far = np.array([0.9, 0.5], np.float32)
+    assert suppress_by_negatives(boxes[[0, 5]], far, np.array([0, 2]), 2, guards, margin=2.0).tolist() == [True, False]
 
 
 @pytest.fixture(scope="module")
