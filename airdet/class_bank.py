@@ -9,7 +9,7 @@ import hashlib
 import io
 import json
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -52,24 +52,33 @@ class Negatives:
     Attributes:
         prototypes: M one-shot encodings (ClassPrototypes with M rows).
         crops: the M crops and boxes they were encoded from.
+        offsets: [M] float64 >= 0, how far (in logits) each negative fell short of its class on the region it was
+            marked on (``suppress_by_negatives`` adds it, so a negative always beats its class there); None: zeros.
     """
 
     prototypes: ClassPrototypes
     crops: SupportCrops
+    offsets: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.prototypes)
 
+    def gaps(self) -> np.ndarray:
+        """The [M] offsets (zeros where none were measured)."""
+        return np.zeros(len(self)) if self.offsets is None else np.asarray(self.offsets, np.float64)
+
     def keep_last(self, m: int) -> Negatives:
         """The newest ``m`` negatives (a full set drops its oldest first)."""
         idx = list(range(max(len(self) - m, 0), len(self)))
-        return Negatives(self.prototypes.index(idx), SupportCrops(self.crops.crops[idx], self.crops.boxes[idx]))
+        return Negatives(self.prototypes.index(idx), SupportCrops(self.crops.crops[idx], self.crops.boxes[idx]),
+                         self.gaps()[idx])
 
     @staticmethod
     def cat(parts: list[Negatives]) -> Negatives:
         return Negatives(ClassPrototypes.cat([n.prototypes for n in parts]),
                          SupportCrops(np.concatenate([n.crops.crops for n in parts]),
-                                      np.concatenate([np.asarray(n.crops.boxes, np.float32) for n in parts])))
+                                      np.concatenate([np.asarray(n.crops.boxes, np.float32) for n in parts])),
+                         np.concatenate([n.gaps() for n in parts]))
 
 
 @dataclass
@@ -96,6 +105,7 @@ class DetectionSet:
         negatives: the M negatives (None: none), labelled N..N+M-1 once their run is merged.
         guards: [M] int64, the class each negative guards (-1: every class).
         calibration: [N] float64, each class's logit shift (0 where not calibrated).
+        offsets: [M] float64, each negative's offset (``Negatives.offsets``).
     """
 
     names: list[str]
@@ -103,6 +113,7 @@ class DetectionSet:
     negatives: ClassPrototypes | None
     guards: np.ndarray
     calibration: np.ndarray
+    offsets: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def as_array(t: Any) -> np.ndarray:
@@ -226,17 +237,20 @@ class ClassBank:
                 names, stacked = self.snapshot()
                 if stacked is None:
                     return None
-                parts, guards = [], []
+                parts, guards, offsets = [], [], []
                 for i, e in enumerate(self._items.values()):
                     if e.negatives is not None and len(e.negatives):
                         parts.append(e.negatives.prototypes)
                         guards += [i] * len(e.negatives)
+                        offsets.append(e.negatives.gaps())
                 if self._shared is not None and len(self._shared):
                     parts.append(self._shared.prototypes)
                     guards += [-1] * len(self._shared)
+                    offsets.append(self._shared.gaps())
                 calibration = np.asarray([e.calibration or 0.0 for e in self._items.values()], np.float64)
                 self._detection_set = DetectionSet(list(names), stacked, ClassPrototypes.cat(parts) if parts else None,
-                                                   np.asarray(guards, dtype=np.int64), calibration)
+                                                   np.asarray(guards, dtype=np.int64), calibration,
+                                                   np.concatenate(offsets) if offsets else np.zeros(0))
             return self._detection_set
 
     def items(self) -> list[tuple[str, Any, int]]:
@@ -286,6 +300,7 @@ class ClassBank:
                                 for k, v in neg.prototypes.rpn_kernels.items()})
                 tensors[f"negative.{key}.roi"] = as_array(neg.prototypes.roi)
                 tensors[f"negative_boxes.{key}"] = np.ascontiguousarray(neg.crops.boxes, np.float32)
+                tensors[f"negative_offsets.{key}"] = np.ascontiguousarray(neg.gaps(), np.float32)
                 for j, crop in enumerate(neg.crops.crops):
                     tensors[f"negative_crop.{key}.{j}"] = _encode_jpeg(crop)
         counts = [len(e.negatives) if e.negatives is not None else 0 for e in entries]
@@ -427,12 +442,18 @@ class ClassBank:
                 if boxes is None or boxes.shape != (m, 4) or not np.isfinite(boxes).all():
                     raise ValueError(f"negative_boxes.{key} should be {m}x4 finite floats")
                 crops = np.stack([_decode_jpeg(tensors[f"negative_crop.{key}.{j}"]) for j in range(m)])
+                offsets = tensors.get(f"negative_offsets.{key}")  # absent in banks written before offsets
+                if offsets is not None and (offsets.shape != (m,) or not np.isfinite(offsets).all()
+                                            or (offsets < 0).any()):
+                    raise ValueError(f"negative_offsets.{key} should be {m} finite floats >= 0")
             except (KeyError, OSError, ValueError, TypeError, RuntimeError, AttributeError) as e:
                 raise ClassBankError(f"{path}: the negative crops of {key} are damaged ({e})") from e
             protos = ClassPrototypes({k.split(".", 1)[1]: v for k, v in rows.items() if k != "roi"}, rows["roi"])
             negatives[key] = Negatives(protos.torch(device) if device is not None else protos,
-                                       SupportCrops(crops, boxes))
-            allowed |= {*names_of.values(), f"negative_boxes.{key}", *(f"negative_crop.{key}.{j}" for j in range(m))}
+                                       SupportCrops(crops, boxes),
+                                       None if offsets is None else offsets.astype(np.float64))
+            allowed |= {*names_of.values(), f"negative_boxes.{key}", f"negative_offsets.{key}",
+                        *(f"negative_crop.{key}.{j}" for j in range(m))}
         extra = sorted(set(tensors) - allowed)
         if extra:
             raise ClassBankError(f"{path}: unexpected tensors {extra[:5]} (a bank holds kernel.*, roi, the support "

@@ -15,12 +15,12 @@ EVAL_SCORE_THRESHOLD = 0.05
 MAX_SHOTS = 10
 
 # Negatives (ClassRegistry.add_negatives): the most a class (or the shared set) keeps, the newest kept; a detection
-# goes when a negative that guards its class detects a box overlapping it at least this much, with a logit no more
-# than NEGATIVE_LOGIT_MARGIN below the class's (scores near 1 saturate: a one-shot negative of the very region a
-# class scores 0.998 scores 0.9977, 0.14 below in logits; the margin is chosen by benchmarks/negative_rules.py).
+# goes when a negative that guards its class detects a box overlapping it at least NEGATIVE_IOU, scoring at least as
+# high in logits, give or take the negative's own shortfall on the region it was marked on and NEGATIVE_LOGIT_MARGIN
+# (the slack for an engine's rounding: near 1 a score's logit moves 0.5 for 0.001; benchmarks/negative_rules.py).
 MAX_NEGATIVES = 10
 NEGATIVE_IOU = 0.5
-NEGATIVE_LOGIT_MARGIN = 1.0
+NEGATIVE_LOGIT_MARGIN = 0.05
 # A negative this like one of the class's own shots (cosine of their res4 support kernels) is refused: marking the
 # class's own example wrong would suppress the class (an operator's slip, not a look-alike).
 NEGATIVE_SAME_AS_SHOT = 0.995

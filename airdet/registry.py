@@ -29,10 +29,7 @@ def support_shots(name: str, images: Sequence[ImageLike] | ImageLike, boxes: Seq
         ValueError: an empty or mismatched support list, a box outside its image or of zero area, an undecodable
             image, naming the class and the shot.
     """
-    if isinstance(images, (str, Path, np.ndarray)) or hasattr(images, "convert"):
-        images = [images]
-        if len(boxes) == 4 and all(isinstance(v, (int, float, np.number)) for v in boxes):
-            boxes = [boxes]
+    images, boxes = _one_or_many(images, boxes)
     for what, value in (("images", images), ("boxes", boxes)):
         if value is None or isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
             raise ValueError(f"class {name!r}: {what} must be a list (one per support), got {type(value).__name__}")
@@ -51,6 +48,15 @@ def support_shots(name: str, images: Sequence[ImageLike] | ImageLike, boxes: Seq
     return np.stack(crops), np.stack(crop_boxes).astype(np.float32)
 
 
+def _one_or_many(images: Any, boxes: Any) -> tuple[Any, Any]:
+    """A single image with a single box -> one-element lists; anything else as it is."""
+    if isinstance(images, (str, Path, np.ndarray)) or hasattr(images, "convert"):
+        images = [images]
+        if len(boxes) == 4 and all(isinstance(v, (int, float, np.number)) for v in boxes):
+            boxes = [boxes]
+    return images, boxes
+
+
 def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """IoU of XYXY boxes [A, 4] x [B, 4] -> [A, B]."""
     lt = np.maximum(a[:, None, :2], b[None, :, :2])
@@ -61,14 +67,14 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def suppress_by_negatives(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, num_classes: int,
-                          guards: np.ndarray, iou: float = NEGATIVE_IOU,
-                          margin: float = NEGATIVE_LOGIT_MARGIN) -> np.ndarray:
+                          guards: np.ndarray, iou: float = NEGATIVE_IOU, margin: float = NEGATIVE_LOGIT_MARGIN,
+                          offsets: np.ndarray | None = None) -> np.ndarray:
     """Which detections survive the negatives: the engine ran the N classes and then M negatives as pseudo-classes
     (labels >= N); a class's detection goes when a negative that guards its class (``guards``: the class index, or
     -1 for every class) detected a box overlapping it at IoU >= ``iou`` whose logit is at least the detection's
-    logit minus ``margin``, i.e. the relation head found the region nearly as much like the negative as like the
-    class. Logits, because the head's scores saturate near 1 where a look-alike and the class differ in the third
-    decimal. The negatives' own detections never survive.
+    logit minus ``margin`` and the negative's offset (``offsets`` [M], zeros if None): the relation head found the
+    region at least as much like the negative as like the class, once the negative's shortfall on its own region
+    is made up. The negatives' own detections never survive.
 
     Returns:
         [D] bool, the detections to keep.
@@ -80,10 +86,12 @@ def suppress_by_negatives(boxes: np.ndarray, scores: np.ndarray, labels: np.ndar
     keep = real.copy()
     r = np.flatnonzero(real)
     if len(r):
-        g = guards[labels[neg] - num_classes]
+        which = labels[neg] - num_classes
+        g = guards[which]
+        slack = margin + (np.asarray(offsets, np.float64)[which] if offsets is not None and len(offsets) else 0.0)
         applies = (g[None, :] == -1) | (g[None, :] == labels[r][:, None])
         # a tie goes (>=): scores saturate at 1.0 in float32, and a look-alike that ties the class there is one
-        close = _logit(scores[neg])[None, :] >= _logit(scores[r])[:, None] - margin
+        close = _logit(scores[neg])[None, :] + slack >= _logit(scores[r])[:, None]
         beaten = applies & (box_iou(boxes[r], boxes[neg]) >= iou) & close
         keep[r[beaten.any(1)]] = False
     return keep
@@ -218,8 +226,11 @@ class ClassRegistry:
 
         Each region is encoded alone, as a one-shot prototype, and detection runs the negatives as pseudo-classes
         in a run of their own: a detection goes when a negative that guards its class scores an overlapping box
-        (IoU >= ``NEGATIVE_IOU``) with a logit no more than ``NEGATIVE_LOGIT_MARGIN`` below the class's
-        (``suppress_by_negatives``). A negative
+        (IoU >= ``NEGATIVE_IOU``) with a logit at least the class's, less the negative's offset and
+        ``NEGATIVE_LOGIT_MARGIN`` (``suppress_by_negatives``). A class's negative gets, as its offset, how far it
+        scores the marked region below the class there (``_shortfall``: both run on the marked image), so that
+        the region marked wrong is always dropped, however the two saturate near 1; shared negatives have none.
+        The offset is measured when the negative is added (shots added later do not change it). A negative
         costs what a class costs at detection. A class keeps at most ``max_negatives``, the newest.
 
         A region that is one of the class's own shots (the same support crop within ``NEGATIVE_SAME_PIXELS`` mean
@@ -239,6 +250,8 @@ class ClassRegistry:
             raise KeyError(f"no class named {name!r}; registered: {self.classes}")
         what = f"negatives of {name!r}" if name is not None else "shared negatives"
         crops, crop_boxes = support_shots(what, images, boxes, self.support_size, self.support_context)
+        images, boxes = _one_or_many(images, boxes)
+        arrays = [load_image(im, what=f"{what} {i}") for i, im in enumerate(images)]
         protos, kernels = [], []
         for i in range(len(crops)):
             p, k = self._encode(crops[i: i + 1], crop_boxes[i: i + 1])
@@ -259,13 +272,30 @@ class ClassRegistry:
                     raise ValueError(f"{what}: region {i} is class {e.name!r}'s own shot {int(same[0])} (cosine "
                                      f"{cos[same[0]]:.3f}, mean pixel difference {pixels[same[0]]:.1f}); a "
                                      "negative is a look-alike, not an example")
-        new = Negatives(ClassPrototypes.cat(protos), SupportCrops(crops, crop_boxes))
+        offsets = np.zeros(len(protos))
+        if name is not None:  # a class's negative must beat it where it was marked (shared ones guard later classes)
+            mine = next(e for e in entries if e.name == name)
+            for i, p in enumerate(protos):
+                offsets[i] = self._shortfall(arrays[i], np.asarray(boxes[i], np.float32), mine.prototype, p)
+        new = Negatives(ClassPrototypes.cat(protos), SupportCrops(crops, crop_boxes), offsets)
         old = self._bank.shared_negatives if name is None else next(e for e in entries if e.name == name).negatives
         merged = (Negatives.cat([old, new]) if old is not None and len(old) else new).keep_last(max_negatives)
         self._bank.set_negatives(name, merged)
         for e in guarded:
             self._recalibrate(e.name)
         return len(merged)
+
+    def _shortfall(self, image: np.ndarray, box: np.ndarray, cls: Any, negative: Any) -> float:
+        """How far (logits, >= 0) ``negative`` scores the marked region of ``image`` below the class ``cls``:
+        the best box of each at IoU >= ``NEGATIVE_IOU`` with ``box``; 0 where either finds no such box."""
+        best = []
+        for proto in (cls, negative):
+            b, sc, _ = self._run([image], proto, CALIBRATION_FLOOR)[0]
+            hit = sc[box_iou(b, box[None])[:, 0] >= NEGATIVE_IOU] if len(b) else sc[:0]
+            best.append(float(hit.max()) if len(hit) else None)
+        if best[0] is None or best[1] is None:
+            return 0.0
+        return float(max(_logit(np.asarray([best[0]]))[0] - _logit(np.asarray([best[1]]))[0], 0.0))
 
     def clear_negatives(self, name: str | None) -> None:
         """Forget the negatives of class ``name`` (None: the shared ones)."""
@@ -369,7 +399,7 @@ class ClassRegistry:
                     score_threshold: float) -> Detections:
         """An engine's output over ``dset`` -> the user's Detections: the negatives applied and taken out, and with
         ``calibrated_scores`` the scores calibrated, thresholded and sorted again."""
-        keep = suppress_by_negatives(boxes, scores, labels, len(dset.names), dset.guards)
+        keep = suppress_by_negatives(boxes, scores, labels, len(dset.names), dset.guards, offsets=dset.offsets)
         boxes, scores, labels = boxes[keep], scores[keep].astype(np.float32), labels[keep].astype(np.int64)
         if not self.calibrated_scores:
             return Detections(boxes.astype(np.float32), scores, labels, list(dset.names))

@@ -1,11 +1,13 @@
 """Which rule should negatives apply? One engine pass per support group with the harvested negatives as
 pseudo-classes (``benchmarks/negatives_mission.py``'s mission), then every rule applied to the same raw output:
 
-- ``drop m``: a detection goes when an overlapping negative of its class scores at least its score + m (m = 0 is
-  the shipped rule, ``suppress_by_negatives``);
+- ``drop m``: a detection goes when an overlapping negative of its class scores at least its score + m (m < 0: a
+  negative a hair below the class drops it too; near 1 scores saturate);
 - ``logit d``: it goes when the negative's logit is at least its own minus d (``suppress_by_negatives`` with
-  margin d, the shipped rule with ``NEGATIVE_LOGIT_MARGIN``; near 1 scores saturate: a one-shot negative of the
-  very region scores 0.9977 against the class's 0.998, 0.14 below in logits);
+  margin d and no offsets; near 1 scores saturate: a one-shot negative of the very region scores 0.9977 against
+  the class's 0.998, 0.14 below in logits);
+- ``shipped``: ``suppress_by_negatives`` as detection applies it: logits, each negative's offset (its shortfall
+  on the region it was marked on) and ``NEGATIVE_LOGIT_MARGIN``;
 - ``ratio``: its score becomes s * s / (s + n) where such a negative scores n > s (kept, lower);
 - ``subtract``: its score becomes max(s - (n - s), 0) where n > s.
 
@@ -33,11 +35,11 @@ _spec = importlib.util.spec_from_file_location("negatives_mission", Path(__file_
 _nm = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_nm)
 
-RULES = [("drop", 0.0), ("drop", 0.1), ("logit", 0.25), ("logit", 0.5), ("logit", 1.0), ("logit", 2.0),
-         ("logit", 3.0), ("ratio", 0.0), ("subtract", 0.0)]
+RULES = [("shipped", 0.0), ("drop", 0.1), ("drop", 0.0), ("drop", -0.005), ("drop", -0.01), ("drop", -0.02),
+         ("logit", 0.1), ("logit", 0.25), ("logit", 0.5), ("logit", 1.0), ("ratio", 0.0), ("subtract", 0.0)]
 
 
-def apply_rule(rule: tuple[str, float], boxes, scores, labels, n_classes: int, guards) -> tuple:
+def apply_rule(rule: tuple[str, float], boxes, scores, labels, n_classes: int, guards, offsets) -> tuple:
     """One rule on one image's raw output -> (boxes, scores, labels) of the classes."""
     real = labels < n_classes
     b, s, lb = boxes[real], scores[real].astype(np.float64), labels[real]
@@ -48,7 +50,10 @@ def apply_rule(rule: tuple[str, float], boxes, scores, labels, n_classes: int, g
         over = applies & (box_iou(b, boxes[neg]) >= NEGATIVE_IOU)
         n = np.where(over, scores[neg][None, :], 0.0).max(1)
         kind, m = rule
-        if kind == "logit":
+        if kind == "shipped":
+            keep = suppress_by_negatives(boxes, scores, labels, n_classes, guards, offsets=offsets)[real]
+            b, s, lb = b[keep], s[keep], lb[keep]
+        elif kind == "logit":
             keep = suppress_by_negatives(boxes, scores, labels, n_classes, guards, margin=m)[real]
             b, s, lb = b[keep], s[keep], lb[keep]
         elif kind == "drop":
@@ -115,7 +120,7 @@ def main() -> None:
                     keep = labels < len(dset.names)
                     b, s, lb = boxes[keep], scores[keep], labels[keep]
                 else:
-                    b, s, lb = apply_rule(rule, boxes, scores, labels, len(dset.names), dset.guards)
+                    b, s, lb = apply_rule(rule, boxes, scores, labels, len(dset.names), dset.guards, dset.offsets)
                 for box, score, label in zip(b, s, lb):
                     if score >= 0.05:
                         x1, y1, x2, y2 = (float(v) for v in box)

@@ -2,8 +2,9 @@
 10 shots, each step appending to the classes of the step before.
 
 Per support group the protocol draws the largest count of shots per class once (``sample_support_group`` at K =
-max); a class starts from the first of them and each step appends the next ones, so the shots at K are the first K
-of that draw, nested as an operator's would be. Each step is scored on the test images like ``airdet eval`` (COCO
+max) and puts them in an order of the group's own (the draw comes sorted by image, and where a class has just that
+many candidates every group would draw the same list); a class starts from the first of them and each step appends
+the next ones, so the shots at K are the first K of that order, nested as an operator's would be. Each step is scored on the test images like ``airdet eval`` (COCO
 AP over every detection down to 0.05).
 
     python benchmarks/shots_by_appending.py --bench ~/.cache/airdet/synth_default_val --set indomain_instance \\
@@ -61,7 +62,9 @@ def main() -> None:
     det = open_detector(args.checkpoint, engine=args.engine)
     rows = []
     for g in range(args.groups):
-        drawn = sample_support_group(pool, ids, counts[-1], g)
+        order = np.random.default_rng([g, counts[-1], 1])
+        drawn = {c: [shots[i] for i in order.permutation(len(shots))]
+                 for c, shots in sample_support_group(pool, ids, counts[-1], g).items()}
         names = {test.categories[c]: c for c in drawn}
         for name in list(det.classes):
             det.remove_class(name)

@@ -39,6 +39,11 @@ def test_the_rule_drops_a_detection_only_for_an_overlapping_negative_of_its_clas
     # a negative well below the class (0.5 against 0.9: 2.2 in logits) leaves it at any margin below that
     far = np.array([0.9, 0.5], np.float32)
     assert suppress_by_negatives(boxes[[0, 5]], far, np.array([0, 2]), 2, guards, margin=2.0).tolist() == [True, False]
+    # a negative's offset (its shortfall where it was marked) is made up: 2.3 logits short, it still drops the class
+    assert suppress_by_negatives(boxes[[0, 5]], far, np.array([0, 2]), 2, guards, margin=0.0,
+                                 offsets=np.array([2.3, 0.0, 0.0])).tolist() == [False, False]
+    assert suppress_by_negatives(boxes[[0, 5]], far, np.array([0, 2]), 2, guards, margin=0.0,
+                                 offsets=np.array([0.0, 2.3, 2.3])).tolist() == [True, False]  # another's offset
 
 
 @pytest.fixture(scope="module")
@@ -74,6 +79,10 @@ def test_a_detection_marked_wrong_is_gone_and_the_rest_stay(demo, tmp_path):
                for b, n in zip(before.boxes_xyxy[1:], before.names[1:]))
     assert kept >= len(before) - 3  # the other detections stay (the marked class may lose a look-alike too)
     assert det.negative_counts()[before.names[wrong]] == 1
+    # the one-shot negative scores its own region a hair below the 3-shot class (saturated near 1): its offset
+    # makes that up, so the marked box goes however the two round
+    mark = next(e for e in det.class_entries() if e.name == before.names[wrong]).negatives
+    assert mark.gaps().shape == (1,) and mark.gaps()[0] > 0
     # the bank keeps it: format 2, loaded back into another detector, the same detections
     det.save_classes(tmp_path / "b.classes")
     assert ClassBank.read_metadata(tmp_path / "b.classes")["negatives"] == [
@@ -82,6 +91,8 @@ def test_a_detection_marked_wrong_is_gone_and_the_rest_stay(demo, tmp_path):
     again.load_classes(tmp_path / "b.classes")
     same = again.detect(q, 0.3)
     assert same.names == after.names and np.allclose(same.scores, after.scores, atol=1e-4)
+    loaded = next(e for e in again.class_entries() if e.name == before.names[wrong]).negatives
+    assert np.allclose(loaded.gaps(), mark.gaps(), atol=1e-6)
 
 
 def _iou(a, b) -> float:
