@@ -21,6 +21,7 @@ MAX_SHOTS = 10
 MAX_NEGATIVES = 10
 NEGATIVE_IOU = 0.5
 NEGATIVE_LOGIT_MARGIN = 0.05
+NEGATIVE_MAX_OFFSET = 0.25  # the shortfall made up at most (logits): enough for saturation, not for a poor match
 # A negative this like one of the class's own shots (cosine of their res4 support kernels) is refused: marking the
 # class's own example wrong would suppress the class (an operator's slip, not a look-alike).
 NEGATIVE_SAME_AS_SHOT = 0.995

@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 
 from .class_bank import BankEntry, ClassBank, DetectionSet, Negatives, SupportCrops, as_array, shots_to_keep
-from .defaults import (MAX_NEGATIVES, MAX_SHOTS, NEGATIVE_IOU, NEGATIVE_LOGIT_MARGIN, NEGATIVE_SAME_AS_SHOT,
-                       NEGATIVE_SAME_PIXELS)
+from .defaults import (MAX_NEGATIVES, MAX_SHOTS, NEGATIVE_IOU, NEGATIVE_LOGIT_MARGIN, NEGATIVE_MAX_OFFSET,
+                       NEGATIVE_SAME_AS_SHOT, NEGATIVE_SAME_PIXELS)
 from .images import ImageLike, crop_support, load_image
 from .structures import ClassPrototypes, Detections, check_box
 
@@ -68,13 +68,15 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def suppress_by_negatives(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, num_classes: int,
                           guards: np.ndarray, iou: float = NEGATIVE_IOU, margin: float = NEGATIVE_LOGIT_MARGIN,
-                          offsets: np.ndarray | None = None) -> np.ndarray:
+                          offsets: np.ndarray | None = None, max_offset: float = NEGATIVE_MAX_OFFSET) -> np.ndarray:
     """Which detections survive the negatives: the engine ran the N classes and then M negatives as pseudo-classes
     (labels >= N); a class's detection goes when a negative that guards its class (``guards``: the class index, or
     -1 for every class) detected a box overlapping it at IoU >= ``iou`` whose logit is at least the detection's
-    logit minus ``margin`` and the negative's offset (``offsets`` [M], zeros if None): the relation head found the
-    region at least as much like the negative as like the class, once the negative's shortfall on its own region
-    is made up. The negatives' own detections never survive.
+    logit minus ``margin`` and the negative's offset (``offsets`` [M], zeros if None, each at most ``max_offset``):
+    the relation head found the region at least as much like the negative as like the class, once the negative's
+    shortfall on its own region is made up. The cap, because a one-shot negative can fall far short of a
+    saturated class on its own region, and a large offset lets it drop true detections anywhere
+    (benchmarks/negative_rules.py). The negatives' own detections never survive.
 
     Returns:
         [D] bool, the detections to keep.
@@ -88,7 +90,8 @@ def suppress_by_negatives(boxes: np.ndarray, scores: np.ndarray, labels: np.ndar
     if len(r):
         which = labels[neg] - num_classes
         g = guards[which]
-        slack = margin + (np.asarray(offsets, np.float64)[which] if offsets is not None and len(offsets) else 0.0)
+        slack = margin + (np.minimum(np.asarray(offsets, np.float64)[which], max_offset)
+                          if offsets is not None and len(offsets) else 0.0)
         applies = (g[None, :] == -1) | (g[None, :] == labels[r][:, None])
         # a tie goes (>=): scores saturate at 1.0 in float32, and a look-alike that ties the class there is one
         close = _logit(scores[neg])[None, :] + slack >= _logit(scores[r])[:, None]
@@ -228,8 +231,9 @@ class ClassRegistry:
         in a run of their own: a detection goes when a negative that guards its class scores an overlapping box
         (IoU >= ``NEGATIVE_IOU``) with a logit at least the class's, less the negative's offset and
         ``NEGATIVE_LOGIT_MARGIN`` (``suppress_by_negatives``). A class's negative gets, as its offset, how far it
-        scores the marked region below the class there (``_shortfall``: both run on the marked image), so that
-        the region marked wrong is always dropped, however the two saturate near 1; shared negatives have none.
+        scores the marked region below the class there (``_shortfall``: both run on the marked image), up to
+        ``NEGATIVE_MAX_OFFSET``, so that the region marked wrong is dropped where the two saturate near 1 (a
+        one-shot negative of the very region a class scores 0.998 scores 0.9977); shared negatives have none.
         The offset is measured when the negative is added (shots added later do not change it). A negative
         costs what a class costs at detection. A class keeps at most ``max_negatives``, the newest.
 

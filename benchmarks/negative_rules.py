@@ -7,7 +7,8 @@ pseudo-classes (``benchmarks/negatives_mission.py``'s mission), then every rule 
   margin d and no offsets; near 1 scores saturate: a one-shot negative of the very region scores 0.9977 against
   the class's 0.998, 0.14 below in logits);
 - ``shipped``: ``suppress_by_negatives`` as detection applies it: logits, each negative's offset (its shortfall
-  on the region it was marked on) and ``NEGATIVE_LOGIT_MARGIN``;
+  on the region it was marked on, at most ``NEGATIVE_MAX_OFFSET``) and ``NEGATIVE_LOGIT_MARGIN``; ``offset c``:
+  the same with the offsets capped at c instead (100: uncapped);
 - ``ratio``: its score becomes s * s / (s + n) where such a negative scores n > s (kept, lower);
 - ``subtract``: its score becomes max(s - (n - s), 0) where n > s.
 
@@ -35,8 +36,8 @@ _spec = importlib.util.spec_from_file_location("negatives_mission", Path(__file_
 _nm = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_nm)
 
-RULES = [("shipped", 0.0), ("drop", 0.1), ("drop", 0.0), ("drop", -0.005), ("drop", -0.01), ("drop", -0.02),
-         ("logit", 0.1), ("logit", 0.25), ("logit", 0.5), ("logit", 1.0), ("ratio", 0.0), ("subtract", 0.0)]
+RULES = [("shipped", 0.0), ("offset", 0.5), ("offset", 1.0), ("offset", 100.0), ("drop", 0.1), ("drop", 0.0),
+         ("logit", 0.1), ("logit", 0.25), ("logit", 0.5), ("ratio", 0.0), ("subtract", 0.0)]
 
 
 def apply_rule(rule: tuple[str, float], boxes, scores, labels, n_classes: int, guards, offsets) -> tuple:
@@ -50,8 +51,9 @@ def apply_rule(rule: tuple[str, float], boxes, scores, labels, n_classes: int, g
         over = applies & (box_iou(b, boxes[neg]) >= NEGATIVE_IOU)
         n = np.where(over, scores[neg][None, :], 0.0).max(1)
         kind, m = rule
-        if kind == "shipped":
-            keep = suppress_by_negatives(boxes, scores, labels, n_classes, guards, offsets=offsets)[real]
+        if kind in ("shipped", "offset"):
+            cap = {} if kind == "shipped" else {"max_offset": m}
+            keep = suppress_by_negatives(boxes, scores, labels, n_classes, guards, offsets=offsets, **cap)[real]
             b, s, lb = b[keep], s[keep], lb[keep]
         elif kind == "logit":
             keep = suppress_by_negatives(boxes, scores, labels, n_classes, guards, margin=m)[real]
@@ -127,7 +129,7 @@ def main() -> None:
                         results.append({"image_id": iid, "category_id": names[int(label)],
                                         "bbox": [x1, y1, x2 - x1, y2 - y1], "score": float(score)})
             stats, _, _ = coco_metrics(gt, results, ids, sorted(test.images))
-            key = f"{rule[0]} {rule[1]:g}" if rule[0] in ("drop", "logit") else rule[0]
+            key = f"{rule[0]} {rule[1]:g}" if rule[0] in ("drop", "logit", "offset") else rule[0]
             table.setdefault(key, []).append({"AP": stats["AP"], **_nm.at_threshold(results, gt, SCORE_THRESHOLD)})
         print(json.dumps({"group": g, **{k: v[-1] for k, v in table.items()}}), flush=True)
     cmd = (f"python benchmarks/negative_rules.py --bench {args.bench} --set {args.set} --groups {args.groups} "

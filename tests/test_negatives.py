@@ -40,8 +40,11 @@ def test_the_rule_drops_a_detection_only_for_an_overlapping_negative_of_its_clas
     far = np.array([0.9, 0.5], np.float32)
     assert suppress_by_negatives(boxes[[0, 5]], far, np.array([0, 2]), 2, guards, margin=2.0).tolist() == [True, False]
     # a negative's offset (its shortfall where it was marked) is made up: 2.3 logits short, it still drops the class
-    assert suppress_by_negatives(boxes[[0, 5]], far, np.array([0, 2]), 2, guards, margin=0.0,
+    assert suppress_by_negatives(boxes[[0, 5]], far, np.array([0, 2]), 2, guards, margin=0.0, max_offset=3.0,
                                  offsets=np.array([2.3, 0.0, 0.0])).tolist() == [False, False]
+    # up to the cap: offsets make up saturation, not a poor match
+    assert suppress_by_negatives(boxes[[0, 5]], far, np.array([0, 2]), 2, guards, margin=0.0, max_offset=0.25,
+                                 offsets=np.array([2.3, 0.0, 0.0])).tolist() == [True, False]
     assert suppress_by_negatives(boxes[[0, 5]], far, np.array([0, 2]), 2, guards, margin=0.0,
                                  offsets=np.array([0.0, 2.3, 2.3])).tolist() == [True, False]  # another's offset
 
