@@ -15,7 +15,7 @@ import numpy as np
 
 from .class_bank import BankEntry, ClassBank, DetectionSet, Negatives, SupportCrops, as_array, shots_to_keep
 from .defaults import (MAX_NEGATIVES, MAX_SHOTS, NEGATIVE_IOU, NEGATIVE_LOGIT_MARGIN, NEGATIVE_MAX_OFFSET,
-                       NEGATIVE_SAME_AS_SHOT, NEGATIVE_SAME_PIXELS)
+                       NEGATIVE_SAME_AS_SHOT, NEGATIVE_SAME_PIXELS, SCORE_THRESHOLD)
 from .images import ImageLike, crop_support, load_image
 from .structures import ClassPrototypes, Detections, check_box
 
@@ -102,6 +102,7 @@ def suppress_by_negatives(boxes: np.ndarray, scores: np.ndarray, labels: np.ndar
 
 CALIBRATION_FLOOR = 0.01  # the score given to "no box": the engine runs down to it when calibrating
 CALIBRATION_OTHERS = 6  # other classes' first shots scored as wrong examples of a class
+CALIBRATION_BACKGROUND_RATE = 0.2  # false alarms per object-free frame a class may raise at the default threshold
 
 
 def _logit(p: np.ndarray) -> np.ndarray:
@@ -128,6 +129,9 @@ class ClassRegistry:
     # Report per-class calibrated scores (``calibrate``): off by default; the model's own scores stay in
     # ``Detections.raw_scores`` when on. Turning it on calibrates every class that has no calibration yet.
     calibrated_scores: bool = False
+    # frames of the place holding none of the classes, kept by calibrate(background=...) for classes changed later
+    calibration_background: list[np.ndarray] | None = None
+    calibration_rate: float = CALIBRATION_BACKGROUND_RATE
 
     def __init__(self) -> None:
         self._bank = ClassBank()
@@ -324,28 +328,58 @@ class ClassRegistry:
             self.calibrate([e.name for e in self._bank.entries() if e.calibration is None])
         self.calibrated_scores = on
 
-    def calibrate(self, names: list[str] | None = None) -> dict[str, float | None]:
-        """Per-class score calibration, so that one threshold keeps a similar precision for every class.
+    def calibrate(self, names: list[str] | None = None, background: Sequence[ImageLike] | None = None,
+                  rate: float = CALIBRATION_BACKGROUND_RATE) -> dict[str, float | None]:
+        """Per-class score calibration, so that one threshold means more nearly the same for every class.
 
-        For each class (of ``names``; None: all) the model scores what it knows to be right and wrong for it:
-        each of its own shots, from a prototype of its other shots (leave one out), is a positive (the best score
-        of a box on the shot's crop at IoU >= 0.5 with the shot's box); its negatives' crops and the first shots
-        of up to ``CALIBRATION_OTHERS`` other classes are negatives (the best score of any box on them). The
-        class's shift is the midpoint of the two means in logit space, and a calibrated score is
-        ``sigmoid(logit(raw) - shift)``: the point halfway between the class's right and wrong examples becomes 0.5
-        for every class. Deterministic; stored in the bank. A class with one shot, or with nothing wrong to score
-        against, stays uncalibrated (shift 0).
+        Two ways, both a per-class logit shift (a calibrated score is ``sigmoid(logit(raw) - shift)``, monotone
+        within a class, so rankings and COCO AP never change), deterministic and stored in the bank:
+
+        - with ``background``, frames of the place that hold none of the classes (what the robot sees with nothing
+          to find): each class runs over them, and its shift puts its ceil(``rate`` x frames)-th highest score there
+          at the default threshold ``SCORE_THRESHOLD``, so at that threshold every class raises about ``rate``
+          false alarms per such frame; a class quiet on the background is not raised (shift >= 0). The frames are
+          kept (in memory, not in the bank) for classes changed later. Measured the better of the two
+          (benchmarks/calibration_rules.py, docs/results.md).
+        - without: from the class's own shots, each left out in turn (positives: the best score of a box on the
+          shot's crop at IoU >= 0.5 with its box), against its negatives' crops and the first shots of up to
+          ``CALIBRATION_OTHERS`` other classes (the best score on them); the midpoint of the two means in logits
+          becomes 0.5. A class with one shot, or nothing wrong to score against, stays uncalibrated (shift 0).
+
+        Args:
+            names: the classes to calibrate (None: all).
+            background: [H, W, 3] images (or paths) holding none of the classes; None: the frames a previous
+                call kept, if any, else the shots.
+            rate: false alarms per background frame allowed at the default threshold.
 
         Returns:
             name -> its shift (None: left uncalibrated).
         """
+        if background is not None:
+            frames = [load_image(im, what=f"background frame {i}") for i, im in enumerate(background)]
+            if not frames:
+                raise ValueError("background: give at least one frame (images holding none of the classes)")
+            if not 0 < rate:
+                raise ValueError(f"rate must be > 0 false alarms per frame, got {rate}")
+            self.calibration_background, self.calibration_rate = frames, float(rate)
         entries = self._bank.entries()
         wanted = [e for e in entries if names is None or e.name in names]
         out: dict[str, float | None] = {}
         for e in wanted:
-            out[e.name] = self._calibration_of(e, entries)
+            out[e.name] = (self._background_shift(e) if self.calibration_background is not None
+                           else self._calibration_of(e, entries))
             self._bank.set_calibration(e.name, out[e.name])
         return out
+
+    def _background_shift(self, e: BankEntry) -> float:
+        frames = self.calibration_background or []
+        scores = np.sort(np.concatenate([self._run([f], e.prototype, CALIBRATION_FLOOR)[0][1] for f in frames]
+                                        or [np.zeros(0)]))[::-1]
+        k = max(1, int(np.ceil(self.calibration_rate * len(frames))))
+        if len(scores) < k:
+            return 0.0
+        shift = _logit(scores[k - 1: k])[0] - _logit(np.asarray([SCORE_THRESHOLD]))[0]
+        return float(max(shift, 0.0))
 
     def _calibration_of(self, e: BankEntry, entries: list[BankEntry]) -> float | None:
         if e.supports is None or e.shots < 2:

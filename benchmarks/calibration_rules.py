@@ -5,6 +5,8 @@ the same raw output (a calibration is monotone within a class, so AP never moves
 - ``none``: the model's own scores;
 - ``shots``: ``ClassRegistry.calibrate`` (the class's own shots left out one at a time against its negatives and
   other classes' first shots; the midpoint of the two in logits becomes 0.5);
+- ``calibrate(background)``: ``ClassRegistry.calibrate(background=frames)`` as shipped (each class run alone over
+  the frames, ``CALIBRATION_BACKGROUND_RATE``, shift >= 0);
 - ``background r [floor]``: each class run over object-free frames of the place (here the first
   ``--background-images`` validation images, which hold none of the test classes); the shift puts the class's
   (r x frames)-th highest score there at the threshold 0.3, i.e. every class raises about r false alarms per such
@@ -37,8 +39,9 @@ _nm = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_nm)
 
 RAW_FLOOR = 0.01
-RULES = [("none", 0, 0), ("shots", 0, 0), ("background", 0.1, None), ("background", 0.2, None),
-         ("background", 0.1, 0.0), ("background", 0.2, 0.0), ("background", 0.3, 0.0), ("background", 0.1, -1.0)]
+RULES = [("none", 0, 0), ("shots", 0, 0), ("calibrate(background)", 0, 0), ("background", 0.1, None),
+         ("background", 0.2, None), ("background", 0.1, 0.0), ("background", 0.2, 0.0), ("background", 0.3, 0.0),
+         ("background", 0.1, -1.0)]
 
 
 def logit(p):
@@ -79,6 +82,7 @@ def main() -> None:
     background = [load_image(mission.image_path(i)) for i in sorted(mission.images)[: args.background_images]]
     det = open_detector(args.checkpoint, engine=args.engine)
     table: dict[str, list[dict]] = {}
+    cal_s: list[float] = []  # per group: seconds calibrate(background=...) took for every class
     for g in range(args.groups):
         for name in list(det.classes):
             det.remove_class(name)
@@ -93,6 +97,11 @@ def main() -> None:
                for iid in sorted(test.images)}
         shots = det.calibrate()
         shots_shift = np.array([shots[n] or 0.0 for n in dset.names])
+        t_cal = time.perf_counter()
+        shipped = det.calibrate(background=background)
+        cal_s.append(time.perf_counter() - t_cal)
+        shipped_shift = np.array([shipped[n] or 0.0 for n in dset.names])
+        det.calibration_background = None  # the next group calibrates from scratch
         bg_scores: list[list[float]] = [[] for _ in dset.names]
         for image in background:
             _, s, lb = det._run([image], dset.prototypes, RAW_FLOOR)[0]
@@ -103,6 +112,8 @@ def main() -> None:
                 shift = np.zeros(len(dset.names))
             elif rule[0] == "shots":
                 shift = shots_shift
+            elif rule[0] == "calibrate(background)":
+                shift = shipped_shift
             else:
                 shift = np.array([background_shift(bg_scores[i], len(background), rule[1], rule[2])
                                   for i in range(len(dset.names))])
@@ -120,7 +131,8 @@ def main() -> None:
     lines = [f"# Calibration rules: {args.set}", "",
              f"Measured with `{cmd}` ({time.strftime('%Y-%m-%d')}, {time.perf_counter() - t_start:.0f} s): "
              f"{det.model_name}, {len(ids)} classes, 3 shots, {len(test.images)} test images, {args.groups} support "
-             f"groups (mean ± std); background: {len(background)} validation images holding none of the classes.",
+             f"groups (mean ± std); background: {len(background)} validation images holding none of the classes; "
+             f"calibrate(background) took {np.mean(cal_s):.0f} s for the {len(ids)} classes.",
              "", "| rule | std of precision over classes @0.3 | mean F1 over classes @0.3 | precision @0.3 | "
              "recall @0.3 | false positives per image @0.3 |", "|---|---|---|---|---|---|"]
     for k, rows in table.items():

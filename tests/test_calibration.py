@@ -1,5 +1,7 @@
 """Calibrated scores (``calibrate``): deterministic, stored in the bank, monotone within a class (the ranking and so
 COCO AP cannot change), the model's own scores kept, and a class with one shot left uncalibrated."""
+import json
+
 import numpy as np
 import pytest
 
@@ -53,3 +55,32 @@ def test_a_class_with_one_shot_stays_uncalibrated(two):
     det.calibrated_scores = True
     d = det.detect(QUERIES[0], 0.3)
     assert np.allclose(d.scores, d.raw_scores)  # shift 0
+
+
+@pytest.mark.slow
+def test_background_calibration_holds_each_class_to_the_same_false_alarms_on_object_free_frames(two):
+    det = Detector(two.model, two.config)
+    det.replace_classes(two.class_entries())
+    # frames holding none of the two classes: the demo queries that show neither (their ground truth says so)
+    gt = json.loads((DEMO_SET / "queries" / "instances.json").read_text())
+    mine = {c["id"] for c in gt["categories"] if c["name"] in det.classes}
+    busy = {a["image_id"] for a in gt["annotations"] if a["category_id"] in mine}
+    frames = [DEMO_SET / "queries" / im["file_name"] for im in gt["images"] if im["id"] not in busy][:6]
+    assert len(frames) >= 4
+    shifts = det.calibrate(background=frames, rate=0.5)
+    assert all(v is not None and v >= 0 for v in shifts.values())
+    assert det.calibrate() == shifts  # the frames are kept: a later call (or a changed class) uses them again
+    alarms = lambda: {n: sum(int(np.sum(np.asarray(det.detect(f, 0.3).names) == n)) for f in frames)  # noqa: E731
+                      for n in det.classes}
+    raw = alarms()
+    det.calibrated_scores = True
+    cal = alarms()
+    assert sum(cal.values()) < sum(raw.values())
+    k = int(np.ceil(0.5 * len(frames)))
+    for name in det.classes:
+        if shifts[name] > 0.5:  # a class that was noisy there is brought to about k false alarms at 0.3
+            # (calibration runs a class alone; detection pools the two classes' proposals, hence the slack)
+            assert cal[name] <= k + 2 < raw[name]
+    with pytest.raises(ValueError, match="at least one frame"):
+        det.calibrate(background=[])
+    assert det.calibrate() == shifts  # a refused call changes nothing
