@@ -77,3 +77,45 @@ def test_kill_9_during_class_adds_never_loses_the_bank(tmp_path):
         assert len(set(det.classes) - acknowledged) <= 1  # at most the add in flight
         acknowledged = set(det.classes)
     assert len(acknowledged) >= 4  # the trials did add classes before their kills
+
+
+@pytest.mark.slow
+def test_marks_right_and_wrong_are_on_disk_when_acknowledged_even_under_kill_9(tmp_path):
+    _, ckpt, _ = tiny_detector(tmp_path)
+    bank = tmp_path / "served.classes"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    frames = [png(f) for f in scene_frames(3, seed=5)]
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "airdet.cli", "serve", "--checkpoint", str(ckpt), "--bank",
+                             str(bank), "--port", str(port), "--token-file", str(tmp_path / "token")],
+                            env=env, stderr=subprocess.DEVNULL)
+    try:
+        base = f"http://127.0.0.1:{port}"
+        for _ in range(300):
+            try:
+                if httpx.get(base + "/health", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                time.sleep(0.1)
+        auth = {"Authorization": "Bearer " + (tmp_path / "token").read_text().strip()}
+
+        def post(path: str, frame: bytes, box: list[int], headers: dict) -> httpx.Response:
+            return httpx.post(base + path, headers=headers, timeout=60,
+                              data={"name": "star", "boxes": json.dumps([box])},
+                              files=[("images", ("f.png", frame, "image/png"))])
+
+        assert post("/classes", frames[0], [10, 10, 60, 60], auth).status_code == 201
+        # the console's "right" and "wrong" on a detection: without the token refused, with it acknowledged
+        assert post("/classes/star/shots", frames[1], [12, 8, 70, 66], {}).status_code == 401
+        assert post("/classes/star/negatives", frames[2], [80, 40, 150, 110], {}).status_code == 401
+        assert post("/classes/star/shots", frames[1], [12, 8, 70, 66], auth).json()["shots"] == 2
+        assert post("/classes/star/negatives", frames[2], [80, 40, 150, 110], auth).json()["negatives"] == 1
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)  # right after the last acknowledgment
+        proc.wait()
+    det = Detector.from_checkpoint(ckpt)
+    det.load_classes(bank)
+    assert [e.shots for e in det.class_entries()] == [2]
+    assert det.negative_counts() == {"star": 1, None: 0}
