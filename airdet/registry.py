@@ -336,11 +336,11 @@ class ClassRegistry:
         within a class, so rankings and COCO AP never change), deterministic and stored in the bank:
 
         - with ``background``, frames of the place that hold none of the classes (what the robot sees with nothing
-          to find): each class runs over them, and its shift puts its ceil(``rate`` x frames)-th highest score there
-          at the default threshold ``SCORE_THRESHOLD``, so at that threshold every class raises about ``rate``
-          false alarms per such frame; a class quiet on the background is not raised (shift >= 0). The frames are
-          kept (in memory, not in the bank) for classes changed later. Measured the better of the two
-          (benchmarks/calibration_rules.py, docs/results.md).
+          to find): the registered classes run over them together, as detection runs them, and each class's shift
+          puts its ceil(``rate`` x frames)-th highest score there at the default threshold ``SCORE_THRESHOLD``, so
+          at that threshold every class raises about ``rate`` false alarms per such frame; a class quiet on the
+          background is not raised (shift >= 0). The frames are kept (in memory, not in the bank) for classes
+          changed later. Measured the better of the two (benchmarks/calibration_rules.py, docs/results.md).
         - without: from the class's own shots, each left out in turn (positives: the best score of a box on the
           shot's crop at IoU >= 0.5 with its box), against its negatives' crops and the first shots of up to
           ``CALIBRATION_OTHERS`` other classes (the best score on them); the midpoint of the two means in logits
@@ -364,22 +364,34 @@ class ClassRegistry:
             self.calibration_background, self.calibration_rate = frames, float(rate)
         entries = self._bank.entries()
         wanted = [e for e in entries if names is None or e.name in names]
-        out: dict[str, float | None] = {}
-        for e in wanted:
-            out[e.name] = (self._background_shift(e) if self.calibration_background is not None
-                           else self._calibration_of(e, entries))
-            self._bank.set_calibration(e.name, out[e.name])
+        if self.calibration_background is not None and wanted:
+            out = self._background_shifts([e.name for e in wanted])
+        else:
+            out = {e.name: self._calibration_of(e, entries) for e in wanted}
+        for name, shift in out.items():
+            self._bank.set_calibration(name, shift)
         return out
 
-    def _background_shift(self, e: BankEntry) -> float:
+    def _background_shifts(self, names: list[str]) -> dict[str, float | None]:
+        """Each class's shift from the kept background frames: every class runs on them together, as detection
+        runs them (a class alone fires more there than beside the others that share its proposals)."""
         frames = self.calibration_background or []
-        scores = np.sort(np.concatenate([self._run([f], e.prototype, CALIBRATION_FLOOR)[0][1] for f in frames]
-                                        or [np.zeros(0)]))[::-1]
+        dset = self._detection_set()
+        scores: list[list[float]] = [[] for _ in dset.names]
+        for f in frames:
+            _, sc, lb = self._run([f], dset.prototypes, CALIBRATION_FLOOR)[0]
+            for v, c in zip(sc.tolist(), lb.tolist()):
+                scores[int(c)].append(v)
         k = max(1, int(np.ceil(self.calibration_rate * len(frames))))
-        if len(scores) < k:
-            return 0.0
-        shift = _logit(scores[k - 1: k])[0] - _logit(np.asarray([SCORE_THRESHOLD]))[0]
-        return float(max(shift, 0.0))
+        out: dict[str, float | None] = {}
+        for name in names:
+            mine = sorted(scores[dset.names.index(name)], reverse=True)
+            if len(mine) < k:  # quiet on the background: not raised
+                out[name] = 0.0
+                continue
+            shift = _logit(np.asarray([mine[k - 1]]))[0] - _logit(np.asarray([SCORE_THRESHOLD]))[0]
+            out[name] = float(max(shift, 0.0))
+        return out
 
     def _calibration_of(self, e: BankEntry, entries: list[BankEntry]) -> float | None:
         if e.supports is None or e.shots < 2:

@@ -5,8 +5,8 @@ the same raw output (a calibration is monotone within a class, so AP never moves
 - ``none``: the model's own scores;
 - ``shots``: ``ClassRegistry.calibrate`` (the class's own shots left out one at a time against its negatives and
   other classes' first shots; the midpoint of the two in logits becomes 0.5);
-- ``calibrate(background)``: ``ClassRegistry.calibrate(background=frames)`` as shipped (each class run alone over
-  the frames, ``CALIBRATION_BACKGROUND_RATE``, shift >= 0);
+- ``calibrate(background)``: ``ClassRegistry.calibrate(background=frames)`` as shipped (the classes run together
+  over the frames, ``CALIBRATION_BACKGROUND_RATE``, shift >= 0: the same as ``background 0.2, floor 0``);
 - ``background r [floor]``: each class run over object-free frames of the place (here the first
   ``--background-images`` validation images, which hold none of the test classes); the shift puts the class's
   (r x frames)-th highest score there at the threshold 0.3, i.e. every class raises about r false alarms per such
