@@ -28,29 +28,34 @@ def png(rgb: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
+def serve(tmp_path, ckpt, bank) -> tuple[subprocess.Popen, str, dict]:
+    """A real `airdet serve` of ``bank`` on a free port, once it answers: (process, base URL, the write header)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    proc = subprocess.Popen([sys.executable, "-m", "airdet.cli", "serve", "--checkpoint", str(ckpt), "--bank",
+                             str(bank), "--port", str(port), "--token-file", str(tmp_path / "token")],
+                            env=env, stderr=subprocess.DEVNULL)
+    base = f"http://127.0.0.1:{port}"
+    for _ in range(300):
+        try:
+            if httpx.get(base + "/health", timeout=1).status_code == 200:
+                break
+        except httpx.HTTPError:
+            time.sleep(0.1)
+    return proc, base, {"Authorization": "Bearer " + (tmp_path / "token").read_text().strip()}
+
+
 @pytest.mark.slow
 def test_kill_9_during_class_adds_never_loses_the_bank(tmp_path):
     _, ckpt, _ = tiny_detector(tmp_path)
     bank = tmp_path / "served.classes"
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
     rng = random.Random(0)
     frame = png(scene_frames(1, seed=2)[0])
     acknowledged: set[str] = set()
     for trial in range(4):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        proc = subprocess.Popen([sys.executable, "-m", "airdet.cli", "serve", "--checkpoint", str(ckpt), "--bank",
-                                 str(bank), "--port", str(port), "--token-file", str(tmp_path / "token")],
-                                env=env, stderr=subprocess.DEVNULL)
-        base = f"http://127.0.0.1:{port}"
-        for _ in range(300):
-            try:
-                if httpx.get(base + "/health", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                time.sleep(0.1)
-        auth = {"Authorization": "Bearer " + (tmp_path / "token").read_text().strip()}
+        proc, base, auth = serve(tmp_path, ckpt, bank)
         assert httpx.get(base + "/health").json()["classes"] == len(acknowledged)  # every acknowledged class is back
 
         def adder() -> None:
@@ -83,24 +88,9 @@ def test_kill_9_during_class_adds_never_loses_the_bank(tmp_path):
 def test_marks_right_and_wrong_are_on_disk_when_acknowledged_even_under_kill_9(tmp_path):
     _, ckpt, _ = tiny_detector(tmp_path)
     bank = tmp_path / "served.classes"
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
     frames = [png(f) for f in scene_frames(3, seed=5)]
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    proc = subprocess.Popen([sys.executable, "-m", "airdet.cli", "serve", "--checkpoint", str(ckpt), "--bank",
-                             str(bank), "--port", str(port), "--token-file", str(tmp_path / "token")],
-                            env=env, stderr=subprocess.DEVNULL)
+    proc, base, auth = serve(tmp_path, ckpt, bank)
     try:
-        base = f"http://127.0.0.1:{port}"
-        for _ in range(300):
-            try:
-                if httpx.get(base + "/health", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                time.sleep(0.1)
-        auth = {"Authorization": "Bearer " + (tmp_path / "token").read_text().strip()}
-
         def post(path: str, frame: bytes, box: list[int], headers: dict) -> httpx.Response:
             return httpx.post(base + path, headers=headers, timeout=60,
                               data={"name": "star", "boxes": json.dumps([box])},
