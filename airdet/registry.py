@@ -258,8 +258,6 @@ class ClassRegistry:
             raise KeyError(f"no class named {name!r}; registered: {self.classes}")
         what = f"negatives of {name!r}" if name is not None else "shared negatives"
         crops, crop_boxes = support_shots(what, images, boxes, self.support_size, self.support_context)
-        images, boxes = _one_or_many(images, boxes)
-        arrays = [load_image(im, what=f"{what} {i}") for i, im in enumerate(images)]
         protos, kernels = [], []
         for i in range(len(crops)):
             p, k = self._encode(crops[i: i + 1], crop_boxes[i: i + 1])
@@ -283,8 +281,10 @@ class ClassRegistry:
         offsets = np.zeros(len(protos))
         if name is not None:  # a class's negative must beat it where it was marked (shared ones guard later classes)
             mine = next(e for e in entries if e.name == name)
+            images, boxes = _one_or_many(images, boxes)  # validated by support_shots above
             for i, p in enumerate(protos):
-                offsets[i] = self._shortfall(arrays[i], np.asarray(boxes[i], np.float32), mine.prototype, p)
+                offsets[i] = self._shortfall(load_image(images[i], what=f"{what} {i}"),
+                                             np.asarray(boxes[i], np.float32), mine.prototype, p)
         new = Negatives(ClassPrototypes.cat(protos), SupportCrops(crops, crop_boxes), offsets)
         old = self._bank.shared_negatives if name is None else next(e for e in entries if e.name == name).negatives
         merged = (Negatives.cat([old, new]) if old is not None and len(old) else new).keep_last(max_negatives)

@@ -33,6 +33,7 @@ from airdet.data.dataset import load_coco
 from airdet.defaults import SCORE_THRESHOLD
 from airdet.engine.evaluate import sample_support_group
 from airdet.images import load_image
+from airdet.registry import _logit as logit
 
 _spec = importlib.util.spec_from_file_location("negatives_mission", Path(__file__).with_name("negatives_mission.py"))
 _nm = importlib.util.module_from_spec(_spec)
@@ -42,11 +43,6 @@ RAW_FLOOR = 0.01
 RULES = [("none", 0, 0), ("shots", 0, 0), ("calibrate(background)", 0, 0), ("background", 0.1, None),
          ("background", 0.2, None), ("background", 0.1, 0.0), ("background", 0.2, 0.0), ("background", 0.3, 0.0),
          ("background", 0.1, -1.0)]
-
-
-def logit(p):
-    p = np.clip(np.asarray(p, np.float64), 1e-4, 1 - 1e-4)
-    return np.log(p / (1 - p))
 
 
 def background_shift(scores: list[float], frames: int, rate: float, floor: float | None) -> float:
