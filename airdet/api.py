@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .build import build_model
+from .build import build_model, query_scales_of
 from .checkpoint import load_checkpoint, model_fingerprint, save_checkpoint
 from .class_bank import ClassBank
 from .config import AirDetConfig, load_config
@@ -76,6 +76,7 @@ class Detector(ClassRegistry):
         self.model_name = config.name  # named in class-bank files and in the errors about them
         self.support_size = config.model.input.support_size
         self.support_context = config.model.input.support_context
+        self.query_scales = query_scales_of(config)
         self._layout: dict[str, tuple[int, ...]] | None = None
         self._engine: Engine
         self.set_engine(engine, onnx_dir)
@@ -215,11 +216,11 @@ class Detector(ClassRegistry):
                 for b, s, lb in self._run_set(images, dset, float(score_threshold))]
 
     @torch.no_grad()
-    def _run(self, images: list[np.ndarray] | list[Tensor], prototypes: ClassPrototypes, score_threshold: float
-             ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    def _run_at(self, images: list[np.ndarray] | list[Tensor], prototypes: ClassPrototypes, score_threshold: float,
+                size: tuple[int, int] | None = None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         tensors = [to_unit_float(torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1), self.device)
                    if isinstance(im, np.ndarray) else im for im in images]
-        out = self._engine.detect(tensors, prototypes.to(self.device), score_threshold=score_threshold)
+        out = self._engine.detect(tensors, prototypes.to(self.device), score_threshold=score_threshold, size=size)
         return [(d["boxes"].cpu().numpy(), d["scores"].cpu().numpy(), d["labels"].cpu().numpy()) for d in out]
 
 

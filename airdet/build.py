@@ -26,6 +26,7 @@ from .model.rpn import SupportGuidedRPN
 from .model.scs import CrossScaleFusion, SingleScaleAttention
 from .model.shared_proposals import SharedSettings
 from .model.transform import ImageTransform
+from .query_scales import QueryScales
 
 BACKBONES = ("resnet50_c4", "resnet101_c4", *VARIANTS)
 
@@ -130,6 +131,14 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
 
 # Trained weights shipped inside the package (preset name -> file); the other presets have ImageNet backbones only.
 SHIPPED_WEIGHTS = {"airdet_lite0": Path(__file__).parent / "assets" / "models" / "airdet_lite0.safetensors"}
+
+
+def query_scales_of(cfg: AirDetConfig) -> QueryScales:
+    """The detector's test scales (``model.input``: the model's own and ``extra_test_sizes``) and the merge's
+    post-processing settings (``model.head``)."""
+    i, h = cfg.model.input, cfg.model.head
+    return QueryScales(i.min_size_test, i.max_size, tuple(int(s) for s in i.extra_test_sizes),
+                       float(i.extra_test_max_box), h.nms_thresh, h.part_suppression, h.detections_per_image)
 
 
 def _preset(name: str, overrides: list[str] | None) -> AirDet:

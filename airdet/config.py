@@ -37,6 +37,12 @@ class InputConfig:
     max_size: int = 1000
     support_size: int = 320  # supports are zero-padded squares of this side
     support_context: int = 16  # pixels of context around the support box, on its long side
+    # Further query scales at test time (airdet.query_scales): each short side runs the query again (its long-side
+    # cap max_size scaled alike) and the scales' detections are merged per class. Empty: the one test scale.
+    extra_test_sizes: tuple[int, ...] = ()
+    # an extra scale's detection is kept only below this side sqrt(w * h), in pixels at min_size_test: the larger
+    # scale is there for small objects and loses large ones (docs/results.md); 0: all of them
+    extra_test_max_box: float = 0.0
 
 
 @dataclass
@@ -278,6 +284,7 @@ RANGES: dict[str, tuple[float | None, float | None]] = {
     "data.cache_class_shard": (1, None), "data.cache_shots": (1, None), "data.cache_workers": (1, 64),
     "model.scs_fused_channels": (0, None), "model.scs_init_scale": (0, None),
     "model.input.min_size_train": (1, None), "model.input.min_size_test": (1, None), "model.input.max_size": (1, None),
+    "model.input.extra_test_sizes": (1, None), "model.input.extra_test_max_box": (0, None),
     "model.input.support_size": (8, None), "model.input.support_context": (0, None),
     "model.rpn.anchor_sizes": (1, None), "model.rpn.aspect_ratios": (1e-3, 1e3),
     "model.rpn.fg_iou": (0, 1), "model.rpn.bg_iou": (0, 1), "model.rpn.batch_size_per_image": (1, None),

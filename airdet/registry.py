@@ -17,6 +17,7 @@ from .class_bank import BankEntry, ClassBank, DetectionSet, Negatives, SupportCr
 from .defaults import (MAX_NEGATIVES, MAX_SHOTS, NEGATIVE_IOU, NEGATIVE_LOGIT_MARGIN, NEGATIVE_MAX_OFFSET,
                        NEGATIVE_SAME_AS_SHOT, NEGATIVE_SAME_PIXELS, SCORE_THRESHOLD)
 from .images import ImageLike, crop_support, load_image
+from .query_scales import QueryScales, merge_scales
 from .structures import ClassPrototypes, Detections, check_box
 
 
@@ -132,6 +133,9 @@ class ClassRegistry:
     # frames of the place holding none of the classes, kept by calibrate(background=...) for classes changed later
     calibration_background: list[np.ndarray] | None = None
     calibration_rate: float = CALIBRATION_BACKGROUND_RATE
+    # the model's test scale and any extra query scales (``airdet.query_scales``), set by the subclass; None or no
+    # extra sizes: one run at the model's own scale
+    query_scales: QueryScales | None = None
 
     def __init__(self) -> None:
         self._bank = ClassBank()
@@ -145,11 +149,39 @@ class ClassRegistry:
         """Bank tensor name -> the shape of one class's row: what bank files are checked against."""
         raise NotImplementedError
 
+    def _run_at(self, images: list[np.ndarray], prototypes: ClassPrototypes, score_threshold: float,
+                size: tuple[int, int] | None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """The engine on [H, W, 3] uint8 images (or what the subclass takes) and the given prototypes, the query
+        resized to ``size`` (short side, long-side cap; None: the model's own): per image (boxes [D, 4] in its
+        pixels, scores [D], labels [D] indexing the prototypes), by score; no negatives, no calibration."""
+        raise NotImplementedError
+
     def _run(self, images: list[np.ndarray], prototypes: ClassPrototypes, score_threshold: float
              ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """The engine on [H, W, 3] uint8 images and the given prototypes: per image (boxes [D, 4] in its pixels,
-        scores [D], labels [D] indexing the prototypes), by score; no negatives, no calibration."""
-        raise NotImplementedError
+        """``_run_at`` at the model's scale and, with ``query_scales``' extra sizes, at each of them, merged per
+        class (``airdet.query_scales.merge_scales``)."""
+        base = self._run_at(images, prototypes, score_threshold, None)
+        qs = self.query_scales
+        if qs is None or not qs.extra:
+            return base
+        extra = [self._run_at(images, prototypes, score_threshold, size) for size in qs.sizes()]
+        out = []
+        for i, im in enumerate(images):
+            h, w = (im.shape[:2] if isinstance(im, np.ndarray) else tuple(im.shape[-2:]))
+            out.append(merge_scales([base[i]] + [e[i] for e in extra], qs, int(h), int(w)))
+        return out
+
+    def set_query_scales(self, extra_sizes: Sequence[int] = (), max_box: float = 0.0) -> None:
+        """Detect at the model's test scale and at each short side of ``extra_sizes`` too, merged per class; an
+        extra scale keeps only the detections under ``max_box`` px (sqrt(w * h) at the model's own scale; 0: all).
+        ``set_query_scales()`` goes back to one scale. The same as ``model.input.extra_test_sizes`` and
+        ``extra_test_max_box`` in the config; classes, negatives and calibration all run at these scales."""
+        if self.query_scales is None:
+            raise RuntimeError("this detector has no test scale to add to")
+        from dataclasses import replace
+
+        self.query_scales = replace(self.query_scales, extra=tuple(int(s) for s in extra_sizes),
+                                    max_box=float(max_box))
 
     @property
     def classes(self) -> list[str]:

@@ -132,13 +132,14 @@ class AirDet(nn.Module):
             return self.backbone.roi_head(x)
         return roi_align_c4(source, rois, (a, a), 1.0 / STRIDES["res5"])
 
-    def query_features(self, images: list[Tensor], backbone: Callable[[Tensor], dict[str, Tensor]] | None = None
-                       ) -> tuple[dict[str, Tensor], Tensor, Tensor]:
+    def query_features(self, images: list[Tensor], backbone: Callable[[Tensor], dict[str, Tensor]] | None = None,
+                       size: tuple[int, int] | None = None) -> tuple[dict[str, Tensor], Tensor, Tensor]:
         """B query images [3, H_i, W_i] RGB in [0, 1] -> ({"res2", "res3", "res4"} -> [B, C, h, w], image_sizes
         [B, 2] (resized h, w), box_scales [B, 4] (resized / input per XYXY coordinate)). ``backbone``: another run
-        of this model's backbone (an engine's compiled one)."""
+        of this model's backbone (an engine's compiled one); ``size``: the test scale instead of the configured one
+        (``ImageTransform``)."""
         with record_function("airdet.backbone"):
-            batch, image_sizes, box_scales = self.transform(images)
+            batch, image_sizes, box_scales = self.transform(images, size)
             return (backbone or self.backbone)(batch), image_sizes, box_scales
 
     def fuse(self, feats: dict[str, Tensor], kernels: dict[str, Tensor], query_index: Tensor | None = None
@@ -427,17 +428,19 @@ class AirDet(nn.Module):
     @torch.no_grad()
     def detect(self, images: list[Tensor], prototypes: ClassPrototypes, batched: bool = True,
                score_threshold: float | None = None,
-               backbone: Callable[[Tensor], dict[str, Tensor]] | None = None) -> list[dict]:
+               backbone: Callable[[Tensor], dict[str, Tensor]] | None = None,
+               size: tuple[int, int] | None = None) -> list[dict]:
         """Detect all N classes of ``prototypes`` in every image (labels are indices into prototypes).
 
         Detections score at least ``score_threshold`` (default: the head's configured ``score_threshold``).
-        ``backbone`` replaces this model's backbone for the query images (an engine's compiled run of it).
+        ``backbone`` replaces this model's backbone for the query images (an engine's compiled run of it);
+        ``size`` (short side, long-side cap) replaces the configured test scale.
 
         ``batched=False`` runs one class at a time and merges, the reference path that tests compare against.
         """
         b, n = len(images), len(prototypes)
         dev = prototypes.roi.device
-        feats, image_sizes, box_scales = self.query_features(images, backbone)
+        feats, image_sizes, box_scales = self.query_features(images, backbone, size)
         if batched:
             query_index = torch.arange(b, device=dev).repeat_interleave(n)
             labels = torch.arange(n, device=dev).repeat(b)

@@ -49,8 +49,9 @@ class ImageTransform(nn.Module):
     def scale_for(self, height: int, width: int, min_size: int) -> float:
         return min(min_size / min(height, width), self.max_size / max(height, width))
 
-    def forward(self, images: list[Tensor]) -> tuple[Tensor, Tensor, Tensor]:
-        """images: list of [3, H_i, W_i] float RGB in [0, 1].
+    def forward(self, images: list[Tensor], size: tuple[int, int] | None = None) -> tuple[Tensor, Tensor, Tensor]:
+        """images: list of [3, H_i, W_i] float RGB in [0, 1]; ``size``: (short side, long-side cap) at test time
+        instead of (``min_size_test``, ``max_size``) (another query scale, ``airdet.query_scales``).
 
         Returns:
             batch [B, 3, H, W] normalised and zero-padded; image_sizes [B, 2] (h, w) after resizing, before padding;
@@ -61,7 +62,8 @@ class ImageTransform(nn.Module):
             # Python's RNG, seeded by the trainer, picks the training scale; test time is deterministic.
             min_size = random.choice(self.min_size_train) if self.training else self.min_size_test
             h, w = img.shape[-2:]
-            s = self.scale_for(h, w, min_size)
+            s = self.scale_for(h, w, min_size) if size is None or self.training else \
+                min(size[0] / min(h, w), size[1] / max(h, w))
             nh, nw = max(1, round(h * s)), max(1, round(w * s))
             x = F.interpolate(img[None], size=(nh, nw), mode="bilinear", align_corners=False)[0]
             resized.append(self.normalize(x))

@@ -30,7 +30,8 @@ class CompiledTorchEngine:
         self.model = model.eval()
         self.backbone = torch.compile(model.backbone, mode=mode, dynamic=False)
 
-    def detect(self, images: list[Tensor], prototypes: ClassPrototypes, score_threshold: float | None = None
-               ) -> list[dict]:
+    def detect(self, images: list[Tensor], prototypes: ClassPrototypes, score_threshold: float | None = None,
+               size: tuple[int, int] | None = None) -> list[dict]:
         """Detect all N classes of ``prototypes`` in every image ([3, H, W] RGB in [0, 1]); labels index them."""
-        return self.model.detect(images, prototypes, score_threshold=score_threshold, backbone=self.backbone)
+        return self.model.detect(images, prototypes, score_threshold=score_threshold, backbone=self.backbone,
+                                 size=size)

@@ -32,10 +32,11 @@ class Engine(Protocol):
     name: str
     support_backbone: Callable[[Tensor], dict[str, Tensor]] | None
 
-    def detect(self, images: list[Tensor], prototypes: ClassPrototypes, score_threshold: float | None = None
-               ) -> list[dict[str, Tensor]]:
+    def detect(self, images: list[Tensor], prototypes: ClassPrototypes, score_threshold: float | None = None,
+               size: tuple[int, int] | None = None) -> list[dict[str, Tensor]]:
         """Detect all N classes of ``prototypes`` in every image ([3, H, W] RGB in [0, 1]): per image "boxes"
-        [D, 4] XYXY in input pixels, "scores" [D], "labels" [D] (indices into the prototypes), by score."""
+        [D, 4] XYXY in input pixels, "scores" [D], "labels" [D] (indices into the prototypes), by score. ``size``:
+        the query's (short side, long-side cap) instead of the model's test scale."""
         ...
 
 
@@ -48,9 +49,9 @@ class TorchEngine:
     def __init__(self, model: AirDet) -> None:
         self.model = model.eval()
 
-    def detect(self, images: list[Tensor], prototypes: ClassPrototypes, score_threshold: float | None = None
-               ) -> list[dict[str, Tensor]]:
-        return self.model.detect(images, prototypes, score_threshold=score_threshold)
+    def detect(self, images: list[Tensor], prototypes: ClassPrototypes, score_threshold: float | None = None,
+               size: tuple[int, int] | None = None) -> list[dict[str, Tensor]]:
+        return self.model.detect(images, prototypes, score_threshold=score_threshold, size=size)
 
 
 def default_onnx_dir(model: AirDet) -> Path:

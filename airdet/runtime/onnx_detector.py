@@ -21,6 +21,7 @@ import numpy as np
 
 from ..defaults import SCORE_THRESHOLD
 from ..images import ImageLike, load_image
+from ..query_scales import QueryScales
 from ..registry import ClassRegistry
 from ..structures import ClassPrototypes, Detections, check_score_threshold
 from .graph_files import (CLASSES_FILE, QUERY_FILE, SUPPORTS_FILE, OnnxEngineError, check_query_size, open_sessions,
@@ -68,6 +69,10 @@ class OnnxDetector(ClassRegistry):
         self.query_outputs = self.manifest["query"]["outputs"]
         self.levels = [n for n in self.query_outputs if not n.startswith("roi_")]
         self.support_outputs = self.manifest["supports"]["outputs"]
+        st = self.manifest["settings"]
+        self.query_scales = QueryScales(int(pre["min_size_test"]), int(pre["max_size"]), (), 0.0,
+                                        float(st["nms_thresh"]), float(st.get("part_suppression", 0.0)),
+                                        int(self.manifest["detections_per_image"]))
 
     @classmethod
     def from_onnx(cls, onnx_dir: str | Path, threads: int | None = None, verify: bool = True) -> OnnxDetector:
@@ -111,13 +116,14 @@ class OnnxDetector(ClassRegistry):
         return [self._detections(dset, b, s, lb, float(score_threshold))
                 for b, s, lb in self._run_set(arrays, dset, float(score_threshold))]
 
-    def _run(self, images: list[np.ndarray], prototypes: ClassPrototypes, score_threshold: float
-             ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    def _run_at(self, images: list[np.ndarray], prototypes: ClassPrototypes, score_threshold: float,
+                size: tuple[int, int] | None = None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         kernels = {lv: np.asarray(prototypes.rpn_kernels[lv], np.float32) for lv in self.levels}
         roi = np.asarray(prototypes.roi, np.float32)
+        pre = self.preprocess if size is None else {**self.preprocess, "min_size_test": size[0], "max_size": size[1]}
         out = []
         for arr in images:
-            batch, (h, w), (sx, sy) = prepare_query(arr, self.preprocess)
+            batch, (h, w), (sx, sy) = prepare_query(arr, pre)
             check_query_size(self.manifest, h, w, self.manifest["rpn_stride"])
             maps = dict(zip(self.query_outputs, self.query.run(None, {"image": batch})))
             boxes, scores, labels = run_class_graph(self.classes_graph, maps, (h, w), kernels, roi,

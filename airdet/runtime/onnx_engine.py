@@ -228,13 +228,14 @@ class OnnxRuntimeEngine:
                                score_threshold, self.model.roi_heads.detections_per_image, self.class_chunk)
 
     @torch.no_grad()
-    def detect(self, images: list[Tensor], prototypes: ClassPrototypes, score_threshold: float | None = None
-               ) -> list[dict]:
-        """Detect all N classes of ``prototypes`` in every image ([3, H, W] RGB in [0, 1]); labels index them."""
+    def detect(self, images: list[Tensor], prototypes: ClassPrototypes, score_threshold: float | None = None,
+               size: tuple[int, int] | None = None) -> list[dict]:
+        """Detect all N classes of ``prototypes`` in every image ([3, H, W] RGB in [0, 1]); labels index them.
+        ``size``: the query's (short side, long-side cap) instead of the model's test scale (the graphs take any)."""
         threshold = self.model.roi_heads.score_threshold if score_threshold is None else float(score_threshold)
         out = []
         for image in images:
-            batch, sizes, scales = self.model.transform([image.cpu().float()])
+            batch, sizes, scales = self.model.transform([image.cpu().float()], size)
             h, w = (int(v) for v in sizes[0])
             self.check_size(h, w)
             maps = self.run_query(batch)
