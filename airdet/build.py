@@ -117,7 +117,9 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
         if value and len(value) != 3:
             raise ValueError(f"model.backbone.{key} needs 3 values (one per channel), got {list(value)}")
     transform = ImageTransform(bb.pixel_mean or b.pixel_mean, bb.pixel_std or b.pixel_std, m.input.min_size_train,
-                               m.input.min_size_test, m.input.max_size, channel_order=bb.pixel_order)
+                               m.input.min_size_test, m.input.max_size, channel_order=bb.pixel_order,
+                               extra_test_sizes=m.input.extra_test_sizes,
+                               extra_test_max_box=m.input.extra_test_max_box)
     sp = m.shared_proposals
     shared = SharedSettings(sp.quota, sp.candidates, sp.pool_size, sp.nms_thresh, sp.filter_k, sp.rpn_classes,
                             sp.proposer_rank)

@@ -38,7 +38,7 @@ _nm = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_nm)
 
 THRESHOLD = 0.05  # airdet eval's
-METRICS = ("AP", "AP50", "AP75", "APs", "APm", "APl")
+METRICS = ("AP", "AP50", "AP75", "APs", "APm", "APl", "AR100", "ARs")
 
 
 def rules(extra: int) -> list[tuple[str, tuple[int, ...], float, float, bool]]:

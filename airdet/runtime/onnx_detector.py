@@ -70,7 +70,9 @@ class OnnxDetector(ClassRegistry):
         self.levels = [n for n in self.query_outputs if not n.startswith("roi_")]
         self.support_outputs = self.manifest["supports"]["outputs"]
         st = self.manifest["settings"]
-        self.query_scales = QueryScales(int(pre["min_size_test"]), int(pre["max_size"]), (), 0.0,
+        self.query_scales = QueryScales(int(pre["min_size_test"]), int(pre["max_size"]),
+                                        tuple(int(v) for v in pre.get("extra_test_sizes", ())),
+                                        float(pre.get("extra_test_max_box", 0.0)),
                                         float(st["nms_thresh"]), float(st.get("part_suppression", 0.0)),
                                         int(self.manifest["detections_per_image"]))
 

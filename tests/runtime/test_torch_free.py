@@ -197,3 +197,24 @@ def test_the_runtime_runs_without_torch_and_gives_the_torch_detections(pair, tmp
     det2.load_classes(bank)
     assert det2.classes == [name]
     assert sys.executable != str(python)
+
+
+@pytest.mark.slow
+def test_the_runtime_merges_query_scales_as_torch_does_and_an_export_records_them(pair, tmp_path):
+    det, rt, out = pair
+    for d in (det, rt):
+        d.set_query_scales([720], 96)
+    try:
+        for q in QUERIES[:2]:
+            assert_same_detections(as_dict(det.detect(q, 0.05)), as_dict(rt.detect(q, 0.05)), unpaired_below=0.15)
+    finally:
+        for d in (det, rt):
+            d.set_query_scales()
+    # the scales are an export's setting too: a model whose config has them writes them, the runtime reads them
+    from tests.conftest import build_tiny
+
+    tiny = build_tiny(extra=["model.input.extra_test_sizes=[192]", "model.input.extra_test_max_box=40"]).eval()
+    export_onnx(tiny, tmp_path / "tiny", sample_size=(128, 160), support_crop=(64, 16))
+    qs = OnnxDetector(tmp_path / "tiny", threads=1).query_scales
+    assert (qs.min_size, qs.max_size, qs.extra, qs.max_box) == (128, 192, (192,), 40.0)
+    assert json.loads((out / "manifest.json").read_text())["preprocess"]["extra_test_sizes"] == []
