@@ -26,3 +26,8 @@ NEGATIVE_MAX_OFFSET = 0.25  # the shortfall made up at most (logits): enough for
 # class's own example wrong would suppress the class (an operator's slip, not a look-alike).
 NEGATIVE_SAME_AS_SHOT = 0.995
 NEGATIVE_SAME_PIXELS = 4.0  # or the same support crop: mean absolute difference in levels (a bank's JPEG moves ~1-2)
+
+# Named query-scale settings (ClassRegistry.set_profile, the CLI's --profile): the extra test short sides and the
+# largest box they may contribute (airdet.query_scales; 0: any). "fast" is one pass at the model's own scale (what
+# the shipped config does); "accurate" adds a pass at a 720 px short side (docs/results.md: measured AP and time).
+PROFILES = {"fast": ((), 0.0), "accurate": ((720,), 0.0)}

@@ -24,7 +24,7 @@ from .pretrained import DEMO_SET
 def run_demo(checkpoint: str | Path | None = None, demo_dir: str | Path = DEMO_SET,
              out_dir: str | Path = "outputs/demo", shots: int = 3, device: str = "cpu",
              score_threshold: float = SCORE_THRESHOLD, verbose: bool = True, overrides: list[str] | None = None,
-             engine: str = "torch", onnx_dir: str | Path | None = None) -> dict:
+             engine: str = "torch", onnx_dir: str | Path | None = None, profile: str | None = None) -> dict:
     """Run the demo; returns ``{"ap50", "ap", "ap50_per_class", "ms_per_image", ...}``.
 
     Args:
@@ -37,6 +37,7 @@ def run_demo(checkpoint: str | Path | None = None, demo_dir: str | Path = DEMO_S
         verbose: print progress and the table.
         overrides: model config overrides (inference settings, e.g. ``model.proposals=shared``).
         engine, onnx_dir: what runs detection (``Detector``'s arguments).
+        profile: a named query-scale setting (``Detector.set_profile``); None: the model's config.
     """
     from .api import Detector
     from .engine.coco_metrics import coco_metrics, per_class_ap
@@ -54,6 +55,8 @@ def run_demo(checkpoint: str | Path | None = None, demo_dir: str | Path = DEMO_S
     out.mkdir(parents=True, exist_ok=True)
     path = Path(checkpoint) if checkpoint else pretrained_path("airdet_lite0")
     det = Detector.from_checkpoint(path, device=device, overrides=overrides, engine=engine, onnx_dir=onnx_dir)
+    if profile:
+        det.set_profile(profile)
     say(f"[airdet demo] model {path.name} ({det.config.name}); classes never seen in training: "
         f"{', '.join(queries.categories.values())}")
     plan = {}  # query category id -> the first `shots` support boxes of that class

@@ -15,7 +15,7 @@ import numpy as np
 
 from .class_bank import BankEntry, ClassBank, DetectionSet, Negatives, SupportCrops, as_array, shots_to_keep
 from .defaults import (MAX_NEGATIVES, MAX_SHOTS, NEGATIVE_IOU, NEGATIVE_LOGIT_MARGIN, NEGATIVE_MAX_OFFSET,
-                       NEGATIVE_SAME_AS_SHOT, NEGATIVE_SAME_PIXELS, SCORE_THRESHOLD)
+                       NEGATIVE_SAME_AS_SHOT, NEGATIVE_SAME_PIXELS, PROFILES, SCORE_THRESHOLD)
 from .images import ImageLike, crop_support, load_image
 from .query_scales import QueryScales, merge_scales
 from .structures import ClassPrototypes, Detections, check_box
@@ -182,6 +182,13 @@ class ClassRegistry:
 
         self.query_scales = replace(self.query_scales, extra=tuple(int(s) for s in extra_sizes),
                                     max_box=float(max_box))
+
+    def set_profile(self, name: str) -> None:
+        """A named query-scale setting (``airdet.defaults.PROFILES``): "fast" (one pass at the model's scale) or
+        "accurate" (a second pass at a 720 px short side, merged). ValueError for another name."""
+        if name not in PROFILES:
+            raise ValueError(f"unknown profile {name!r}; choose from {sorted(PROFILES)}")
+        self.set_query_scales(*PROFILES[name])
 
     @property
     def classes(self) -> list[str]:

@@ -29,5 +29,5 @@ def run(args: argparse.Namespace) -> int:
     run_demo(args.checkpoint, args.demo_dir, args.out, shots=args.shots, device=args.device,
              score_threshold=args.score_threshold, overrides=args.model_overrides or None,
              engine=args.engine or ("onnxruntime" if args.onnx_dir else "torch"),
-             onnx_dir=args.onnx_dir)
+             onnx_dir=args.onnx_dir, profile=args.profile)
     return 0

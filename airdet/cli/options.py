@@ -11,7 +11,7 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
-from ..defaults import SCORE_THRESHOLD
+from ..defaults import PROFILES, SCORE_THRESHOLD
 
 
 def _bounded(convert: Callable[[str], Any], ok: Callable[[Any], bool], want: str) -> Callable[[str], Any]:
@@ -87,6 +87,10 @@ def add_engine_options(p: argparse.ArgumentParser, what: str = "detection") -> N
                         "~1.5 min), or ONNX Runtime (CPU; pip install 'airdet[onnx]') (default: torch; onnxruntime "
                         "with --onnx-dir)")
     add_onnx_dir(p)
+    p.add_argument("--profile", choices=sorted(PROFILES), default=None,
+                   help="query scales: 'fast' one pass at the model's own scale, 'accurate' a second pass at a 720 px "
+                        "short side merged with it (about 2.5x the time, more small objects; docs/results.md) "
+                        "(default: the model's config)")
 
 
 def add_onnx_dir(p: argparse.ArgumentParser) -> None:
@@ -132,7 +136,7 @@ def open_model(args: argparse.Namespace, overrides: list[str] | None = None, eng
             raise ValueError("--onnx-dir runs on the CPU (ONNX Runtime); drop --device")
         from ..runtime.onnx_detector import OnnxDetector
 
-        return OnnxDetector(onnx_dir)
+        return _with_profile(OnnxDetector(onnx_dir), args)
     try:
         from ..api import open_detector
     except ImportError as e:
@@ -141,6 +145,13 @@ def open_model(args: argparse.Namespace, overrides: list[str] | None = None, eng
                               "graphs: --onnx-dir DIR (airdet export-onnx on a machine with torch)") from e
         raise
     name = name or ("onnxruntime" if onnx_dir else "torch")
-    return open_detector(args.checkpoint, getattr(args, "preset", None), getattr(args, "device", "cpu"),
-                         name if engine else "torch", onnx_dir if engine else None,
-                         overrides=[*args.model_overrides, *(overrides or [])] or None)
+    return _with_profile(open_detector(args.checkpoint, getattr(args, "preset", None), getattr(args, "device", "cpu"),
+                                       name if engine else "torch", onnx_dir if engine else None,
+                                       overrides=[*args.model_overrides, *(overrides or [])] or None), args)
+
+
+def _with_profile(det: Any, args: argparse.Namespace) -> Any:
+    """``--profile``, where the command has it, applied to the opened detector."""
+    if getattr(args, "profile", None):
+        det.set_profile(args.profile)
+    return det

@@ -231,3 +231,24 @@ def test_source_bank_and_out_bag_errors_come_before_the_model_loads(setup, tmp_p
         assert main(base + extra) == 2, extra
         err = capsys.readouterr().err
         assert message in err and "model was loaded" not in err and "Traceback" not in err, err
+
+
+def test_profile_accurate_detects_at_two_scales_as_the_python_api(setup, tmp_path, capsys):
+    det, ckpt, bank, _ = setup
+    frames = scene_frames(2, seed=9)
+    for i, f in enumerate(frames):
+        Image.fromarray(f).save(tmp_path / f"{i}.png")
+    out = tmp_path / "out"
+    assert main(["detect", "--bank", str(bank), "--checkpoint", str(ckpt), "--source", str(tmp_path), "--out",
+                 str(out), "--score-threshold", "0.0", "--no-progress", "--profile", "accurate"]) == 0
+    det.set_profile("accurate")
+    try:
+        assert det.query_scales.extra == (720,)
+        assert_same(read_jsonl(out / "detections.jsonl"), [det.detect(f, score_threshold=0.0) for f in frames])
+    finally:
+        det.set_profile("fast")
+    assert det.query_scales.extra == ()
+    with pytest.raises(ValueError, match="unknown profile"):
+        det.set_profile("fastest")
+    assert main(["detect", "--bank", str(bank), "--source", str(tmp_path), "--profile", "fastest"]) == 2
+    assert "invalid choice: 'fastest'" in capsys.readouterr().err
