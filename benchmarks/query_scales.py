@@ -68,6 +68,8 @@ def main() -> None:
     ap.add_argument("--set", default="indomain_instance")
     ap.add_argument("--checkpoint", default=None)
     ap.add_argument("--engine", default="onnxruntime")
+    ap.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
+                    help="a model config override, e.g. model.proposals=shared for a run's own checkpoint")
     ap.add_argument("--groups", type=int, default=5)
     ap.add_argument("--max-images", type=int, default=100)
     ap.add_argument("--extra", type=int, default=720, help="the larger scale's short side")
@@ -76,7 +78,7 @@ def main() -> None:
     t_start = time.perf_counter()
     test, source, ids, pool, gt = _nm.test_set(args.bench / args.set, args.max_images)
     image_ids = sorted(test.images)
-    det = open_detector(args.checkpoint, engine=args.engine)
+    det = open_detector(args.checkpoint, engine=args.engine, overrides=args.override or None)
     base = det.query_scales
     size = (args.extra, int(round(base.max_size * args.extra / base.min_size)))
     table: dict[str, list[dict]] = {}
@@ -116,8 +118,8 @@ def main() -> None:
             table.setdefault(name, []).append({m: stats[m] for m in METRICS})
         print(json.dumps({"group": g, **{k: v[-1]["AP"] for k, v in table.items()}}), flush=True)
     cmd = (f"python benchmarks/query_scales.py --bench {args.bench} --set {args.set} --groups {args.groups} "
-           f"--max-images {args.max_images} --extra {args.extra}" + (f" --checkpoint {args.checkpoint}"
-                                                                      if args.checkpoint else ""))
+           f"--max-images {args.max_images} --extra {args.extra}"
+           + (f" --checkpoint {args.checkpoint}" if args.checkpoint else "") + "".join(f" --override {o}" for o in args.override))
     t480, tx = float(np.median(ms["480"])), float(np.median(ms[str(args.extra)]))
     lines = [f"# Query scales: {args.set}", "",
              f"Measured with `{cmd}` ({time.strftime('%Y-%m-%d')}, {time.perf_counter() - t_start:.0f} s): "

@@ -16,7 +16,8 @@ Each command's outcome goes to ``~events`` (JSON ``{"ok": true|false, "command",
 Parameters: ``~image_topic`` (default /camera/image_raw), ``~compressed`` (default: the topic ends in
 /compressed), ``~checkpoint`` (default: the shipped airdet_lite0), ``~bank``, ``~score_threshold`` (0.3),
 ``~device`` (cpu), ``~threads`` (0: torch's default), ``~engine`` (torch | torch-compile | onnxruntime),
-``~onnx_dir`` (the onnxruntime engine's graphs; default: exported once into ~/.cache/airdet/onnx/).
+``~onnx_dir`` (the onnxruntime engine's graphs; default: exported once into ~/.cache/airdet/onnx/), ``~profile``
+(fast | accurate: query scales, ``Detector.set_profile``; default: the model's config).
 """
 from __future__ import annotations
 
@@ -80,6 +81,8 @@ def main() -> None:
     compressed = bool(rospy.get_param("~compressed", topic.rstrip("/").endswith("compressed")))
     det = open_detector(rospy.get_param("~checkpoint", "") or None, None, rospy.get_param("~device", "cpu"),
                         rospy.get_param("~engine", "torch"), rospy.get_param("~onnx_dir", "") or None)
+    if rospy.get_param("~profile", ""):
+        det.set_profile(rospy.get_param("~profile"))
     core = DetectorNode(det, rospy.get_param("~bank", "") or None, float(rospy.get_param("~score_threshold", SCORE_THRESHOLD)))
     msg_classes = detection_message_classes()
     pub_det = rospy.Publisher("~detections", msg_classes["vision_msgs/Detection2DArray"], queue_size=5)
