@@ -7,6 +7,7 @@ crops (``_encode``) and detect. Nothing here imports torch.
 """
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -178,10 +179,8 @@ class ClassRegistry:
         ``extra_test_max_box`` in the config; classes, negatives and calibration all run at these scales."""
         if self.query_scales is None:
             raise RuntimeError("this detector has no test scale to add to")
-        from dataclasses import replace
-
-        self.query_scales = replace(self.query_scales, extra=tuple(int(s) for s in extra_sizes),
-                                    max_box=float(max_box))
+        self.query_scales = dataclasses.replace(self.query_scales, extra=tuple(int(s) for s in extra_sizes),
+                                                max_box=float(max_box))
 
     def set_profile(self, name: str) -> None:
         """A named query-scale setting (``airdet.defaults.PROFILES``): "fast" (one pass at the model's scale) or
