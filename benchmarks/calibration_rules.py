@@ -31,7 +31,6 @@ import numpy as np
 from airdet.api import open_detector
 from airdet.data.dataset import load_coco
 from airdet.defaults import SCORE_THRESHOLD
-from airdet.engine.evaluate import sample_support_group
 from airdet.images import load_image
 from airdet.registry import _logit as logit
 
@@ -80,14 +79,7 @@ def main() -> None:
     table: dict[str, list[dict]] = {}
     cal_s: list[float] = []  # per group: seconds calibrate(background=...) took for every class
     for g in range(args.groups):
-        for name in list(det.classes):
-            det.remove_class(name)
-        supports = sample_support_group(pool, ids, 3, g)
-        cats = []
-        for c, shots in supports.items():
-            det.add_class(test.categories[c], [load_image(source.image_path(s.image_id)) for s in shots],
-                          [s.box_xyxy for s in shots])
-            cats.append(c)
+        cats = _nm.register_group(det, test, source, pool, ids, g)
         dset = det._detection_set()
         raw = {iid: det._run([load_image(test.image_path(iid))], dset.prototypes, RAW_FLOOR)[0]
                for iid in sorted(test.images)}

@@ -63,6 +63,19 @@ def test_set(root: Path, max_images: int) -> tuple:
     return test, source, ids, SupportPool(source, ids), test.to_coco_dict()
 
 
+def register_group(det, test, source, pool, ids: list[int], group: int, shots: int = 3) -> list[int]:
+    """Make support group ``group`` (the protocol's draw at ``shots``) the detector's classes, in place of any it
+    had: the category ids in label order."""
+    for name in list(det.classes):
+        det.remove_class(name)
+    cats = []
+    for c, drawn in sample_support_group(pool, ids, shots, group).items():
+        det.add_class(test.categories[c], [load_image(source.image_path(s.image_id)) for s in drawn],
+                      [s.box_xyxy for s in drawn])
+        cats.append(c)
+    return cats
+
+
 def harvest(det, mission, mission_ids: list[int], k: int) -> tuple[dict[str, tuple[list, list]], int]:
     """The registered classes over the mission images: ({class: (images, boxes) of its top ``k`` detections at the
     default threshold, every one a false positive}, the number of such detections)."""

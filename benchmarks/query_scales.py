@@ -29,7 +29,6 @@ import numpy as np
 
 from airdet.api import open_detector
 from airdet.engine.coco_metrics import coco_metrics
-from airdet.engine.evaluate import sample_support_group
 from airdet.images import load_image
 from airdet.query_scales import drop_parts, merge_scales
 
@@ -84,14 +83,7 @@ def main() -> None:
     table: dict[str, list[dict]] = {}
     ms: dict[str, list[float]] = {"480": [], str(args.extra): []}
     for g in range(args.groups):
-        for name in list(det.classes):
-            det.remove_class(name)
-        supports = sample_support_group(pool, ids, 3, g)
-        cats = []
-        for c, shots in supports.items():
-            det.add_class(test.categories[c], [load_image(source.image_path(s.image_id)) for s in shots],
-                          [s.box_xyxy for s in shots])
-            cats.append(c)
+        cats = _nm.register_group(det, test, source, pool, ids, g)
         protos = det._detection_set().prototypes
         raw: dict[int, list] = {}
         for iid in image_ids:

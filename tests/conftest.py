@@ -72,3 +72,17 @@ def tiny_bench(tmp_path_factory):
     out = tmp_path_factory.mktemp("synth")
     assert main(["bench", "build", "--preset", "tiny", "--out", str(out), "--no-progress"]) == 0
     return out, json.loads((out / "manifest.json").read_text())
+
+
+@pytest.fixture(scope="session")
+def two():
+    """The shipped model with the demo set's first two classes (3 shots each). Shared by the modules that use it:
+    a test makes its own ``Detector(two.model, two.config)`` and copies the classes in, never changing this one."""
+    from airdet import Detector
+    from airdet.bank_tools import coco_shots
+    from airdet.pretrained import DEMO_SET
+
+    det = Detector.from_pretrained()
+    for name, images, boxes in coco_shots(DEMO_SET / "supports" / "instances.json", DEMO_SET / "supports", 3)[:2]:
+        det.add_class(name, images, boxes)
+    return det

@@ -13,14 +13,6 @@ from airdet.pretrained import DEMO_SET
 QUERIES = sorted((DEMO_SET / "queries").glob("*.jpg"))
 
 
-@pytest.fixture(scope="module")
-def two():
-    det = Detector.from_pretrained()
-    for name, images, boxes in coco_shots(DEMO_SET / "supports" / "instances.json", DEMO_SET / "supports", 3)[:2]:
-        det.add_class(name, images, boxes)
-    return det
-
-
 @pytest.mark.slow
 def test_calibration_is_deterministic_stored_and_monotone_within_a_class(two, tmp_path):
     det = Detector(two.model, two.config)

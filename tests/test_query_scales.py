@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 from airdet import Detector
-from airdet.bank_tools import coco_shots
 from airdet.pretrained import DEMO_SET
 from airdet.query_scales import QueryScales, drop_parts, merge_scales, nms_per_class
 
@@ -58,14 +57,6 @@ def test_bad_scales_are_refused():
         QueryScales(480, 800, (720,), max_box=-1)
     qs = QueryScales(480, 800, (720, 960))
     assert qs.sizes() == [(720, 1200), (960, 1600)]
-
-
-@pytest.fixture(scope="module")
-def two():
-    det = Detector.from_pretrained()
-    for name, images, boxes in coco_shots(DEMO_SET / "supports" / "instances.json", DEMO_SET / "supports", 3)[:2]:
-        det.add_class(name, images, boxes)
-    return det
 
 
 @pytest.mark.slow
