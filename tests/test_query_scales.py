@@ -62,7 +62,9 @@ def test_bad_scales_are_refused():
 @pytest.mark.slow
 @pytest.mark.parametrize("engine", ["torch", "onnxruntime"])
 def test_a_detector_at_two_scales_detects_the_merge_of_its_runs(two, engine):
-    pytest.importorskip("onnxruntime") if engine == "onnxruntime" else None
+    if engine == "onnxruntime":
+        pytest.importorskip("onnxruntime", reason="onnxruntime not installed: pip install 'airdet[onnx]' (make test "
+                                                  "installs it)")
     det = Detector(two.model, two.config, engine=engine)
     det.replace_classes(two.class_entries())
     image = QUERIES[3]
