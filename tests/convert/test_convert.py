@@ -271,11 +271,13 @@ def test_release_conversion_refuses_a_renamed_or_reshaped_key(release_file, tmp_
     with pytest.raises(ConversionError, match=r"missing keys, first: fuser\.conv1\.0\.weight.*unexpected keys, "
                                               r"first: fuser\.conv_1\.0\.weight"):
         convert_release(tmp_path / "renamed.pth", tmp_path / "x.safetensors")
+    (tmp_path / "renamed.pth").unlink()  # ~0.9 GB each: one at a time on disk
     bad = dict(state)
     bad["apn.r3.conv.0.weight"] = bad["apn.r3.conv.0.weight"][:512]
     torch.save(bad, tmp_path / "reshaped.pth")  # a bare state dict is accepted too, and checked the same way
     with pytest.raises(ConversionError, match=r"apn\.r3\.conv\.0\.weight \(512, 512, 1, 1\) \(expected \(1024, 512"):
         convert_release(tmp_path / "reshaped.pth", tmp_path / "x.safetensors")
+    (tmp_path / "reshaped.pth").unlink()
     assert not (tmp_path / "x.safetensors").exists()
     torch.save({"model": {"backbone.stem.conv1.weight": torch.zeros(1)}}, tmp_path / "other.pth")
     assert main(["convert", "release", str(tmp_path / "other.pth"), "--out", str(tmp_path / "x.safetensors")]) == 2
