@@ -110,7 +110,7 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
     heads = RelationROIHeads(
         classifier, box_branch,
         h.fg_iou, h.batch_size_per_image, h.positive_fraction, h.bbox_reg_weights, h.score_threshold, h.nms_thresh,
-        h.detections_per_image, h.max_background, h.part_suppression, h.cross_class_nms,
+        h.detections_per_image, h.max_background, h.part_suppression, h.cross_class_nms, h.empty_query_rois,
     )
     bb = m.backbone
     for key, value in (("pixel_mean", bb.pixel_mean), ("pixel_std", bb.pixel_std)):

@@ -78,6 +78,9 @@ class HeadConfig:
     batch_size_per_image: int = 128
     positive_fraction: float = 0.5
     max_background: int = 64
+    # ROIs an object-free training query (no episode class in it: data.cache_empty_scenes) gives to the
+    # classification loss, its top-scoring ones; 1 treats it as a query with one foreground ROI.
+    empty_query_rois: int = 1
     bbox_reg_weights: tuple[float, ...] = (10.0, 10.0, 5.0, 5.0)
     score_threshold: float = EVAL_SCORE_THRESHOLD  # AirDet.detect's; Detector.detect passes SCORE_THRESHOLD
     nms_thresh: float = 0.5
@@ -162,6 +165,9 @@ class DataConfig:
     cache_class_shard: int = 50
     cache_shots: int = 8  # shots cached per class (an episode draws data.shots of them)
     cache_seed: int = 0
+    # Object-free scenes in the cache besides cache_scenes (none of an episode's classes in them; every branch of
+    # their episodes is negative); pair with model.head.empty_query_rois so each gives the loss more than one ROI.
+    cache_empty_scenes: int = 0
     cache_workers: int = 2  # processes building the cache
     train_json: str = ""  # COCO-format training annotations
     train_images: str = ""  # their image folder (default: the JSON's folder)
@@ -281,7 +287,8 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
 RANGES: dict[str, tuple[float | None, float | None]] = {
     "model.backbone.frozen_stages": (0, 5),
     "data.cache_scenes": (1, None), "data.cache_scene_shard": (1, None), "data.cache_classes": (2, None),
-    "data.cache_class_shard": (1, None), "data.cache_shots": (1, None), "data.cache_workers": (1, 64),
+    "data.cache_class_shard": (1, None), "data.cache_shots": (1, None), "data.cache_empty_scenes": (0, None),
+    "data.cache_workers": (1, 64),
     "model.scs_fused_channels": (0, None), "model.scs_init_scale": (0, None),
     "model.input.min_size_train": (1, None), "model.input.min_size_test": (1, None), "model.input.max_size": (1, None),
     "model.input.extra_test_sizes": (1, None), "model.input.extra_test_max_box": (0, None),
@@ -293,7 +300,8 @@ RANGES: dict[str, tuple[float | None, float | None]] = {
     "model.rpn.post_nms_top_n_test": (1, None), "model.rpn.nms_thresh": (0, 1),
     "model.head.pooler_size": (1, None), "model.head.support_pooler_size": (1, None), "model.head.fg_iou": (0, 1),
     "model.head.batch_size_per_image": (1, None), "model.head.positive_fraction": (0, 1),
-    "model.head.max_background": (0, None), "model.head.bbox_reg_weights": (1e-6, None),
+    "model.head.max_background": (0, None), "model.head.empty_query_rois": (1, None),
+    "model.head.bbox_reg_weights": (1e-6, None),
     "model.head.score_threshold": (0, 1), "model.head.nms_thresh": (0, 1), "model.head.detections_per_image": (1, None),
     "model.head.global_hidden": (1, None), "model.head.patch_channels": (1, None),
     "model.head.patch_out_channels": (1, None), "model.head.box_hidden": (1, None), "model.head.pre_hidden": (1, None),

@@ -6,7 +6,12 @@ support group), detect them on background photographs that hold none of them, co
 
 Photos: 640x480 crops of the benchmark's background pool (KDE / GNOME wallpapers and scikit-image's photos, the
 backgrounds every benchmark scene is composed on), drawn with a fixed seed, with no object pasted. A robot sees such
-views most of the time; each box on them is a false alarm. Writes background_false_positives.md and .json (the
+views most of the time; each box on them is a false alarm. Training composes its scenes on that same pool, so
+``--photo-dir`` measures on photographs no training scene was composed on as well, e.g. MATE's wallpapers (GPL
+photographs, used here and never committed: ``apt-get install mate-backgrounds``):
+
+    python benchmarks/background_false_positives.py --bench B --photo-dir /usr/share/backgrounds/mate
+ Writes background_false_positives.md and .json (the
 name gets the checkpoint's stem and the overrides when given).
 """
 from __future__ import annotations
@@ -28,8 +33,14 @@ from airdet.synth.sources import skimage_backgrounds, wallpaper_backgrounds
 THRESHOLDS = (0.3, 0.5, 0.7)
 
 
-def background_photos(count: int, seed: int = 2026) -> list[np.ndarray]:
-    pool = skimage_backgrounds() + wallpaper_backgrounds()
+def background_photos(count: int, seed: int = 2026, photo_dir: Path | None = None) -> list[np.ndarray]:
+    if photo_dir is None:
+        pool = skimage_backgrounds() + wallpaper_backgrounds()
+    else:
+        pool = [("file", str(p)) for p in sorted(photo_dir.rglob("*"))
+                if p.suffix.lower() in (".jpg", ".jpeg", ".png", ".webp") and p.stat().st_size > 50_000]
+        if not pool:
+            raise SystemExit(f"--photo-dir {photo_dir}: no .jpg/.png/.webp photographs over 50 kB in it")
     rng = np.random.default_rng(seed)
     return [background_crop(rng, pool, 480, 640) for _ in range(count)]
 
@@ -41,6 +52,8 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="model config overrides")
     ap.add_argument("--photos", type=int, default=60)
     ap.add_argument("--shots", type=int, default=3)
+    ap.add_argument("--photo-dir", type=Path, default=None,
+                    help="crop the photos from the photographs in this folder instead of the benchmark's pool")
     ap.add_argument("--out", type=Path, default=Path("docs/benchmarks"))
     args = ap.parse_args()
     t0 = time.perf_counter()
@@ -50,7 +63,7 @@ def main() -> None:
     sup = args.bench / "indomain_instance" / "supports"
     for name, paths, boxes in coco_shots(sup / "instances.json", sup, args.shots):
         det.add_class(name, paths, boxes)
-    photos = background_photos(args.photos)
+    photos = background_photos(args.photos, photo_dir=args.photo_dir)
     counts = {t: [] for t in THRESHOLDS}
     top = []
     with torch.no_grad():
@@ -60,12 +73,14 @@ def main() -> None:
                 counts[t].append(int((d.scores >= t).sum()))
             top.append(float(d.scores.max()) if len(d.scores) else 0.0)
     result = {"date": time.strftime("%Y-%m-%d"), "model": det.model_name, "overrides": args.set,
+              "photo_source": str(args.photo_dir) if args.photo_dir else "the benchmark's background pool",
               "classes": len(det.classes), "shots": args.shots, "photos": len(photos),
               "boxes_per_photo": {str(t): float(np.mean(c)) for t, c in counts.items()},
               "photos_with_a_box": {str(t): float(np.mean([n > 0 for n in c])) for t, c in counts.items()},
               "top_score_median": float(np.median(top)), "wall_s": round(time.perf_counter() - t0, 1)}
     print(json.dumps(result), flush=True)
-    tag = "".join(f"_{args.checkpoint.stem}" if args.checkpoint else "")
+    tag = f"_{args.checkpoint.stem}" if args.checkpoint else ""
+    tag += f"_{args.photo_dir.name}" if args.photo_dir else ""
     for o in args.set:  # e.g. model.head.cross_class_nms=0.5 -> _cross_class_nms-0.5
         key, _, value = o.partition("=")
         tag += "_" + re.sub(r"[^A-Za-z0-9_.]+", "-", f"{key.split('.')[-1]}-{value}")
@@ -74,11 +89,12 @@ def main() -> None:
     (args.out / f"{stem}.json").write_text(json.dumps(result, indent=2) + "\n")
     cmd = (f"python benchmarks/background_false_positives.py --bench {args.bench} --photos {args.photos}"
            + (f" --checkpoint {args.checkpoint}" if args.checkpoint else "")
+           + (f" --photo-dir {args.photo_dir}" if args.photo_dir else "")
            + "".join(f" --set {s}" for s in args.set) + f" --out {args.out}")
     lines = ["# False positives on object-free photos", "",
              f"Measured with `{cmd}` ({result['date']}, {result['wall_s']:.0f} s): {result['model']}, "
-             f"{result['classes']} classes registered ({args.shots} shots each), {len(photos)} background photos "
-             "(640x480) holding none of them.", "",
+             f"{result['classes']} classes registered ({args.shots} shots each), {len(photos)} photos "
+             f"(640x480 crops of {result['photo_source']}) holding none of them.", "",
              "| score >= | boxes per photo | photos with a box |", "|---|---|---|"]
     for t in THRESHOLDS:
         lines.append(f"| {t} | {result['boxes_per_photo'][str(t)]:.2f} | "

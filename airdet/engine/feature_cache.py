@@ -9,15 +9,20 @@ With the backbone frozen up to res4 (``model.backbone.frozen_stages: 4``) a live
 - its positive class and ``ways - 1`` cached classes absent from the scene, each with K of the class's cached shots
   drawn at random (per shot: its RPN kernel per level and its crop's res4 map, from which res5 and GLR train).
 
-So a scene is reused with new supports and new negatives at every draw. What it gives up against live rendering:
+So a scene is reused with new supports and new negatives at every draw. Optionally the cache also holds
+object-free scenes (``empty_scenes``: a background crop with 0-3 unannotated objects, none of them the episode's
+classes): their episodes have every branch negative, so the heads learn to stay quiet on what a robot sees between
+objects, the views where a detector's false alarms come from. What it gives up against live rendering:
 new scenes at every draw, flip augmentation and a per-draw training scale (shards cycle through
 ``model.input.min_size_train`` instead), and the features are rounded to fp16.
 
-Layout: ``ROOT/<spec hash>/manifest.json`` plus one folder per shard (``scenes_0003/``, ``shots_0001/``). The
-spec (benchmark files' SHA-256, backbone weights' SHA-256, sizes, seed) names the folder, so a changed backbone or
-benchmark never reuses stale features. Shards are built in parallel, written under temporary names and renamed, and
-listed in the manifest with each file's SHA-256 as they finish: an interrupted build resumes, and a reused cache is
-checked file by file against its manifest.
+Layout: ``ROOT/<spec hash>/manifest.json`` plus one folder per shard (``scenes_0003/``, ``shots_0001/``,
+``empty_0000/``). The spec (benchmark files' SHA-256, backbone weights' SHA-256, sizes, seed) names the folder, so
+a changed backbone or benchmark never reuses stale features. Shards are built in parallel, written under temporary
+names and renamed, and listed in the manifest with each file's SHA-256 as they finish: an interrupted build resumes,
+and a reused cache is checked file by file against its manifest. The number of object-free scenes is left out of
+the folder's name: empty shard ``i`` is the same whatever the count, so a cache grows more of them in place instead
+of being rebuilt.
 """
 from __future__ import annotations
 
@@ -47,7 +52,8 @@ from ..model.transform import ImageTransform, to_unit_float
 
 CACHE_VERSION = 1
 LEVELS = ("res2", "res3", "res4")
-SCENE_TAG, SHOT_TAG, CLASS_TAG = 7, 11, 13  # random-stream tags: scenes, shots and the cached classes never share
+# random-stream tags: scenes, shots, the cached classes and object-free scenes never share a stream
+SCENE_TAG, SHOT_TAG, CLASS_TAG, EMPTY_TAG = 7, 11, 13, 17
 
 
 class CacheError(RuntimeError):
@@ -75,15 +81,26 @@ class CacheSpec:
     support_pooler_size: int
     seed: int
     version: int = CACHE_VERSION
+    empty_scenes: int = 0  # object-free scenes (not part of the key: see the module's docstring)
+
+    def base(self) -> dict:
+        """The fields that name the folder: everything but ``empty_scenes``."""
+        fields = dataclasses.asdict(self)
+        fields.pop("empty_scenes")
+        return fields
 
     def key(self) -> str:
-        return hashlib.sha256(json.dumps(dataclasses.asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+        return hashlib.sha256(json.dumps(self.base(), sort_keys=True).encode()).hexdigest()[:16]
 
     def scene_shards(self) -> list[str]:
         return [f"scenes_{i:04d}" for i in range(math.ceil(self.scenes / self.scene_shard))]
 
     def shot_shards(self) -> list[str]:
         return [f"shots_{i:04d}" for i in range(math.ceil(self.classes / self.class_shard))]
+
+    def empty_shards(self) -> list[str]:
+        """Shards of ``scene_shard`` object-free scenes each, always full (so a larger count reuses them)."""
+        return [f"empty_{i:04d}" for i in range(math.ceil(self.empty_scenes / self.scene_shard))]
 
 
 # Fields of the split files that record how a build went, not what it holds: two builds of the same benchmark
@@ -190,20 +207,34 @@ def render_cache_shot(episodes, spec: CacheSpec, cls: int, j: int) -> tuple[Tens
     return crop[0], box[0]
 
 
+def render_cache_empty_scene(episodes, spec: CacheSpec, i: int) -> tuple[np.ndarray, dict]:
+    """Object-free scene ``i``: (scene [H, W, 3] uint8, its record: no positive class, the classes present, no
+    boxes). A background crop with 0-3 unannotated objects of random base classes (a quarter hold nothing at all);
+    an episode on it draws all its classes from those absent."""
+    from ..synth.scenes import compose
+
+    rng = np.random.default_rng([spec.seed, EMPTY_TAG, i])
+    present = [int(c) for c in rng.permutation(len(episodes.assets))[: int(rng.integers(0, 4))]]
+    scene, _ = compose(rng, [(episodes.assets[c], -1) for c in present], episodes.backgrounds, *episodes.scene_size)
+    return scene, {"scene": i, "positive": None, "present": sorted(present), "boxes": []}
+
+
 def scene_transform(spec: CacheSpec, shard: int) -> ImageTransform:
     """The resize + normalisation of a scene shard: its training scale is ``min_sizes[shard % len(min_sizes)]``."""
     min_size = spec.min_sizes[shard % len(spec.min_sizes)]
     return ImageTransform(spec.pixel_mean, spec.pixel_std, (min_size,), min_size, spec.max_size).eval()
 
 
-def _build_scene_shard(index: int, folder: str) -> tuple[str, dict[str, str], int]:
+def _build_scene_shard(index: int, folder: str, empty: bool = False) -> tuple[str, dict[str, str], int]:
     spec, episodes, backbone, classes = (_WORKER[k] for k in ("spec", "episodes", "backbone", "classes"))
     transform = scene_transform(spec, index)
     first = index * spec.scene_shard
     feats: dict[str, list[np.ndarray]] = {lv: [] for lv in LEVELS}
     records = []
-    for i in range(first, min(first + spec.scene_shard, spec.scenes)):
-        scene, rec = render_cache_scene(episodes, classes, spec, i)
+    last = first + spec.scene_shard if empty else min(first + spec.scene_shard, spec.scenes)
+    for i in range(first, last):
+        scene, rec = (render_cache_empty_scene(episodes, spec, i) if empty
+                      else render_cache_scene(episodes, classes, spec, i))
         with torch.no_grad():
             batch, sizes, scales = transform([to_unit_float(torch.from_numpy(scene).permute(2, 0, 1))])
             out = backbone(batch)
@@ -213,6 +244,10 @@ def _build_scene_shard(index: int, folder: str) -> tuple[str, dict[str, str], in
     files = _save_arrays(Path(folder), {lv: np.stack(v) for lv, v in feats.items()},
                          {"min_size": transform.min_size_test, "records": records})
     return Path(folder).name, files, len(records)
+
+
+def _build_empty_shard(index: int, folder: str) -> tuple[str, dict[str, str], int]:
+    return _build_scene_shard(index, folder, empty=True)
 
 
 def _build_shot_shard(index: int, folder: str) -> tuple[str, dict[str, str], int]:
@@ -245,7 +280,9 @@ def _verified_shards(root: Path, spec: CacheSpec) -> dict[str, dict]:
     if not path.is_file():
         return {}
     manifest = json.loads(path.read_text())
-    if manifest.get("spec") != json.loads(json.dumps(dataclasses.asdict(spec))):
+    theirs = dict(manifest.get("spec", {}))
+    theirs.pop("empty_scenes", None)
+    if theirs != json.loads(json.dumps(spec.base())):
         raise CacheError(f"{path}: its spec differs from the requested one; delete {root} to rebuild it")
     good = {}
     for name, entry in manifest.get("shards", {}).items():
@@ -258,7 +295,7 @@ def _verified_shards(root: Path, spec: CacheSpec) -> dict[str, dict]:
 def _write_manifest(root: Path, spec: CacheSpec, shards: dict[str, dict], build_s: float) -> None:
     size = sum(p.stat().st_size for name in shards for p in (root / name).iterdir())
     manifest = {"version": CACHE_VERSION, "spec": dataclasses.asdict(spec), "shards": dict(sorted(shards.items())),
-                "complete": len(shards) == len(spec.scene_shards()) + len(spec.shot_shards()),
+                "complete": all(n in shards for n in spec.scene_shards() + spec.shot_shards() + spec.empty_shards()),
                 "bytes": size, "build_s": build_s}
     atomic_write_bytes(root / "manifest.json", json.dumps(manifest, indent=1).encode())
 
@@ -305,6 +342,7 @@ def _build(folder: Path, bench_dir: str | Path, backbone: Backbone, backbone_nam
     shards = _verified_shards(folder, spec)
     todo = [(_build_scene_shard, i, n) for i, n in enumerate(spec.scene_shards()) if n not in shards]
     todo += [(_build_shot_shard, i, n) for i, n in enumerate(spec.shot_shards()) if n not in shards]
+    todo += [(_build_empty_shard, i, n) for i, n in enumerate(spec.empty_shards()) if n not in shards]
     if not todo:
         return folder
     prior = json.loads((folder / "manifest.json").read_text()).get("build_s", 0.0) if shards else 0.0
@@ -351,7 +389,7 @@ def cache_spec(cfg, backbone: Backbone) -> CacheSpec:
                      tuple(backbone.pixel_mean), tuple(backbone.pixel_std), d.cache_scenes, d.cache_scene_shard,
                      d.cache_classes, d.cache_class_shard, d.cache_shots, tuple(m.input.min_size_train),
                      m.input.max_size, m.input.support_size, m.input.support_context, m.head.support_pooler_size,
-                     d.cache_seed)
+                     d.cache_seed, empty_scenes=d.cache_empty_scenes)
 
 
 # -------------------------------------------------------------------------------------------------------- episodes
@@ -363,14 +401,20 @@ class CachedEpisodes(Dataset):
         folder: a cache folder from ``ensure_cache``.
         shots, ways: K (at most the cache's shots per class) and N.
         seed: base seed of the episode draws.
+        empty_scenes: object-free scenes to draw from besides the cache's scenes (the first this many of its empty
+            shards); their episodes have every branch negative.
     """
 
-    def __init__(self, folder: str | Path, shots: int, ways: int = 2, seed: int = 0) -> None:
+    def __init__(self, folder: str | Path, shots: int, ways: int = 2, seed: int = 0, empty_scenes: int = 0) -> None:
         self.folder = Path(folder)
         manifest = json.loads((self.folder / "manifest.json").read_text())
-        if not manifest.get("complete"):
-            raise CacheError(f"{self.folder}: the cache is incomplete; build it with ensure_cache")
-        self.spec = CacheSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in manifest["spec"].items()})
+        spec = {k: tuple(v) if isinstance(v, list) else v for k, v in manifest["spec"].items()}
+        self.spec = CacheSpec(**{**spec, "empty_scenes": empty_scenes})
+        missing = [n for n in self.spec.scene_shards() + self.spec.shot_shards() + self.spec.empty_shards()
+                   if n not in manifest.get("shards", {})]
+        if missing:
+            raise CacheError(f"{self.folder}: the cache is incomplete (first missing shard: {missing[0]}); build it "
+                             "with ensure_cache")
         if shots > self.spec.shots_per_class:
             raise CacheError(f"data.shots={shots} but the cache holds {self.spec.shots_per_class} shots per class")
         self.shots, self.ways, self.seed = shots, ways, seed
@@ -379,6 +423,10 @@ class CachedEpisodes(Dataset):
         for name in self.spec.scene_shards():
             meta = json.loads((self.folder / name / "meta.json").read_text())
             self.scenes += [(name, row, rec) for row, rec in enumerate(meta["records"])]
+        for name in self.spec.empty_shards():
+            meta = json.loads((self.folder / name / "meta.json").read_text())
+            room = self.spec.scenes + empty_scenes - len(self.scenes)
+            self.scenes += [(name, row, rec) for row, rec in enumerate(meta["records"][:room])]
         self.class_rows: dict[int, tuple[str, int]] = {}
         for name in self.spec.shot_shards():
             meta = json.loads((self.folder / name / "meta.json").read_text())
@@ -402,10 +450,13 @@ class CachedEpisodes(Dataset):
         shard, row, rec = self.scenes[index]
         present = set(rec["present"])
         options = [c for c in self.classes if c not in present]
-        negatives = [options[i] for i in rng.choice(len(options), size=self.ways - 1, replace=False)]
+        # an object-free scene's branches are all negative: ``ways`` absent classes, the first one with no boxes
+        absent = self.ways - 1 if rec["positive"] is not None else self.ways
+        negatives = [options[i] for i in rng.choice(len(options), size=absent, replace=False)]
+        classes = [rec["positive"], *negatives] if rec["positive"] is not None else negatives
         kernels: dict[str, list[Tensor]] = {lv: [] for lv in LEVELS}
         res4, boxes = [], []
-        for c in [rec["positive"], *negatives]:
+        for c in classes:
             cshard, crow = self.class_rows[c]
             pick = np.sort(rng.choice(self.spec.shots_per_class, size=self.shots, replace=False))
             for lv in LEVELS:
@@ -417,7 +468,7 @@ class CachedEpisodes(Dataset):
                 "image_size": torch.tensor(rec["image_size"]), "box_scale": torch.tensor(rec["box_scale"]),
                 "boxes": torch.tensor(rec["boxes"], dtype=torch.float32).reshape(-1, 4),
                 "kernels": {lv: torch.stack(v) for lv, v in kernels.items()}, "support_res4": torch.cat(res4),
-                "support_boxes": torch.stack(boxes), "category_ids": [rec["positive"], *negatives], "draw": draw}
+                "support_boxes": torch.stack(boxes), "category_ids": classes, "draw": draw}
 
 
 def collate_cached(batch: list[dict]) -> dict:

@@ -266,10 +266,11 @@ def _cached_episodes(cfg: AirDetConfig, model: AirDet, info: DistInfo, progress:
                               d.cache_workers, progress)
     barrier(info)
     folder = Path(d.feature_cache).expanduser() / spec.key()
-    episodes = CachedEpisodes(folder, d.shots, d.ways, cfg.train.episode_seed)
+    episodes = CachedEpisodes(folder, d.shots, d.ways, cfg.train.episode_seed, d.cache_empty_scenes)
     manifest = json.loads((folder / "manifest.json").read_text())
-    return episodes, (f"feature cache {folder}: {len(episodes.scenes)} scenes, {len(episodes.classes)} classes x "
-                      f"{spec.shots_per_class} shots, {manifest['bytes'] / 2**30:.2f} GiB, built in "
+    empty = f" ({d.cache_empty_scenes} object-free)" if d.cache_empty_scenes else ""
+    return episodes, (f"feature cache {folder}: {len(episodes.scenes)} scenes{empty}, {len(episodes.classes)} "
+                      f"classes x {spec.shots_per_class} shots, {manifest['bytes'] / 2**30:.2f} GiB, built in "
                       f"{manifest['build_s']:.0f} s (ready after {time.perf_counter() - t0:.0f} s here)")
 
 

@@ -33,6 +33,7 @@ def select_hard_examples(
     query_index: Tensor,
     negative_branch: Tensor,
     max_background: int = 64,
+    empty_query_rois: int = 1,
 ) -> Tensor:
     """ROIs that enter the classification loss, fg : bg : negative of about 1 : 2 : 1 per query.
 
@@ -40,6 +41,9 @@ def select_hard_examples(
     min(2 x #fg, max_background); and the top-scoring ROIs of its negative branch, up to min(#fg, that number).
     "Top-scoring" means the highest foreground score, i.e. the hardest negatives. A query with no foreground
     ROI counts as having one, so that it still teaches background suppression instead of contributing nothing.
+    A query whose every branch is negative (an object-free scene: none of the episode's classes is in it) has no
+    foreground to balance against; it gives its ``empty_query_rois`` top-scoring ROIs, the false alarms a robot's
+    object-free views would raise.
 
     Args:
         fg_scores: [R] foreground probability of each ROI (detached; only the ranking matters).
@@ -47,6 +51,7 @@ def select_hard_examples(
         query_index: [R] the query image each ROI belongs to.
         negative_branch: [R] True for ROIs of a negative (absent-class) branch.
         max_background: cap on positive-branch background ROIs per query.
+        empty_query_rois: ROIs an object-free query gives (1 counts it as a query with one foreground ROI).
 
     Returns:
         [S] indices into the R ROIs.
@@ -60,6 +65,8 @@ def select_hard_examples(
         n_fg = max(len(fg), 1)
         n_bg = min(2 * n_fg, max_background, len(bg))
         n_neg = min(n_fg, max(n_bg, 1), len(neg))
+        if len(fg) == 0 and len(bg) == 0:  # every branch of this query is negative
+            n_neg = min(empty_query_rois, len(neg))
         selected.append(fg)
         selected.append(bg[fg_scores[bg].topk(n_bg).indices])
         selected.append(neg[fg_scores[neg].topk(n_neg).indices])

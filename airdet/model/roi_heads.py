@@ -25,6 +25,7 @@ class RelationROIHeads(nn.Module):
         score_threshold: default minimum score kept at inference (a detect call may pass its own).
         nms_thresh, detections_per_image: inference post-processing.
         max_background: cap on positive-branch background ROIs per query in the classification loss.
+        empty_query_rois: ROIs a query with every branch negative (an object-free scene) gives to that loss.
         part_suppression, cross_class_nms: after the per-class NMS (``suppress_parts_and_overlaps``): drop a box
             that has at least this fraction of its area inside a higher-scoring box of its class (a part of the
             object, which IoU-based NMS keeps), and a box whose IoU with a higher-scoring box of another class
@@ -34,7 +35,7 @@ class RelationROIHeads(nn.Module):
     def __init__(self, classifier: MultiRelationClassifier, box_branch: BoxBranch, fg_iou: float,
                  batch_size_per_image: int, positive_fraction: float, bbox_reg_weights: tuple[float, ...],
                  score_threshold: float, nms_thresh: float, detections_per_image: int, max_background: int,
-                 part_suppression: float = 0.0, cross_class_nms: float = 0.0) -> None:
+                 part_suppression: float = 0.0, cross_class_nms: float = 0.0, empty_query_rois: int = 1) -> None:
         super().__init__()
         self.classifier = classifier
         self.box_branch = box_branch
@@ -45,6 +46,7 @@ class RelationROIHeads(nn.Module):
         self.nms_thresh = nms_thresh
         self.detections_per_image = detections_per_image
         self.max_background = max_background
+        self.empty_query_rois = empty_query_rois
         for name, value in (("part_suppression", part_suppression), ("cross_class_nms", cross_class_nms)):
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1] (0: off), got {value}")
@@ -134,7 +136,8 @@ class RelationROIHeads(nn.Module):
     def losses(self, logits: Tensor, deltas: Tensor, labels: Tensor, targets: Tensor, roi_query: Tensor,
                negative: Tensor) -> dict[str, Tensor]:
         fg_scores = torch.softmax(logits.detach(), dim=1)[:, 1]
-        chosen = select_hard_examples(fg_scores, labels, roi_query, negative, self.max_background)
+        chosen = select_hard_examples(fg_scores, labels, roi_query, negative, self.max_background,
+                                      self.empty_query_rois)
         fg = (labels == 1) & ~negative
         return {
             "loss_cls": relation_classification_loss(logits[chosen], labels[chosen]),

@@ -20,6 +20,7 @@ from airdet.engine.feature_cache import (
     cached_inputs,
     collate_cached,
     ensure_cache,
+    render_cache_empty_scene,
     render_cache_scene,
     render_cache_shot,
     scene_transform,
@@ -129,6 +130,43 @@ def test_cached_episodes_are_deterministic_and_contrastive(cache):
     assert [len(g) for g in inputs["gt_boxes"][1::2]] == [0, 0]
     with pytest.raises(CacheError, match="shots"):
         CachedEpisodes(folder, shots=spec.shots_per_class + 1)
+
+
+def test_object_free_scenes_grow_in_place_and_give_all_negative_episodes(cache, tiny_bench):
+    import dataclasses
+
+    cfg, model, spec, folder = cache
+    bench = tiny_bench[0]
+    base = {p: p.stat().st_mtime_ns for p in folder.glob("[ss]*/*.npy")}
+    more = dataclasses.replace(spec, empty_scenes=3)
+    assert more.key() == spec.key() and more.empty_shards() == ["empty_0000", "empty_0001"]
+    assert ensure_cache(folder.parent, bench, model.backbone, "efficientnet_lite0", more, 1, False) == folder
+    assert {p: p.stat().st_mtime_ns for p in folder.glob("[ss]*/*.npy")} == base  # the scenes and shots stay
+    ds = CachedEpisodes(folder, shots=2, ways=2, seed=3, empty_scenes=3)
+    assert len(ds) == spec.scenes + 3
+    for index in range(spec.scenes, spec.scenes + 3):
+        _, _, rec = ds.scenes[index]
+        assert rec["positive"] is None and rec["boxes"] == []
+        e = ds[(index, 5)]
+        assert len(set(e["category_ids"])) == 2 and not set(e["category_ids"]) & set(rec["present"])
+        assert e["boxes"].shape == (0, 4) and e["feats"]["res4"].shape[0] == model.backbone.channels["res4"]
+        inputs = cached_inputs(collate_cached([e]))
+        assert [len(g) for g in inputs["gt_boxes"]] == [0, 0]  # every branch negative
+    # a step on one: finite losses, no box regression to learn, and gradients reach the classifier
+    trained = _model(load_config("airdet_lite0", TINY + CACHE + ["model.head.empty_query_rois=16"])).train()
+    trained.load_state_dict(model.state_dict())
+    losses = EpisodeModel(trained)(inputs)
+    assert all(torch.isfinite(v) for v in losses.values()) and losses["loss_box_reg"].item() == 0.0
+    sum(losses.values()).backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in trained.roi_heads.classifier.parameters())
+    # the rendering is the scene's own stream: no box, at most 3 unannotated objects
+    episodes = SyntheticEpisodes(bench, 1, 2, spec.support_size, spec.support_context, spec.seed)
+    a, rec = render_cache_empty_scene(episodes, more, 1)
+    b, _ = render_cache_empty_scene(episodes, more, 1)
+    assert np.array_equal(a, b) and len(rec["present"]) <= 3 and a.shape[:2] == tuple(episodes.scene_size)
+    assert len(CachedEpisodes(folder, shots=2, ways=2, seed=3)) == spec.scenes  # still usable without them
+    with pytest.raises(CacheError, match="incomplete.*empty_0002"):
+        CachedEpisodes(folder, shots=2, empty_scenes=5)
 
 
 @pytest.mark.slow

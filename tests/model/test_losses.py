@@ -63,6 +63,22 @@ def test_query_without_foreground_still_gets_background_terms():
     assert torch.isfinite(loss)
 
 
+def test_object_free_query_gives_its_hardest_rois_and_leaves_the_others_alone():
+    # query 0: an object-free scene (both branches negative, 30 ROIs); query 1: 2 fg, 10 bg, 10 negative-branch
+    labels = torch.tensor([0] * 30 + [1] * 2 + [0] * 20)
+    negative = torch.tensor([True] * 30 + [False] * 12 + [True] * 10)
+    query = torch.tensor([0] * 30 + [1] * 22)
+    scores = torch.rand(52)
+    old = select_hard_examples(scores, labels, query, negative)
+    assert (query[old] == 0).sum() == 1  # the default: one ROI, as a query with one foreground ROI
+    chosen = select_hard_examples(scores, labels, query, negative, empty_query_rois=16)
+    q0 = chosen[query[chosen] == 0]
+    assert set(q0.tolist()) == set(scores[:30].topk(16).indices.tolist())  # the 16 hardest false alarms
+    assert set(chosen[query[chosen] == 1].tolist()) == set(old[query[old] == 1].tolist())  # 2 : 4 : 2 unchanged
+    few = select_hard_examples(scores[:5], labels[:5], query[:5], negative[:5], empty_query_rois=16)
+    assert sorted(few.tolist()) == [0, 1, 2, 3, 4]  # capped by the ROIs there are
+
+
 def test_relation_classification_loss_is_cross_entropy():
     logits = torch.tensor([[2.0, 0.0], [0.0, 3.0]])
     labels = torch.tensor([0, 1])
