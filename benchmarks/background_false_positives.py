@@ -11,8 +11,14 @@ views most of the time; each box on them is a false alarm. Training composes its
 photographs, used here and never committed: ``apt-get install mate-backgrounds``):
 
     python benchmarks/background_false_positives.py --bench B --photo-dir /usr/share/backgrounds/mate
- Writes background_false_positives.md and .json (the
-name gets the checkpoint's stem and the overrides when given).
+
+``--calibrate N`` first calibrates the classes against N other crops of the same source (another seed: frames of
+the same place, as an operator would give them; ``calibrate(background=..., rate=--rate)``, scores calibrated),
+and ``--recall-images M`` measures what that costs: the share of the in-domain test set's boxes (first M images,
+the same classes) found at >= 0.3 and IoU >= 0.5, with and without the calibration.
+
+Writes background_false_positives.md and .json (the name gets the checkpoint's stem, the photo folder, the
+calibration and the overrides when given).
 """
 from __future__ import annotations
 
@@ -27,10 +33,35 @@ import torch
 
 from airdet import Detector
 from airdet.bank_tools import coco_shots
+from airdet.data.dataset import load_coco
+from airdet.images import load_image
 from airdet.synth.scenes import background_crop
 from airdet.synth.sources import skimage_backgrounds, wallpaper_backgrounds
 
 THRESHOLDS = (0.3, 0.5, 0.7)
+CALIBRATION_SEED = 7  # the calibration frames' crops; the measured photos use the default seed
+
+
+def box_recall(det: Detector, set_dir: Path, images: int, threshold: float = 0.3) -> float:
+    """Share of the set's non-crowd test boxes (first ``images`` images) that a detection of their class scoring
+    >= ``threshold`` covers at IoU >= 0.5."""
+    from torchvision.ops import box_iou
+
+    test = load_coco(set_dir / "test" / "instances.json")
+    hits = total = 0
+    for image_id in sorted(test.images)[:images]:
+        anns = [a for a in test.annotations_of_image(image_id) if not a.iscrowd]
+        if not anns:
+            continue
+        d = det.detect(load_image(test.image_path(image_id)), score_threshold=threshold)
+        names = d.names
+        for a in anns:
+            mine = [i for i, n in enumerate(names) if n == test.categories[a.category_id]]
+            total += 1
+            if mine:
+                iou = box_iou(torch.tensor([a.bbox_xyxy]), torch.from_numpy(d.boxes_xyxy[mine]).float())
+                hits += int(iou.max() >= 0.5)
+    return hits / max(total, 1)
 
 
 def background_photos(count: int, seed: int = 2026, photo_dir: Path | None = None) -> list[np.ndarray]:
@@ -54,6 +85,11 @@ def main() -> None:
     ap.add_argument("--shots", type=int, default=3)
     ap.add_argument("--photo-dir", type=Path, default=None,
                     help="crop the photos from the photographs in this folder instead of the benchmark's pool")
+    ap.add_argument("--calibrate", type=int, default=0, metavar="N",
+                    help="calibrate the classes against N other crops of the photo source first")
+    ap.add_argument("--rate", type=float, default=0.2, help="--calibrate's false alarms per frame per class")
+    ap.add_argument("--recall-images", type=int, default=0, metavar="M",
+                    help="also measure recall at 0.3 on the in-domain test set's first M images")
     ap.add_argument("--out", type=Path, default=Path("docs/benchmarks"))
     args = ap.parse_args()
     t0 = time.perf_counter()
@@ -64,11 +100,23 @@ def main() -> None:
     for name, paths, boxes in coco_shots(sup / "instances.json", sup, args.shots):
         det.add_class(name, paths, boxes)
     photos = background_photos(args.photos, photo_dir=args.photo_dir)
+    recall = {}
+    if args.recall_images:
+        recall["raw"] = box_recall(det, args.bench / "indomain_instance", args.recall_images)
+    if args.calibrate:
+        frames = background_photos(args.calibrate, seed=CALIBRATION_SEED, photo_dir=args.photo_dir)
+        det.calibrate(background=frames, rate=args.rate)
+        det.set_calibrated_scores(True)
+        if args.recall_images:
+            recall["calibrated"] = box_recall(det, args.bench / "indomain_instance", args.recall_images)
     counts = {t: [] for t in THRESHOLDS}
     top = []
+    by_class: dict[str, int] = {}  # boxes >= the lowest threshold, per registered class
     with torch.no_grad():
         for photo in photos:
             d = det.detect(photo, score_threshold=min(THRESHOLDS))
+            for name in d.names:
+                by_class[name] = by_class.get(name, 0) + 1
             for t in THRESHOLDS:
                 counts[t].append(int((d.scores >= t).sum()))
             top.append(float(d.scores.max()) if len(d.scores) else 0.0)
@@ -77,10 +125,15 @@ def main() -> None:
               "classes": len(det.classes), "shots": args.shots, "photos": len(photos),
               "boxes_per_photo": {str(t): float(np.mean(c)) for t, c in counts.items()},
               "photos_with_a_box": {str(t): float(np.mean([n > 0 for n in c])) for t, c in counts.items()},
-              "top_score_median": float(np.median(top)), "wall_s": round(time.perf_counter() - t0, 1)}
+              "top_score_median": float(np.median(top)),
+              "boxes_by_class": dict(sorted(by_class.items(), key=lambda kv: -kv[1])),
+              "calibration": {"frames": args.calibrate, "rate": args.rate} if args.calibrate else None,
+              "recall_at_0.3": recall or None, "recall_images": args.recall_images or None,
+              "wall_s": round(time.perf_counter() - t0, 1)}
     print(json.dumps(result), flush=True)
     tag = f"_{args.checkpoint.stem}" if args.checkpoint else ""
     tag += f"_{args.photo_dir.name}" if args.photo_dir else ""
+    tag += f"_calibrated{args.calibrate}-{args.rate:g}" if args.calibrate else ""
     for o in args.set:  # e.g. model.head.cross_class_nms=0.5 -> _cross_class_nms-0.5
         key, _, value = o.partition("=")
         tag += "_" + re.sub(r"[^A-Za-z0-9_.]+", "-", f"{key.split('.')[-1]}-{value}")
@@ -90,6 +143,8 @@ def main() -> None:
     cmd = (f"python benchmarks/background_false_positives.py --bench {args.bench} --photos {args.photos}"
            + (f" --checkpoint {args.checkpoint}" if args.checkpoint else "")
            + (f" --photo-dir {args.photo_dir}" if args.photo_dir else "")
+           + (f" --calibrate {args.calibrate} --rate {args.rate:g}" if args.calibrate else "")
+           + (f" --recall-images {args.recall_images}" if args.recall_images else "")
            + "".join(f" --set {s}" for s in args.set) + f" --out {args.out}")
     lines = ["# False positives on object-free photos", "",
              f"Measured with `{cmd}` ({result['date']}, {result['wall_s']:.0f} s): {result['model']}, "
@@ -100,6 +155,20 @@ def main() -> None:
         lines.append(f"| {t} | {result['boxes_per_photo'][str(t)]:.2f} | "
                      f"{100 * result['photos_with_a_box'][str(t)]:.0f} % |")
     lines += ["", f"Median of each photo's top score: {result['top_score_median']:.2f}."]
+    if args.calibrate:
+        lines += ["", f"Scores calibrated first against {args.calibrate} other crops of the same source "
+                  f"(`calibrate(background=..., rate={args.rate:g})`)."]
+    if recall:
+        lines += ["", "Recall at >= 0.3 (IoU >= 0.5) on the in-domain test set's first "
+                  f"{args.recall_images} images: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in recall.items())
+                  + "."]
+    total = sum(by_class.values())
+    if total:
+        worst = list(result["boxes_by_class"].items())[:3]
+        share = sum(n for _, n in worst) / total
+        lines += ["", f"Boxes >= {min(THRESHOLDS)} by class: {len(by_class)} of the {len(det.classes)} classes raise "
+                  f"any; the three that raise most ({', '.join(f'{k}: {n}' for k, n in worst)}) raise "
+                  f"{100 * share:.0f} % of the {total}."]
     (args.out / f"{stem}.md").write_text("\n".join(lines) + "\n")
 
 
