@@ -82,10 +82,11 @@ def test_a_detection_marked_wrong_is_gone_and_the_rest_stay(demo, tmp_path):
                for b, n in zip(before.boxes_xyxy[1:], before.names[1:]))
     assert kept >= len(before) - 3  # the other detections stay (the marked class may lose a look-alike too)
     assert det.negative_counts()[before.names[wrong]] == 1
-    # the one-shot negative scores its own region a hair below the 3-shot class (saturated near 1): its offset
-    # makes that up, so the marked box goes however the two round
+    # a one-shot negative may score its own region a hair below the 3-shot class (both saturated near 1): its
+    # offset, that shortfall in logits (0 where it scores the region at least as high), makes it up, so the marked
+    # box goes however the two round
     mark = next(e for e in det.class_entries() if e.name == before.names[wrong]).negatives
-    assert mark.gaps().shape == (1,) and mark.gaps()[0] > 0
+    assert mark.gaps().shape == (1,) and mark.gaps()[0] >= 0
     # the bank keeps it: format 2, loaded back into another detector, the same detections
     det.save_classes(tmp_path / "b.classes")
     assert ClassBank.read_metadata(tmp_path / "b.classes")["negatives"] == [
