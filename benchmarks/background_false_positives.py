@@ -36,7 +36,7 @@ from airdet.bank_tools import coco_shots
 from airdet.data.dataset import load_coco
 from airdet.images import load_image
 from airdet.synth.scenes import background_crop
-from airdet.synth.sources import skimage_backgrounds, wallpaper_backgrounds
+from airdet.synth.sources import photo_backgrounds, skimage_backgrounds, wallpaper_backgrounds
 
 THRESHOLDS = (0.3, 0.5, 0.7)
 CALIBRATION_SEED = 7  # the calibration frames' crops; the measured photos use the default seed
@@ -68,8 +68,7 @@ def background_photos(count: int, seed: int = 2026, photo_dir: Path | None = Non
     if photo_dir is None:
         pool = skimage_backgrounds() + wallpaper_backgrounds()
     else:
-        pool = [("file", str(p)) for p in sorted(photo_dir.rglob("*"))
-                if p.suffix.lower() in (".jpg", ".jpeg", ".png", ".webp") and p.stat().st_size > 50_000]
+        pool = photo_backgrounds(photo_dir)
         if not pool:
             raise SystemExit(f"--photo-dir {photo_dir}: no .jpg/.png/.webp photographs over 50 kB in it")
     rng = np.random.default_rng(seed)

@@ -221,14 +221,16 @@ def skimage_backgrounds() -> list[tuple[str, str]]:
     return [("skimage", n) for n in SKIMAGE_PHOTOS + SKIMAGE_TEXTURES]
 
 
+def photo_backgrounds(root: Path) -> list[tuple[str, str]]:
+    """The photographs under ``root`` usable as backgrounds: .jpg/.png/.webp over 50 kB (smaller ones are icons)."""
+    if not root.is_dir():
+        return []
+    return [("file", str(p)) for p in sorted(root.rglob("*"))
+            if p.suffix.lower() in (".jpg", ".jpeg", ".png", ".webp") and p.stat().st_size > 50_000]
+
+
 def wallpaper_backgrounds() -> list[tuple[str, str]]:
-    out = []
-    for root in WALLPAPER_DIRS:
-        if root.is_dir():
-            for p in sorted(root.rglob("*")):
-                if p.suffix.lower() in (".jpg", ".jpeg", ".png", ".webp") and p.stat().st_size > 50_000:
-                    out.append(("file", str(p)))
-    return out
+    return [b for root in WALLPAPER_DIRS for b in photo_backgrounds(root)]
 
 
 @lru_cache(maxsize=64)
