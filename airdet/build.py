@@ -93,6 +93,7 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
             {"train": r.post_nms_top_n_train, "test": r.post_nms_top_n_test}, r.nms_thresh, r.anchor_offset,
             round_anchors=not release, fine_channels=ch["res3"], fine_anchor_sizes=fine_sizes,
             fine_pre_nms_top_n={"train": r.fine_pre_nms_top_n_train, "test": r.fine_pre_nms_top_n_test},
+            fine_quota={"test": r.fine_quota_test},
         )
     c5 = ch["res5"]
     with module_stream(seed, "aggregator"):

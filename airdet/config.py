@@ -64,6 +64,10 @@ class RPNConfig:
     fine_anchor_sizes: tuple[int, ...] = ()
     fine_pre_nms_top_n_train: int = 1000  # the stride-8 level's own top-n before the NMS shared with stride 16
     fine_pre_nms_top_n_test: int = 500
+    # of each class's post_nms_top_n_test proposals, up to this many are the stride-8 level's best (after NMS)
+    # whatever their objectness against the stride-16 level's: small objects are proposed but out-ranked
+    # (docs/experiments.md, 2026-12-20). 0: one ranking over both levels.
+    fine_quota_test: int = 0
 
 
 @dataclass
@@ -225,6 +229,10 @@ class TrainConfig:
     # to the checkpoint's model (e.g. the small-object levels), which start from this run's seed instead. Every
     # other parameter must be in the checkpoint with its shape.
     init_new_modules: tuple[str, ...] = ()
+    # L2-SP: each step pulls the backbone's trained parameters towards their ImageNet weights by lr x this x
+    # (w - w_imagenet), in place of weight decay towards zero for them, so a stage trained on few base classes
+    # (res4 over a res3 feature cache) stays near the features it starts from. 0: off.
+    backbone_anchor_decay: float = 0.0
     health: bool = True  # log per-module health at each log period (gradient / weight ratios, GLR, SCS, PRE)
     eval_period: int = 0  # 0 = no periodic evaluation
 
@@ -288,7 +296,7 @@ RANGES: dict[str, tuple[float | None, float | None]] = {
     "model.backbone.frozen_stages": (0, 5),
     "data.cache_scenes": (1, None), "data.cache_scene_shard": (1, None), "data.cache_classes": (2, None),
     "data.cache_class_shard": (1, None), "data.cache_shots": (1, None), "data.cache_empty_scenes": (0, None),
-    "data.cache_workers": (1, 64),
+    "data.cache_workers": (1, 64), "train.backbone_anchor_decay": (0, None),
     "model.scs_fused_channels": (0, None), "model.scs_init_scale": (0, None),
     "model.input.min_size_train": (1, None), "model.input.min_size_test": (1, None), "model.input.max_size": (1, None),
     "model.input.extra_test_sizes": (1, None), "model.input.extra_test_max_box": (0, None),
@@ -297,7 +305,7 @@ RANGES: dict[str, tuple[float | None, float | None]] = {
     "model.rpn.fg_iou": (0, 1), "model.rpn.bg_iou": (0, 1), "model.rpn.batch_size_per_image": (1, None),
     "model.rpn.positive_fraction": (0, 1), "model.rpn.pre_nms_top_n_train": (1, None),
     "model.rpn.post_nms_top_n_train": (1, None), "model.rpn.pre_nms_top_n_test": (1, None),
-    "model.rpn.post_nms_top_n_test": (1, None), "model.rpn.nms_thresh": (0, 1),
+    "model.rpn.post_nms_top_n_test": (1, None), "model.rpn.fine_quota_test": (0, None), "model.rpn.nms_thresh": (0, 1),
     "model.head.pooler_size": (1, None), "model.head.support_pooler_size": (1, None), "model.head.fg_iou": (0, 1),
     "model.head.batch_size_per_image": (1, None), "model.head.positive_fraction": (0, 1),
     "model.head.max_background": (0, None), "model.head.empty_query_rois": (1, None),

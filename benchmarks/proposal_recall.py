@@ -31,11 +31,14 @@ def size_bucket(ann) -> str:
     return next(name for name, lo, hi in BUCKETS if lo <= area < hi)
 
 
-def proposal_recall(det: Detector, test, supports, images: int, shots: int, top: int
-                    ) -> dict[str, tuple[int, int]]:
-    """(boxes covered, boxes) for "all" and each size bucket."""
+def proposal_recall(det: Detector, test, supports, images: int, shots: int, tops: list[int]
+                    ) -> dict[int, dict[str, tuple[int, int]]]:
+    """For each number of proposals in ``tops``: (boxes covered, boxes) for "all" and each size bucket. The RPN
+    runs once per number with its cap set to it (with ``model.rpn.fine_quota_test`` the first k of a larger cap
+    are not the k a cap of k keeps)."""
     model = det.model
-    counts = {name: [0, 0] for name in ("all", *(b[0] for b in BUCKETS))}
+    cap = dict(model.rpn.post_nms_top_n)
+    counts = {top: {name: [0, 0] for name in ("all", *(b[0] for b in BUCKETS))} for top in tops}
     for image_id in sorted(test.images)[:images]:
         anns = test.annotations_of_image(image_id)
         img = to_unit_float(torch.from_numpy(load_image(test.image_path(image_id))).permute(2, 0, 1))
@@ -53,15 +56,19 @@ def proposal_recall(det: Detector, test, supports, images: int, shots: int, top:
             proto = protos.index([names.index(name)])
             with torch.no_grad():
                 fused = model.fusion({lv: feats[lv] for lv in model.fusion.levels}, proto.rpn_kernels)
-                proposals, _ = model.rpn(fused, sizes)
-            boxes = proposals[0][:top] / scales[0]
             mine = [a for a in anns if a.category_id == c]
-            covered = box_iou(torch.tensor([a.bbox_xyxy for a in mine]), boxes).amax(1) >= 0.5
-            for a, hit in zip(mine, covered.tolist()):
-                for name in ("all", size_bucket(a)):
-                    counts[name][0] += int(hit)
-                    counts[name][1] += 1
-    return {name: (h, t) for name, (h, t) in counts.items()}
+            for top in tops:
+                model.rpn.post_nms_top_n = {**cap, "test": top}
+                with torch.no_grad():
+                    proposals, _ = model.rpn(fused, sizes)
+                iou = box_iou(torch.tensor([a.bbox_xyxy for a in mine]), proposals[0] / scales[0])  # [boxes, P]
+                covered = iou.amax(1) >= 0.5 if iou.shape[1] else torch.zeros(len(mine), dtype=torch.bool)
+                for a, hit in zip(mine, covered.tolist()):
+                    for name in ("all", size_bucket(a)):
+                        counts[top][name][0] += int(hit)
+                        counts[top][name][1] += 1
+    model.rpn.post_nms_top_n = cap
+    return {top: {name: (h, t) for name, (h, t) in c.items()} for top, c in counts.items()}
 
 
 def main() -> None:
@@ -71,7 +78,8 @@ def main() -> None:
     ap.add_argument("--split", default="indomain_instance")
     ap.add_argument("--images", type=int, default=40)
     ap.add_argument("--shots", type=int, default=3)
-    ap.add_argument("--top", type=int, default=100)
+    ap.add_argument("--top", type=int, nargs="+", default=[100],
+                    help="proposals per class counted (several: one pass, one line each)")
     ap.add_argument("--bn-batch", action="store_true")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -87,14 +95,15 @@ def main() -> None:
                 if isinstance(m, torch.nn.BatchNorm2d):
                     m.train()
                     m.momentum = 0.0  # batch statistics; the running ones stay as trained
-        counts = proposal_recall(det, test, supports, args.images, args.shots, args.top)
-        hits, total = counts["all"]
-        sizes = ", ".join(f"{name} {h}/{t} = {100 * h / max(t, 1):.1f} %" for name, (h, t) in counts.items()
-                          if name != "all")
-        print(f"{Path(path).name}: proposal recall@{args.top} at IoU 0.5 on {args.split} (first {args.images} images,"
-              f" {args.shots} shots{', SCS BN on batch statistics' if args.bn_batch else ''}"
-              f"{''.join(', ' + o for o in args.set)}): {hits}/{total} = "
-              f"{100 * hits / max(total, 1):.1f} % ({sizes})")
+        by_top = proposal_recall(det, test, supports, args.images, args.shots, args.top)
+        for top, counts in by_top.items():
+            hits, total = counts["all"]
+            sizes = ", ".join(f"{name} {h}/{t} = {100 * h / max(t, 1):.1f} %" for name, (h, t) in counts.items()
+                              if name != "all")
+            print(f"{Path(path).name}: proposal recall@{top} at IoU 0.5 on {args.split} (first {args.images} images,"
+                  f" {args.shots} shots{', SCS BN on batch statistics' if args.bn_batch else ''}"
+                  f"{''.join(', ' + o for o in args.set)}): {hits}/{total} = "
+                  f"{100 * hits / max(total, 1):.1f} % ({sizes})")
 
 
 if __name__ == "__main__":

@@ -59,6 +59,9 @@ class SupportGuidedRPN(nn.Module):
             ``fine_channels`` channels, with its own 3x3 conv and predictors (the main level's are not shared:
             its channels differ) and anchors ``fine_anchor_sizes`` x ``aspect_ratios``; each level gives its
             own top ``pre_nms_top_n`` anchors to one NMS. Empty sizes: the single level of the paper.
+        fine_quota: {"train": n, "test": n}: of a branch's ``post_nms_top_n`` proposals, up to n are the stride-8
+            level's best NMS survivors whatever their rank over both levels (0: one ranking over both). Small
+            objects are found but out-ranked: without it the stride-8 level gives a fifth of the proposals.
     """
 
     def __init__(
@@ -80,6 +83,7 @@ class SupportGuidedRPN(nn.Module):
         fine_channels: int = 0,
         fine_anchor_sizes: tuple[int, ...] = (),
         fine_pre_nms_top_n: dict[str, int] | None = None,
+        fine_quota: dict[str, int] | None = None,
     ) -> None:
         super().__init__()
         base = cell_anchors(anchor_sizes, aspect_ratios, round_anchors)
@@ -108,6 +112,9 @@ class SupportGuidedRPN(nn.Module):
             # start by out-ranking the trained level's confident background with logits near 0
             nn.init.constant_(self.fine_objectness.bias, -4.6)
         self.fine_pre_nms_top_n = fine_pre_nms_top_n or {}
+        self.fine_quota = {"train": 0, "test": 0, **(fine_quota or {})}
+        if any(q < 0 for q in self.fine_quota.values()):
+            raise ValueError(f"fine_quota must be >= 0, got {self.fine_quota}")
         self.box_coder = BoxCoder(weights=(1.0, 1.0, 1.0, 1.0))
         self.matcher = Matcher(fg_iou, bg_iou, allow_low_quality_matches=True)
         self.sampler = BalancedSampler(batch_size_per_image, positive_fraction)
@@ -147,8 +154,8 @@ class SupportGuidedRPN(nn.Module):
 
     def propose(self, features: Tensor | list[Tensor], image_sizes: Tensor) -> Proposals:
         """Inference: fused maps [N, C, H, W] (one per level) and image sizes [N, 2] (or [1, 2] for branches of
-        one image) -> ``Proposals`` (boxes XYXY in resized pixels, branch, objectness, rank within the branch), branch-major and
-        by objectness within one."""
+        one image) -> ``Proposals`` (boxes XYXY in resized pixels, branch, objectness, rank within the branch),
+        branch-major and by objectness within one."""
         objectness, deltas, anchors = self.predict(features)
         return self.select_proposals(anchors, objectness, deltas, image_sizes, "train" if self.training else "test")
 
@@ -238,12 +245,21 @@ class SupportGuidedRPN(nn.Module):
         wh = boxes[..., 2:] - boxes[..., :2]
         small = (wh[..., 0] < self.min_box_size) | (wh[..., 1] < self.min_box_size)
         scores = torch.where(small, torch.full_like(scores, DROPPED), scores)
-        kept = nms_within_rows(boxes, scores, self.nms_thresh)  # [N, k]
+        kept = nms_within_rows(boxes, scores, self.nms_thresh) > 0  # [N, k]
+        post, quota = self.post_nms_top_n[mode], (self.fine_quota[mode] if len(tops) > 1 else 0)
+        if quota:
+            # the stride-8 level's first ``quota`` survivors are kept, the rest of the cap is filled in score
+            # order (running counts along each score-sorted row, no sort: the ONNX graph traces this too)
+            fine = kept & (idx >= offset)
+            reserved = fine & (torch.cumsum(fine.long(), dim=1) <= quota)
+            rest = kept & ~reserved
+            room = post - reserved.long().sum(dim=1, keepdim=True)
+            kept = reserved | (rest & (torch.cumsum(rest.long(), dim=1) <= room))
         # the per-branch cap without a sort: a running count of survivors along each score-sorted row
-        rank = torch.cumsum(kept, dim=1) - 1
-        chosen = ((kept > 0) & (rank < self.post_nms_top_n[mode])).reshape(-1).nonzero().squeeze(1)
+        rank = torch.cumsum(kept.long(), dim=1) - 1
+        chosen = (kept & (rank < post)).reshape(-1).nonzero().squeeze(1)
         return Proposals(boxes.reshape(-1, 4)[chosen], chosen // k, scores.reshape(-1)[chosen],
-                         rank.reshape(-1)[chosen].long())
+                         rank.reshape(-1)[chosen])
 
 
 __all__ = ["SupportGuidedRPN", "anchor_grid"]

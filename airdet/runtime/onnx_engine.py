@@ -59,6 +59,7 @@ def inference_settings(model: AirDet) -> dict:
             "pooler_size": model.pooler_size, "proposals": model.proposals,
             "part_suppression": heads.part_suppression, "cross_class_nms": heads.cross_class_nms,
             **({"fine_pre_nms_top_n": rpn.fine_pre_nms_top_n["test"]} if rpn.fine else {}),
+            **({"fine_quota": rpn.fine_quota["test"]} if rpn.fine and rpn.fine_quota["test"] else {}),
             **({"fine_pooling_below": model.pyramid.fine_below} if model.pyramid is not None else {}),
             **({f"shared_{k}": v for k, v in model.shared._asdict().items()} if model.proposals == "shared" else {})}
 

@@ -126,6 +126,43 @@ def test_stride_8_level_proposes_small_boxes_with_its_own_top_n():
     assert losses["loss_rpn_box"].item() > 0
 
 
+def test_fine_quota_keeps_the_stride_8_levels_best_survivors_within_the_cap():
+    torch.manual_seed(0)
+    # 64 px anchors at stride 16: clipped at the border they stay over 24 px, so size tells the levels apart
+    kw = dict(anchor_sizes=(64,), fine_channels=4, fine_anchor_sizes=(12,),
+              fine_pre_nms_top_n={"train": 100, "test": 50})
+    rpn = make_rpn(**kw).eval()
+    main, fine = torch.randn(2, 8, 6, 8), torch.randn(2, 4, 12, 16)
+    with torch.no_grad():  # the fine level out-ranked: without a quota the stride-16 level fills the cap
+        rpn.fine_objectness.bias.fill_(-20.0)
+    sizes = torch.tensor([[96, 128]])
+    plain = rpn.propose([main, fine], sizes)
+    small = lambda p: (p.boxes[:, 2:] - p.boxes[:, :2]).prod(1).sqrt() < 24  # noqa: E731
+    assert not small(plain).any()
+    quota = make_rpn(**kw, fine_quota={"test": 4}).eval()
+    quota.load_state_dict(rpn.state_dict())
+    q = quota.propose([main, fine], sizes)
+    for b in range(2):
+        mine = q.branch == b
+        assert mine.sum() == 10 and small(q)[mine].sum() == 4  # 4 of the cap of 10, the rest as before
+        # the other 6 are the plain ranking's first 6; order and rank stay by objectness within the branch
+        torch.testing.assert_close(q.boxes[mine & ~small(q)], plain.boxes[plain.branch == b][:6])
+        o = q.objectness[mine]
+        assert (o[:-1] >= o[1:]).all() and q.rank[mine].tolist() == list(range(10))
+    # a quota larger than the cap gives the stride-8 level all of it; a quota of 0 is the plain ranking
+    big = make_rpn(**kw, fine_quota={"test": 50}).eval()
+    big.load_state_dict(rpn.state_dict())
+    p = big.propose([main, fine], sizes)
+    assert len(p.boxes) == 2 * 10 and small(p).all()
+    zero = make_rpn(**kw, fine_quota={"test": 0}).eval()
+    zero.load_state_dict(rpn.state_dict())
+    torch.testing.assert_close(zero.propose([main, fine], sizes).boxes, plain.boxes)
+    import pytest
+
+    with pytest.raises(ValueError, match="fine_quota"):
+        make_rpn(**kw, fine_quota={"test": -1})
+
+
 def test_rpn_refuses_a_missing_level():
     rpn = make_rpn(fine_channels=4, fine_anchor_sizes=(12,), fine_pre_nms_top_n={"train": 100, "test": 50})
     import pytest
