@@ -9,7 +9,10 @@ With the backbone frozen up to res4 (``model.backbone.frozen_stages: 4``) a live
 - its positive class and ``ways - 1`` cached classes absent from the scene, each with K of the class's cached shots
   drawn at random (per shot: its RPN kernel per level and its crop's res4 map, from which res5 and GLR train).
 
-So a scene is reused with new supports and new negatives at every draw. Optionally the cache also holds
+So a scene is reused with new supports and new negatives at every draw. With the backbone frozen up to res3 only
+(``frozen_stages: 3``, the cache's ``top`` level res3) res4 trains too: the cache then holds res2/res3 of the
+scenes and the crops' res3 maps, and a step runs res4 on them (``EpisodeModel``), so features adapted to matching
+cost one stage's forward and backward instead of the whole backbone's. Optionally the cache also holds
 object-free scenes (``empty_scenes``: a background crop with 0-3 unannotated objects, none of them the episode's
 classes): their episodes have every branch negative, so the heads learn to stay quiet on what a robot sees between
 objects, the views where a detector's false alarms come from. What it gives up against live rendering:
@@ -51,7 +54,8 @@ from ..model.backbones.base import Backbone
 from ..model.transform import ImageTransform, to_unit_float
 
 CACHE_VERSION = 1
-LEVELS = ("res2", "res3", "res4")
+LEVELS = ("res2", "res3", "res4")  # the levels a cache with top level res4 holds (SCS's inputs)
+TOPS = {"res4": 4, "res3": 3}  # the cache's top level -> the backbone's frozen_stages it needs
 # random-stream tags: scenes, shots, the cached classes and object-free scenes never share a stream
 SCENE_TAG, SHOT_TAG, CLASS_TAG, EMPTY_TAG = 7, 11, 13, 17
 
@@ -66,7 +70,7 @@ class CacheSpec:
 
     bench_sha256: str  # of the benchmark's splits.json (+ val_splits.json)
     backbone: str
-    backbone_sha256: str  # of the frozen stages' weights (stem to res4)
+    backbone_sha256: str  # of the frozen stages' weights (stem to the top level)
     pixel_mean: tuple[float, ...]
     pixel_std: tuple[float, ...]
     scenes: int
@@ -82,12 +86,20 @@ class CacheSpec:
     seed: int
     version: int = CACHE_VERSION
     empty_scenes: int = 0  # object-free scenes (not part of the key: see the module's docstring)
+    top: str = "res4"  # the deepest level cached; the stages above it train
 
     def base(self) -> dict:
-        """The fields that name the folder: everything but ``empty_scenes``."""
+        """The fields that name the folder: everything but ``empty_scenes``, and ``top`` where it is res4 (the
+        caches built before it was a field keep their names)."""
         fields = dataclasses.asdict(self)
         fields.pop("empty_scenes")
+        if fields["top"] == "res4":
+            fields.pop("top")
         return fields
+
+    def levels(self) -> tuple[str, ...]:
+        """The query levels cached (and the levels whose shot kernels are cached)."""
+        return LEVELS[: LEVELS.index(self.top) + 1]
 
     def key(self) -> str:
         return hashlib.sha256(json.dumps(self.base(), sort_keys=True).encode()).hexdigest()[:16]
@@ -123,10 +135,11 @@ def bench_sha256(bench_dir: str | Path) -> str:
     return h.hexdigest()
 
 
-def frozen_weights_sha256(backbone: Backbone) -> str:
-    """SHA-256 over the stem..res4 parameters and buffers (names, shapes and float32 bytes)."""
+def frozen_weights_sha256(backbone: Backbone, top: str = "res4") -> str:
+    """SHA-256 over the stem..``top`` parameters and buffers (names, shapes and float32 bytes)."""
     h = hashlib.sha256()
-    for stage in ("stem", "res2", "res3", "res4"):
+    stages = ("stem", "res2", "res3", "res4")
+    for stage in stages[: stages.index(top) + 1]:
         for name, t in getattr(backbone, stage).state_dict().items():
             h.update(f"{stage}.{name}{tuple(t.shape)}".encode())
             h.update(t.detach().to(torch.float32).contiguous().numpy().tobytes())
@@ -229,7 +242,7 @@ def _build_scene_shard(index: int, folder: str, empty: bool = False) -> tuple[st
     spec, episodes, backbone, classes = (_WORKER[k] for k in ("spec", "episodes", "backbone", "classes"))
     transform = scene_transform(spec, index)
     first = index * spec.scene_shard
-    feats: dict[str, list[np.ndarray]] = {lv: [] for lv in LEVELS}
+    feats: dict[str, list[np.ndarray]] = {lv: [] for lv in spec.levels()}
     records = []
     last = first + spec.scene_shard if empty else min(first + spec.scene_shard, spec.scenes)
     for i in range(first, last):
@@ -238,7 +251,7 @@ def _build_scene_shard(index: int, folder: str, empty: bool = False) -> tuple[st
         with torch.no_grad():
             batch, sizes, scales = transform([to_unit_float(torch.from_numpy(scene).permute(2, 0, 1))])
             out = backbone(batch)
-        for lv in LEVELS:
+        for lv in spec.levels():
             feats[lv].append(out[lv][0].to(torch.float16).numpy())
         records.append({**rec, "image_size": sizes[0].tolist(), "box_scale": scales[0].tolist()})
     files = _save_arrays(Path(folder), {lv: np.stack(v) for lv, v in feats.items()},
@@ -257,18 +270,19 @@ def _build_shot_shard(index: int, folder: str) -> tuple[str, dict[str, str], int
     s = spec.shots_per_class
     crops, boxes = zip(*(render_cache_shot(episodes, spec, int(c), j) for c in block for j in range(s)))
     norm = ImageTransform(spec.pixel_mean, spec.pixel_std, (1,), 1, 1)
-    kernels, res4 = {lv: [] for lv in LEVELS}, []
+    levels = spec.levels()
+    kernels, maps = {lv: [] for lv in levels}, []
     box_t = torch.stack(boxes)
     with torch.no_grad():
         for start in range(0, len(crops), 8):  # 8 crops a pass bounds the worker's memory
             x = norm.normalize(to_unit_float(torch.stack(crops[start: start + 8])))
             out = backbone(x)
-            k = shot_kernels(out, box_t[start: start + 8][None], LEVELS, spec.support_pooler_size)
-            for lv in LEVELS:
+            k = shot_kernels(out, box_t[start: start + 8][None], levels, spec.support_pooler_size)
+            for lv in levels:
                 kernels[lv].append(k[lv][0])
-            res4.append(out["res4"].to(torch.float16))
+            maps.append(out[spec.top].to(torch.float16))  # what res5 (and, on res3, res4 first) runs on
     arrays = {f"kernel_{lv}": torch.cat(v).reshape(len(block), s, -1).numpy() for lv, v in kernels.items()}
-    arrays["res4"] = torch.cat(res4).numpy()
+    arrays[spec.top] = torch.cat(maps).numpy()
     arrays["boxes"] = box_t.reshape(len(block), s, 4).numpy()
     files = _save_arrays(Path(folder), arrays, {"classes": [int(c) for c in block]})
     return Path(folder).name, files, len(block)
@@ -282,6 +296,8 @@ def _verified_shards(root: Path, spec: CacheSpec) -> dict[str, dict]:
     manifest = json.loads(path.read_text())
     theirs = dict(manifest.get("spec", {}))
     theirs.pop("empty_scenes", None)
+    if theirs.get("top") == "res4":
+        theirs.pop("top")
     if theirs != json.loads(json.dumps(spec.base())):
         raise CacheError(f"{path}: its spec differs from the requested one; delete {root} to rebuild it")
     good = {}
@@ -376,20 +392,22 @@ def _build(folder: Path, bench_dir: str | Path, backbone: Backbone, backbone_nam
 def cache_spec(cfg, backbone: Backbone) -> CacheSpec:
     """The spec of a training config's cache (``data.cache_*``) for the model's frozen backbone."""
     m, d = cfg.model, cfg.data
-    if m.backbone.frozen_stages < 4:
-        raise CacheError(f"data.feature_cache needs a backbone frozen up to res4 (model.backbone.frozen_stages: 4), "
-                         f"got frozen_stages={m.backbone.frozen_stages}: cached features would go stale as it trains")
+    if m.backbone.frozen_stages < 3:
+        raise CacheError(f"data.feature_cache needs a backbone frozen up to res3 or res4 (model.backbone."
+                         f"frozen_stages: 3 or 4), got frozen_stages={m.backbone.frozen_stages}: cached features "
+                         "would go stale as it trains")
+    top = "res4" if m.backbone.frozen_stages >= 4 else "res3"
     if m.backbone.pixel_order != "rgb" or m.backbone.pixel_mean or m.backbone.pixel_std:
         raise CacheError("data.feature_cache uses the backbone's own RGB pixel statistics; unset "
                          "model.backbone.pixel_order/pixel_mean/pixel_std or train without the cache")
     if not d.synthetic:
         raise CacheError("data.feature_cache works on a synthetic benchmark (data.synthetic); COCO-format training "
                          "reads its images as they are")
-    return CacheSpec(bench_sha256(d.synthetic), m.backbone.name, frozen_weights_sha256(backbone),
+    return CacheSpec(bench_sha256(d.synthetic), m.backbone.name, frozen_weights_sha256(backbone, top),
                      tuple(backbone.pixel_mean), tuple(backbone.pixel_std), d.cache_scenes, d.cache_scene_shard,
                      d.cache_classes, d.cache_class_shard, d.cache_shots, tuple(m.input.min_size_train),
                      m.input.max_size, m.input.support_size, m.input.support_context, m.head.support_pooler_size,
-                     d.cache_seed, empty_scenes=d.cache_empty_scenes)
+                     d.cache_seed, empty_scenes=d.cache_empty_scenes, top=top)
 
 
 # -------------------------------------------------------------------------------------------------------- episodes
@@ -454,20 +472,21 @@ class CachedEpisodes(Dataset):
         absent = self.ways - 1 if rec["positive"] is not None else self.ways
         negatives = [options[i] for i in rng.choice(len(options), size=absent, replace=False)]
         classes = [rec["positive"], *negatives] if rec["positive"] is not None else negatives
-        kernels: dict[str, list[Tensor]] = {lv: [] for lv in LEVELS}
-        res4, boxes = [], []
+        levels, top = self.spec.levels(), self.spec.top
+        kernels: dict[str, list[Tensor]] = {lv: [] for lv in levels}
+        maps, boxes = [], []
         for c in classes:
             cshard, crow = self.class_rows[c]
             pick = np.sort(rng.choice(self.spec.shots_per_class, size=self.shots, replace=False))
-            for lv in LEVELS:
+            for lv in levels:
                 kernels[lv].append(torch.from_numpy(np.array(self._array(cshard, f"kernel_{lv}")[crow, pick])))
             first = crow * self.spec.shots_per_class
-            res4.append(torch.from_numpy(np.array(self._array(cshard, "res4")[first + pick])).float())
+            maps.append(torch.from_numpy(np.array(self._array(cshard, top)[first + pick])).float())
             boxes.append(torch.from_numpy(np.array(self._array(cshard, "boxes")[crow, pick])))
-        return {"feats": {lv: torch.from_numpy(np.array(self._array(shard, lv)[row])).float() for lv in LEVELS},
+        return {"feats": {lv: torch.from_numpy(np.array(self._array(shard, lv)[row])).float() for lv in levels},
                 "image_size": torch.tensor(rec["image_size"]), "box_scale": torch.tensor(rec["box_scale"]),
                 "boxes": torch.tensor(rec["boxes"], dtype=torch.float32).reshape(-1, 4),
-                "kernels": {lv: torch.stack(v) for lv, v in kernels.items()}, "support_res4": torch.cat(res4),
+                "kernels": {lv: torch.stack(v) for lv, v in kernels.items()}, f"support_{top}": torch.cat(maps),
                 "support_boxes": torch.stack(boxes), "category_ids": classes, "draw": draw}
 
 
@@ -475,7 +494,7 @@ def collate_cached(batch: list[dict]) -> dict:
     """Stack a batch of cached episodes; query maps of different sizes are zero-padded to the largest (a batch of
     one, the CPU recipe, pads nothing)."""
     feats = {}
-    for lv in LEVELS:
+    for lv in batch[0]["feats"]:
         maps = [b["feats"][lv] for b in batch]
         h, w = max(m.shape[1] for m in maps), max(m.shape[2] for m in maps)
         out = maps[0].new_zeros(len(maps), maps[0].shape[0], h, w)
@@ -484,8 +503,8 @@ def collate_cached(batch: list[dict]) -> dict:
         feats[lv] = out
     return {"feats": feats, "image_sizes": torch.stack([b["image_size"] for b in batch]),
             "box_scales": torch.stack([b["box_scale"] for b in batch]), "boxes": [b["boxes"] for b in batch],
-            "kernels": {lv: torch.cat([b["kernels"][lv] for b in batch]) for lv in LEVELS},
-            "support_res4": torch.cat([b["support_res4"] for b in batch]),
+            "kernels": {lv: torch.cat([b["kernels"][lv] for b in batch]) for lv in batch[0]["kernels"]},
+            **{k: torch.cat([b[k] for b in batch]) for k in ("support_res3", "support_res4") if k in batch[0]},
             "support_boxes": torch.stack([b["support_boxes"] for b in batch]),
             "category_ids": [b["category_ids"] for b in batch], "draws": [b["draw"] for b in batch]}
 
@@ -496,6 +515,6 @@ def cached_inputs(batch: dict, device: torch.device | str = "cpu") -> dict:
     return {"feats": {lv: v.to(device) for lv, v in batch["feats"].items()},
             "image_sizes": batch["image_sizes"].to(device), "box_scales": batch["box_scales"].to(device),
             "kernels": {lv: v.to(device) for lv, v in batch["kernels"].items()},
-            "support_res4": batch["support_res4"].to(device),
+            **{k: batch[k].to(device) for k in ("support_res3", "support_res4") if k in batch},
             "crop_boxes": batch["support_boxes"].flatten(0, 1).to(device),
             **branch_targets(batch["boxes"], ways, device)}

@@ -20,7 +20,7 @@ from ..build import build_model
 from ..checkpoint import save_checkpoint
 from ..config import AirDetConfig, config_to_dict
 from ..data.episodes import EpisodeDataset, EpisodeSampler, collate_episodes, episode_inputs
-from ..model.airdet import AirDet
+from ..model.airdet import AirDet, shot_kernels
 from ..model.losses import LOSS_KEYS
 from .distributed import DistInfo, all_reduce_mean, barrier, cleanup, init_distributed
 from .feature_cache import CachedEpisodes, cache_spec, cached_inputs, collate_cached, ensure_cache
@@ -47,10 +47,16 @@ class EpisodeModel(nn.Module):
     def forward(self, inputs: dict) -> dict[str, Tensor]:
         m = self.model
         if "feats" in inputs:  # a feature-cache episode: the frozen backbone's outputs are given
-            kernels = {lv: inputs["kernels"][lv] for lv in m.fusion.levels}
-            prototypes = m.encode_support_features(kernels, inputs["support_res4"], inputs["crop_boxes"],
+            feats, kernels, support_res4 = dict(inputs["feats"]), dict(inputs["kernels"]), inputs.get("support_res4")
+            if support_res4 is None:  # a cache up to res3: res4 trains, on the cached res3 of queries and crops
+                feats["res4"] = m.backbone.res4(feats["res3"])
+                support_res4 = m.backbone.res4(inputs["support_res3"])
+                kernels.update(shot_kernels({"res4": support_res4}, inputs["crop_boxes"], ("res4",),
+                                            m.support_pooler_size))
+            kernels = {lv: kernels[lv] for lv in m.fusion.levels}
+            prototypes = m.encode_support_features(kernels, support_res4, inputs["crop_boxes"],
                                                    self.support_res5_grad)
-            _, losses = m.forward_features(inputs["feats"], inputs["image_sizes"], inputs["box_scales"], prototypes,
+            _, losses = m.forward_features(feats, inputs["image_sizes"], inputs["box_scales"], prototypes,
                                            inputs["query_index"], inputs["labels"], inputs["gt_boxes"])
             return losses
         prototypes = m.encode_supports(inputs["crops"], inputs["crop_boxes"])
@@ -121,6 +127,8 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
             wrapper, device_ids=[info.local_rank] if device.startswith("cuda") else None)
     optimizer = build_optimizer(model, t_cfg.lr, t_cfg.momentum, t_cfg.weight_decay, t_cfg.head_lr_mult,
                                 t_cfg.early_backbone_lr_mult, t_cfg.optimizer, t_cfg.head_modules, t_cfg.adam_beta2)
+    anchored = _anchor_backbone(model, optimizer, cfg.model.backbone.name, cfg.model.backbone.weights, device,
+                                t_cfg.backbone_anchor_decay)
     steps = schedule_steps(t_cfg.steps, t_cfg.step_fractions, t_cfg.max_iter)
     scheduler = build_scheduler(optimizer, t_cfg.warmup_iters, t_cfg.warmup_factor, steps, t_cfg.gamma)
     config_dict = config_to_dict(cfg)
@@ -177,6 +185,7 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
             torch.nn.utils.clip_grad_norm_(model.parameters(), t_cfg.clip_grad_norm)
         scaler.step(optimizer)
         scaler.update()
+        _pull_towards_anchors(anchored, t_cfg.backbone_anchor_decay)
         scheduler.step()
         iteration += 1
         loss_sum += values.cpu()
@@ -253,6 +262,37 @@ def _load_initial_weights(model: AirDet, path: str | Path, new_modules: tuple[st
     model.load_state_dict(theirs, strict=not new)
     fresh = f"; new, from this run's seed: {', '.join(new)}" if new else ""
     return f"initial weights: {path} (sha256 {file_sha256(path)}){fresh}\n"
+
+
+def _anchor_backbone(model: AirDet, optimizer: torch.optim.Optimizer, name: str, weights: str | None, device: str,
+                     decay: float) -> list[tuple[dict, list[Tensor], list[Tensor]]]:
+    """For L2-SP (``train.backbone_anchor_decay`` > 0): per optimizer group holding only backbone parameters, the
+    group, its parameters and their ImageNet weights (a fresh backbone's, so a resumed run pulls towards the
+    same ones); those groups' weight decay towards zero is switched off. Returns [] when off."""
+    if decay <= 0:
+        return []
+    if weights is None:
+        raise ValueError("train.backbone_anchor_decay pulls towards the backbone's pretrained weights, but "
+                         "model.backbone.weights is unset")
+    from ..build import build_backbone
+
+    reference = dict(build_backbone(name, weights, 0).named_parameters())
+    names = {id(p): n for n, p in model.backbone.named_parameters()}
+    anchored = []
+    for group in optimizer.param_groups:
+        if group["params"] and all(id(p) in names for p in group["params"]):
+            group["weight_decay"] = 0.0
+            anchors = [reference[names[id(p)]].detach().to(device=device, dtype=p.dtype) for p in group["params"]]
+            anchored.append((group, group["params"], anchors))
+    return anchored
+
+
+@torch.no_grad()
+def _pull_towards_anchors(anchored: list[tuple[dict, list[Tensor], list[Tensor]]], decay: float) -> None:
+    """w <- w - lr x decay x (w - w_anchor) for each anchored group, at the group's current rate."""
+    for group, params, anchors in anchored:
+        for p, a in zip(params, anchors):
+            p.add_(p - a, alpha=-group["lr"] * decay)
 
 
 def _cached_episodes(cfg: AirDetConfig, model: AirDet, info: DistInfo, progress: bool

@@ -195,7 +195,7 @@ def test_cache_is_reused_resumed_and_checked_against_its_manifest(cache, tiny_be
 
 def test_cache_needs_a_frozen_backbone_and_a_synthetic_benchmark(tiny_bench):
     cfg = load_config("airdet_lite0", TINY + [f"data.synthetic={tiny_bench[0]}"])
-    with pytest.raises(CacheError, match="frozen_stages: 4"):
+    with pytest.raises(CacheError, match="frozen_stages: 3 or 4"):
         cache_spec(cfg, _model(cfg).backbone)
     cfg = load_config("airdet_lite0", TINY + ["model.backbone.frozen_stages=4"])
     with pytest.raises(CacheError, match="synthetic"):
@@ -225,6 +225,110 @@ def test_training_over_the_cache_runs_and_resumes(cache, tmp_path):
     train(load_config("airdet_lite0", over + [f"train.output_dir={again}", "train.max_iter=2"]), progress=False)
     cfg4 = load_config("airdet_lite0", over + [f"train.output_dir={again}"])
     assert train(cfg4, resume=True, progress=False)["start_iteration"] == 2
+
+
+@pytest.fixture(scope="module")
+def res3_cache(tiny_bench, tmp_path_factory):
+    bench, _ = tiny_bench
+    root = tmp_path_factory.mktemp("features3")
+    cfg = load_config("airdet_lite0", TINY + CACHE + ["model.backbone.frozen_stages=3", f"data.synthetic={bench}",
+                                                      f"data.feature_cache={root}"])
+    model = _model(cfg)
+    spec = cache_spec(cfg, model.backbone)
+    folder = ensure_cache(root, bench, model.backbone, cfg.model.backbone.name, spec, workers=1, progress=False)
+    return cfg, model, spec, folder
+
+
+def test_a_cache_up_to_res3_is_named_apart_and_old_names_stay(tiny_bench):
+    cfg4 = load_config("airdet_lite0", TINY + CACHE + [f"data.synthetic={tiny_bench[0]}"])
+    cfg3 = load_config("airdet_lite0", TINY + CACHE + ["model.backbone.frozen_stages=3",
+                                                       f"data.synthetic={tiny_bench[0]}"])
+    spec4, spec3 = cache_spec(cfg4, _model(cfg4).backbone), cache_spec(cfg3, _model(cfg3).backbone)
+    assert (spec4.top, spec3.top) == ("res4", "res3") and spec3.levels() == ("res2", "res3")
+    # a res4 cache's name is what it was before ``top`` existed (the field is left out of its key)
+    assert "top" not in spec4.base() and spec3.base()["top"] == "res3"
+    assert spec3.key() != spec4.key() and spec3.backbone_sha256 != spec4.backbone_sha256  # res4's weights not in it
+    cfg2 = load_config("airdet_lite0", TINY + CACHE[1:] + ["model.backbone.frozen_stages=2",
+                                                           f"data.synthetic={tiny_bench[0]}"])
+    with pytest.raises(CacheError, match="frozen_stages: 3 or 4"):
+        cache_spec(cfg2, _model(cfg2).backbone)
+
+
+@pytest.mark.slow
+def test_a_res3_cache_holds_res3_and_its_steps_train_res4(res3_cache):
+    cfg, model, spec, folder = res3_cache
+    for shard, entry in json.loads((folder / "manifest.json").read_text())["shards"].items():
+        files = entry["files"]
+        want = ({"res2.npy", "res3.npy"} if shard.startswith("scenes") else
+                {"kernel_res2.npy", "kernel_res3.npy", "res3.npy", "boxes.npy"})
+        assert want <= set(files) and not {"res4.npy", "kernel_res4.npy"} & set(files)
+    ds = CachedEpisodes(folder, shots=2, ways=2, seed=3)
+    e = ds[(1, 5)]
+    assert set(e["feats"]) == {"res2", "res3"} and "support_res4" not in e and e["support_res3"].shape[0] == 4
+    inputs = cached_inputs(collate_cached([e]))
+    model.train()
+    losses = EpisodeModel(model, support_res5_grad=False)(inputs)
+    sum(losses.values()).backward()
+    assert all(torch.isfinite(v) for v in losses.values())
+    res4 = [p.grad for p in model.backbone.res4.parameters()]
+    assert all(g is not None for g in res4) and sum(float(g.abs().sum()) for g in res4) > 0
+    assert all(p.grad is None for p in model.backbone.res3.parameters())  # frozen below the cache's top
+
+
+def test_cached_res3_step_equals_the_live_step_with_res4_training():
+    """Given the backbone's res2/res3 of queries and crops, a res3-cache step computes res4 itself and gives the
+    live forward's losses exactly."""
+    cfg = load_config("airdet_lite0", TINY + CACHE + ["model.backbone.frozen_stages=3"])
+    model = _model(cfg).train()
+    g = torch.Generator().manual_seed(2)
+    images = [torch.rand(3, 96, 128, generator=g)]
+    crops = torch.rand(2, 2, 3, 64, 64, generator=g)
+    crop_boxes = torch.tensor([[8.0, 8.0, 50.0, 40.0]]).expand(2, 2, 4).contiguous()
+    gt = [torch.tensor([[10.0, 20.0, 60.0, 70.0]]), torch.zeros(0, 4)]
+    q, labels = torch.tensor([0, 0]), torch.tensor([0, 1])
+    model.transform.eval()
+    torch.manual_seed(5)
+    live = EpisodeModel(model)({"images": images, "crops": crops, "crop_boxes": crop_boxes, "query_index": q,
+                                "labels": labels, "gt_boxes": gt})
+    with torch.no_grad():
+        batch, sizes, scales = model.transform(images)
+        feats = model.backbone(batch)
+        sfeats = model.backbone(model.transform.normalize(crops.flatten(0, 1)))
+    kernels = shot_kernels(sfeats, crop_boxes, ("res2", "res3"), model.support_pooler_size)
+    torch.manual_seed(5)
+    cached = EpisodeModel(model)({"feats": {lv: feats[lv] for lv in ("res2", "res3")}, "image_sizes": sizes,
+                                  "box_scales": scales, "kernels": kernels, "support_res3": sfeats["res3"],
+                                  "crop_boxes": crop_boxes, "query_index": q, "labels": labels, "gt_boxes": gt})
+    assert live.keys() == cached.keys()
+    for k in live:
+        torch.testing.assert_close(cached[k], live[k], rtol=1e-5, atol=1e-6)
+
+
+def test_l2sp_pulls_the_trained_backbone_towards_its_imagenet_weights():
+    from airdet.build import build_backbone
+    from airdet.engine.optim import build_optimizer
+    from airdet.engine.train import _anchor_backbone, _pull_towards_anchors
+
+    cfg = load_config("airdet_lite0", TINY + ["model.backbone.frozen_stages=3", "model.backbone.weights=imagenet"])
+    model = _model(cfg)
+    opt = build_optimizer(model, 0.01, 0.9, 1e-4, 2.0, 1.0, "sgd", ("fusion", "rpn", "aggregator", "roi_heads"))
+    assert _anchor_backbone(model, opt, "efficientnet_lite0", "imagenet", "cpu", 0.0) == []
+    anchored = _anchor_backbone(model, opt, "efficientnet_lite0", "imagenet", "cpu", 0.5)
+    backbone = {id(p) for p in model.backbone.parameters()}
+    # the backbone-only group (res4, res5) is anchored and loses its decay towards zero; the heads keep theirs
+    assert len(anchored) == 1 and anchored[0][0]["weight_decay"] == 0.0
+    assert all(g["weight_decay"] == 1e-4 for g in opt.param_groups if not all(id(p) in backbone for p in g["params"]))
+    imagenet = dict(build_backbone("efficientnet_lite0", "imagenet", 0).named_parameters())
+    name = "res4.0.conv_pw.weight" if "res4.0.conv_pw.weight" in imagenet else next(
+        n for n, _ in model.backbone.named_parameters() if n.startswith("res4"))
+    p = dict(model.backbone.named_parameters())[name]
+    with torch.no_grad():
+        p.add_(1.0)  # as if training had moved it
+    before = (p - imagenet[name]).detach().clone()
+    _pull_towards_anchors(anchored, 0.5)
+    torch.testing.assert_close(p - imagenet[name], before * (1 - 0.01 * 0.5))
+    with pytest.raises(ValueError, match="weights"):
+        _anchor_backbone(model, opt, "efficientnet_lite0", None, "cpu", 0.5)
 
 
 def test_cache_key_ignores_build_times_but_not_the_splits(tmp_path):
