@@ -55,7 +55,6 @@ from ..model.transform import ImageTransform, to_unit_float
 
 CACHE_VERSION = 1
 LEVELS = ("res2", "res3", "res4")  # the levels a cache with top level res4 holds (SCS's inputs)
-TOPS = {"res4": 4, "res3": 3}  # the cache's top level -> the backbone's frozen_stages it needs
 # random-stream tags: scenes, shots, the cached classes and object-free scenes never share a stream
 SCENE_TAG, SHOT_TAG, CLASS_TAG, EMPTY_TAG = 7, 11, 13, 17
 

@@ -82,30 +82,33 @@ def test_cached_features_are_the_backbones_on_the_same_renderings(cache, tiny_be
         torch.testing.assert_close(stored, kernels[lv][0, 0], rtol=1e-5, atol=1e-5)
 
 
-def test_cached_step_computes_what_the_live_step_does():
-    """Given the same float32 backbone outputs, the cache's entry points (forward_features,
-    encode_support_features) give the live forward's losses exactly."""
-    cfg = load_config("airdet_lite0", TINY + CACHE)
-    model = _model(cfg).train()
-    g = torch.Generator().manual_seed(1)
+def _live_step(model, seed: int) -> tuple[dict, dict, dict, dict]:
+    """One live 2-way episode of random images: (its losses, the inputs a cached step shares with it (sizes,
+    scales, boxes, targets), the query's backbone maps, the crops' backbone maps)."""
+    g = torch.Generator().manual_seed(seed)
     images = [torch.rand(3, 96, 128, generator=g)]
     crops = torch.rand(2, 2, 3, 64, 64, generator=g)
-    crop_boxes = torch.tensor([[8.0, 8.0, 50.0, 40.0]]).expand(2, 2, 4).contiguous()
-    gt = [torch.tensor([[10.0, 20.0, 60.0, 70.0]]), torch.zeros(0, 4)]
-    q, labels = torch.tensor([0, 0]), torch.tensor([0, 1])
+    targets = {"crop_boxes": torch.tensor([[8.0, 8.0, 50.0, 40.0]]).expand(2, 2, 4).contiguous(),
+               "query_index": torch.tensor([0, 0]), "labels": torch.tensor([0, 1]),
+               "gt_boxes": [torch.tensor([[10.0, 20.0, 60.0, 70.0]]), torch.zeros(0, 4)]}
     model.transform.eval()  # one deterministic scale for both paths
     torch.manual_seed(5)
-    live = EpisodeModel(model)({"images": images, "crops": crops, "crop_boxes": crop_boxes, "query_index": q,
-                                "labels": labels, "gt_boxes": gt})
+    live = EpisodeModel(model)({"images": images, "crops": crops, **targets})
     with torch.no_grad():
         batch, sizes, scales = model.transform(images)
         feats = model.backbone(batch)
         sfeats = model.backbone(model.transform.normalize(crops.flatten(0, 1)))
-    kernels = shot_kernels(sfeats, crop_boxes, LEVELS, model.support_pooler_size)
+    return live, {"image_sizes": sizes, "box_scales": scales, **targets}, feats, sfeats
+
+
+def test_cached_step_computes_what_the_live_step_does():
+    """Given the same float32 backbone outputs, the cache's entry points (forward_features,
+    encode_support_features) give the live forward's losses exactly."""
+    model = _model(load_config("airdet_lite0", TINY + CACHE)).train()
+    live, episode, feats, sfeats = _live_step(model, seed=1)
+    kernels = shot_kernels(sfeats, episode["crop_boxes"], LEVELS, model.support_pooler_size)
     torch.manual_seed(5)
-    cached = EpisodeModel(model)({"feats": feats, "image_sizes": sizes, "box_scales": scales, "kernels": kernels,
-                                  "support_res4": sfeats["res4"], "crop_boxes": crop_boxes, "query_index": q,
-                                  "labels": labels, "gt_boxes": gt})
+    cached = EpisodeModel(model)({**episode, "feats": feats, "kernels": kernels, "support_res4": sfeats["res4"]})
     assert live.keys() == cached.keys()
     for k in live:
         torch.testing.assert_close(cached[k], live[k], rtol=1e-6, atol=1e-6)
@@ -278,27 +281,12 @@ def test_a_res3_cache_holds_res3_and_its_steps_train_res4(res3_cache):
 def test_cached_res3_step_equals_the_live_step_with_res4_training():
     """Given the backbone's res2/res3 of queries and crops, a res3-cache step computes res4 itself and gives the
     live forward's losses exactly."""
-    cfg = load_config("airdet_lite0", TINY + CACHE + ["model.backbone.frozen_stages=3"])
-    model = _model(cfg).train()
-    g = torch.Generator().manual_seed(2)
-    images = [torch.rand(3, 96, 128, generator=g)]
-    crops = torch.rand(2, 2, 3, 64, 64, generator=g)
-    crop_boxes = torch.tensor([[8.0, 8.0, 50.0, 40.0]]).expand(2, 2, 4).contiguous()
-    gt = [torch.tensor([[10.0, 20.0, 60.0, 70.0]]), torch.zeros(0, 4)]
-    q, labels = torch.tensor([0, 0]), torch.tensor([0, 1])
-    model.transform.eval()
+    model = _model(load_config("airdet_lite0", TINY + CACHE + ["model.backbone.frozen_stages=3"])).train()
+    live, episode, feats, sfeats = _live_step(model, seed=2)
+    kernels = shot_kernels(sfeats, episode["crop_boxes"], ("res2", "res3"), model.support_pooler_size)
     torch.manual_seed(5)
-    live = EpisodeModel(model)({"images": images, "crops": crops, "crop_boxes": crop_boxes, "query_index": q,
-                                "labels": labels, "gt_boxes": gt})
-    with torch.no_grad():
-        batch, sizes, scales = model.transform(images)
-        feats = model.backbone(batch)
-        sfeats = model.backbone(model.transform.normalize(crops.flatten(0, 1)))
-    kernels = shot_kernels(sfeats, crop_boxes, ("res2", "res3"), model.support_pooler_size)
-    torch.manual_seed(5)
-    cached = EpisodeModel(model)({"feats": {lv: feats[lv] for lv in ("res2", "res3")}, "image_sizes": sizes,
-                                  "box_scales": scales, "kernels": kernels, "support_res3": sfeats["res3"],
-                                  "crop_boxes": crop_boxes, "query_index": q, "labels": labels, "gt_boxes": gt})
+    cached = EpisodeModel(model)({**episode, "feats": {lv: feats[lv] for lv in ("res2", "res3")},
+                                  "kernels": kernels, "support_res3": sfeats["res3"]})
     assert live.keys() == cached.keys()
     for k in live:
         torch.testing.assert_close(cached[k], live[k], rtol=1e-5, atol=1e-6)
