@@ -19,11 +19,16 @@ from safetensors import SafetensorError, safe_open
 from safetensors.numpy import load as load_safetensors
 from safetensors.numpy import save as save_safetensors
 
+from .defaults import NEGATIVE_MAX_OFFSET
 from .images import atomic_write_bytes
 from .structures import ClassPrototypes, check_class_name
 
 FORMAT = "airdet-classes/2"  # 2: negatives; files of format 1 (no negatives) load as they are
 READABLE_FORMATS = ("airdet-classes/1", FORMAT)
+# How a bank's negative offsets were set: as ClassRegistry.negative_offset rules (the made-up part stored). Banks
+# without the tag stored the raw shortfall, which detection capped at NEGATIVE_MAX_OFFSET: they are capped on load,
+# so they detect as they did.
+OFFSETS_RULE = "saturation"
 SHARED = "shared"  # the tensor-name key of the negatives that guard every class
 
 
@@ -53,7 +58,8 @@ class Negatives:
         prototypes: M one-shot encodings (ClassPrototypes with M rows).
         crops: the M crops and boxes they were encoded from.
         offsets: [M] float64 >= 0, how far (in logits) each negative fell short of its class on the region it was
-            marked on (``suppress_by_negatives`` adds it, so a negative always beats its class there); None: zeros.
+            marked on, as much as is made up (``negative_offset``; ``suppress_by_negatives`` adds it, so a negative
+            beats its class there); None: zeros.
     """
 
     prototypes: ClassPrototypes
@@ -307,7 +313,7 @@ class ClassBank:
         meta = {"format": FORMAT, "model_fingerprint": fingerprint, "model_name": model_name,
                 "names": json.dumps(names), "shots": json.dumps([e.shots for e in entries]),
                 "negatives": json.dumps(counts), "shared_negatives": str(len(shared) if shared is not None else 0),
-                "calibration": json.dumps([e.calibration for e in entries]),
+                "calibration": json.dumps([e.calibration for e in entries]), "negative_offsets": OFFSETS_RULE,
                 "content_sha256": content_sha256(tensors)}
         atomic_write_bytes(path, save_safetensors(tensors, metadata=meta))
 
@@ -355,7 +361,7 @@ class ClassBank:
         return {"format": meta["format"], "model_fingerprint": meta.get("model_fingerprint", ""),
                 "model_name": meta.get("model_name", ""), "names": names, "shots": shots,
                 "negatives": negatives, "shared_negatives": shared, "calibration": calibration,
-                "content_sha256": meta.get("content_sha256")}
+                "negative_offsets": meta.get("negative_offsets"), "content_sha256": meta.get("content_sha256")}
 
     @staticmethod
     def read(path: str | Path, fingerprint: str, device: Any = None, model_name: str = "",
@@ -449,9 +455,12 @@ class ClassBank:
             except (KeyError, OSError, ValueError, TypeError, RuntimeError, AttributeError) as e:
                 raise ClassBankError(f"{path}: the negative crops of {key} are damaged ({e})") from e
             protos = ClassPrototypes({k.split(".", 1)[1]: v for k, v in rows.items() if k != "roi"}, rows["roi"])
+            if offsets is not None:
+                offsets = offsets.astype(np.float64)
+                if meta["negative_offsets"] != OFFSETS_RULE:  # the raw shortfall: what detection made of it then
+                    offsets = np.minimum(offsets, NEGATIVE_MAX_OFFSET)
             negatives[key] = Negatives(protos.torch(device) if device is not None else protos,
-                                       SupportCrops(crops, boxes),
-                                       None if offsets is None else offsets.astype(np.float64))
+                                       SupportCrops(crops, boxes), offsets)
             allowed |= {*names_of.values(), f"negative_boxes.{key}", f"negative_offsets.{key}",
                         *(f"negative_crop.{key}.{j}" for j in range(m))}
         extra = sorted(set(tensors) - allowed)

@@ -21,7 +21,14 @@ MAX_SHOTS = 10
 MAX_NEGATIVES = 10
 NEGATIVE_IOU = 0.5
 NEGATIVE_LOGIT_MARGIN = 0.05
-NEGATIVE_MAX_OFFSET = 0.25  # the shortfall made up at most (logits): enough for saturation, not for a poor match
+# A class's negative makes up its own shortfall on the region it was marked on (ClassRegistry.negative_offset):
+# where the negative scores that region at least NEGATIVE_SATURATED, both sit where the relation head's logits
+# stop meaning much (0.9927 against 0.9966 is 0.77 logits), and up to NEGATIVE_MAX_SATURATED_OFFSET is made up;
+# below it the negative is a poor match of its own region, and only NEGATIVE_MAX_OFFSET (a larger offset there
+# lets it drop true detections anywhere: benchmarks/negative_rules.py).
+NEGATIVE_MAX_OFFSET = 0.25
+NEGATIVE_SATURATED = 0.99
+NEGATIVE_MAX_SATURATED_OFFSET = 1.0
 # A negative this like one of the class's own shots (cosine of their res4 support kernels) is refused: marking the
 # class's own example wrong would suppress the class (an operator's slip, not a look-alike).
 NEGATIVE_SAME_AS_SHOT = 0.995

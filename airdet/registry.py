@@ -16,6 +16,7 @@ import numpy as np
 
 from .class_bank import BankEntry, ClassBank, DetectionSet, Negatives, SupportCrops, as_array, shots_to_keep
 from .defaults import (MAX_NEGATIVES, MAX_SHOTS, NEGATIVE_IOU, NEGATIVE_LOGIT_MARGIN, NEGATIVE_MAX_OFFSET,
+                       NEGATIVE_MAX_SATURATED_OFFSET, NEGATIVE_SATURATED,
                        NEGATIVE_SAME_AS_SHOT, NEGATIVE_SAME_PIXELS, PROFILES, SCORE_THRESHOLD)
 from .images import ImageLike, crop_support, load_image
 from .query_scales import QueryScales, merge_scales
@@ -70,15 +71,15 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def suppress_by_negatives(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, num_classes: int,
                           guards: np.ndarray, iou: float = NEGATIVE_IOU, margin: float = NEGATIVE_LOGIT_MARGIN,
-                          offsets: np.ndarray | None = None, max_offset: float = NEGATIVE_MAX_OFFSET) -> np.ndarray:
+                          offsets: np.ndarray | None = None, max_offset: float = NEGATIVE_MAX_SATURATED_OFFSET
+                          ) -> np.ndarray:
     """Which detections survive the negatives: the engine ran the N classes and then M negatives as pseudo-classes
     (labels >= N); a class's detection goes when a negative that guards its class (``guards``: the class index, or
     -1 for every class) detected a box overlapping it at IoU >= ``iou`` whose logit is at least the detection's
     logit minus ``margin`` and the negative's offset (``offsets`` [M], zeros if None, each at most ``max_offset``):
     the relation head found the region at least as much like the negative as like the class, once the negative's
-    shortfall on its own region is made up. The cap, because a one-shot negative can fall far short of a
-    saturated class on its own region, and a large offset lets it drop true detections anywhere
-    (benchmarks/negative_rules.py). The negatives' own detections never survive.
+    shortfall on its own region is made up (``negative_offset`` sets how much at registration; ``max_offset`` is
+    a last guard on offsets read from elsewhere). The negatives' own detections never survive.
 
     Returns:
         [D] bool, the detections to keep.
@@ -105,6 +106,16 @@ def suppress_by_negatives(boxes: np.ndarray, scores: np.ndarray, labels: np.ndar
 CALIBRATION_FLOOR = 0.01  # the score given to "no box": the engine runs down to it when calibrating
 CALIBRATION_OTHERS = 6  # other classes' first shots scored as wrong examples of a class
 CALIBRATION_BACKGROUND_RATE = 0.2  # false alarms per object-free frame a class may raise at the default threshold
+
+
+def negative_offset(class_score: float, negative_score: float) -> float:
+    """A class's negative's offset (logits, >= 0) from the scores the class and the negative give the region it was
+    marked on: the negative's shortfall there, made up to ``NEGATIVE_MAX_SATURATED_OFFSET`` where the negative
+    scores its region at least ``NEGATIVE_SATURATED`` (near 1 a one-shot negative of the very region falls short of
+    a 3-shot class by a logit that means nothing: 0.9927 against 0.9966 is 0.77), to ``NEGATIVE_MAX_OFFSET`` where
+    it scores it lower (a poor match: a large offset would let it drop true detections anywhere)."""
+    gap = float(max(_logit(np.asarray([class_score]))[0] - _logit(np.asarray([negative_score]))[0], 0.0))
+    return min(gap, NEGATIVE_MAX_SATURATED_OFFSET if negative_score >= NEGATIVE_SATURATED else NEGATIVE_MAX_OFFSET)
 
 
 def _logit(p: np.ndarray) -> np.ndarray:
@@ -273,11 +284,13 @@ class ClassRegistry:
         in a run of their own: a detection goes when a negative that guards its class scores an overlapping box
         (IoU >= ``NEGATIVE_IOU``) with a logit at least the class's, less the negative's offset and
         ``NEGATIVE_LOGIT_MARGIN`` (``suppress_by_negatives``). A class's negative gets, as its offset, how far it
-        scores the marked region below the class there (``_shortfall``: both run on the marked image), up to
-        ``NEGATIVE_MAX_OFFSET``, so that the region marked wrong is dropped where the two saturate near 1 (a
-        one-shot negative of the very region a class scores 0.998 scores 0.9977); shared negatives have none.
-        The offset is measured when the negative is added (shots added later do not change it). A negative
-        costs what a class costs at detection. A class keeps at most ``max_negatives``, the newest.
+        scores the marked region below the class there, measured as detection runs them (``_shortfalls``: the
+        classes and the negatives, this one among them, on the marked image) and made up as ``negative_offset``
+        rules (in full up to a logit where the negative saturates on its region, 0.25 where it does not), so that
+        the region marked wrong is dropped where the two saturate near 1 (a one-shot negative of the very region a
+        class scores 0.9966 scores 0.9927); shared negatives have none. The offset is measured when the negative is
+        added (classes, shots and negatives added later do not change it). A negative costs what a class costs at
+        detection. A class keeps at most ``max_negatives``, the newest.
 
         A region that is one of the class's own shots (the same support crop within ``NEGATIVE_SAME_PIXELS`` mean
         levels, or a cosine of their res4 support kernels >= ``NEGATIVE_SAME_AS_SHOT``; for ``name`` None, of any
@@ -316,32 +329,44 @@ class ClassRegistry:
                     raise ValueError(f"{what}: region {i} is class {e.name!r}'s own shot {int(same[0])} (cosine "
                                      f"{cos[same[0]]:.3f}, mean pixel difference {pixels[same[0]]:.1f}); a "
                                      "negative is a look-alike, not an example")
-        offsets = np.zeros(len(protos))
-        if name is not None:  # a class's negative must beat it where it was marked (shared ones guard later classes)
-            mine = next(e for e in entries if e.name == name)
-            images, boxes = _one_or_many(images, boxes)  # validated by support_shots above
-            for i, p in enumerate(protos):
-                offsets[i] = self._shortfall(load_image(images[i], what=f"{what} {i}"),
-                                             np.asarray(boxes[i], np.float32), mine.prototype, p)
-        new = Negatives(ClassPrototypes.cat(protos), SupportCrops(crops, crop_boxes), offsets)
+        new = Negatives(ClassPrototypes.cat(protos), SupportCrops(crops, crop_boxes), np.zeros(len(protos)))
         old = self._bank.shared_negatives if name is None else next(e for e in entries if e.name == name).negatives
         merged = (Negatives.cat([old, new]) if old is not None and len(old) else new).keep_last(max_negatives)
         self._bank.set_negatives(name, merged)
+        if name is not None:  # a class's negative must beat it where it was marked (shared ones guard later classes)
+            try:
+                images, boxes = _one_or_many(images, boxes)  # validated by support_shots above
+                kept = min(len(new), len(merged))  # the newest: the last of the class's negatives
+                offsets = merged.gaps().copy()
+                offsets[len(merged) - kept:] = self._shortfalls(
+                    name, [load_image(im, what=f"{what} {i}") for i, im in enumerate(images)][len(new) - kept:],
+                    np.asarray(boxes, np.float32)[len(new) - kept:])
+            except BaseException:
+                self._bank.set_negatives(name, old)  # state stays as it was
+                raise
+            self._bank.set_negatives(name, Negatives(merged.prototypes, merged.crops, offsets))
         for e in guarded:
             self._recalibrate(e.name)
         return len(merged)
 
-    def _shortfall(self, image: np.ndarray, box: np.ndarray, cls: Any, negative: Any) -> float:
-        """How far (logits, >= 0) ``negative`` scores the marked region of ``image`` below the class ``cls``:
-        the best box of each at IoU >= ``NEGATIVE_IOU`` with ``box``; 0 where either finds no such box."""
-        best = []
-        for proto in (cls, negative):
-            b, sc, _ = self._run([image], proto, CALIBRATION_FLOOR)[0]
-            hit = sc[box_iou(b, box[None])[:, 0] >= NEGATIVE_IOU] if len(b) else sc[:0]
-            best.append(float(hit.max()) if len(hit) else None)
-        if best[0] is None or best[1] is None:
-            return 0.0
-        return float(max(_logit(np.asarray([best[0]]))[0] - _logit(np.asarray([best[1]]))[0], 0.0))
+    def _shortfalls(self, name: str, images: list[np.ndarray], boxes: np.ndarray) -> np.ndarray:
+        """The offsets (``negative_offset``) of class ``name``'s last ``len(images)`` negatives, each marked on its
+        image at its box [K, 4]: the best box of the class in the classes' run and of the negative in the negatives'
+        run at IoU >= ``NEGATIVE_IOU`` with the box, as detection runs them (the classes share their proposals, so
+        the class scores the region otherwise alone); 0 where either finds no such box."""
+        dset = self._detection_set()
+        c = dset.names.index(name)
+        mine = np.flatnonzero(dset.guards == c)[-len(images):]
+        offsets = np.zeros(len(images))
+        for k, (image, box) in enumerate(zip(images, boxes)):
+            best = []
+            for (b, sc, lb), label in ((self._run([image], dset.prototypes, CALIBRATION_FLOOR)[0], c),
+                                       (self._run([image], dset.negatives, CALIBRATION_FLOOR)[0], mine[k])):
+                hit = sc[(lb == label) & (box_iou(b, box[None])[:, 0] >= NEGATIVE_IOU)] if len(b) else sc[:0]
+                best.append(float(hit.max()) if len(hit) else None)
+            if best[0] is not None and best[1] is not None:
+                offsets[k] = negative_offset(best[0], best[1])
+        return offsets
 
     def clear_negatives(self, name: str | None) -> None:
         """Forget the negatives of class ``name`` (None: the shared ones)."""

@@ -7,12 +7,14 @@ pseudo-classes (``benchmarks/negatives_mission.py``'s mission), then every rule 
   margin d and no offsets; near 1 scores saturate: a one-shot negative of the very region scores 0.9977 against
   the class's 0.998, 0.14 below in logits);
 - ``shipped``: ``suppress_by_negatives`` as detection applies it: logits, each negative's offset (its shortfall
-  on the region it was marked on, at most ``NEGATIVE_MAX_OFFSET``) and ``NEGATIVE_LOGIT_MARGIN``; ``offset c``:
-  the same with the offsets capped at c instead (100: uncapped);
+  on the region it was marked on as ``negative_offset`` makes it up: in full to 1 logit where the negative
+  saturates on its region, to ``NEGATIVE_MAX_OFFSET`` where not) and ``NEGATIVE_LOGIT_MARGIN``; ``offset c``:
+  the same with those offsets capped at c (0.25: the cap for every negative before the saturation rule);
 - ``ratio``: its score becomes s * s / (s + n) where such a negative scores n > s (kept, lower);
 - ``subtract``: its score becomes max(s - (n - s), 0) where n > s.
 
     python benchmarks/negative_rules.py --bench ~/.cache/airdet/synth_default_val --groups 2 --out docs/benchmarks
+    python benchmarks/negative_rules.py ... --checkpoint RUN.safetensors --set-config model.proposals=shared
 """
 from __future__ import annotations
 
@@ -36,7 +38,7 @@ _spec = importlib.util.spec_from_file_location("negatives_mission", Path(__file_
 _nm = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_nm)
 
-RULES = [("shipped", 0.0), ("offset", 0.5), ("offset", 1.0), ("offset", 100.0), ("drop", 0.1), ("drop", 0.0),
+RULES = [("shipped", 0.0), ("offset", 0.0), ("offset", 0.25), ("offset", 0.5), ("drop", 0.1), ("drop", 0.0),
          ("logit", 0.1), ("logit", 0.25), ("logit", 0.5), ("ratio", 0.0), ("subtract", 0.0)]
 
 
@@ -77,13 +79,16 @@ def main() -> None:
     ap.add_argument("--mission-images", type=int, default=60)
     ap.add_argument("--negatives", type=int, default=3)
     ap.add_argument("--out", type=Path, default=Path("docs/benchmarks"))
+    ap.add_argument("--checkpoint", type=Path, default=None, help="default: the shipped airdet_lite0")
+    ap.add_argument("--set-config", action="append", default=[], metavar="KEY=VALUE",
+                    help="config override for --checkpoint (repeatable)")
     args = ap.parse_args()
     t0 = time.perf_counter()
     test, source, ids, pool, gt = _nm.test_set(args.bench / args.set, args.max_images)
     mission_root = args.bench / "val_indomain_instance" / "test"
     mission = load_coco(mission_root / "instances.json")
     mission_ids = sorted(mission.images)[: args.mission_images]
-    det = open_detector(None, engine="onnxruntime")
+    det = open_detector(args.checkpoint, engine="onnxruntime", overrides=args.set_config or None)
     table: dict[str, list[dict]] = {}
     ms: tuple[list[float], list[float]] = ([], [])  # per group: ms per image of the classes' run, the negatives'
     counts: list[int] = []  # per group: negatives registered
@@ -133,10 +138,13 @@ def main() -> None:
             table.setdefault(key, []).append({"AP": stats["AP"], **_nm.at_threshold(results, gt, SCORE_THRESHOLD)})
         print(json.dumps({"group": g, **{k: v[-1] for k, v in table.items()}}), flush=True)
     cmd = (f"python benchmarks/negative_rules.py --bench {args.bench} --set {args.set} --groups {args.groups} "
-           f"--max-images {args.max_images} --mission-images {args.mission_images} --negatives {args.negatives}")
+           f"--max-images {args.max_images} --mission-images {args.mission_images} --negatives {args.negatives}"
+           + (f" --checkpoint {args.checkpoint}" if args.checkpoint else "")
+           + "".join(f" --set-config {o}" for o in args.set_config))
     lines = [f"# Rules for negatives: {args.set}", "",
-             f"Measured with `{cmd}` ({time.strftime('%Y-%m-%d')}, {time.perf_counter() - t0:.0f} s): the shipped "
-             f"model, 20 classes, 3 shots, up to {args.negatives} negatives per class from {len(mission_ids)} "
+             f"Measured with `{cmd}` ({time.strftime('%Y-%m-%d')}, {time.perf_counter() - t0:.0f} s): "
+             f"{args.checkpoint.name if args.checkpoint else 'the shipped model'}, 20 classes, 3 shots, up to "
+             f"{args.negatives} negatives per class from {len(mission_ids)} "
              f"mission images; mean over {args.groups} groups. 'none': the negatives run but are ignored (the "
              "classes' own detections, as without negatives: the negatives run apart). The classes' run took "
              f"{np.mean(ms[0]):.0f} ms per image, the negatives' run ({np.mean(counts):.0f} negatives) "

@@ -7,9 +7,10 @@ import pytest
 
 from airdet import Detector
 from airdet.bank_tools import coco_shots
-from airdet.class_bank import ClassBank, ClassBankError
+from airdet.class_bank import ClassBank, ClassBankError, Negatives
+from airdet.defaults import NEGATIVE_MAX_OFFSET, NEGATIVE_MAX_SATURATED_OFFSET
 from airdet.pretrained import DEMO_SET
-from airdet.registry import support_shots, suppress_by_negatives
+from airdet.registry import negative_offset, support_shots, suppress_by_negatives
 
 QUERIES = sorted((DEMO_SET / "queries").glob("*.jpg"))
 
@@ -47,6 +48,20 @@ def test_the_rule_drops_a_detection_only_for_an_overlapping_negative_of_its_clas
                                  offsets=np.array([2.3, 0.0, 0.0])).tolist() == [True, False]
     assert suppress_by_negatives(boxes[[0, 5]], far, np.array([0, 2]), 2, guards, margin=0.0,
                                  offsets=np.array([0.0, 2.3, 2.3])).tolist() == [True, False]  # another's offset
+    # offsets read from elsewhere are held to the most registration ever sets
+    assert suppress_by_negatives(boxes[[0, 5]], far, np.array([0, 2]), 2, guards, margin=0.0,
+                                 offsets=np.array([2.3, 0.0, 0.0])).tolist() == [True, False]
+
+
+def test_a_negative_makes_up_its_shortfall_in_full_only_where_it_saturates_on_its_own_region():
+    # both near 1: 0.9927 against 0.9966 is 0.77 logits, made up in full
+    assert negative_offset(0.9966, 0.9927) == pytest.approx(0.768, abs=1e-3)
+    # a poor match of its own region (0.5 against 0.9: 2.2 logits): only the small cap
+    assert negative_offset(0.9, 0.5) == NEGATIVE_MAX_OFFSET
+    # saturated, but far short of the class: the larger cap, not the whole gap
+    assert negative_offset(0.999999, 0.995) == NEGATIVE_MAX_SATURATED_OFFSET
+    assert negative_offset(0.9, 0.95) == 0.0  # it beats the class there already
+    assert negative_offset(0.9, 0.88) == pytest.approx(np.log(9) - np.log(0.88 / 0.12))  # under the cap: in full
 
 
 @pytest.fixture(scope="module")
@@ -83,10 +98,10 @@ def test_a_detection_marked_wrong_is_gone_and_the_rest_stay(demo, tmp_path):
     assert kept >= len(before) - 3  # the other detections stay (the marked class may lose a look-alike too)
     assert det.negative_counts()[before.names[wrong]] == 1
     # a one-shot negative may score its own region a hair below the 3-shot class (both saturated near 1): its
-    # offset, that shortfall in logits (0 where it scores the region at least as high), makes it up, so the marked
-    # box goes however the two round
+    # offset, that shortfall in logits as detection runs them (0 where it scores the region at least as high),
+    # makes it up, so the marked box goes however the two round
     mark = next(e for e in det.class_entries() if e.name == before.names[wrong]).negatives
-    assert mark.gaps().shape == (1,) and mark.gaps()[0] >= 0
+    assert mark.gaps().shape == (1,) and 0 <= mark.gaps()[0] <= NEGATIVE_MAX_SATURATED_OFFSET
     # the bank keeps it: format 2, loaded back into another detector, the same detections
     det.save_classes(tmp_path / "b.classes")
     assert ClassBank.read_metadata(tmp_path / "b.classes")["negatives"] == [
@@ -146,3 +161,40 @@ def test_shared_negatives_guard_every_class_and_a_full_set_keeps_the_newest(demo
     with pytest.raises(ClassBankError, match="negative"):
         other.load_classes(tmp_path / "bad.classes")
     assert other.negative_counts()[None] == 2  # unchanged
+
+
+def test_a_failed_offset_measurement_leaves_the_negatives_as_they_were(demo, monkeypatch):
+    det = fresh(demo[0])
+    d = det.detect(QUERIES[8], 0.3)
+    det.add_negatives(d.names[0], [QUERIES[8]], [d.boxes_xyxy[0].tolist()])
+    before = next(e for e in det.class_entries() if e.name == d.names[0]).negatives
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("engine failed")
+    monkeypatch.setattr(det, "_shortfalls", broken)
+    with pytest.raises(RuntimeError, match="engine failed"):
+        det.add_negatives(d.names[0], [QUERIES[8]], [d.boxes_xyxy[1].tolist()])
+    after = next(e for e in det.class_entries() if e.name == d.names[0]).negatives
+    assert len(after) == 1 and np.array_equal(after.crops.crops, before.crops.crops)
+    assert np.array_equal(after.gaps(), before.gaps())
+
+
+def test_a_bank_from_before_the_saturation_rule_detects_as_it_did(demo, tmp_path):
+    det = fresh(demo[0])
+    d = det.detect(QUERIES[8], 0.3)
+    name = d.names[0]
+    det.add_negatives(name, [QUERIES[8]], [d.boxes_xyxy[0].tolist()])
+    neg = next(e for e in det.class_entries() if e.name == name).negatives
+    det._bank.set_negatives(name, Negatives(neg.prototypes, neg.crops, np.array([0.6])))  # a raw shortfall
+    det.save_classes(tmp_path / "new.classes")
+    raw = (tmp_path / "new.classes").read_bytes()
+    n = int.from_bytes(raw[:8], "little")
+    header = json.loads(raw[8: 8 + n])
+    assert header["__metadata__"].pop("negative_offsets") == "saturation"
+    blob = json.dumps(header).encode()
+    (tmp_path / "old.classes").write_bytes(len(blob).to_bytes(8, "little") + blob + raw[8 + n:])
+    for path, want in [("new.classes", 0.6), ("old.classes", NEGATIVE_MAX_OFFSET)]:
+        other = Detector(det.model, det.config)
+        other.load_classes(tmp_path / path)
+        loaded = next(e for e in other.class_entries() if e.name == name).negatives
+        assert loaded.gaps().tolist() == pytest.approx([want])  # the old one capped as detection then capped it
