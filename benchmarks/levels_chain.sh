@@ -4,9 +4,12 @@
 # when one is there, so the chain survives a session's end.
 #   1. base:      configs/synthetic_${MODEL}_lite0_cached.yaml, 15,000 heads-only episodes from ImageNet
 #   2. small:     configs/synthetic_${MODEL}_lite0_small.yaml, 5,000 episodes with the stride-8 level and P4 pooling
-#   3. continued: the same file, 3,000 episodes at half the rate (what configs/synthetic_airdet_lite0_background.yaml
-#                 is with data.cache_empty_scenes=0 model.head.empty_query_rois=1: the shipped model's last stage)
-# The chain's model is RUNS/${MODEL}_s${SEED}/continued/model_final.safetensors.
+#   3. res4:      configs/synthetic_${MODEL}_lite0_res4.yaml, 3,000 episodes with res4 trained over a res3 cache
+#                 (the shipped model's last stage since 2026-12-21)
+#   3'. continued (with CONTINUED=1, beside res4): the small file again, 3,000 episodes at half the rate (the last
+#                 stage before 2026-12-21, res4 frozen: configs/synthetic_airdet_lite0_background.yaml with
+#                 data.cache_empty_scenes=0 model.head.empty_query_rois=1)
+# The chain's model is RUNS/${MODEL}_s${SEED}/res4/model_final.safetensors.
 #   OMP_NUM_THREADS=1 nice -n 19 bash benchmarks/levels_chain.sh MODEL(airdet|arpn) SEED [BENCH] [RUNS]
 set -euo pipefail
 M=$1
@@ -26,6 +29,9 @@ stage() {  # $1 = name, $2 = config, $3 = initial weights or "", rest = override
 }
 stage base "configs/synthetic_${M}_lite0_cached.yaml" ""
 stage small "configs/synthetic_${M}_lite0_small.yaml" "$R/base/model_final.safetensors"
-stage continued "configs/synthetic_${M}_lite0_small.yaml" "$R/small/model_final.safetensors" \
-  train.max_iter=3000 train.lr=0.001 train.warmup_iters=100 "train.step_fractions=[0.7]" "train.init_new_modules=[]"
-echo "$(date -u +%FT%TZ) $M seed $S: done, $R/continued/model_final.safetensors" >> "$R/chain.log"
+stage res4 "configs/synthetic_${M}_lite0_res4.yaml" "$R/small/model_final.safetensors" data.cache_workers=1
+if [ "${CONTINUED:-0}" = 1 ]; then
+  stage continued "configs/synthetic_${M}_lite0_small.yaml" "$R/small/model_final.safetensors" \
+    train.max_iter=3000 train.lr=0.001 train.warmup_iters=100 "train.step_fractions=[0.7]" "train.init_new_modules=[]"
+fi
+echo "$(date -u +%FT%TZ) $M seed $S: done, $R/res4/model_final.safetensors" >> "$R/chain.log"

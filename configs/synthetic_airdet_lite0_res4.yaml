@@ -1,10 +1,10 @@
-# Features adapted to matching (issue 28, item 2): the shipped recipe's last stage (configs/synthetic_airdet_lite0_
-# background.yaml without its object-free scenes) with res4 trained too. The feature cache then holds the frozen
+# Features adapted to matching (issue 28, item 2): the shipped airdet_lite0's last stage (since 2026-12-21; before,
+# configs/synthetic_airdet_lite0_background.yaml without its object-free scenes, res4 frozen) with res4 trained too. The feature cache then holds the frozen
 # stem..res3 outputs (model.backbone.frozen_stages: 3: the scenes' res2/res3, the crops' res3) and each step runs
 # res4 on them, at the run's base rate with L2-SP pulling res4 and res5 towards their ImageNet weights
 # (train.backbone_anchor_decay) instead of towards zero. A new cache (~2 GB, built once, as the res4 one).
 #   OMP_NUM_THREADS=1 airdet --threads 1 train configs/synthetic_airdet_lite0_res4.yaml data.synthetic=DIR \
-#       --init-weights airdet/assets/models/airdet_lite0.safetensors
+#       --init-weights SMALL.safetensors   (the 5,000-episode small-level model: benchmarks/levels_chain.sh)
 base: airdet_lite0
 model:
   backbone: {frozen_stages: 3}
@@ -22,7 +22,7 @@ train:
   output_dir: outputs/synthetic_airdet_lite0_res4
   seed: 0
   batch_size: 1
-  max_iter: 3000                  # on top of the shipped model's 23,000
+  max_iter: 3000                  # on top of the small-level model's 20,000
   optimizer: sgd
   lr: 0.001
   head_lr_mult: 2.0
