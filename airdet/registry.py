@@ -339,8 +339,7 @@ class ClassRegistry:
                 kept = min(len(new), len(merged))  # the newest: the last of the class's negatives
                 offsets = merged.gaps().copy()
                 offsets[len(merged) - kept:] = self._shortfalls(
-                    name, [load_image(im, what=f"{what} {i}") for i, im in enumerate(images)][len(new) - kept:],
-                    np.asarray(boxes, np.float32)[len(new) - kept:])
+                    name, list(images)[len(new) - kept:], np.asarray(boxes, np.float32)[len(new) - kept:], what)
             except BaseException:
                 self._bank.set_negatives(name, old)  # state stays as it was
                 raise
@@ -349,19 +348,25 @@ class ClassRegistry:
             self._recalibrate(e.name)
         return len(merged)
 
-    def _shortfalls(self, name: str, images: list[np.ndarray], boxes: np.ndarray) -> np.ndarray:
+    def _shortfalls(self, name: str, images: list[ImageLike], boxes: np.ndarray, what: str) -> np.ndarray:
         """The offsets (``negative_offset``) of class ``name``'s last ``len(images)`` negatives, each marked on its
         image at its box [K, 4]: the best box of the class in the classes' run and of the negative in the negatives'
         run at IoU >= ``NEGATIVE_IOU`` with the box, as detection runs them (the classes share their proposals, so
-        the class scores the region otherwise alone); 0 where either finds no such box."""
+        the class scores the region otherwise alone); 0 where either finds no such box. Each distinct image (an
+        operator often marks several boxes on one frame) is loaded and run once."""
         dset = self._detection_set()
         c = dset.names.index(name)
         mine = np.flatnonzero(dset.guards == c)[-len(images):]
+        runs: dict[Any, tuple] = {}
         offsets = np.zeros(len(images))
         for k, (image, box) in enumerate(zip(images, boxes)):
+            key = str(image) if isinstance(image, (str, Path)) else id(image)
+            if key not in runs:
+                im = load_image(image, what=f"{what} {k}")
+                runs[key] = (self._run([im], dset.prototypes, CALIBRATION_FLOOR)[0],
+                             self._run([im], dset.negatives, CALIBRATION_FLOOR)[0])
             best = []
-            for (b, sc, lb), label in ((self._run([image], dset.prototypes, CALIBRATION_FLOOR)[0], c),
-                                       (self._run([image], dset.negatives, CALIBRATION_FLOOR)[0], mine[k])):
+            for (b, sc, lb), label in zip(runs[key], (c, mine[k])):
                 hit = sc[(lb == label) & (box_iou(b, box[None])[:, 0] >= NEGATIVE_IOU)] if len(b) else sc[:0]
                 best.append(float(hit.max()) if len(hit) else None)
             if best[0] is not None and best[1] is not None:
