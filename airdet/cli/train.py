@@ -16,6 +16,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--init-weights", metavar="CKPT",
                    help="start from this checkpoint's weights (a .safetensors of the same preset), e.g. the "
                         "end-to-end stage from a heads-only run (configs/synthetic_airdet_lite0_e2e.yaml)")
+    p.add_argument("--prepare-only", action="store_true",
+                   help="prepare the training data (build or check the feature cache of data.feature_cache, or the "
+                        "episodes' records) and stop before the first step; the run's folder is not touched")
     add_progress(p)
     p.set_defaults(func=train)
     p = sub.add_parser("finetune", help="fine-tune a trained model on K shots of novel classes (the comparison row)")
@@ -44,7 +47,8 @@ def train(args: argparse.Namespace) -> int:
     from ..engine.train import train as run_training
 
     cfg = load_config(args.config, args.overrides)
-    summary = run_training(cfg, resume=args.resume, progress=not args.no_progress, init_weights=args.init_weights)
+    summary = run_training(cfg, resume=args.resume, progress=not args.no_progress, init_weights=args.init_weights,
+                           prepare_only=args.prepare_only)
     print(json.dumps(summary, indent=2))
     return 0
 

@@ -79,11 +79,14 @@ def seed_everything(seed: int) -> None:
 
 
 def train(cfg: AirDetConfig, resume: bool = False, progress: bool = True, episodes: EpisodeDataset | None = None,
-          init_weights: str | Path | None = None) -> dict:
+          init_weights: str | Path | None = None, prepare_only: bool = False) -> dict:
     """Run (or resume) base training as ``cfg.train`` and ``cfg.data`` say; returns a summary dict.
 
     ``episodes`` replaces the ones ``cfg.data`` describes (fine-tuning passes its K-shot episodes), and
-    ``init_weights`` starts from a model checkpoint instead of the preset's initialisation.
+    ``init_weights`` starts from a model checkpoint instead of the preset's initialisation. ``prepare_only``
+    prepares the training data (builds or checks the feature cache, or the episodes' records) and returns
+    ``{"prepared": report}`` before any step or file of the run: a cache can be built ahead of a chain's stage, on
+    a machine with more cores, and shared.
 
     Raises:
         DatasetError: missing or unusable training data.
@@ -94,13 +97,13 @@ def train(cfg: AirDetConfig, resume: bool = False, progress: bool = True, episod
     device = resolve_device(t_cfg.device)
     info = init_distributed(device)
     try:
-        return _train(cfg, resume, progress, device, info, episodes, init_weights)
+        return _train(cfg, resume, progress, device, info, episodes, init_weights, prepare_only)
     finally:
         cleanup(info)
 
 
 def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: DistInfo,
-           episodes: EpisodeDataset | None, init_weights: str | Path | None) -> dict:
+           episodes: EpisodeDataset | None, init_weights: str | Path | None, prepare_only: bool = False) -> dict:
     t_cfg = cfg.train
     if t_cfg.batch_size % info.world_size:
         raise ValueError(f"train.batch_size={t_cfg.batch_size} is not divisible by {info.world_size} ranks")
@@ -121,6 +124,8 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
         episodes, prep_report = build_episodes(cfg, info)
     else:
         prep_report = f"{len(episodes.records)} given episode records"
+    if prepare_only:
+        return {"prepared": prep_report, **({"init_weights": init_note} if init_note else {})}
     wrapper: nn.Module = EpisodeModel(model, t_cfg.support_res5_grad)
     if info.enabled:
         wrapper = nn.parallel.DistributedDataParallel(

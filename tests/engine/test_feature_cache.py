@@ -230,6 +230,24 @@ def test_training_over_the_cache_runs_and_resumes(cache, tmp_path):
     assert train(cfg4, resume=True, progress=False)["start_iteration"] == 2
 
 
+def test_prepare_only_builds_the_cache_and_leaves_the_run_folder_alone(tiny_bench, tmp_path, capsys):
+    from airdet.cli import main
+
+    bench, _ = tiny_bench
+    root, run = tmp_path / "features", tmp_path / "run"
+    args = ["train", "airdet_lite0", *TINY, *CACHE, f"data.synthetic={bench}", f"data.feature_cache={root}",
+            "data.cache_workers=1", f"train.output_dir={run}", "--prepare-only", "--no-progress"]
+    assert main(args) == 0
+    report = json.loads(capsys.readouterr().out)["prepared"]
+    (folder,) = [p for p in root.iterdir() if p.is_dir()]
+    assert folder.name in report and (folder / "manifest.json").is_file()
+    assert not run.exists()  # no config, no checkpoint: a later `airdet train` starts the run afresh
+    built = json.loads((folder / "manifest.json").read_text())["build_s"]
+    assert main(args) == 0  # the second time it checks the cache and builds nothing
+    assert json.loads((folder / "manifest.json").read_text())["build_s"] == built
+    assert folder.name in json.loads(capsys.readouterr().out)["prepared"]
+
+
 @pytest.fixture(scope="module")
 def res3_cache(tiny_bench, tmp_path_factory):
     bench, _ = tiny_bench
