@@ -10,6 +10,9 @@
 #                 stage before 2026-12-21, res4 frozen: configs/synthetic_airdet_lite0_background.yaml with
 #                 data.cache_empty_scenes=0 model.head.empty_query_rois=1)
 # The chain's model is RUNS/${MODEL}_s${SEED}/res4/model_final.safetensors.
+# PREBUILD=1 builds the res4 stage's res3 cache at the start, beside the base stage (a second core): stem..res3 stay
+# ImageNet's through a chain from ImageNet, so the cache keyed then is the one the res4 stage asks for (`airdet train
+# --prepare-only`; where the key differs, the res4 stage builds its own as without PREBUILD).
 #   OMP_NUM_THREADS=1 nice -n 19 bash benchmarks/levels_chain.sh MODEL(airdet|arpn) SEED [BENCH] [RUNS]
 set -euo pipefail
 M=$1
@@ -27,6 +30,10 @@ stage() {  # $1 = name, $2 = config, $3 = initial weights or "", rest = override
   airdet --threads 1 train "$cfg" "data.synthetic=$B" "train.output_dir=$out" "train.seed=$S" --no-progress \
     "$@" "${extra[@]}" >> "$R/$name.log" 2>&1
 }
+if [ "${PREBUILD:-0}" = 1 ] && [ ! -f "$R/res4/model_final.safetensors" ]; then
+  airdet --threads 1 train "configs/synthetic_${M}_lite0_res4.yaml" "data.synthetic=$B" data.cache_workers=1 \
+    --prepare-only --no-progress >> "$R/prebuild.log" 2>&1 &
+fi
 stage base "configs/synthetic_${M}_lite0_cached.yaml" ""
 stage small "configs/synthetic_${M}_lite0_small.yaml" "$R/base/model_final.safetensors"
 stage res4 "configs/synthetic_${M}_lite0_res4.yaml" "$R/small/model_final.safetensors" data.cache_workers=1
@@ -34,4 +41,5 @@ if [ "${CONTINUED:-0}" = 1 ]; then
   stage continued "configs/synthetic_${M}_lite0_small.yaml" "$R/small/model_final.safetensors" \
     train.max_iter=3000 train.lr=0.001 train.warmup_iters=100 "train.step_fractions=[0.7]" "train.init_new_modules=[]"
 fi
+wait  # a PREBUILD still running
 echo "$(date -u +%FT%TZ) $M seed $S: done, $R/res4/model_final.safetensors" >> "$R/chain.log"
