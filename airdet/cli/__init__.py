@@ -18,6 +18,7 @@ Every handler imports what it needs when it runs, so ``airdet --help`` and ``--v
 """
 from __future__ import annotations
 
+import re
 import sys
 
 from ..version import __version__
@@ -52,10 +53,26 @@ def join_negative_values(argv: list[str]) -> list[str]:
     return out
 
 
+OVERRIDE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)+=")
+
+
+def parse(parser: OneLineParser, argv: list[str]):
+    """``parser.parse_args``, but dotted ``key=value`` overrides that come after an option (``airdet train CFG
+    --resume train.max_iter=100``) join the command's overrides: argparse takes no positional after an option, and
+    said only "unrecognized arguments"."""
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        if isinstance(getattr(args, "overrides", None), list) and all(OVERRIDE.match(x) for x in extra):
+            args.overrides = [*args.overrides, *extra]
+        else:
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
-        args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv)))
+        args = parse(parser, join_negative_values(sys.argv[1:] if argv is None else list(argv)))
     except SystemExit as e:  # --help, --version (0) or a usage error (2, one line on stderr): a code, not a raise
         return int(e.code or 0)
     if args.threads is not None:

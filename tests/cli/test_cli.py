@@ -96,6 +96,17 @@ def test_bad_input_gives_clear_error(capsys):
     assert "did you mean 'model.rpn.nms_thresh'" in capsys.readouterr().err
 
 
+def test_overrides_after_an_option_join_the_commands_overrides(capsys):
+    # `airdet train CFG --resume train.max_iter=100` used to stop at "unrecognized arguments"
+    assert main(["train", "airdet_lite0", "--no-progress", "train.max_itr=5"]) == 2
+    err = capsys.readouterr().err
+    assert "train.max_itr" in err and "did you mean 'train.max_iter'" in err and "unrecognized" not in err
+    assert main(["presets", "model.rpn.nms_thresh=0.1"]) == 2  # a command without overrides still refuses them
+    assert "unrecognized arguments: model.rpn.nms_thresh=0.1" in capsys.readouterr().err
+    assert main(["train", "airdet_lite0", "--no-progress", "--bogus"]) == 2
+    assert "unrecognized arguments: --bogus" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_demo_keeps_its_ap50_prints_the_table_and_writes_readable_files(tmp_path):
     r = run("demo", "--out", str(tmp_path))
