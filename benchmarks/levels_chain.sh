@@ -27,7 +27,6 @@ stage() {  # $1 = name, $2 = config, $3 = initial weights or "", rest = override
   [ -f "$out/last_checkpoint" ] && extra+=(--resume)
   [ -n "$init" ] && extra+=(--init-weights "$init")
   echo "$(date -u +%FT%TZ) $M seed $S: stage $name" >> "$R/chain.log"
-  # the stage's overrides go with the other positionals, before any option (argparse takes none after one)
   airdet --threads 1 train "$cfg" "data.synthetic=$B" "train.output_dir=$out" "train.seed=$S" "$@" --no-progress \
     "${extra[@]}" >> "$R/$name.log" 2>&1
 }

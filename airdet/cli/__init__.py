@@ -18,6 +18,7 @@ Every handler imports what it needs when it runs, so ``airdet --help`` and ``--v
 """
 from __future__ import annotations
 
+import argparse
 import re
 import sys
 
@@ -56,7 +57,7 @@ def join_negative_values(argv: list[str]) -> list[str]:
 OVERRIDE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)+=")
 
 
-def parse(parser: OneLineParser, argv: list[str]):
+def parse(parser: OneLineParser, argv: list[str]) -> argparse.Namespace:
     """``parser.parse_args``, but dotted ``key=value`` overrides that come after an option (``airdet train CFG
     --resume train.max_iter=100``) join the command's overrides: argparse takes no positional after an option, and
     said only "unrecognized arguments"."""
