@@ -12,7 +12,7 @@
     airdet convert      the authors' released weights -> this package's                              models.py
     airdet presets      list the model presets                                                       models.py
     airdet info         parameter counts of a preset or config                                       models.py
-    airdet bench        the synthetic benchmark (build | demo-set | validation)                      bench.py
+    airdet bench        the synthetic benchmark (build | demo-set | validation | photo-base)        bench.py
 
 Every handler imports what it needs when it runs, so ``airdet --help`` and ``--version`` answer at once.
 """

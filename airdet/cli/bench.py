@@ -1,4 +1,5 @@
-"""``airdet bench``: the synthetic few-shot benchmark (build, the demo set, the validation split)."""
+"""``airdet bench``: the synthetic few-shot benchmark (build, the demo set, the validation split, photographic base
+classes)."""
 from __future__ import annotations
 
 import argparse
@@ -9,7 +10,8 @@ from .options import add_progress, positive_float, positive_int, unit_float
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="the synthetic few-shot benchmark")
-    bench = p.add_subparsers(dest="bench_command", required=True, metavar="{build,demo-set,demo-bag,validation}")
+    bench = p.add_subparsers(dest="bench_command", required=True,
+                             metavar="{build,demo-set,demo-bag,validation,photo-base}")
     b = bench.add_parser("build", help="render the benchmark's stored test sets and write its manifest")
     b.add_argument("--preset", default="default", choices=("tiny", "default"))
     b.add_argument("--out", default="data/synth")
@@ -36,6 +38,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--group-fraction", type=unit_float, default=0.05, help="share of base groups held out")
     add_progress(b)
     b.set_defaults(func=validation)
+    b = bench.add_parser("photo-base", help="add the benchmark's unused photographs (outside the cross-domain test "
+                                            "classes' folders) to its base classes (test sets untouched)")
+    b.add_argument("--bench", required=True)
+    add_progress(b)
+    b.set_defaults(func=photo_base)
 
 
 def build(args: argparse.Namespace) -> int:
@@ -75,4 +82,13 @@ def validation(args: argparse.Namespace) -> int:
     print(f"validation split: {len(r['held_out_base'])} base classes of {len(r['held_out_groups'])} groups held out "
           f"({r['base_remaining']} left for training); " + ", ".join(
               f"{s}: {len(c)} classes" for s, c in r["splits"].items()) + f"; {r['build_seconds']} s")
+    return 0
+
+
+def photo_base(args: argparse.Namespace) -> int:
+    from ..synth.photo_base import PHOTO_BASE_FILE, build_photo_base
+
+    r = build_photo_base(args.bench, progress=not args.no_progress)
+    print(f"{PHOTO_BASE_FILE}: {len(r['base'])} photographs added to the base classes; left out: " + ", ".join(
+        f"{n} {why}" for why, n in r["excluded"].items()) + f"; {r['build_seconds']} s")
     return 0

@@ -36,7 +36,7 @@ import math
 import os
 import shutil
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -67,7 +67,7 @@ class CacheError(RuntimeError):
 class CacheSpec:
     """Everything the cached features depend on; its hash names the cache folder."""
 
-    bench_sha256: str  # of the benchmark's splits.json (+ val_splits.json)
+    bench_sha256: str  # of the benchmark's splits.json (+ val_splits.json, photo_base.json)
     backbone: str
     backbone_sha256: str  # of the frozen stages' weights (stem to the top level)
     pixel_mean: tuple[float, ...]
@@ -120,10 +120,10 @@ VOLATILE_SPLIT_FIELDS = ("build_seconds",)
 
 
 def bench_sha256(bench_dir: str | Path) -> str:
-    """SHA-256 over the content of the benchmark's splits.json and val_splits.json (canonical JSON, without the
-    build-time fields), so a rebuild of the same benchmark keys the same cache."""
+    """SHA-256 over the content of the benchmark's splits.json, val_splits.json and photo_base.json (canonical JSON,
+    without the build-time fields), so a rebuild of the same benchmark keys the same cache."""
     h = hashlib.sha256()
-    for name in ("splits.json", "val_splits.json"):
+    for name in ("splits.json", "val_splits.json", "photo_base.json"):
         p = Path(bench_dir) / name
         if p.is_file():
             content = json.loads(p.read_text())
@@ -145,11 +145,17 @@ def frozen_weights_sha256(backbone: Backbone, top: str = "res4") -> str:
     return h.hexdigest()
 
 
-def cached_classes(spec: CacheSpec, num_assets: int) -> np.ndarray:
-    """Indices (into the benchmark's trainable base classes) of the classes the cache holds shots of."""
+def cached_classes(spec: CacheSpec, num_assets: int, always: Sequence[int] = ()) -> np.ndarray:
+    """Indices (into the benchmark's trainable base classes) of the classes the cache holds shots of: ``always``
+    (the photographic base classes: few, and the domain a random draw would all but miss), then a random draw."""
     if spec.classes > num_assets:
         raise CacheError(f"the cache asks for {spec.classes} classes; the benchmark has {num_assets} to train on")
-    return np.sort(np.random.default_rng([spec.seed, CLASS_TAG]).permutation(num_assets)[: spec.classes])
+    if len(always) > spec.classes:
+        raise CacheError(f"the cache asks for {spec.classes} classes, fewer than the {len(always)} photographic base "
+                         f"classes it must hold; raise data.cache_classes")
+    kept = set(int(c) for c in always)
+    draw = [int(c) for c in np.random.default_rng([spec.seed, CLASS_TAG]).permutation(num_assets) if c not in kept]
+    return np.sort(np.array(sorted(kept) + draw[: spec.classes - len(kept)], dtype=np.int64))
 
 
 # ----------------------------------------------------------------------------------------------------------- build
@@ -170,7 +176,7 @@ def _init_worker(bench_dir: str, spec: CacheSpec, backbone_file: str, backbone_n
     backbone.eval()
     episodes = SyntheticEpisodes(bench_dir, 1, 2, spec.support_size, spec.support_context, spec.seed)
     _WORKER.update(backbone=backbone, episodes=episodes, spec=spec,
-                   classes=cached_classes(spec, len(episodes.assets)))
+                   classes=cached_classes(spec, len(episodes.assets), episodes.photo_classes))
 
 
 def _save_arrays(folder: Path, arrays: dict[str, np.ndarray], meta: dict) -> dict[str, str]:

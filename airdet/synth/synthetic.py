@@ -18,7 +18,8 @@ from .sources import ObjectAsset
 
 
 class SyntheticEpisodes(Dataset):
-    """2-way (N-way) K-shot episodes over the base classes listed in ``splits.json`` of a built benchmark.
+    """2-way (N-way) K-shot episodes over the base classes listed in ``splits.json`` of a built benchmark (less
+    those a validation split holds out, plus the photographic base classes of ``photo_base.json`` where present).
 
     Args:
         bench_dir: output folder of ``airdet bench build`` (only splits.json is read; sources come from the
@@ -34,11 +35,16 @@ class SyntheticEpisodes(Dataset):
                  context: int = 16, seed: int = 0, repeats: int = 10, scene_size: tuple[int, int] | None = None
                  ) -> None:
         meta = json.loads((Path(bench_dir) / "splits.json").read_text())
+        from .photo_base import photo_base_assets
         from .validation import held_out_classes
 
         # classes held out for the validation split (airdet bench validation) are never trained on
         self.held_out = held_out_classes(bench_dir)
         self.assets = [ObjectAsset(**meta["base_assets"][n]) for n in meta["base"] if n not in self.held_out]
+        # photographic base classes (airdet bench photo-base) come last, so the drawings keep their indices
+        photos = photo_base_assets(bench_dir)
+        self.photo_classes = list(range(len(self.assets), len(self.assets) + len(photos)))
+        self.assets += photos
         if len(self.assets) < ways:
             raise ValueError(f"{bench_dir}: {len(self.assets)} base classes, fewer than ways={ways}")
         self.backgrounds = [tuple(b) for b in meta["backgrounds"]]

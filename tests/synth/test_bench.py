@@ -150,3 +150,42 @@ def test_validation_split_is_disjoint_leaves_the_test_sets_identical_and_is_not_
     build_validation(again, group_fraction=0.5, progress=False)
     assert (again / "val_splits.json").read_bytes().split(b'"build_seconds"')[0] == \
         (out / "val_splits.json").read_bytes().split(b'"build_seconds"')[0]  # same seed, same split and files
+
+
+def test_photo_base_adds_unused_photographs_outside_the_test_folders_and_the_cache_holds_them(tiny, tmp_path):
+    import hashlib
+    import shutil
+
+    from airdet.cli import main
+    from airdet.engine.feature_cache import CacheError, CacheSpec, bench_sha256, cached_classes
+    from airdet.synth.photo_base import build_photo_base
+
+    src, manifest = tiny
+    out = tmp_path / "bench"
+    shutil.copytree(src, out)
+    before, key = SyntheticEpisodes(out, shots=1, ways=2), bench_sha256(out)
+    assert before.photo_classes == []
+    assert main(["bench", "photo-base", "--bench", str(out), "--no-progress"]) == 0
+    for rel, sha in manifest["files"].items():  # every stored test file is byte-identical
+        assert hashlib.sha256((out / rel).read_bytes()).hexdigest() == sha, rel
+    added = json.loads((out / "photo_base.json").read_text())
+    meta = json.loads((out / "splits.json").read_text())
+    novel = {a for cs in meta["novel"].values() for c in cs for a in c["query_assets"] + c["support_assets"]}
+    assert added["base"] and not set(added["base"]) & (novel | set(meta["base"]))
+    groups = {a["group"] for a in added["base_assets"].values()}
+    assert all(a["domain"] == "photo" for a in added["base_assets"].values())
+    assert not groups & set(added["test_folders"]) and added["excluded"]["in a cross-domain test class's folder"] > 0
+    after = SyntheticEpisodes(out, shots=1, ways=2)
+    assert [a.name for a in after.assets] == [a.name for a in before.assets] + added["base"]  # drawings keep indices
+    assert after.photo_classes == list(range(len(before.assets), len(after.assets)))
+    assert bench_sha256(out) != key  # a cache of the drawings alone is not reused
+    spec = CacheSpec("x", "lite0", "y", (0.0,), (1.0,), 4, 2, len(after.photo_classes) + 3, 4, 2, (240,), 320, 128,
+                     16, 7, seed=0)
+    held = cached_classes(spec, len(after.assets), after.photo_classes)
+    assert len(held) == spec.classes and set(after.photo_classes) <= set(held.tolist())
+    assert cached_classes(spec, len(after.assets)).tolist() == \
+        cached_classes(spec, len(after.assets), []).tolist()  # without photographs the draw is the old one
+    with pytest.raises(CacheError, match="photographic"):
+        cached_classes(CacheSpec(**{**spec.__dict__, "classes": 2}), len(after.assets), after.photo_classes)
+    with pytest.raises(FileExistsError):
+        build_photo_base(out, progress=False)
