@@ -37,6 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("run_dir")
     p.add_argument("out", help="e.g. airdet_lite0.safetensors")
     p.add_argument("--recipe", help="config file that trained it (checked against the run's config)")
+    p.add_argument("overrides", nargs="*", help="the run's training overrides on top of --recipe, e.g. "
+                   "model.scs_init_scale=0")
     p.add_argument("--command", help="the command that reproduces the run, stored in the JSON")
     p.add_argument("--fp32", action="store_true", help="keep fp32 (default: fp16)")
     p.set_defaults(func=export)
@@ -66,7 +68,8 @@ def finetune(args: argparse.Namespace) -> int:
 def export(args: argparse.Namespace) -> int:
     from ..engine.export import export_run
 
-    summary = export_run(args.run_dir, args.out, half=not args.fp32, recipe=args.recipe, command=args.command)
+    summary = export_run(args.run_dir, args.out, half=not args.fp32, recipe=args.recipe, command=args.command,
+                         overrides=args.overrides)
     print(json.dumps(summary, indent=2))
     print(f"wrote {args.out}")
     return 0

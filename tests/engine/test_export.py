@@ -36,6 +36,18 @@ def test_export_writes_fp16_with_the_training_summary_and_checks_the_recipe(tmp_
     (tmp_path / "recipe.yaml").write_text(json.dumps(cfg))
     export_run(run, tmp_path / "seeded.safetensors", recipe=str(tmp_path / "recipe.yaml"))
     assert json.loads((tmp_path / "seeded.json").read_text())["config"]["train"]["seed"] == seed
+    # A run trained with overrides on top of its recipe: refused against the recipe alone, exported with them.
+    scale = cfg["model"]["scs_init_scale"]
+    cfg["model"]["scs_init_scale"] = scale + 1.0
+    (tmp_path / "recipe.yaml").write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="model.scs_init_scale"):
+        export_run(run, tmp_path / "plain.safetensors", recipe=str(tmp_path / "recipe.yaml"))
+    summary = export_run(run, tmp_path / "overridden.safetensors", recipe=str(tmp_path / "recipe.yaml"),
+                         overrides=[f"model.scs_init_scale={scale}"])
+    assert summary["recipe_overrides"] == [f"model.scs_init_scale={scale}"]
+    assert json.loads((tmp_path / "overridden.json").read_text())["config"]["model"]["scs_init_scale"] == scale
+    with pytest.raises(ValueError, match="--recipe"):
+        export_run(run, tmp_path / "orphan.safetensors", overrides=[f"model.scs_init_scale={scale}"])
 
 
 def test_final_losses_average_the_last_records(tmp_path):
