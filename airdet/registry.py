@@ -118,6 +118,19 @@ def negative_offset(class_score: float, negative_score: float) -> float:
     return min(gap, NEGATIVE_MAX_SATURATED_OFFSET if negative_score >= NEGATIVE_SATURATED else NEGATIVE_MAX_OFFSET)
 
 
+def covered(boxes: np.ndarray, regions: np.ndarray, share: float = 0.5) -> np.ndarray:
+    """Which XYXY ``boxes`` [D, 4] overlap one of ``regions`` [R, 4] by at least ``share`` of the smaller of the
+    two (a part of an object, the object itself, or a box around it) -> [D] bool."""
+    if not len(boxes) or not len(regions):
+        return np.zeros(len(boxes), dtype=bool)
+    lt = np.maximum(boxes[:, None, :2], regions[None, :, :2])
+    rb = np.minimum(boxes[:, None, 2:], regions[None, :, 2:])
+    inter = np.clip(rb - lt, 0, None).prod(-1)
+    area = lambda x: np.clip(x[:, 2] - x[:, 0], 0, None) * np.clip(x[:, 3] - x[:, 1], 0, None)  # noqa: E731
+    smaller = np.minimum(area(boxes)[:, None], area(regions)[None, :])
+    return (inter >= share * np.maximum(smaller, 1e-9)).any(1)
+
+
 def _logit(p: np.ndarray) -> np.ndarray:
     p = np.clip(np.asarray(p, np.float64), 1e-4, 1 - 1e-4)
     return np.log(p / (1 - p))
@@ -142,8 +155,10 @@ class ClassRegistry:
     # Report per-class calibrated scores (``calibrate``): off by default; the model's own scores stay in
     # ``Detections.raw_scores`` when on. Turning it on calibrates every class that has no calibration yet.
     calibrated_scores: bool = False
-    # frames of the place holding none of the classes, kept by calibrate(background=...) for classes changed later
+    # frames of the place holding none of the classes, kept by calibrate(background=...) for classes changed later,
+    # with each frame's regions that are no false alarm (calibrate(ignore=...): [R, 4] XYXY, R may be 0)
     calibration_background: list[np.ndarray] | None = None
+    calibration_ignore: list[np.ndarray] | None = None
     calibration_rate: float = CALIBRATION_BACKGROUND_RATE
     # the model's test scale and any extra query scales (``airdet.query_scales``), set by the subclass; None or no
     # extra sizes: one run at the model's own scale
@@ -397,7 +412,8 @@ class ClassRegistry:
         self.calibrated_scores = on
 
     def calibrate(self, names: list[str] | None = None, background: Sequence[ImageLike] | None = None,
-                  rate: float = CALIBRATION_BACKGROUND_RATE) -> dict[str, float | None]:
+                  rate: float = CALIBRATION_BACKGROUND_RATE,
+                  ignore: Sequence[Sequence[Sequence[float]]] | None = None) -> dict[str, float | None]:
         """Per-class score calibration, so that one threshold means more nearly the same for every class.
 
         Two ways, both a per-class logit shift (a calibrated score is ``sigmoid(logit(raw) - shift)``, monotone
@@ -409,6 +425,9 @@ class ClassRegistry:
           at that threshold every class raises about ``rate`` false alarms per such frame; a class quiet on the
           background is not raised (shift >= 0). The frames are kept (in memory, not in the bank) for classes
           changed later. Measured the better of the two (benchmarks/calibration_rules.py, docs/results.md).
+          The frames the operator boxed the classes in are frames of the place too: give them with ``ignore``, the
+          boxes of the objects in each, and a detection covering half of one of them (or half-covered by it) does
+          not count as a false alarm.
         - without: from the class's own shots, each left out in turn (positives: the best score of a box on the
           shot's crop at IoU >= 0.5 with its box), against its negatives' crops and the first shots of up to
           ``CALIBRATION_OTHERS`` other classes (the best score on them); the midpoint of the two means in logits
@@ -419,17 +438,30 @@ class ClassRegistry:
             background: [H, W, 3] images (or paths) holding none of the classes; None: the frames a previous
                 call kept, if any, else the shots.
             rate: false alarms per background frame allowed at the default threshold.
+            ignore: with ``background``, one list of XYXY boxes (pixels) per frame, possibly empty: the objects in
+                it, whose detections are not false alarms.
 
         Returns:
             name -> its shift (None: left uncalibrated).
         """
+        if ignore is not None and background is None:
+            raise ValueError("ignore: give the background frames its boxes lie in (background=...)")
         if background is not None:
             frames = [load_image(im, what=f"background frame {i}") for i, im in enumerate(background)]
             if not frames:
                 raise ValueError("background: give at least one frame (images holding none of the classes)")
             if not 0 < rate:
                 raise ValueError(f"rate must be > 0 false alarms per frame, got {rate}")
+            regions = [np.zeros((0, 4))] * len(frames)
+            if ignore is not None:
+                if isinstance(ignore, (str, bytes)) or len(ignore) != len(frames):
+                    raise ValueError(f"ignore: one list of boxes per background frame ({len(frames)}), got "
+                                     f"{len(ignore) if hasattr(ignore, '__len__') else type(ignore).__name__}")
+                regions = [np.stack([check_box(b, f.shape[0], f.shape[1], f"ignore: frame {i}, box {j}")
+                                     for j, b in enumerate(boxes)]) if len(boxes) else np.zeros((0, 4))
+                           for i, (f, boxes) in enumerate(zip(frames, ignore))]
             self.calibration_background, self.calibration_rate = frames, float(rate)
+            self.calibration_ignore = regions
         entries = self._bank.entries()
         wanted = [e for e in entries if names is None or e.name in names]
         if self.calibration_background is not None and wanted:
@@ -444,11 +476,13 @@ class ClassRegistry:
         """Each class's shift from the kept background frames: every class runs on them together, as detection
         runs them (a class alone fires more there than beside the others that share its proposals)."""
         frames = self.calibration_background or []
+        regions = self.calibration_ignore or [np.zeros((0, 4))] * len(frames)
         dset = self._detection_set()
         scores: list[list[float]] = [[] for _ in dset.names]
-        for f in frames:
-            _, sc, lb = self._run([f], dset.prototypes, CALIBRATION_FLOOR)[0]
-            for v, c in zip(sc.tolist(), lb.tolist()):
+        for f, ignored in zip(frames, regions):
+            b, sc, lb = self._run([f], dset.prototypes, CALIBRATION_FLOOR)[0]
+            alarm = ~covered(np.asarray(b, np.float64).reshape(-1, 4), ignored)
+            for v, c in zip(sc[alarm].tolist(), lb[alarm].tolist()):
                 scores[int(c)].append(v)
         k = max(1, int(np.ceil(self.calibration_rate * len(frames))))
         out: dict[str, float | None] = {}

@@ -13,7 +13,11 @@ photographs, used here and never committed: ``apt-get install mate-backgrounds``
     python benchmarks/background_false_positives.py --bench B --photo-dir /usr/share/backgrounds/mate
 
 ``--calibrate N`` first calibrates the classes against N other crops of the same source (another seed: frames of
-the same place, as an operator would give them; ``calibrate(background=..., rate=--rate)``, scores calibrated),
+the same place, as an operator would give them; ``calibrate(background=..., rate=--rate)``, scores calibrated);
+with ``--calibrate-dir DIR`` (``pool``: the benchmark's pool) the frames come from another place, which measures
+whether a calibration made in one place holds in the next; ``--calibrate-shots`` calibrates against the frames
+the classes' shots were boxed in, their objects left out (``calibrate(background=..., ignore=...)``: what an
+operator has without giving any more frames),
 and ``--recall-images M`` measures what that costs: the share of the in-domain test set's boxes (first M images,
 the same classes) found at >= 0.3 and IoU >= 0.5, with and without the calibration.
 
@@ -86,6 +90,11 @@ def main() -> None:
                     help="crop the photos from the photographs in this folder instead of the benchmark's pool")
     ap.add_argument("--calibrate", type=int, default=0, metavar="N",
                     help="calibrate the classes against N other crops of the photo source first")
+    ap.add_argument("--calibrate-dir", default=None, metavar="DIR",
+                    help="--calibrate's frames from this folder ('pool': the benchmark's pool) instead of the "
+                         "photo source: a calibration made in another place")
+    ap.add_argument("--calibrate-shots", action="store_true",
+                    help="calibrate against the shots' own frames, their annotated objects left out")
     ap.add_argument("--rate", type=float, default=0.2, help="--calibrate's false alarms per frame per class")
     ap.add_argument("--recall-images", type=int, default=0, metavar="M",
                     help="also measure recall at 0.3 on the in-domain test set's first M images")
@@ -96,14 +105,26 @@ def main() -> None:
     det = (Detector.from_checkpoint(args.checkpoint, overrides=overrides) if args.checkpoint
            else Detector.from_pretrained(overrides=overrides))
     sup = args.bench / "indomain_instance" / "supports"
+    shot_frames: list[Path] = []
     for name, paths, boxes in coco_shots(sup / "instances.json", sup, args.shots):
         det.add_class(name, paths, boxes)
+        shot_frames += [Path(p) for p in paths]
     photos = background_photos(args.photos, photo_dir=args.photo_dir)
     recall = {}
     if args.recall_images:
         recall["raw"] = box_recall(det, args.bench / "indomain_instance", args.recall_images)
-    if args.calibrate:
-        frames = background_photos(args.calibrate, seed=CALIBRATION_SEED, photo_dir=args.photo_dir)
+    if args.calibrate_shots:
+        shots = load_coco(sup / "instances.json")
+        by_file = {Path(shots.image_path(i)).name: i for i in shots.images}
+        objects = [[a.bbox_xyxy for a in shots.annotations_of_image(by_file[f.name])] for f in shot_frames]
+        det.calibrate(background=shot_frames, rate=args.rate, ignore=objects)
+        det.set_calibrated_scores(True)
+        if args.recall_images:
+            recall["calibrated"] = box_recall(det, args.bench / "indomain_instance", args.recall_images)
+    elif args.calibrate:
+        where = args.photo_dir if args.calibrate_dir is None else (
+            None if args.calibrate_dir == "pool" else Path(args.calibrate_dir))
+        frames = background_photos(args.calibrate, seed=CALIBRATION_SEED, photo_dir=where)
         det.calibrate(background=frames, rate=args.rate)
         det.set_calibrated_scores(True)
         if args.recall_images:
@@ -126,13 +147,18 @@ def main() -> None:
               "photos_with_a_box": {str(t): float(np.mean([n > 0 for n in c])) for t, c in counts.items()},
               "top_score_median": float(np.median(top)),
               "boxes_by_class": dict(sorted(by_class.items(), key=lambda kv: -kv[1])),
-              "calibration": {"frames": args.calibrate, "rate": args.rate} if args.calibrate else None,
+              "calibration": ({"frames": len(shot_frames), "rate": args.rate, "source": "the shots' frames"}
+                              if args.calibrate_shots else
+                              {"frames": args.calibrate, "rate": args.rate,
+                               "source": args.calibrate_dir or "the photo source"} if args.calibrate else None),
               "recall_at_0.3": recall or None, "recall_images": args.recall_images or None,
               "wall_s": round(time.perf_counter() - t0, 1)}
     print(json.dumps(result), flush=True)
     tag = f"_{args.checkpoint.stem}" if args.checkpoint else ""
     tag += f"_{args.photo_dir.name}" if args.photo_dir else ""
     tag += f"_calibrated{args.calibrate}-{args.rate:g}" if args.calibrate else ""
+    tag += f"-on-{Path(args.calibrate_dir).name}" if args.calibrate and args.calibrate_dir else ""
+    tag += f"_calibrated-on-shots-{args.rate:g}" if args.calibrate_shots else ""
     for o in args.set:  # e.g. model.head.cross_class_nms=0.5 -> _cross_class_nms-0.5
         key, _, value = o.partition("=")
         tag += "_" + re.sub(r"[^A-Za-z0-9_.]+", "-", f"{key.split('.')[-1]}-{value}")
@@ -143,6 +169,8 @@ def main() -> None:
            + (f" --checkpoint {args.checkpoint}" if args.checkpoint else "")
            + (f" --photo-dir {args.photo_dir}" if args.photo_dir else "")
            + (f" --calibrate {args.calibrate} --rate {args.rate:g}" if args.calibrate else "")
+           + (f" --calibrate-dir {args.calibrate_dir}" if args.calibrate and args.calibrate_dir else "")
+           + (f" --calibrate-shots --rate {args.rate:g}" if args.calibrate_shots else "")
            + (f" --recall-images {args.recall_images}" if args.recall_images else "")
            + "".join(f" --set {s}" for s in args.set) + f" --out {args.out}")
     lines = ["# False positives on object-free photos", "",
@@ -154,8 +182,13 @@ def main() -> None:
         lines.append(f"| {t} | {result['boxes_per_photo'][str(t)]:.2f} | "
                      f"{100 * result['photos_with_a_box'][str(t)]:.0f} % |")
     lines += ["", f"Median of each photo's top score: {result['top_score_median']:.2f}."]
-    if args.calibrate:
-        lines += ["", f"Scores calibrated first against {args.calibrate} other crops of the same source "
+    if args.calibrate_shots:
+        lines += ["", f"Scores calibrated first against the {len(shot_frames)} frames the shots were boxed in, "
+                  f"their objects left out (`calibrate(background=..., ignore=..., rate={args.rate:g})`)."]
+    elif args.calibrate:
+        source = "the same source" if args.calibrate_dir is None else (
+            "the benchmark's pool" if args.calibrate_dir == "pool" else args.calibrate_dir)
+        lines += ["", f"Scores calibrated first against {args.calibrate} other crops of {source} "
                   f"(`calibrate(background=..., rate={args.rate:g})`)."]
     if recall:
         lines += ["", "Recall at >= 0.3 (IoU >= 0.5) on the in-domain test set's first "

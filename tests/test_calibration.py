@@ -75,3 +75,34 @@ def test_background_calibration_holds_each_class_to_the_same_false_alarms_on_obj
     with pytest.raises(ValueError, match="at least one frame"):
         det.calibrate(background=[])
     assert det.calibrate() == shifts  # a refused call changes nothing
+
+
+@pytest.mark.slow
+def test_frames_that_show_the_classes_calibrate_with_their_objects_left_out(two):
+    det = Detector(two.model, two.config)
+    det.replace_classes(two.class_entries())
+    # frames of the place that do show the classes (the operator's own frames): their boxes are no false alarms
+    gt = json.loads((DEMO_SET / "queries" / "instances.json").read_text())
+    mine = {c["id"] for c in gt["categories"] if c["name"] in det.classes}
+    boxes: dict[int, list] = {}
+    for a in gt["annotations"]:
+        x, y, w, h = a["bbox"]
+        boxes.setdefault(a["image_id"], []).append([x, y, x + w, y + h])
+    shown = [im for im in gt["images"] if any(a["image_id"] == im["id"] and a["category_id"] in mine
+                                              for a in gt["annotations"])][:4]
+    assert len(shown) >= 2
+    frames = [DEMO_SET / "queries" / im["file_name"] for im in shown]
+    objects = [boxes[im["id"]] for im in shown]
+    counted = det.calibrate(background=frames, rate=0.25)
+    left_out = det.calibrate(background=frames, rate=0.25, ignore=objects)
+    # the classes' own objects score high there: counted as false alarms they raise a class's shift
+    assert all(left_out[n] <= counted[n] + 1e-9 for n in det.classes)
+    assert any(left_out[n] < counted[n] - 0.5 for n in det.classes)
+    assert det.calibrate() == left_out  # the frames and their boxes are kept together
+    with pytest.raises(ValueError, match="one list of boxes per background frame"):
+        det.calibrate(background=frames, ignore=objects[:-1])
+    with pytest.raises(ValueError, match="frame 0, box 0.*outside"):
+        det.calibrate(background=frames, ignore=[[[0, 0, 5000, 10]]] + objects[1:])
+    with pytest.raises(ValueError, match="background"):
+        det.calibrate(ignore=objects)
+    assert det.calibrate() == left_out  # refused calls change nothing
