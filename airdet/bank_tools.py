@@ -127,6 +127,32 @@ def coco_shots(coco_json: str | Path, images: str | Path | None = None, shots: i
     return plan
 
 
+def evenly(items: list, at_most: int | None) -> list:
+    """At most ``at_most`` of ``items`` (None: all), spread evenly from the first to the last, in order."""
+    if at_most is None or at_most >= len(items):
+        return list(items)
+    if at_most < 1:
+        raise ValueError(f"at_most must be at least 1, got {at_most}")
+    picks = np.linspace(0, len(items) - 1, at_most).round().astype(int) if at_most > 1 else np.array([0])
+    return [items[i] for i in picks]
+
+
+def coco_frames(coco_json: str | Path, images: str | Path | None = None, frames: int | None = None
+                ) -> tuple[list[Path], list[list[list[float]]]]:
+    """(image paths, each image's XYXY boxes) of a COCO file's images in id order, every box crowd or not (each
+    marks an object, not background); ``frames``: at most that many, spread evenly over the file. What
+    ``calibrate(background=..., ignore=...)`` takes: frames of the place, their objects left out."""
+    from .data.dataset import load_coco
+
+    data = load_coco(coco_json, images)
+    ids = sorted(data.images)
+    if not ids:
+        raise ValueError(f"{coco_json} holds no image")
+    ids = evenly(ids, frames)
+    return ([data.image_path(i) for i in ids],
+            [[list(a.bbox_xyxy) for a in data.annotations_of_image(i)] for i in ids])
+
+
 def add_from_coco(det: Any, coco_json: str | Path, images: str | Path | None = None, shots: int = 5,
                   progress: bool = True, replace: bool = False) -> list[tuple[str, int]]:
     """Register every category of a COCO file from its first ``shots`` boxes (file order, crowd boxes skipped).

@@ -34,6 +34,11 @@ NEGATIVE_MAX_SATURATED_OFFSET = 1.0
 NEGATIVE_SAME_AS_SHOT = 0.995
 NEGATIVE_SAME_PIXELS = 4.0  # or the same support crop: mean absolute difference in levels (a bank's JPEG moves ~1-2)
 
+# Calibration against frames of the place (ClassRegistry.calibrate(background=...), `airdet classes calibrate`):
+# the false alarms per frame a class may raise at SCORE_THRESHOLD; 0.2 raised mean F1 at 0.3 most
+# (benchmarks/calibration_rules.py); 0.02 holds 20 classes under 0.5 boxes per object-free frame (docs/results.md).
+CALIBRATION_BACKGROUND_RATE = 0.2
+
 # Named query-scale settings (ClassRegistry.set_profile, the CLI's --profile): the extra test short sides and the
 # largest box they may contribute (airdet.query_scales; 0: any). "fast" is one pass at the model's own scale (what
 # the shipped config does); "accurate" adds a pass at a 720 px short side (docs/results.md: measured AP and time).

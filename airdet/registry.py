@@ -15,9 +15,9 @@ from typing import Any
 import numpy as np
 
 from .class_bank import BankEntry, ClassBank, DetectionSet, Negatives, SupportCrops, as_array, shots_to_keep
-from .defaults import (MAX_NEGATIVES, MAX_SHOTS, NEGATIVE_IOU, NEGATIVE_LOGIT_MARGIN, NEGATIVE_MAX_OFFSET,
-                       NEGATIVE_MAX_SATURATED_OFFSET, NEGATIVE_SATURATED,
-                       NEGATIVE_SAME_AS_SHOT, NEGATIVE_SAME_PIXELS, PROFILES, SCORE_THRESHOLD)
+from .defaults import (CALIBRATION_BACKGROUND_RATE, MAX_NEGATIVES, MAX_SHOTS, NEGATIVE_IOU, NEGATIVE_LOGIT_MARGIN,
+                       NEGATIVE_MAX_OFFSET, NEGATIVE_MAX_SATURATED_OFFSET, NEGATIVE_SAME_AS_SHOT, NEGATIVE_SAME_PIXELS,
+                       NEGATIVE_SATURATED, PROFILES, SCORE_THRESHOLD)
 from .images import ImageLike, crop_support, load_image
 from .query_scales import QueryScales, merge_scales
 from .structures import ClassPrototypes, Detections, check_box
@@ -105,7 +105,6 @@ def suppress_by_negatives(boxes: np.ndarray, scores: np.ndarray, labels: np.ndar
 
 CALIBRATION_FLOOR = 0.01  # the score given to "no box": the engine runs down to it when calibrating
 CALIBRATION_OTHERS = 6  # other classes' first shots scored as wrong examples of a class
-CALIBRATION_BACKGROUND_RATE = 0.2  # false alarms per object-free frame a class may raise at the default threshold
 
 
 def negative_offset(class_score: float, negative_score: float) -> float:

@@ -1,19 +1,19 @@
-"""``airdet classes``: class banks from the shell (add from boxes or a COCO file, add shots to a class, list, remove,
-show)."""
+"""``airdet classes``: class banks from the shell (add from boxes or a COCO file, add shots to a class, calibrate the
+scores, list, remove, show)."""
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-from ..defaults import MAX_SHOTS
-from .options import add_model_options, add_onnx_dir, add_progress, open_model, positive_int
+from ..defaults import CALIBRATION_BACKGROUND_RATE, MAX_SHOTS
+from .options import add_engine_options, add_model_options, add_onnx_dir, add_progress, open_model, positive_int
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("classes", help="class banks: add classes from a few boxes or a COCO file, list, remove, "
                                        "show their support crops")
     cls = p.add_subparsers(dest="classes_command", required=True,
-                           metavar="{add,add-shots,add-negatives,list,remove,show}")
+                           metavar="{add,add-shots,add-negatives,calibrate,list,remove,show}")
     c = cls.add_parser("add", help="add a class from K (image, box) shots, or every category of a COCO file")
     c.add_argument("name", nargs="?", help="the class name (not with --from-coco)")
     c.add_argument("--image", action="append", help="a support image (repeat for more shots)")
@@ -48,6 +48,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_model_options(c)
     add_onnx_dir(c)
     c.set_defaults(func=add_negatives)
+    c = cls.add_parser("calibrate", help="calibrate every class's scores against frames of the place (a per-class "
+                                         "shift; detect with --calibrated-scores)")
+    c.add_argument("--bank", required=True, help="the bank file")
+    c.add_argument("--background", help="an image, folder or glob of frames holding none of the classes")
+    c.add_argument("--from-coco", help="a COCO JSON of frames of the place (e.g. the shots' own): their annotated "
+                                       "objects left out, the rest is background")
+    c.add_argument("--images", help="image folder of --from-coco (default: the JSON's folder)")
+    c.add_argument("--frames", type=positive_int, default=60, help="use at most this many frames, spread evenly")
+    c.add_argument("--rate", type=float, default=CALIBRATION_BACKGROUND_RATE,
+                   help="false alarms per frame a class may raise at the default threshold (0.3)")
+    add_model_options(c)
+    add_engine_options(c, "the calibration (detect with the same engine and --profile)")
+    c.set_defaults(func=calibrate)
     c = cls.add_parser("list", help="the classes of a bank and the model that made it")
     c.add_argument("--bank", required=True)
     c.set_defaults(func=list_)
@@ -130,6 +143,41 @@ def add_negatives(args: argparse.Namespace) -> int:
     whose = repr(args.name) if args.name else "every class"
     print(f"{whose}: {count} negative{'s' if count != 1 else ''} (added {len(args.image)}); {args.bank}: "
           f"{_classes(len(det.classes))}")
+    return 0
+
+
+def calibrate(args: argparse.Namespace) -> int:
+    from ..bank_tools import check_bank_path, coco_frames, evenly, load_bank_into
+
+    if bool(args.background) == bool(args.from_coco):
+        raise ValueError("give --background (frames holding none of the classes) or --from-coco (frames with "
+                         "their objects boxed), one of the two")
+    if args.images and not args.from_coco:
+        raise ValueError("--images is the folder of --from-coco's images")
+    if not args.rate > 0:
+        raise ValueError(f"--rate must be > 0 false alarms per frame, got {args.rate}")
+    check_bank_path(args.bank)
+    if not Path(args.bank).is_file():
+        raise ValueError(f"--bank {args.bank}: no such bank file (create it with `airdet classes add`)")
+    if args.from_coco:
+        frames, ignore = coco_frames(args.from_coco, args.images, args.frames)
+    else:
+        from ..sources.files import ImageFiles
+
+        frames, ignore = evenly(ImageFiles(args.background).paths, args.frames), None
+    det = open_model(args)
+    load_bank_into(det, args.bank)
+    if not det.classes:
+        raise ValueError(f"{args.bank} holds no class to calibrate")
+    what = "their objects left out" if ignore is not None else "holding none of the classes"
+    print(f"calibrating {_classes(len(det.classes))} against {len(frames)} frames ({what}), "
+          f"{args.rate:g} false alarms per frame at 0.3")
+    shifts = det.calibrate(background=frames, rate=args.rate, ignore=ignore)
+    det.save_classes(args.bank)
+    for name, shift in shifts.items():
+        print(f"  {name if name.isprintable() else ascii(name)}  shift {shift:.2f}"
+              + ("  (quiet there: not raised)" if shift == 0 else ""))
+    print(f"{args.bank}: calibrated; report calibrated scores with `airdet detect --calibrated-scores`")
     return 0
 
 

@@ -27,6 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="annotated output: images for image sources, an MP4 for streams (auto), or none")
     p.add_argument("--max-fps", type=frame_rate, help="process at most this many frames per second")
     p.add_argument("--max-frames", type=positive_int, help="stop after this many frames")
+    p.add_argument("--calibrated-scores", action="store_true",
+                   help="report each class's calibrated score (airdet classes calibrate; a class without a "
+                        "calibration is calibrated from its shots)")
     p.add_argument("--track", action="store_true",
                    help="link detections across frames (ByteTrack; pip install 'airdet[track]')")
     add_progress(p)
@@ -65,6 +68,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         det = open_model(args)
         load_bank_into(det, args.bank)
+        if args.calibrated_scores:
+            det.set_calibrated_scores(True)
     except BaseException:
         source.close()
         raise

@@ -204,3 +204,34 @@ def test_add_negatives_to_a_class_and_to_every_class(ckpts, tmp_path, capsys):
     assert main(["classes", "add-negatives", *other, "--bank", str(bank), *ck]) == 2
     assert main(["classes", "add-negatives", "helmet", "--all", *other, "--bank", str(bank), *ck]) == 2
     assert "or --all" in capsys.readouterr().err and bank.read_bytes() == before
+
+
+def test_calibrate_a_bank_against_frames_of_the_place_and_detect_with_calibrated_scores(ckpts, tmp_path, capsys):
+    a, _, coco = ckpts
+    bank = tmp_path / "site.classes"
+    assert main(["classes", "add", *coco_args(coco), "--shots", "2", "--bank", str(bank), "--checkpoint", str(a),
+                 "--no-progress"]) == 0
+    before = bank.read_bytes()
+    # one source of frames, not both or neither; a bad rate: refused, the bank untouched
+    for bad, why in ((["--background", str(coco.parent / "images"), *coco_args(coco)], "one of the two"),
+                     ([], "one of the two"),
+                     (["--background", str(coco.parent / "images"), "--rate", "0"], "--rate must be > 0")):
+        assert main(["classes", "calibrate", "--bank", str(bank), "--checkpoint", str(a), *bad]) == 2
+        assert why in capsys.readouterr().err
+    assert bank.read_bytes() == before
+    assert main(["classes", "calibrate", "--bank", str(bank), "--checkpoint", str(a), *coco_args(coco),
+                 "--frames", "4", "--rate", "0.5"]) == 0
+    out = capsys.readouterr().out
+    assert "against 4 frames (their objects left out)" in out and "shift" in out
+    meta = ClassBank.read_metadata(bank)
+    assert len(meta["calibration"]) == len(meta["names"]) and all(v >= 0 for v in meta["calibration"])
+    det = Detector.from_checkpoint(a)
+    det.load_classes(bank)
+    assert all(e.calibration is not None for e in det.class_entries())
+    assert main(["classes", "calibrate", "--bank", str(bank), "--checkpoint", str(a),
+                 "--background", str(coco.parent / "images"), "--frames", "3"]) == 0
+    assert "against 3 frames (holding none of the classes)" in capsys.readouterr().out
+    out_dir = tmp_path / "det"
+    assert main(["detect", "--bank", str(bank), "--source", str(coco.parent / "images"), "--checkpoint", str(a),
+                 "--out", str(out_dir), "--calibrated-scores", "--draw", "none", "--no-progress"]) == 0
+    assert (out_dir / "detections.jsonl").is_file()
