@@ -1,5 +1,5 @@
 """The README's "Use it on your robot" shell block runs as written (from the repository root, on the shipped model
-and demo set): the class-bank lines, the folder detect, the demo bag and the detect on it; the camera line needs a
+and demo set): the class-bank lines (the calibration too), the folder detects, the demo bag and the detect on it; the camera line needs a
 camera, and its code path is tested in tests/cli/test_detect.py and tests/sources."""
 import re
 import shlex
@@ -22,7 +22,7 @@ def test_readme_robot_commands_run(tmp_path, monkeypatch, capsys):
     runnable = [line.replace("$D", demo) for line in lines
                 if line.startswith(("airdet classes", "airdet bench demo-bag"))
                 or (line.startswith("airdet detect") and ("$D" in line or "outputs/demo.bag" in line))]
-    assert len(runnable) == 6
+    assert len(runnable) == 8
     monkeypatch.chdir(tmp_path)
     for line in runnable:
         argv = shlex.split(line)[1:]
@@ -32,4 +32,6 @@ def test_readme_robot_commands_run(tmp_path, monkeypatch, capsys):
     assert (tmp_path / "outputs" / "demo.png").is_file()
     assert len(list((tmp_path / "outputs" / "detect" / "frames").iterdir())) == 2
     assert (tmp_path / "outputs" / "dets.bag").is_file()  # the bag copy with the detections
-    assert "satellite antenna" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "satellite antenna" in out
+    assert "calibrating 5 classes against 25 frames (their objects left out)" in out
