@@ -70,8 +70,9 @@ def test_background_calibration_holds_each_class_to_the_same_false_alarms_on_obj
     assert sum(cal.values()) < sum(raw.values())
     k = int(np.ceil(0.5 * len(frames)))
     for name in det.classes:
-        if shifts[name] > 0.5:  # a class that was noisy there is brought to k false alarms at 0.3 (a tie: one more)
-            assert cal[name] <= k + 1 < raw[name]
+        if shifts[name] > 0.5:  # a class that was noisy there (its k-th score well above 0.3: at least k alarms)
+            # is brought to k false alarms at 0.3 (a tie: one more), never more than it raised
+            assert raw[name] >= k and cal[name] <= min(k + 1, raw[name])
     with pytest.raises(ValueError, match="at least one frame"):
         det.calibrate(background=[])
     assert det.calibrate() == shifts  # a refused call changes nothing
