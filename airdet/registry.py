@@ -60,13 +60,21 @@ def _one_or_many(images: Any, boxes: Any) -> tuple[Any, Any]:
     return images, boxes
 
 
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of XYXY boxes [A, 4] x [B, 4] -> [A, B]."""
+def _box_area(x: np.ndarray) -> np.ndarray:
+    return np.clip(x[:, 2] - x[:, 0], 0, None) * np.clip(x[:, 3] - x[:, 1], 0, None)
+
+
+def _intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Intersection areas of XYXY boxes [A, 4] x [B, 4] -> [A, B]."""
     lt = np.maximum(a[:, None, :2], b[None, :, :2])
     rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.clip(rb - lt, 0, None).prod(-1)
-    area = lambda x: np.clip(x[:, 2] - x[:, 0], 0, None) * np.clip(x[:, 3] - x[:, 1], 0, None)  # noqa: E731
-    return inter / np.maximum(area(a)[:, None] + area(b)[None, :] - inter, 1e-9)
+    return np.clip(rb - lt, 0, None).prod(-1)
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of XYXY boxes [A, 4] x [B, 4] -> [A, B]."""
+    inter = _intersection(a, b)
+    return inter / np.maximum(_box_area(a)[:, None] + _box_area(b)[None, :] - inter, 1e-9)
 
 
 def suppress_by_negatives(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, num_classes: int,
@@ -122,12 +130,8 @@ def covered(boxes: np.ndarray, regions: np.ndarray, share: float = 0.5) -> np.nd
     two (a part of an object, the object itself, or a box around it) -> [D] bool."""
     if not len(boxes) or not len(regions):
         return np.zeros(len(boxes), dtype=bool)
-    lt = np.maximum(boxes[:, None, :2], regions[None, :, :2])
-    rb = np.minimum(boxes[:, None, 2:], regions[None, :, 2:])
-    inter = np.clip(rb - lt, 0, None).prod(-1)
-    area = lambda x: np.clip(x[:, 2] - x[:, 0], 0, None) * np.clip(x[:, 3] - x[:, 1], 0, None)  # noqa: E731
-    smaller = np.minimum(area(boxes)[:, None], area(regions)[None, :])
-    return (inter >= share * np.maximum(smaller, 1e-9)).any(1)
+    smaller = np.minimum(_box_area(boxes)[:, None], _box_area(regions)[None, :])
+    return (_intersection(boxes, regions) >= share * np.maximum(smaller, 1e-9)).any(1)
 
 
 def _logit(p: np.ndarray) -> np.ndarray:

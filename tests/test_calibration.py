@@ -13,6 +13,13 @@ from airdet.pretrained import DEMO_SET
 QUERIES = sorted((DEMO_SET / "queries").glob("*.jpg"))
 
 
+def demo_queries_by_class(det):
+    """The demo queries' ground truth, and the ids of the images that show one of ``det``'s classes."""
+    gt = json.loads((DEMO_SET / "queries" / "instances.json").read_text())
+    mine = {c["id"] for c in gt["categories"] if c["name"] in det.classes}
+    return gt, {a["image_id"] for a in gt["annotations"] if a["category_id"] in mine}
+
+
 @pytest.mark.slow
 def test_calibration_is_deterministic_stored_and_monotone_within_a_class(two, tmp_path):
     det = Detector(two.model, two.config)
@@ -54,9 +61,7 @@ def test_background_calibration_holds_each_class_to_the_same_false_alarms_on_obj
     det = Detector(two.model, two.config)
     det.replace_classes(two.class_entries())
     # frames holding none of the two classes: the demo queries that show neither (their ground truth says so)
-    gt = json.loads((DEMO_SET / "queries" / "instances.json").read_text())
-    mine = {c["id"] for c in gt["categories"] if c["name"] in det.classes}
-    busy = {a["image_id"] for a in gt["annotations"] if a["category_id"] in mine}
+    gt, busy = demo_queries_by_class(det)
     frames = [DEMO_SET / "queries" / im["file_name"] for im in gt["images"] if im["id"] not in busy][:6]
     assert len(frames) >= 4
     shifts = det.calibrate(background=frames, rate=0.5)
@@ -83,14 +88,12 @@ def test_frames_that_show_the_classes_calibrate_with_their_objects_left_out(two)
     det = Detector(two.model, two.config)
     det.replace_classes(two.class_entries())
     # frames of the place that do show the classes (the operator's own frames): their boxes are no false alarms
-    gt = json.loads((DEMO_SET / "queries" / "instances.json").read_text())
-    mine = {c["id"] for c in gt["categories"] if c["name"] in det.classes}
+    gt, busy = demo_queries_by_class(det)
     boxes: dict[int, list] = {}
     for a in gt["annotations"]:
         x, y, w, h = a["bbox"]
         boxes.setdefault(a["image_id"], []).append([x, y, x + w, y + h])
-    shown = [im for im in gt["images"] if any(a["image_id"] == im["id"] and a["category_id"] in mine
-                                              for a in gt["annotations"])][:4]
+    shown = [im for im in gt["images"] if im["id"] in busy][:4]
     assert len(shown) >= 2
     frames = [DEMO_SET / "queries" / im["file_name"] for im in shown]
     objects = [boxes[im["id"]] for im in shown]
