@@ -6,6 +6,8 @@ detect with the bank, and refuses a bank another model made.
 """
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +15,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from .class_bank import BankEntry, ClassBank, ClassBankError
+from .defaults import CALIBRATION_FRAMES
 from .images import atomic_write_bytes
 
 
@@ -88,6 +91,94 @@ def add_negatives_and_persist(det: Any, bank: str | Path | None, name: str | Non
 def remove_and_persist(det: Any, bank: str | Path | None, name: str) -> None:
     """``det.remove_class`` then ``persist_bank``, all or nothing (``change_and_persist``)."""
     change_and_persist(det, bank, lambda: det.remove_class(name))
+
+
+class ShotFrames:
+    """The frames shots were boxed on in this run, each with its boxes: frames of the place whose boxed objects are
+    left out, what ``calibrate(background=..., ignore=...)`` takes (the console's and the ROS node's calibrate).
+
+    A frame given again (the same pixels: the console uploads a frame once per box on it) gathers its boxes in one
+    entry. The newest ``max_frames`` are kept, in memory only, each shrunk to a short side of at most
+    ``short_side`` (the accurate profile's largest query scale; detection shrinks them further), so that 60 frames
+    of a 1080p camera hold 170 MB, not 370.
+    """
+
+    def __init__(self, max_frames: int = CALIBRATION_FRAMES, short_side: int = 720) -> None:
+        if max_frames < 1 or short_side < 1:
+            raise ValueError(f"max_frames and short_side must be at least 1, got {max_frames}, {short_side}")
+        self.max_frames, self.short_side = max_frames, short_side
+        self._frames: OrderedDict[bytes, tuple[np.ndarray, float, list[list[float]]]] = OrderedDict()
+
+    def record(self, images: list[np.ndarray], boxes: list[list[float]]) -> None:
+        """Keep each [H, W, 3] uint8 image with its XYXY box (pixels), one box per image (as ``add_class``)."""
+        for image, box in zip(images, boxes):
+            image = np.ascontiguousarray(image)
+            h = hashlib.blake2b(str(image.shape).encode(), digest_size=16)
+            h.update(image.data)
+            key = h.digest()
+            if key not in self._frames:
+                self._frames[key] = (*self._shrunk(image), [])
+            frame, scale, kept = self._frames[key]
+            box = [float(v) * scale for v in box]
+            if box not in kept:
+                kept.append(box)
+            self._frames.move_to_end(key)
+            while len(self._frames) > self.max_frames:
+                self._frames.popitem(last=False)
+
+    def _shrunk(self, image: np.ndarray) -> tuple[np.ndarray, float]:
+        """A copy of ``image`` (the caller may reuse its buffer) with a short side of at most ``short_side``."""
+        scale = min(1.0, self.short_side / min(image.shape[:2]))
+        if scale == 1.0:
+            return image.copy(), 1.0
+        size = (max(1, round(image.shape[1] * scale)), max(1, round(image.shape[0] * scale)))
+        return np.asarray(Image.fromarray(image).resize(size, Image.BILINEAR)), scale
+
+    def __len__(self) -> int:
+        return len(self._frames)
+
+    def frames(self) -> tuple[list[np.ndarray], list[list[list[float]]]]:
+        """(frames, each frame's boxes in its own pixels), oldest first."""
+        return [f for f, _, _ in self._frames.values()], [list(b) for _, _, b in self._frames.values()]
+
+
+def calibrate_and_persist(det: Any, bank: str | Path | None, shots: ShotFrames, background: list[np.ndarray],
+                          rate: float) -> tuple[dict[str, float | None], int]:
+    """Calibrate ``det``'s classes against the frames their shots were boxed on (their objects left out) and
+    ``background``, frames holding none of the classes; turn calibrated scores on; ``persist_bank``. All or nothing:
+    if the calibration or the save fails, the classes' calibrations, the frames the detector kept and its score
+    mode are put back as they were.
+
+    Returns:
+        (each class's shift, the number of frames calibrated on).
+
+    Raises:
+        ValueError: no class, no frame to calibrate on, a bad rate, or a detector without calibration.
+    """
+    if not hasattr(det, "calibrate"):
+        raise ValueError(f"{type(det).__name__} has no score calibration (a classical baseline)")
+    if not det.classes:
+        raise ValueError("no class registered: nothing to calibrate")
+    frames, ignore = shots.frames()
+    frames, ignore = frames + list(background), ignore + [[] for _ in background]
+    if not frames:
+        raise ValueError("nothing to calibrate on: box the classes' shots on frames in this run, or give frames "
+                         "that hold none of the classes (a saved bank: `airdet classes calibrate`)")
+    kept = (det.calibration_background, det.calibration_ignore, det.calibration_rate, det.calibrated_scores)
+    out: dict[str, float | None] = {}
+
+    def change() -> None:
+        out.update(det.calibrate(background=frames, rate=rate, ignore=ignore))
+        det.set_calibrated_scores(True)
+
+    before = det.bank_state()
+    try:
+        change_and_persist(det, bank, change)
+    except BaseException:
+        det.restore_bank_state(before)
+        det.calibration_background, det.calibration_ignore, det.calibration_rate, det.calibrated_scores = kept
+        raise
+    return out, len(frames)
 
 
 def parse_box(text: str) -> list[float]:
@@ -236,5 +327,5 @@ def contact_sheet(entries: list[BankEntry], out: str | Path, thumb: int = 128, t
     return Path(out)
 
 
-__all__ = ["load_bank_into", "persist_bank", "add_and_persist", "add_negatives_and_persist", "remove_and_persist", "change_and_persist", "BankSaveError", "parse_box", "add_from_coco", "bank_entries", "remove_from_bank",
+__all__ = ["load_bank_into", "persist_bank", "ShotFrames", "calibrate_and_persist", "add_and_persist", "add_negatives_and_persist", "remove_and_persist", "change_and_persist", "BankSaveError", "parse_box", "add_from_coco", "bank_entries", "remove_from_bank",
            "contact_sheet", "ClassBankError"]

@@ -38,6 +38,11 @@ NEGATIVE_SAME_PIXELS = 4.0  # or the same support crop: mean absolute difference
 # the false alarms per frame a class may raise at SCORE_THRESHOLD; 0.2 raised mean F1 at 0.3 most
 # (benchmarks/calibration_rules.py); 0.02 holds 20 classes under 0.5 boxes per object-free frame (docs/results.md).
 CALIBRATION_BACKGROUND_RATE = 0.2
+# Calibration against the frames the operator boxed the shots in, their objects left out (the console's and the ROS
+# node's calibrate, README's `airdet classes calibrate --from-coco`): 0.01 held the shipped model's 20 classes at 0.28
+# boxes >= 0.3 per object-free photo, 0.02 at 0.52 (docs/results.md); the frames kept for it, newest first.
+CALIBRATION_SHOT_FRAMES_RATE = 0.01
+CALIBRATION_FRAMES = 60
 
 # Named query-scale settings (ClassRegistry.set_profile, the CLI's --profile): the extra test short sides and the
 # largest box they may contribute (airdet.query_scales; 0: any). "fast" is one pass at the model's own scale (what

@@ -110,3 +110,26 @@ def test_frames_that_show_the_classes_calibrate_with_their_objects_left_out(two)
     with pytest.raises(ValueError, match="background"):
         det.calibrate(ignore=objects)
     assert det.calibrate() == left_out  # refused calls change nothing
+
+
+def test_shot_frames_gather_a_frames_boxes_keep_the_newest_and_shrink_large_frames():
+    from airdet.bank_tools import ShotFrames
+
+    rng = np.random.default_rng(0)
+    a, b, c = (rng.integers(0, 255, (120, 160, 3), dtype=np.uint8) for _ in range(3))
+    kept = ShotFrames(max_frames=2)
+    kept.record([a, a.copy()], [[1, 2, 30, 40], [5, 5, 50, 50]])  # the same pixels twice: one frame, two boxes
+    kept.record([a], [[1, 2, 30, 40]])  # a box given again is not doubled
+    assert len(kept) == 1 and kept.frames()[1] == [[[1, 2, 30, 40], [5, 5, 50, 50]]]
+    a[:] = 0  # the caller's buffer reused: the kept frame is a copy
+    assert kept.frames()[0][0].any()
+    kept.record([b, c], [[0, 0, 10, 10], [0, 0, 20, 20]])
+    frames, boxes = kept.frames()
+    assert len(kept) == 2 and boxes == [[[0, 0, 10, 10]], [[0, 0, 20, 20]]]  # the oldest went first
+    np.testing.assert_array_equal(frames[1], c)
+    big = ShotFrames(short_side=60)
+    big.record([rng.integers(0, 255, (120, 200, 3), dtype=np.uint8)], [[10, 20, 100, 110]])
+    (frame,), ((box,),) = big.frames()
+    assert frame.shape == (60, 100, 3) and box == [5, 10, 50, 55]  # the box follows the frame's scale
+    with pytest.raises(ValueError, match="at least 1"):
+        ShotFrames(max_frames=0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..defaults import CALIBRATION_BACKGROUND_RATE, MAX_SHOTS
+from ..defaults import CALIBRATION_BACKGROUND_RATE, CALIBRATION_FRAMES, MAX_SHOTS
 from .options import add_engine_options, add_model_options, add_onnx_dir, add_progress, open_model, positive_int
 
 
@@ -55,7 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--from-coco", help="a COCO JSON of frames of the place (e.g. the shots' own): their annotated "
                                        "objects left out, the rest is background")
     c.add_argument("--images", help="image folder of --from-coco (default: the JSON's folder)")
-    c.add_argument("--frames", type=positive_int, default=60, help="use at most this many frames, spread evenly")
+    c.add_argument("--frames", type=positive_int, default=CALIBRATION_FRAMES, help="use at most this many frames, spread evenly")
     c.add_argument("--rate", type=float, default=CALIBRATION_BACKGROUND_RATE,
                    help="false alarms per frame a class may raise at the default threshold (0.3)")
     add_model_options(c)

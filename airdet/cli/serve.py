@@ -25,6 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-loop", dest="loop", action="store_false", default=None,
                    help="play a folder, video or bag --source once (default: over and over)")
     add_score_threshold(p, "initial score threshold", old=("--score",))
+    p.add_argument("--calibrated-scores", action="store_true",
+                   help="report calibrated scores from the start (the bank's calibrations; the page's Calibrate "
+                        "makes new ones)")
     add_engine_options(p)
     p.set_defaults(func=run)
 
@@ -41,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     det = open_model(args)
     serve(det, args.bank, host=args.host, port=args.port, token_file=args.token_file, source=args.source,
           topic=args.topic, stride=args.stride, max_fps=args.max_fps, score_threshold=args.score_threshold,
-          loop=args.loop)
+          loop=args.loop, calibrated_scores=args.calibrated_scores)
     return 0
 
 

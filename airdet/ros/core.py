@@ -16,10 +16,11 @@ from typing import Any
 
 import numpy as np
 
-from ..defaults import SCORE_THRESHOLD
+from ..defaults import CALIBRATION_SHOT_FRAMES_RATE, SCORE_THRESHOLD
 from ..slot import FrameSlot
 from ..api import Detector
-from ..bank_tools import add_negatives_and_persist, add_and_persist, change_and_persist, remove_and_persist
+from ..bank_tools import (ShotFrames, add_negatives_and_persist, add_and_persist, calibrate_and_persist,
+                          change_and_persist, remove_and_persist)
 from ..images import load_image
 from ..structures import Detections
 from ..visualize import draw_detections
@@ -57,18 +58,24 @@ class DetectorNode:
         detector: the detector (its classes are loaded from ``bank`` when that file exists).
         bank: where the classes are saved after every change (None: not saved).
         score_threshold: reported detections score at least this.
+        calibrated_scores: report calibrated scores from the start (the bank's calibrations; a class without one
+            is calibrated from its shots); ``calibrate`` turns them on too.
     """
 
-    def __init__(self, detector: Detector, bank: str | Path | None = None, score_threshold: float = SCORE_THRESHOLD) -> None:
+    def __init__(self, detector: Detector, bank: str | Path | None = None, score_threshold: float = SCORE_THRESHOLD,
+                 calibrated_scores: bool = False) -> None:
         self.detector = detector
         self.bank = Path(bank) if bank else None
         self.score_threshold = score_threshold
         self.stats = Stats()
+        self.shot_frames = ShotFrames()  # the frames shots were boxed on, for calibrate
         self._slot: FrameSlot[tuple[np.ndarray, Any, str]] = FrameSlot()
         self._last_frame: np.ndarray | None = None
         self._model = threading.Lock()  # detect and add_class never run at once
         if self.bank and self.bank.exists():
             detector.load_classes(self.bank)
+        if calibrated_scores:
+            detector.set_calibrated_scores(True)
 
     def submit(self, image: np.ndarray, stamp: Any = None, frame_id: str = "") -> None:
         """A new frame (from the subscriber's thread): replaces, and counts as dropped, one not yet processed."""
@@ -99,6 +106,7 @@ class DetectorNode:
         images = self._shot_images(name, boxes, images)
         with self._model:
             add_and_persist(self.detector, self.bank, name, images, boxes, replace)
+            self.shot_frames.record(images, boxes)
         return self.detector.classes
 
     def add_shots(self, name: str, boxes: list[list[float]], images: list[Any] | None = None) -> int:
@@ -107,6 +115,7 @@ class DetectorNode:
         images = self._shot_images(name, boxes, images)
         with self._model:
             change_and_persist(self.detector, self.bank, lambda: self.detector.add_shots(name, images, boxes))
+            self.shot_frames.record(images, boxes)
         return next(e.shots for e in self.detector.class_entries() if e.name == name)
 
     def add_negatives(self, name: str | None, boxes: list[list[float]], images: list[Any] | None = None) -> int:
@@ -115,6 +124,20 @@ class DetectorNode:
         images = self._shot_images(name or "negatives", boxes, images)
         with self._model:
             return add_negatives_and_persist(self.detector, self.bank, name, images, boxes)
+
+    def calibrate(self, rate: float = CALIBRATION_SHOT_FRAMES_RATE, images: list[Any] | None = None,
+                  view: bool = False) -> tuple[dict[str, float | None], int]:
+        """Calibrate every class's scores (``Detector.calibrate``) against the frames shots were boxed on in this
+        run, their boxed objects left out, plus ``images`` (paths or arrays) and, with ``view``, the last received
+        frame: frames that hold none of the classes. Calibrated scores are on from then on; saved before returning
+        (all or nothing). Returns (each class's shift, the frames used)."""
+        extra = [load_image(im, what=f"calibration image {i}") for i, im in enumerate(images or [])]
+        if view:
+            if self._last_frame is None:
+                raise ValueError("no frame received yet: view=true calibrates on the last received frame")
+            extra.append(self._last_frame)
+        with self._model:
+            return calibrate_and_persist(self.detector, self.bank, self.shot_frames, extra, rate)
 
     def _shot_images(self, name: str, boxes: list[list[float]], images: list[Any] | None) -> list[np.ndarray]:
         """The decoded image of each box: ``images`` (paths or arrays), or the last received frame for every box."""

@@ -11,13 +11,19 @@ is needed), ``~image_annotated`` (sensor_msgs/Image rgb8), ``~diagnostics`` (std
   like the class but are not (null: background that guards every class); detections more like one of them than
   like their class are dropped from then on
 - ``~remove_class``: ``{"name": "helmet"}``
+- ``~calibrate``: ``{"rate": 0.01, "images": [paths] (optional), "view": false}`` (every field optional): each
+  class's scores calibrated against the frames its shots were boxed on in this run, their boxed objects left out,
+  plus ``images`` and (``view``) the last received frame as frames holding none of the classes; calibrated scores
+  are reported from then on (``rate``: false alarms per frame a class may raise at 0.3; the event lists each
+  class's shift)
 
 Each command's outcome goes to ``~events`` (JSON ``{"ok": true|false, "command", "name", "classes"|"error"}``).
 Parameters: ``~image_topic`` (default /camera/image_raw), ``~compressed`` (default: the topic ends in
 /compressed), ``~checkpoint`` (default: the shipped airdet_lite0), ``~bank``, ``~score_threshold`` (0.3),
 ``~device`` (cpu), ``~threads`` (0: torch's default), ``~engine`` (torch | torch-compile | onnxruntime),
 ``~onnx_dir`` (the onnxruntime engine's graphs; default: exported once into ~/.cache/airdet/onnx/), ``~profile``
-(fast | accurate: query scales, ``Detector.set_profile``; default: the model's config).
+(fast | accurate: query scales, ``Detector.set_profile``; default: the model's config), ``~calibrated_scores``
+(false: report the bank's calibrated scores from the start).
 """
 from __future__ import annotations
 
@@ -29,7 +35,7 @@ import rospy
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import String
 
-from ..defaults import SCORE_THRESHOLD
+from ..defaults import CALIBRATION_SHOT_FRAMES_RATE, SCORE_THRESHOLD
 from ..sinks.ros_messages import DETECTION_ARRAY, typestore
 from ..sources.rosbag import COMPRESSED, IMAGE, decode_image
 from .core import DetectorNode, Processed
@@ -83,7 +89,8 @@ def main() -> None:
                         rospy.get_param("~engine", "torch"), rospy.get_param("~onnx_dir", "") or None)
     if rospy.get_param("~profile", ""):
         det.set_profile(rospy.get_param("~profile"))
-    core = DetectorNode(det, rospy.get_param("~bank", "") or None, float(rospy.get_param("~score_threshold", SCORE_THRESHOLD)))
+    core = DetectorNode(det, rospy.get_param("~bank", "") or None, float(rospy.get_param("~score_threshold", SCORE_THRESHOLD)),
+                        bool(rospy.get_param("~calibrated_scores", False)))
     msg_classes = detection_message_classes()
     pub_det = rospy.Publisher("~detections", msg_classes["vision_msgs/Detection2DArray"], queue_size=5)
     pub_img = rospy.Publisher("~image_annotated", Image, queue_size=1)
@@ -100,6 +107,25 @@ def main() -> None:
             rospy.logwarn_throttle(5, f"airdet: skipped a frame: {e}")
             return
         core.submit(rgb, msg.header.stamp, msg.header.frame_id)
+
+    def calibrate(msg: String) -> None:
+        try:
+            req = json.loads(msg.data or "{}")
+            if not isinstance(req, dict) or set(req) - {"rate", "images", "view"}:
+                raise ValueError('expected JSON {"rate": 0.01, "images": [paths], "view": false} (each optional)')
+            images = req.get("images")
+            if images is not None and not (isinstance(images, list) and all(isinstance(p, str) for p in images)):
+                raise ValueError('"images": a list of image paths')
+            rate = req.get("rate", CALIBRATION_SHOT_FRAMES_RATE)
+            if isinstance(rate, bool) or not isinstance(rate, (int, float)):
+                raise ValueError(f'"rate": a number of false alarms per frame, got {rate!r}')
+            shifts, frames = core.calibrate(float(rate), images, bool(req.get("view", False)))
+            event = {"ok": True, "command": "calibrate", "frames": frames, "shifts": shifts,
+                     "classes": core.classes()}
+        except (ValueError, TypeError, OSError) as e:
+            event = {"ok": False, "command": "calibrate", "error": str(e)}
+            rospy.logwarn(f"airdet: calibrate refused: {event['error']}")
+        pub_events.publish(String(json.dumps(event)))
 
     def command(kind: str):
         def handle(msg: String) -> None:
@@ -132,6 +158,7 @@ def main() -> None:
     rospy.Subscriber("~add_shots", String, command("add_shots"), queue_size=10)
     rospy.Subscriber("~add_negatives", String, command("add_negatives"), queue_size=10)
     rospy.Subscriber("~remove_class", String, command("remove_class"), queue_size=10)
+    rospy.Subscriber("~calibrate", String, calibrate, queue_size=2)
     rospy.Timer(rospy.Duration(1.0), lambda _: pub_diag.publish(String(json.dumps(core.diagnostics()))))
     rospy.loginfo(f"airdet: {len(core.classes())} classes, listening on {topic}")
     stop = threading.Event()

@@ -18,6 +18,7 @@ from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 
 from ..bank_tools import BankSaveError, contact_sheet
 from ..class_bank import ClassBankError
+from ..defaults import CALIBRATION_SHOT_FRAMES_RATE
 from ..structures import check_score_threshold
 from .auth import host_name, token_matches
 from .state import Console, UploadError, decode_upload, detections_json
@@ -278,20 +279,46 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
         return Response(data, media_type="application/octet-stream",
                         headers={"Content-Disposition": "attachment; filename=site.classes"})
 
+    @app.post("/calibrate", dependencies=[Depends(check_write)])
+    async def calibrate(request: Request) -> dict:
+        """JSON ``{"rate": 0.01, "view": false}`` (both optional): calibrate every class's scores against the frames
+        its shots were boxed on in this run, their boxed objects left out, and (``view``) the stream's last frame as
+        one holding none of the classes; calibrated scores are reported from then on. ``rate``: false alarms per
+        frame a class may raise at 0.3."""
+        body = bounded_json(await read_body(request) or b"{}", "POST /calibrate (a JSON object, e.g. "
+                            "{\"rate\": 0.01})", max_depth=2)
+        if not isinstance(body, dict) or set(body) - {"rate", "view"}:
+            raise ValueError("POST /calibrate accepts only {\"rate\": number, \"view\": bool}")
+        rate, view = body.get("rate", CALIBRATION_SHOT_FRAMES_RATE), body.get("view", False)
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 < rate <= 100:
+            raise ValueError(f"rate: false alarms per frame, a number in (0, 100], got {rate!r}")
+        if not isinstance(view, bool):
+            raise ValueError(f"view: true or false, got {view!r}")
+        shifts, frames = await run(console.calibrate, float(rate), view)
+        return {"frames": frames, "shifts": shifts, "calibrated_scores": console.calibrated_scores}
+
     @app.put("/settings", dependencies=[Depends(check_write)])
     async def settings(request: Request) -> dict:
-        """JSON ``{"score_threshold": t}``: the default threshold of /detect and of the stream."""
+        """JSON ``{"score_threshold": t, "calibrated_scores": bool}`` (either): the default threshold of /detect
+        and of the stream; calibrated or raw scores (turning them on calibrates a class without a calibration from
+        its shots)."""
         body = bounded_json(await read_body(request) or b"{}", "PUT /settings (a JSON object, e.g. "
                             "{\"score_threshold\": 0.3})", max_depth=2)
-        if not isinstance(body, dict) or set(body) - {"score_threshold"}:
-            raise ValueError("PUT /settings accepts only {\"score_threshold\": number}")
-        if "score_threshold" in body:
-            console.score_threshold = threshold(str(body["score_threshold"]))
-        return {"score_threshold": console.score_threshold}
+        if not isinstance(body, dict) or set(body) - {"score_threshold", "calibrated_scores"}:
+            raise ValueError("PUT /settings accepts only {\"score_threshold\": number, \"calibrated_scores\": bool}")
+        on = body.get("calibrated_scores")
+        if on is not None and not isinstance(on, bool):
+            raise ValueError(f"calibrated_scores: true or false, got {on!r}")
+        t = threshold(str(body["score_threshold"])) if "score_threshold" in body else None
+        if on is not None:
+            await run(console.set_calibrated_scores, on)
+        if t is not None:
+            console.score_threshold = t
+        return await get_settings()
 
     @app.get("/settings", dependencies=[Depends(check_read)])
     async def get_settings() -> dict:
-        return {"score_threshold": console.score_threshold}
+        return {"score_threshold": console.score_threshold, "calibrated_scores": console.calibrated_scores}
 
     @app.post("/frames", status_code=202, dependencies=[Depends(check_write)])
     async def post_frame(request: Request) -> dict:

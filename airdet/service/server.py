@@ -58,13 +58,15 @@ def feed(console: Console, spec: str, stride: int = 1, topic: str | None = None,
 
 def serve(detector, bank: str | None, host: str = "127.0.0.1", port: int = 8000, token_file: str | None = None,
           source: str | None = None, topic: str | None = None, stride: int = 1, max_fps: float | None = None,
-          score_threshold: float = SCORE_THRESHOLD, loop: bool | None = None) -> None:
+          score_threshold: float = SCORE_THRESHOLD, loop: bool | None = None, calibrated_scores: bool = False) -> None:
     import uvicorn
 
     token_path = Path(token_file) if token_file else Path.home() / ".config" / "airdet" / "console.token"
     token, created = load_or_create_token(token_path)
     loopback = is_loopback(host)
     console = Console(detector, bank, score_threshold=score_threshold)
+    if calibrated_scores:
+        console.set_calibrated_scores(True)
     app = create_app(console, ServiceConfig(token=token, auth_reads=not loopback,
                                             allowed_hosts=frozenset(allowed_host_names(host)) if loopback else None))
     if created:

@@ -12,10 +12,11 @@ from typing import Any, Callable
 import numpy as np
 from PIL import Image
 
-from ..defaults import SCORE_THRESHOLD
+from ..defaults import CALIBRATION_SHOT_FRAMES_RATE, SCORE_THRESHOLD
 from ..slot import FrameSlot
 from ..api import Detector
-from ..bank_tools import add_and_persist, add_negatives_and_persist, change_and_persist, remove_and_persist
+from ..bank_tools import (ShotFrames, add_and_persist, add_negatives_and_persist, calibrate_and_persist,
+                          change_and_persist, remove_and_persist)
 from ..images import load_image
 from ..visualize import draw_detections
 
@@ -92,6 +93,8 @@ class Console:
         self.frames_failed = 0
         self.last_error: str | None = None
         self.latest: dict[str, Any] = {"seq": 0, "jpeg": None, "raw_jpeg": None, "detections": [], "ms": 0.0}
+        self.latest_image: np.ndarray | None = None  # the stream's last processed frame, for calibrate(view=True)
+        self.shot_frames = ShotFrames()  # the frames shots were boxed on, for calibrate
         self._stop = threading.Event()
         self._stream_thread = threading.Thread(target=self._stream_loop, name="airdet-stream", daemon=True)
         if self.bank_path and self.bank_path.exists():
@@ -115,17 +118,50 @@ class Console:
     def add_class(self, name: str, images: list[np.ndarray], boxes: list[list[float]], replace: bool = False) -> None:
         """Register and persist; on a failed save the class is taken out again (memory and disk agree)."""
         add_and_persist(self.detector, self.bank_path, name, images, boxes, replace)
+        self.shot_frames.record(images, boxes)
 
     def add_shots(self, name: str, images: list[np.ndarray], boxes: list[list[float]]) -> int:
         """More shots for a registered class (a detection the operator marked right), persisted all or nothing;
         returns the class's shot count."""
         change_and_persist(self.detector, self.bank_path, lambda: self.detector.add_shots(name, images, boxes))
+        self.shot_frames.record(images, boxes)
         return next(e.shots for e in self.detector.class_entries() if e.name == name)
 
     def add_negatives(self, name: str, images: list[np.ndarray], boxes: list[list[float]]) -> int:
         """Negatives for a registered class (a detection the operator marked wrong), persisted all or nothing;
         returns the class's negative count."""
         return add_negatives_and_persist(self.detector, self.bank_path, name, images, boxes)
+
+    def calibrate(self, rate: float = CALIBRATION_SHOT_FRAMES_RATE, view: bool = False
+                  ) -> tuple[dict[str, float | None], int]:
+        """Calibrate every class's scores against the frames shots were boxed on in this run (their boxed objects
+        left out) and, with ``view``, the stream's last frame as one holding none of the classes; calibrated scores
+        on from then on, persisted all or nothing. Returns (each class's shift, the frames used)."""
+        extra = []
+        if view:
+            with self.lock:
+                frame = self.latest_image
+            if frame is None:
+                raise ValueError("view: the stream has no frame yet (POST /frames or start with --source)")
+            extra.append(frame)
+        return calibrate_and_persist(self.detector, self.bank_path, self.shot_frames, extra, rate)
+
+    def set_calibrated_scores(self, on: bool) -> None:
+        """Report calibrated scores (a class without a calibration is calibrated from its shots) or raw ones."""
+        if on and not hasattr(self.detector, "set_calibrated_scores"):
+            raise ValueError(f"{type(self.detector).__name__} has no score calibration (a classical baseline)")
+        if not hasattr(self.detector, "set_calibrated_scores"):
+            return
+        was = self.detector.calibrated_scores
+        try:  # turning them on may calibrate classes from their shots: a change of the bank, persisted
+            change_and_persist(self.detector, self.bank_path, lambda: self.detector.set_calibrated_scores(on))
+        except BaseException:
+            self.detector.calibrated_scores = was
+            raise
+
+    @property
+    def calibrated_scores(self) -> bool:
+        return bool(getattr(self.detector, "calibrated_scores", False))
 
     def remove_class(self, name: str) -> None:
         """Unregister and persist, all or nothing (a failed save puts the class back)."""
@@ -174,6 +210,7 @@ class Console:
             self.frames_done += 1
             self.latest = {"seq": seq, "jpeg": jpeg, "raw_jpeg": raw,
                            "detections": [] if dets is None else detections_json(dets), "ms": round(ms, 1)}
+            self.latest_image = image
 
     def metrics(self) -> dict[str, Any]:
         with self.lock:

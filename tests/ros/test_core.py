@@ -96,3 +96,50 @@ def test_add_negatives_on_the_last_frame_is_saved(ckpt, tmp_path):
     with pytest.raises(KeyError, match="no class named 'ring'"):
         node.add_negatives("ring", [[10, 10, 60, 60]])
     assert bank.read_bytes() == before
+
+
+def test_calibrate_on_the_frames_shots_were_boxed_on_is_saved_and_holds_each_class_to_its_rate(ckpt, tmp_path,
+                                                                                                  monkeypatch):
+    from airdet import bank_tools
+    from airdet.registry import covered
+
+    bank = tmp_path / "node.classes"
+    node = DetectorNode(Detector.from_checkpoint(ckpt), bank, score_threshold=0.3)
+    with pytest.raises(ValueError, match="no class registered"):
+        node.calibrate()
+    frames = scene_frames(3, seed=4)
+    node.submit(frames[0])
+    node.add_class("star", [[10, 10, 60, 60], [20, 20, 90, 90]])  # two shots on one frame: one frame to calibrate on
+    node.submit(frames[1])
+    node.add_shots("star", [[30, 30, 80, 80]])
+    assert len(node.shot_frames) == 2
+    before = bank.read_bytes()
+    with pytest.raises(ValueError, match="rate"):
+        node.calibrate(rate=0)
+
+    def full(*_):
+        raise bank_tools.BankSaveError("could not save the class bank: disk full")
+
+    monkeypatch.setattr(bank_tools, "persist_bank", full)
+    with pytest.raises(bank_tools.BankSaveError):
+        node.calibrate(rate=0.5)
+    monkeypatch.undo()
+    # refused or failed: the file, the class's calibration, the kept frames and the score mode as they were
+    det = node.detector
+    assert bank.read_bytes() == before and not det.calibrated_scores and det.calibration_background is None
+    assert det.class_entries()[0].calibration is None
+
+    node.submit(frames[2])  # the view: a frame holding none of the classes, all of it background
+    shifts, used = node.calibrate(rate=0.5, view=True)
+    assert used == 3 and set(shifts) == {"star"} and det.calibrated_scores
+    # the promise: at 0.5 false alarms per frame on 3 frames, at most ceil(1.5) = 2 boxes >= 0.3 outside the boxed
+    # objects (one more for a tie)
+    ignored = [np.array([[10, 10, 60, 60], [20, 20, 90, 90]]), np.array([[30, 30, 80, 80]]), np.zeros((0, 4))]
+    alarms = sum(int((~covered(det.detect(f, score_threshold=0.3).boxes_xyxy.astype(np.float64), r)).sum())
+                 for f, r in zip(frames, ignored))
+    assert alarms <= 3
+    again = DetectorNode(Detector.from_checkpoint(ckpt), bank, calibrated_scores=True)  # a restart keeps them
+    assert again.detector.calibrated_scores
+    assert again.detector.class_entries()[0].calibration == pytest.approx(shifts["star"])
+    with pytest.raises(ValueError, match="nothing to calibrate on"):
+        again.calibrate()  # no shot boxed in this run, no frame given

@@ -1,6 +1,6 @@
 """The console page in a real browser (Debian's Chromium driven by Playwright): box an object on a paused frame,
 name it, submit, see a detection of that class on a later frame, pause on it and mark the detection right (a
-second shot). Writes docs/img/console.png when asked (AIRDET_CONSOLE_SCREENSHOT=path): the paused frame with its
+second shot), mark a look-alike wrong, and calibrate on the boxed frames. Writes docs/img/console.png when asked (AIRDET_CONSOLE_SCREENSHOT=path): the paused frame with its
 detections and their buttons."""
 from __future__ import annotations
 
@@ -114,9 +114,15 @@ def test_box_a_class_in_the_browser_and_see_it_detected(tmp_path):
                                    ".textContent.includes('1 negative')", timeout=60_000)
             shot = os.environ.get("AIRDET_CONSOLE_SCREENSHOT_WRONG")
             page.screenshot(path=shot or str(tmp_path / "console_wrong.png"))
+            # calibrate on the two frames the shots were boxed on (00000, 00003), their antennas left out
+            page.click("#calibrate")
+            page.wait_for_function("document.getElementById('message').textContent.startsWith('calibrated on 2 "
+                                   "frames')", timeout=120_000)
+            assert page.is_checked("#calibrated")
             browser.close()
         assert httpx.get(base + "/classes", timeout=10).json()["classes"] == [{"name": "satellite antenna",
                                                                                "shots": 2, "negatives": 1}]
+        assert httpx.get(base + "/settings", timeout=10).json()["calibrated_scores"] is True
         latest = httpx.get(base + "/stream/latest", timeout=10).json()  # (the stream's last frame, not the pause)
         assert any(d["name"] == "satellite antenna" for d in latest["detections"]), json.dumps(latest)
     finally:

@@ -348,3 +348,31 @@ def test_a_detection_marked_right_becomes_a_shot_and_survives_a_restart(service,
         r = client.post(f"/classes/{name}/shots", data={"boxes": json.dumps(boxes)}, files=files, headers=AUTH)
         assert r.status_code == code and message in r.json()["detail"], r.text
     assert bank.read_bytes() == before
+
+
+def test_calibrate_on_the_boxed_frames_and_switch_calibrated_scores(service, model):
+    client, console, bank = service
+    r = client.post("/calibrate", content=b"{}", headers=AUTH)
+    assert r.status_code == 422 and "no class registered" in r.json()["detail"]
+    assert add(client).status_code == 201
+    assert client.get("/settings", headers=AUTH).json() == {"score_threshold": 0.3, "calibrated_scores": False}
+    for body in (b'{"rate": 0}', b'{"rate": "high"}', b'{"view": "yes"}', b'{"frames": 3}', b"[1]"):
+        r = client.post("/calibrate", content=body, headers=AUTH)
+        assert r.status_code == 422, body
+    r = client.post("/calibrate", content=b'{"view": true}', headers=AUTH)
+    assert r.status_code == 422 and "no frame yet" in r.json()["detail"]
+    assert client.post("/calibrate", content=b"{}").status_code == 401
+    before = bank.read_bytes()
+    r = client.post("/calibrate", content=b'{"rate": 0.5}', headers=AUTH)
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert out["frames"] == 2 and set(out["shifts"]) == {"star"} and out["calibrated_scores"]
+    assert bank.read_bytes() != before  # the calibration is in the saved bank
+    again = Detector.from_checkpoint(model)
+    again.load_classes(bank)
+    assert again.class_entries()[0].calibration == pytest.approx(out["shifts"]["star"])
+    r = client.put("/settings", content=b'{"calibrated_scores": false}', headers=AUTH)
+    assert r.json() == {"score_threshold": 0.3, "calibrated_scores": False} and not console.detector.calibrated_scores
+    assert client.put("/settings", content=b'{"calibrated_scores": 1}', headers=AUTH).status_code == 422
+    r = client.put("/settings", content=b'{"calibrated_scores": true, "score_threshold": 0.4}', headers=AUTH)
+    assert r.json() == {"score_threshold": 0.4, "calibrated_scores": True}

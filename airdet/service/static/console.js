@@ -182,6 +182,20 @@ $("threshold").onchange = async (e) => {
   catch (err) { message(err.message); }
 };
 
+$("calibrate").onclick = async () => {
+  try {
+    const r = await call("POST", "calibrate", JSON.stringify({ view: $("calibrate-view").checked }));
+    const shifts = Object.values(r.shifts), stricter = shifts.filter((v) => v > 0).length;
+    message(`calibrated on ${r.frames} frame${r.frames === 1 ? "" : "s"}: ${stricter} of ${shifts.length} ` +
+      `class${shifts.length === 1 ? "" : "es"} made stricter`);
+    $("calibrated").checked = r.calibrated_scores;
+  } catch (e) { message(e.message); }
+};
+$("calibrated").onchange = async (e) => {
+  try { e.target.checked = (await call("PUT", "settings", JSON.stringify({ calibrated_scores: e.target.checked }))).calibrated_scores; }
+  catch (err) { message(err.message); e.target.checked = !e.target.checked; }
+};
+
 async function pollMetrics() {
   try {
     const m = await call("GET", "metrics");
@@ -194,6 +208,7 @@ async function pollMetrics() {
   try {
     const s = await call("GET", "settings");
     $("threshold").value = s.score_threshold; $("threshold-value").textContent = s.score_threshold.toFixed(2);
+    $("calibrated").checked = s.calibrated_scores;
     await refreshClasses();
   } catch (e) { message(e.message); }
   connect();
