@@ -111,12 +111,21 @@ def test_node_detects_a_class_added_at_run_time_and_keeps_it_across_a_restart(ma
         bad = rospy.Publisher("/airdet/remove_class", String, queue_size=1, latch=True)
         bad.publish(String(json.dumps({"name": "ring"})))
         assert wait(lambda: any(not e["ok"] for e in got["events"]), publish=False)
+        # calibrate on the frame the shot was boxed on and the last one received: shifts saved, scores calibrated
+        cal = rospy.Publisher("/airdet/calibrate", String, queue_size=1, latch=True)
+        cal.publish(String(json.dumps({"rate": "high"})))
+        assert wait(lambda: any(e["command"] == "calibrate" and not e["ok"] for e in got["events"]), publish=False)
+        cal.publish(String(json.dumps({"rate": 0.5, "view": True})))
+        assert wait(lambda: any(e["command"] == "calibrate" and e["ok"] for e in got["events"]), publish=False)
+        done = next(e for e in got["events"] if e["command"] == "calibrate" and e["ok"])
+        assert done["frames"] == 2 and set(done["shifts"]) == {"star"}
     finally:
         node.send_signal(signal.SIGKILL)
         node.wait()
     # latched commands would reach the next node too (and remove a class there): take them back first
     add.unregister()
     bad.unregister()
+    cal.unregister()
     got["classes"].clear()
     node = start_node(master, ckpt, bank)  # killed and restarted: the class is still there
     try:
