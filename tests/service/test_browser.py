@@ -92,7 +92,7 @@ def test_box_a_class_in_the_browser_and_see_it_detected(tmp_path):
             button.click()
             page.wait_for_function("document.getElementById('message').textContent.includes('2 shots')",
                                    timeout=60_000)
-            # a frame without an antenna where the model sees one (00001: a look-alike at 0.99 with one shot):
+            # a frame without an antenna where the model sees one (00001: the sticker on the cat's eye):
             # mark it wrong, and it becomes a negative of the class
             page.click("#resume")
             seen = httpx.get(base + "/stream/latest", timeout=10).json()["seq"]
