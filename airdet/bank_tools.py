@@ -164,21 +164,39 @@ def calibrate_and_persist(det: Any, bank: str | Path | None, shots: ShotFrames, 
     if not frames:
         raise ValueError("nothing to calibrate on: box the classes' shots on frames in this run, or give frames "
                          "that hold none of the classes (a saved bank: `airdet classes calibrate`)")
-    kept = (det.calibration_background, det.calibration_ignore, det.calibration_rate, det.calibrated_scores)
     out: dict[str, float | None] = {}
 
     def change() -> None:
         out.update(det.calibrate(background=frames, rate=rate, ignore=ignore))
         det.set_calibrated_scores(True)
 
+    _change_calibration_and_persist(det, bank, change)
+    return out, len(frames)
+
+
+def set_calibrated_scores_and_persist(det: Any, bank: str | Path | None, on: bool) -> None:
+    """``det.set_calibrated_scores(on)`` (turning them on calibrates a class without a calibration from its shots:
+    a change of the bank), then ``persist_bank``; all or nothing, as ``calibrate_and_persist``."""
+    if not hasattr(det, "set_calibrated_scores"):
+        if on:
+            raise ValueError(f"{type(det).__name__} has no score calibration (a classical baseline)")
+        return
+    _change_calibration_and_persist(det, bank, lambda: det.set_calibrated_scores(on))
+
+
+def _change_calibration_and_persist(det: Any, bank: str | Path | None, change) -> None:
+    """``change()``, then ``persist_bank``, as ``change_and_persist`` but also undone when ``change`` itself fails:
+    the classes (their calibrations), the frames the detector kept for calibration and its score mode are put back
+    as they were."""
+    kept = (det.calibration_background, det.calibration_ignore, det.calibration_rate, det.calibrated_scores)
     before = det.bank_state()
     try:
-        change_and_persist(det, bank, change)
+        change()
+        persist_bank(det, bank)
     except BaseException:
         det.restore_bank_state(before)
         det.calibration_background, det.calibration_ignore, det.calibration_rate, det.calibrated_scores = kept
         raise
-    return out, len(frames)
 
 
 def parse_box(text: str) -> list[float]:
@@ -327,5 +345,5 @@ def contact_sheet(entries: list[BankEntry], out: str | Path, thumb: int = 128, t
     return Path(out)
 
 
-__all__ = ["load_bank_into", "persist_bank", "ShotFrames", "calibrate_and_persist", "add_and_persist", "add_negatives_and_persist", "remove_and_persist", "change_and_persist", "BankSaveError", "parse_box", "add_from_coco", "bank_entries", "remove_from_bank",
+__all__ = ["load_bank_into", "persist_bank", "ShotFrames", "calibrate_and_persist", "set_calibrated_scores_and_persist", "add_and_persist", "add_negatives_and_persist", "remove_and_persist", "change_and_persist", "BankSaveError", "parse_box", "add_from_coco", "bank_entries", "remove_from_bank",
            "contact_sheet", "ClassBankError"]

@@ -20,7 +20,7 @@ from ..defaults import CALIBRATION_SHOT_FRAMES_RATE, SCORE_THRESHOLD
 from ..slot import FrameSlot
 from ..api import Detector
 from ..bank_tools import (ShotFrames, add_negatives_and_persist, add_and_persist, calibrate_and_persist,
-                          change_and_persist, remove_and_persist)
+                          change_and_persist, remove_and_persist, set_calibrated_scores_and_persist)
 from ..images import load_image
 from ..structures import Detections
 from ..visualize import draw_detections
@@ -75,7 +75,7 @@ class DetectorNode:
         if self.bank and self.bank.exists():
             detector.load_classes(self.bank)
         if calibrated_scores:
-            detector.set_calibrated_scores(True)
+            set_calibrated_scores_and_persist(detector, self.bank, True)
 
     def submit(self, image: np.ndarray, stamp: Any = None, frame_id: str = "") -> None:
         """A new frame (from the subscriber's thread): replaces, and counts as dropped, one not yet processed."""

@@ -16,7 +16,7 @@ from ..defaults import CALIBRATION_SHOT_FRAMES_RATE, SCORE_THRESHOLD
 from ..slot import FrameSlot
 from ..api import Detector
 from ..bank_tools import (ShotFrames, add_and_persist, add_negatives_and_persist, calibrate_and_persist,
-                          change_and_persist, remove_and_persist)
+                          change_and_persist, remove_and_persist, set_calibrated_scores_and_persist)
 from ..images import load_image
 from ..visualize import draw_detections
 
@@ -147,17 +147,9 @@ class Console:
         return calibrate_and_persist(self.detector, self.bank_path, self.shot_frames, extra, rate)
 
     def set_calibrated_scores(self, on: bool) -> None:
-        """Report calibrated scores (a class without a calibration is calibrated from its shots) or raw ones."""
-        if on and not hasattr(self.detector, "set_calibrated_scores"):
-            raise ValueError(f"{type(self.detector).__name__} has no score calibration (a classical baseline)")
-        if not hasattr(self.detector, "set_calibrated_scores"):
-            return
-        was = self.detector.calibrated_scores
-        try:  # turning them on may calibrate classes from their shots: a change of the bank, persisted
-            change_and_persist(self.detector, self.bank_path, lambda: self.detector.set_calibrated_scores(on))
-        except BaseException:
-            self.detector.calibrated_scores = was
-            raise
+        """Report calibrated scores (a class without a calibration is calibrated from its shots) or raw ones;
+        persisted all or nothing."""
+        set_calibrated_scores_and_persist(self.detector, self.bank_path, on)
 
     @property
     def calibrated_scores(self) -> bool:
