@@ -10,14 +10,15 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 from .version import __version__
-__all__ = ["Detector", "OnnxDetector", "Detections", "ClassPrototypes", "build_model", "__version__"]
+__all__ = ["load", "Detector", "OnnxDetector", "Detections", "ClassPrototypes", "build_model", "__version__"]
 
-_LAZY = {"Detector": ".api", "Detections": ".structures", "ClassPrototypes": ".structures", "build_model": ".build",
+_LAZY = {"load": ".opening", "Detector": ".api", "Detections": ".structures", "ClassPrototypes": ".structures", "build_model": ".build",
          "OnnxDetector": ".runtime.onnx_detector"}
 
 if TYPE_CHECKING:
     from .api import Detector
     from .build import build_model
+    from .opening import load
     from .runtime.onnx_detector import OnnxDetector
     from .structures import ClassPrototypes, Detections
 

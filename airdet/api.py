@@ -11,13 +11,11 @@ from torch import Tensor
 
 from .build import build_model, query_scales_of
 from .checkpoint import load_checkpoint, model_fingerprint, save_checkpoint
-from .class_bank import ClassBank
+from .classes import ClassRegistry, read_header
 from .config import AirDetConfig, load_config
 from .defaults import SCORE_THRESHOLD
-from .images import ImageLike, load_image
 from .model.airdet import AirDet
 from .model.transform import to_unit_float
-from .registry import ClassRegistry
 from .runtime.engine import ENGINES, Engine, open_engine
 from .structures import ClassPrototypes, Detections, check_score_threshold
 
@@ -139,13 +137,10 @@ class Detector(ClassRegistry):
     def _encode(self, crops: np.ndarray, crop_boxes: np.ndarray) -> tuple[ClassPrototypes, np.ndarray]:
         """Support crops [K, S, S, 3] uint8 and boxes [K, 4] -> (the class's prototype, each shot's res4 RPN kernel
         [K, C4]). An engine may run the support backbone itself (the same network, faster)."""
-        m = self.model
         x = to_unit_float(torch.from_numpy(np.ascontiguousarray(crops)).permute(0, 3, 1, 2)[None], self.device)
         b = torch.from_numpy(np.asarray(crop_boxes, np.float32))[None].to(self.device)
-        feats = (self._engine.support_backbone or m.backbone)(m.transform.normalize(x.flatten(0, 1)))
-        kernels = m.support_kernels(feats, b)
-        return (m.encode_support_features(kernels, feats["res4"], b).detach(),
-                kernels["res4"][0].detach().cpu().numpy())
+        prototype, shots = self.model.encode_shots(x, b, self._engine.support_backbone)
+        return prototype.detach(), shots[0].detach().cpu().numpy()
 
     @torch.no_grad()
     def prototype_layout(self) -> dict[str, tuple[int, ...]]:
@@ -162,33 +157,15 @@ class Detector(ClassRegistry):
 
     def _bank_fingerprint(self, path: str | Path) -> str:
         try:
-            theirs = ClassBank.read_metadata(path).get("model_fingerprint")
+            theirs = read_header(path).get("model_fingerprint")
         except (OSError, ValueError):
             return self.fingerprint  # ClassBank.read names the problem
         if theirs != self.fingerprint and theirs == model_fingerprint(self.model, legacy=True):
             return theirs  # a bank written before the fingerprint summed in float64
         return self.fingerprint
 
-    def detect(self, image: ImageLike, score_threshold: float = SCORE_THRESHOLD) -> Detections:
-        """Detect every registered class in one image.
-
-        Args:
-            image: path, PIL image or HWC array (converted like supports).
-            score_threshold: keep detections scoring at least this, in [0, 1] (0 keeps every detection the
-                model makes, up to ``model.head.detections_per_image``).
-
-        Returns:
-            Detections with boxes XYXY in the image's pixels, sorted by score.
-        """
-        return self.detect_batch([image], score_threshold)[0]
-
-    def detect_batch(self, images: Sequence[ImageLike], score_threshold: float = SCORE_THRESHOLD) -> list[Detections]:
-        """``detect`` for several images at once (an empty list gives an empty list)."""
-        if images is None or isinstance(images, (str, bytes)) or not isinstance(images, Sequence):
-            raise ValueError(f"images: expected a list of images, got {type(images).__name__}")
-        tensors = [torch.from_numpy(load_image(im, what=f"query image {i}")).permute(2, 0, 1)
-                   for i, im in enumerate(images)]
-        return self.detect_torch([to_unit_float(t, self.device) for t in tensors], score_threshold)
+    def _prepare(self, image: np.ndarray) -> Tensor:
+        return to_unit_float(torch.from_numpy(image).permute(2, 0, 1), self.device)
 
     @torch.no_grad()
     def detect_torch(self, images: Tensor | list[Tensor], score_threshold: float = SCORE_THRESHOLD) -> list[Detections]:
@@ -207,13 +184,7 @@ class Detector(ClassRegistry):
         """
         check_score_threshold(score_threshold)
         images = _check_image_tensors(images)
-        dset = self._detection_set()
-        if not images:
-            return []
-        images = [im.to(self.device) for im in images]
-        # the classes, then their negatives as pseudo-classes (``ClassRegistry.add_negatives``)
-        return [self._detections(dset, b, s, lb, float(score_threshold))
-                for b, s, lb in self._run_set(images, dset, float(score_threshold))]
+        return self._detect_prepared([im.to(self.device) for im in images], float(score_threshold))
 
     @torch.no_grad()
     def _run_at(self, images: list[np.ndarray] | list[Tensor], prototypes: ClassPrototypes, score_threshold: float,

@@ -6,6 +6,7 @@ live here too, so that everything a preset name means is in one file.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import zlib
 from collections.abc import Iterator
 from pathlib import Path
@@ -24,7 +25,6 @@ from .model.roi_heads import RelationROIHeads
 from .model.roi_pyramid import ROIPyramid
 from .model.rpn import SupportGuidedRPN
 from .model.scs import CrossScaleFusion, SingleScaleAttention
-from .model.shared_proposals import SharedSettings
 from .model.transform import ImageTransform
 from .query_scales import QueryScales
 
@@ -121,9 +121,7 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
                                m.input.min_size_test, m.input.max_size, channel_order=bb.pixel_order,
                                extra_test_sizes=m.input.extra_test_sizes,
                                extra_test_max_box=m.input.extra_test_max_box)
-    sp = m.shared_proposals
-    shared = SharedSettings(sp.quota, sp.candidates, sp.pool_size, sp.nms_thresh, sp.filter_k, sp.rpn_classes,
-                            sp.proposer_rank)
+    shared = dataclasses.replace(m.shared_proposals)  # the model's own copy: a later change of the config is not its
     pyramid = None
     if h.fine_pooling_below:
         with module_stream(seed, "pyramid"):

@@ -14,50 +14,61 @@ from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
 import yaml
-from .defaults import EVAL_SCORE_THRESHOLD
+from .defaults import DETECTIONS_PER_IMAGE, EVAL_SCORE_THRESHOLD, HEAD_NMS_THRESH, SUPPORT_CONTEXT, SUPPORT_SIZE
 
 PRESET_DIR = Path(__file__).parent / "presets"
+
+
+def bounded(default: Any, lo: float | None, hi: float | None = None) -> Any:
+    """A field whose value (each value, for a tuple) must lie in [lo, hi] (None: unbounded on that side)."""
+    return field(default=default, metadata={"range": (lo, hi)})
+
+
+def one_of(default: str, choices: tuple[str, ...]) -> Any:
+    """A field whose value must be one of ``choices``."""
+    return field(default=default, metadata={"choices": choices})
+
 
 
 @dataclass
 class BackboneConfig:
     name: str = "efficientnet_lite0"  # resnet50_c4 | resnet101_c4 | efficientnet_lite0 | _lite1 | _lite2
     weights: str | None = "imagenet"  # "imagenet", a local state-dict path, or null for random init
-    frozen_stages: int = 1  # 0 none, 1 stem, 2 stem + res2, 3 stem + res2 + res3
+    frozen_stages: int = bounded(1, 0, 5)  # 0 none, 1 stem, 2 stem + res2, 3 stem + res2 + res3
     stride_in_1x1: bool = False  # ResNets: stride in the first 1x1 conv (MSRA / detectron2 weights), not the 3x3
-    pixel_order: str = "rgb"  # rgb | bgr (the release's MSRA ResNets read BGR)
+    pixel_order: str = one_of("rgb", ("rgb", "bgr"))  # rgb | bgr (the release's MSRA ResNets read BGR)
     pixel_mean: tuple[float, ...] = ()  # in pixel_order, for inputs in [0, 1]; empty = the backbone's own
     pixel_std: tuple[float, ...] = ()
 
 
 @dataclass
 class InputConfig:
-    min_size_train: tuple[int, ...] = (440, 472, 504, 536, 568, 600)
-    min_size_test: int = 600
-    max_size: int = 1000
-    support_size: int = 320  # supports are zero-padded squares of this side
-    support_context: int = 16  # pixels of context around the support box, on its long side
+    min_size_train: tuple[int, ...] = bounded((440, 472, 504, 536, 568, 600), 1)
+    min_size_test: int = bounded(600, 1)
+    max_size: int = bounded(1000, 1)
+    support_size: int = bounded(SUPPORT_SIZE, 8)  # supports are zero-padded squares of this side
+    support_context: int = bounded(SUPPORT_CONTEXT, 0)  # pixels of context around the support box, on its long side
     # Further query scales at test time (airdet.query_scales): each short side runs the query again (its long-side
     # cap max_size scaled alike) and the scales' detections are merged per class. Empty: the one test scale.
-    extra_test_sizes: tuple[int, ...] = ()
+    extra_test_sizes: tuple[int, ...] = bounded((), 1)
     # an extra scale's detection is kept only below this side sqrt(w * h), in pixels at min_size_test: the larger
     # scale is there for small objects and loses large ones (docs/results.md); 0: all of them
-    extra_test_max_box: float = 0.0
+    extra_test_max_box: float = bounded(0.0, 0)
 
 
 @dataclass
 class RPNConfig:
-    anchor_sizes: tuple[int, ...] = (32, 64, 128, 256, 512)
-    aspect_ratios: tuple[float, ...] = (0.5, 1.0, 2.0)
-    fg_iou: float = 0.7
-    bg_iou: float = 0.3
-    batch_size_per_image: int = 256
-    positive_fraction: float = 0.5
-    pre_nms_top_n_train: int = 12000
-    post_nms_top_n_train: int = 2000
-    pre_nms_top_n_test: int = 6000
-    post_nms_top_n_test: int = 100  # proposals per class at test time
-    nms_thresh: float = 0.7
+    anchor_sizes: tuple[int, ...] = bounded((32, 64, 128, 256, 512), 1)
+    aspect_ratios: tuple[float, ...] = bounded((0.5, 1.0, 2.0), 0.001, 1000.0)
+    fg_iou: float = bounded(0.7, 0, 1)
+    bg_iou: float = bounded(0.3, 0, 1)
+    batch_size_per_image: int = bounded(256, 1)
+    positive_fraction: float = bounded(0.5, 0, 1)
+    pre_nms_top_n_train: int = bounded(12000, 1)
+    post_nms_top_n_train: int = bounded(2000, 1)
+    pre_nms_top_n_test: int = bounded(6000, 1)
+    post_nms_top_n_test: int = bounded(100, 1)  # proposals per class at test time
+    nms_thresh: float = bounded(0.7, 0, 1)
     anchor_offset: float = 0.0  # pixels from stride * cell index to the anchors' centre
     # A second RPN level at stride 8 (on res3, fed by SCS's cross-scale fusion) for objects too small for a
     # stride-16 cell: its anchor sizes (x aspect_ratios); empty: the paper's single stride-16 level.
@@ -67,45 +78,47 @@ class RPNConfig:
     # of each class's post_nms_top_n_test proposals, up to this many are the stride-8 level's best (after NMS)
     # whatever their objectness against the stride-16 level's: small objects are proposed but out-ranked
     # (docs/experiments.md, 2026-12-20). 0: one ranking over both levels.
-    fine_quota_test: int = 0
+    fine_quota_test: int = bounded(0, 0)
 
 
 @dataclass
 class HeadConfig:
-    roi_pooling: str = "per_roi"  # per_roi (C4: res5 on each ROI) | shared (res5 once per image)
+    # per_roi (C4: res5 on each ROI) | shared (res5 once per image)
+    roi_pooling: str = one_of("per_roi", ("per_roi", "shared"))
     # With shared pooling, ROIs whose side sqrt(w * h) in resized pixels is under this are pooled from a stride-16
     # level (FPN's P4: upsampled res5 + a lateral 1x1 conv of res4) instead of stride-32 res5; 0: all from res5.
     fine_pooling_below: float = 0.0
-    pooler_size: int = 7
-    support_pooler_size: int = 14
-    fg_iou: float = 0.5
-    batch_size_per_image: int = 128
-    positive_fraction: float = 0.5
-    max_background: int = 64
+    pooler_size: int = bounded(7, 1)
+    support_pooler_size: int = bounded(14, 1)
+    fg_iou: float = bounded(0.5, 0, 1)
+    batch_size_per_image: int = bounded(128, 1)
+    positive_fraction: float = bounded(0.5, 0, 1)
+    max_background: int = bounded(64, 0)
     # ROIs an object-free training query (no episode class in it: data.cache_empty_scenes) gives to the
     # classification loss, its top-scoring ones; 1 treats it as a query with one foreground ROI.
-    empty_query_rois: int = 1
-    bbox_reg_weights: tuple[float, ...] = (10.0, 10.0, 5.0, 5.0)
-    score_threshold: float = EVAL_SCORE_THRESHOLD  # AirDet.detect's; Detector.detect passes SCORE_THRESHOLD
-    nms_thresh: float = 0.5
+    empty_query_rois: int = bounded(1, 1)
+    bbox_reg_weights: tuple[float, ...] = bounded((10.0, 10.0, 5.0, 5.0), 1e-06)
+    # AirDet.detect's; Detector.detect passes SCORE_THRESHOLD
+    score_threshold: float = bounded(EVAL_SCORE_THRESHOLD, 0, 1)
+    nms_thresh: float = bounded(HEAD_NMS_THRESH, 0, 1)
     # After the per-class NMS (RelationROIHeads): drop a box with at least this share of its area inside a
     # higher-scoring box of its class (parts of an object), and one at IoU >= cross_class_nms with a higher-scoring
     # box of another class (one region, several classes claiming it); 0: off (the paper's post-processing).
     part_suppression: float = 0.0
     cross_class_nms: float = 0.0
-    detections_per_image: int = 100
+    detections_per_image: int = bounded(DETECTIONS_PER_IMAGE, 1)
     # Inference works through the classes and ROIs in chunks of these sizes (0: all at once). The same numbers
     # (every step is per branch or per ROI); peak memory then stops growing with the class count.
     branch_chunk: int = 8
     roi_chunk: int = 1024
-    global_hidden: int = 2048
-    patch_channels: int = 512
-    patch_out_channels: int = 2048
-    box_hidden: int = 1024
-    pre_hidden: int = 2048
-    glr_conv_channels: int = 2048
-    glr_relation_channels: int = 1024
-    glr_mlp_channels: int = 1024
+    global_hidden: int = bounded(2048, 1)
+    patch_channels: int = bounded(512, 1)
+    patch_out_channels: int = bounded(2048, 1)
+    box_hidden: int = bounded(1024, 1)
+    pre_hidden: int = bounded(2048, 1)
+    glr_conv_channels: int = bounded(2048, 1)
+    glr_relation_channels: int = bounded(1024, 1)
+    glr_mlp_channels: int = bounded(1024, 1)
 
 
 @dataclass
@@ -113,19 +126,24 @@ class SharedProposalsConfig:
     """``model.proposals: shared`` (inference): one pool of proposals per frame for all classes, pooled once, each
     box scored against the few classes a cheap filter picks (docs/design.md, "Proposals shared by all classes")."""
 
-    quota: int = 25  # each class's best proposals, which enter the frame's pool first
-    candidates: int = 100  # each class's proposals considered for the pool at all (by objectness): all of them, so
-    # that with few classes the pool holds what the per-class path would score
-    pool_size: int = 300  # boxes kept per frame after class-agnostic NMS, pooled once
-    nms_thresh: float = 0.7  # class-agnostic NMS of the pool; a class whose proposal overlaps a kept box this much
-    # is one of the classes that proposed it
-    filter_k: int = 2  # classes the relation head scores per box beyond the ones that proposed it (0: none; a value
-    # at or over the class count: every class). 2 with proposer_rank 0 was the most accurate and cheapest measured
+    quota: int = bounded(25, 0)  # each class's best proposals, which enter the frame's pool first
+    # each class's proposals considered for the pool at all (by objectness): all of them, so that with few classes
+    # the pool holds what the per-class path would score
+    candidates: int = bounded(100, 1)
+    pool_size: int = bounded(300, 1)  # boxes kept per frame after class-agnostic NMS, pooled once
+    # class-agnostic NMS of the pool; a class whose proposal overlaps a kept box this much is one of the classes
+    # that proposed it
+    nms_thresh: float = bounded(0.7, 0, 1)
+    # classes the relation head scores per box beyond the ones that proposed it (0: none; a value at or over the
+    # class count: every class). 2 with proposer_rank 0 was the most accurate and cheapest measured
     # (docs/experiments.md, 2026-12-18)
-    rpn_classes: int = 0  # classes run through fusion and RPN per frame, ranked by a cheap similarity to the frame,
-    # plus one class-agnostic branch (0: every class)
-    proposer_rank: int = 0  # a class proposed a pooled box if one of its first proposer_rank proposals overlaps it
-    # at nms_thresh, and is then scored on it too (0: no class is a proposer, the filter's k classes only)
+    filter_k: int = bounded(2, 0)
+    # classes run through fusion and RPN per frame, ranked by a cheap similarity to the frame, plus one
+    # class-agnostic branch (0: every class)
+    rpn_classes: int = bounded(0, 0)
+    # a class proposed a pooled box if one of its first proposer_rank proposals overlaps it at nms_thresh, and is
+    # then scored on it too (0: no class is a proposer, the filter's k classes only)
+    proposer_rank: int = bounded(0, 0)
 
 
 @dataclass
@@ -133,22 +151,23 @@ class ModelConfig:
     scs: bool = True  # support-guided cross-scale fusion; off = A-RPN's res4-only attention
     glr: bool = True  # global-local relation over shots; off = mean of shots
     pre: bool = True  # prototype relation embedding in the box branch; off = plain regression
-    scs_fused_channels: int = 0  # 0: 2 x res2 channels, as released
+    scs_fused_channels: int = bounded(0, 0)  # 0: 2 x res2 channels, as released
     # "active": GLR starts as the exact mean and PRE as the exact identity, each with a learnable path (Kaiming
     # first layer, zero last layer); "release": the release's two std-0.01 layers, which barely learn.
-    module_init: str = "active"
-    scs_init_scale: float = 1.0  # initial scale of the SCS term in the RPN input (the release leaves it unset)
+    module_init: str = one_of("active", ("active", "release"))
+    # initial scale of the SCS term in the RPN input (the release leaves it unset)
+    scs_init_scale: float = bounded(1.0, 0)
     # Normalisation in SCS, GLR and PRE: "batch" as released, whose statistics come from the few maps that share a
     # training forward (2 branches, 2 prototypes) and from running averages at inference; "group" normalises each
     # map alone, the same in training and inference (A-RPN has neither: its modules carry no normalisation).
-    module_norm: str = "batch"
+    module_norm: str = one_of("batch", ("batch", "group"))
     # Compute what the authors' release computes where this package deliberately differs (docs/design.md): SCS's
     # bicubic downsampling, the local relation's sum, GLR's ReLU before its softmax, unrounded anchors. For
     # converted release weights (airdet convert release); the preset airdet_r101_release sets it.
     release_numerics: bool = False
     # How proposals meet classes at inference: "per_class" (the paper's: each class its own proposals, each scored
     # against it; cost linear in the class count) or "shared" (one pool per frame, see SharedProposalsConfig).
-    proposals: str = "per_class"
+    proposals: str = one_of("per_class", ("per_class", "shared"))
     shared_proposals: SharedProposalsConfig = field(default_factory=SharedProposalsConfig)
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     input: InputConfig = field(default_factory=InputConfig)
@@ -159,36 +178,36 @@ class ModelConfig:
 @dataclass
 class DataConfig:
     synthetic: str = ""  # a built synthetic benchmark folder: train on its base classes, rendered on the fly
-    synthetic_repeats: int = 10  # records per synthetic base class (one pass of the sampler)
-    # Heads-only training over cached backbone features (airdet/engine/feature_cache.py): a folder under which the
+    synthetic_repeats: int = bounded(10, 1)  # records per synthetic base class (one pass of the sampler)
+    # Heads-only training over cached backbone features (airdet/training/feature_cache.py): a folder under which the
     # cache of these settings is built once and reused ("" = render and run the backbone at every step).
     feature_cache: str = ""
-    cache_scenes: int = 1200  # query scenes in the cache
-    cache_scene_shard: int = 50
-    cache_classes: int = 600  # base classes with cached support shots
-    cache_class_shard: int = 50
-    cache_shots: int = 8  # shots cached per class (an episode draws data.shots of them)
+    cache_scenes: int = bounded(1200, 1)  # query scenes in the cache
+    cache_scene_shard: int = bounded(50, 1)
+    cache_classes: int = bounded(600, 2)  # base classes with cached support shots
+    cache_class_shard: int = bounded(50, 1)
+    cache_shots: int = bounded(8, 1)  # shots cached per class (an episode draws data.shots of them)
     cache_seed: int = 0
     # Object-free scenes in the cache besides cache_scenes (none of an episode's classes in them; every branch of
     # their episodes is negative); pair with model.head.empty_query_rois so each gives the loss more than one ROI.
-    cache_empty_scenes: int = 0
-    cache_workers: int = 2  # processes building the cache
+    cache_empty_scenes: int = bounded(0, 0)
+    cache_workers: int = bounded(2, 1, 64)  # processes building the cache
     train_json: str = ""  # COCO-format training annotations
     train_images: str = ""  # their image folder (default: the JSON's folder)
     base_classes: tuple[str, ...] = ()  # class names to train on; empty = all except novel_classes
     novel_classes: tuple[str, ...] = ()  # never seen in training
     coco_protocol: bool = False  # base = the 60 non-VOC COCO classes (by category id)
-    min_area: float = 1024.0  # base boxes under this area (32 x 32) are dropped
-    shots: int = 10
-    ways: int = 2
-    num_workers: int = 2
+    min_area: float = bounded(1024.0, 0)  # base boxes under this area (32 x 32) are dropped
+    shots: int = bounded(10, 1)
+    ways: int = bounded(2, 1)
+    num_workers: int = bounded(2, 0)
     flip: bool = True
     val_json: str = ""  # optional periodic evaluation set (novel classes of it)
     val_images: str = ""
     val_classes: tuple[str, ...] = ()
-    val_shots: int = 3
-    val_groups: int = 1
-    val_max_images: int = 50
+    val_shots: int = bounded(3, 1)
+    val_groups: int = bounded(1, 1)
+    val_max_images: int = bounded(50, 0)
 
 
 @dataclass
@@ -199,29 +218,29 @@ class TrainConfig:
     # The episode stream (sampler, episodes, ROI sampling) from its own seed; None = train.seed. Two runs that differ
     # only here share initial weights, so a seed spread splits into its initialisation and data parts.
     data_seed: int | None = None
-    batch_size: int = 8  # queries per iteration, over all ranks
-    max_iter: int = 80000
-    optimizer: str = "sgd"  # sgd (as released) | adamw
-    lr: float = 0.004
-    head_lr_mult: float = 2.0  # the head group (train.head_modules), as released
+    batch_size: int = bounded(8, 1)  # queries per iteration, over all ranks
+    max_iter: int = bounded(80000, 1)
+    optimizer: str = one_of("sgd", ("sgd", "adamw"))  # sgd (as released) | adamw
+    lr: float = bounded(0.004, 0)
+    head_lr_mult: float = bounded(2.0, 0)  # the head group (train.head_modules), as released
     # Top-level modules in the head group; the release puts only the relation head (+ PRE) there. Modules trained
     # from scratch (fusion, rpn, aggregator) learn at the backbone's rate otherwise.
     head_modules: tuple[str, ...] = ("roi_heads",)
-    early_backbone_lr_mult: float = 0.5  # res2 and res3, as released
-    momentum: float = 0.9  # SGD momentum; AdamW's beta1
-    adam_beta2: float = 0.999
-    weight_decay: float = 1e-4
-    warmup_iters: int = 1000
-    warmup_factor: float = 0.1
-    steps: tuple[int, ...] = (60000, 80000)
+    early_backbone_lr_mult: float = bounded(0.5, 0)  # res2 and res3, as released
+    momentum: float = bounded(0.9, 0, 1)  # SGD momentum; AdamW's beta1
+    adam_beta2: float = bounded(0.999, 0, 1)
+    weight_decay: float = bounded(1e-4, 0)
+    warmup_iters: int = bounded(1000, 0)
+    warmup_factor: float = bounded(0.1, 0, 1)
+    steps: tuple[int, ...] = bounded((60000, 80000), 1)
     # If set, the steps are these fractions of max_iter instead (a schedule that scales with the run's length).
-    step_fractions: tuple[float, ...] = ()
-    gamma: float = 0.1
-    clip_grad_norm: float = 0.0  # 0 = off
+    step_fractions: tuple[float, ...] = bounded((), 0, 1)
+    gamma: float = bounded(0.1, 0)
+    clip_grad_norm: float = bounded(0.0, 0)  # 0 = off
     amp: bool = True  # mixed precision, CUDA only
-    checkpoint_period: int = 5000
-    keep_last: int = 3
-    log_period: int = 20  # losses are averaged over the period
+    checkpoint_period: int = bounded(5000, 1)
+    keep_last: int = bounded(3, 1)
+    log_period: int = bounded(20, 1)  # losses are averaged over the period
     # False: res5 runs on the support crops without its gradient (feature-cache training only; res5 still learns
     # from the queries): most of a cached CPU step is the depth-wise convolutions' backward over the crops.
     support_res5_grad: bool = True
@@ -232,9 +251,9 @@ class TrainConfig:
     # L2-SP: each step pulls the backbone's trained parameters towards their ImageNet weights by lr x this x
     # (w - w_imagenet), in place of weight decay towards zero for them, so a stage trained on few base classes
     # (res4 over a res3 feature cache) stays near the features it starts from. 0: off.
-    backbone_anchor_decay: float = 0.0
+    backbone_anchor_decay: float = bounded(0.0, 0)
     health: bool = True  # log per-module health at each log period (gradient / weight ratios, GLR, SCS, PRE)
-    eval_period: int = 0  # 0 = no periodic evaluation
+    eval_period: int = bounded(0, 0)  # 0 = no periodic evaluation
 
 
     @property
@@ -292,59 +311,13 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
 
 # Ranges checked where the schema is defined, so every entry point (YAML, overrides, checkpoints) gets them:
 # dotted key -> (low, high), closed, None = unbounded; for lists, every element.
-RANGES: dict[str, tuple[float | None, float | None]] = {
-    "model.backbone.frozen_stages": (0, 5),
-    "data.cache_scenes": (1, None), "data.cache_scene_shard": (1, None), "data.cache_classes": (2, None),
-    "data.cache_class_shard": (1, None), "data.cache_shots": (1, None), "data.cache_empty_scenes": (0, None),
-    "data.cache_workers": (1, 64), "train.backbone_anchor_decay": (0, None),
-    "model.scs_fused_channels": (0, None), "model.scs_init_scale": (0, None),
-    "model.input.min_size_train": (1, None), "model.input.min_size_test": (1, None), "model.input.max_size": (1, None),
-    "model.input.extra_test_sizes": (1, None), "model.input.extra_test_max_box": (0, None),
-    "model.input.support_size": (8, None), "model.input.support_context": (0, None),
-    "model.rpn.anchor_sizes": (1, None), "model.rpn.aspect_ratios": (1e-3, 1e3),
-    "model.rpn.fg_iou": (0, 1), "model.rpn.bg_iou": (0, 1), "model.rpn.batch_size_per_image": (1, None),
-    "model.rpn.positive_fraction": (0, 1), "model.rpn.pre_nms_top_n_train": (1, None),
-    "model.rpn.post_nms_top_n_train": (1, None), "model.rpn.pre_nms_top_n_test": (1, None),
-    "model.rpn.post_nms_top_n_test": (1, None), "model.rpn.fine_quota_test": (0, None), "model.rpn.nms_thresh": (0, 1),
-    "model.head.pooler_size": (1, None), "model.head.support_pooler_size": (1, None), "model.head.fg_iou": (0, 1),
-    "model.head.batch_size_per_image": (1, None), "model.head.positive_fraction": (0, 1),
-    "model.head.max_background": (0, None), "model.head.empty_query_rois": (1, None),
-    "model.head.bbox_reg_weights": (1e-6, None),
-    "model.head.score_threshold": (0, 1), "model.head.nms_thresh": (0, 1), "model.head.detections_per_image": (1, None),
-    "model.head.global_hidden": (1, None), "model.head.patch_channels": (1, None),
-    "model.head.patch_out_channels": (1, None), "model.head.box_hidden": (1, None), "model.head.pre_hidden": (1, None),
-    "model.head.glr_conv_channels": (1, None), "model.head.glr_relation_channels": (1, None),
-    "model.head.glr_mlp_channels": (1, None),
-    "model.shared_proposals.quota": (0, None), "model.shared_proposals.candidates": (1, None),
-    "model.shared_proposals.pool_size": (1, None), "model.shared_proposals.nms_thresh": (0, 1),
-    "model.shared_proposals.filter_k": (0, None), "model.shared_proposals.rpn_classes": (0, None),
-    "model.shared_proposals.proposer_rank": (0, None),
-    "data.synthetic_repeats": (1, None), "data.min_area": (0, None), "data.shots": (1, None), "data.ways": (1, None),
-    "data.num_workers": (0, None), "data.val_shots": (1, None), "data.val_groups": (1, None),
-    "data.val_max_images": (0, None),
-    "train.batch_size": (1, None), "train.max_iter": (1, None), "train.lr": (0, None), "train.head_lr_mult": (0, None),
-    "train.early_backbone_lr_mult": (0, None), "train.momentum": (0, 1), "train.adam_beta2": (0, 1),
-    "train.weight_decay": (0, None), "train.warmup_iters": (0, None), "train.warmup_factor": (0, 1),
-    "train.steps": (1, None), "train.step_fractions": (0, 1), "train.gamma": (0, None),
-    "train.clip_grad_norm": (0, None), "train.checkpoint_period": (1, None), "train.keep_last": (1, None),
-    "train.log_period": (1, None), "train.eval_period": (0, None),
-}
-CHOICES: dict[str, tuple[str, ...]] = {
-    "model.module_init": ("active", "release"),
-    "model.module_norm": ("batch", "group"),
-    "model.backbone.pixel_order": ("rgb", "bgr"),
-    "model.head.roi_pooling": ("per_roi", "shared"),
-    "model.proposals": ("per_class", "shared"),
-    "train.optimizer": ("sgd", "adamw"),
-}
-
-
-def _check_range(full: str, value: Any) -> None:
-    if full in CHOICES and value not in CHOICES[full]:
-        raise ConfigError(f"{full}: expected one of {', '.join(CHOICES[full])}, got {value!r}")
-    if full not in RANGES:
+def _check_range(full: str, value: Any, spec: dataclasses.Field) -> None:
+    choices = spec.metadata.get("choices")
+    if choices is not None and value not in choices:
+        raise ConfigError(f"{full}: expected one of {', '.join(choices)}, got {value!r}")
+    if "range" not in spec.metadata:
         return
-    lo, hi = RANGES[full]
+    lo, hi = spec.metadata["range"]
     for v in value if isinstance(value, tuple) else (value,):
         if v is None:
             continue
@@ -360,7 +333,8 @@ RENAMED_KEYS = {HeadConfig: {"score_thresh": "score_threshold"}}
 
 def _apply(obj: Any, updates: dict, prefix: str = "") -> None:
     hints = get_type_hints(type(obj))
-    names = [f.name for f in dataclasses.fields(obj)]
+    specs = {f.name: f for f in dataclasses.fields(obj)}
+    names = list(specs)
     renamed = RENAMED_KEYS.get(type(obj), {})
     for key, value in updates.items():
         key = renamed.get(key, key)
@@ -376,7 +350,7 @@ def _apply(obj: Any, updates: dict, prefix: str = "") -> None:
             _apply(current, value, prefix=f"{full}.")
         else:
             value = _coerce(value, hints[key], full)
-            _check_range(full, value)
+            _check_range(full, value, specs[key])
             setattr(obj, key, value)
 
 

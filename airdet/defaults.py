@@ -9,6 +9,9 @@ all scores and a cut at 0.3 would remove the low end of every precision-recall c
 
 SCORE_THRESHOLD = 0.3
 EVAL_SCORE_THRESHOLD = 0.05
+# The detection head's per-class NMS and its cap per image (model.head; the query-scale merge applies the same).
+HEAD_NMS_THRESH = 0.5
+DETECTIONS_PER_IMAGE = 100
 
 # The most shots a class keeps when shots are appended to it (Detector.add_shots): GLR weighs every shot, and a
 # prototype of more views costs nothing at detection, but each encoding runs the backbone on all of them.
@@ -36,15 +39,35 @@ NEGATIVE_SAME_PIXELS = 4.0  # or the same support crop: mean absolute difference
 
 # Calibration against frames of the place (ClassRegistry.calibrate(background=...), `airdet classes calibrate`):
 # the false alarms per frame a class may raise at SCORE_THRESHOLD; 0.2 raised mean F1 at 0.3 most
-# (benchmarks/calibration_rules.py); 0.02 holds 20 classes under 0.5 boxes per object-free frame (docs/results.md).
+# (the calibration-rules experiment, docs/experiments.md); 0.02 holds 20 classes under 0.5 boxes per object-free frame (docs/results.md).
 CALIBRATION_BACKGROUND_RATE = 0.2
 # Calibration against the frames the operator boxed the shots in, their objects left out (the console's and the ROS
 # node's calibrate, README's `airdet classes calibrate --from-coco`): 0.01 held the shipped model's 20 classes at 0.28
 # boxes >= 0.3 per object-free photo, 0.02 at 0.52 (docs/results.md); the frames kept for it, newest first.
 CALIBRATION_SHOT_FRAMES_RATE = 0.01
 CALIBRATION_FRAMES = 60
+# The score given to "no box": the engine runs down to it when calibrating (and when measuring a negative's offset).
+CALIBRATION_FLOOR = 0.01
+# Other classes' first shots scored as wrong examples of a class when it is calibrated from its own shots.
+CALIBRATION_OTHERS = 6
 
-# Named query-scale settings (ClassRegistry.set_profile, the CLI's --profile): the extra test short sides and the
-# largest box they may contribute (airdet.query_scales; 0: any). "fast" is one pass at the model's own scale (what
-# the shipped config does); "accurate" adds a pass at a 720 px short side (docs/results.md: measured AP and time).
-PROFILES = {"fast": ((), 0.0), "accurate": ((720,), 0.0)}
+# Named settings (ClassRegistry.set_profile, the CLI's --profile, the ROS node's ~profile): config overrides applied
+# through the same path as --set (a --set given with a profile is applied after it), of the query-scale keys only,
+# which exported graphs take too (airdet.query_scales.RUNTIME_KEYS). "fast" is one pass at the model's own scale
+# (what the shipped config does); "accurate" adds a pass at a 720 px short side (docs/results.md: AP and time).
+ACCURATE_SHORT_SIDE = 720
+PROFILES = {"fast": ("model.input.extra_test_sizes=[]", "model.input.extra_test_max_box=0"),
+            "accurate": (f"model.input.extra_test_sizes=[{ACCURATE_SHORT_SIDE}]", "model.input.extra_test_max_box=0")}
+
+# What runs detection (airdet.runtime.open_engine; the CLI's --engine): eager PyTorch, PyTorch with its query
+# backbone compiled by torch.compile, ONNX Runtime (CPU).
+ENGINES = ("torch", "torch-compile", "onnxruntime")
+
+# Support crops: zero-padded squares of SUPPORT_SIZE px, with SUPPORT_CONTEXT px of context around the box on its
+# long side (model.input.support_size / support_context; an export records the model's own).
+SUPPORT_SIZE = 320
+SUPPORT_CONTEXT = 16
+
+# ONNX Runtime with per-class proposals runs the class graph this many classes at a time (NMS is per class, so the
+# detections are the same; the graph's temporaries stop growing with the class count).
+ONNX_CLASS_CHUNK = 8

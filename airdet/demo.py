@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .defaults import EVAL_SCORE_THRESHOLD, SCORE_THRESHOLD
+from .defaults import EVAL_SCORE_THRESHOLD, PROFILES, SCORE_THRESHOLD
 from .data.dataset import DatasetError, load_coco
 from .data.support import SupportShot
 from .images import atomic_write_bytes
@@ -37,11 +37,12 @@ def run_demo(checkpoint: str | Path | None = None, demo_dir: str | Path = DEMO_S
         verbose: print progress and the table.
         overrides: model config overrides (inference settings, e.g. ``model.proposals=shared``).
         engine, onnx_dir: what runs detection (``Detector``'s arguments).
-        profile: a named query-scale setting (``Detector.set_profile``); None: the model's config.
+        profile: a named setting (``airdet.defaults.PROFILES``), applied before ``overrides``; None: the model's
+            config.
     """
     from .api import Detector
-    from .engine.coco_metrics import coco_metrics, per_class_ap
-    from .engine.evaluate import EvalConfig, run_group
+    from .evaluation.coco_metrics import coco_metrics, per_class_ap
+    from .evaluation.evaluate import EvalConfig, run_group
     from .pretrained import pretrained_path
     from .structures import check_score_threshold
     from .visualize import draw_detections
@@ -54,9 +55,11 @@ def run_demo(checkpoint: str | Path | None = None, demo_dir: str | Path = DEMO_S
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = Path(checkpoint) if checkpoint else pretrained_path("airdet_lite0")
+    if profile is not None and profile not in PROFILES:
+        raise ValueError(f"unknown profile {profile!r}; choose from {sorted(PROFILES)}")
+    # a profile is config overrides, applied before the given ones (which win), as the shell's --profile and --set
+    overrides = [*(PROFILES[profile] if profile else ()), *(overrides or [])] or None
     det = Detector.from_checkpoint(path, device=device, overrides=overrides, engine=engine, onnx_dir=onnx_dir)
-    if profile:
-        det.set_profile(profile)
     say(f"[airdet demo] model {path.name} ({det.config.name}); classes never seen in training: "
         f"{', '.join(queries.categories.values())}")
     plan = {}  # query category id -> the first `shots` support boxes of that class

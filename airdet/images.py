@@ -12,6 +12,8 @@ from typing import TYPE_CHECKING, Union
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
+from .defaults import SUPPORT_CONTEXT, SUPPORT_SIZE
+
 if TYPE_CHECKING:
     import torch
 
@@ -179,8 +181,8 @@ def file_sha256(path: str | os.PathLike) -> str:
 
 # -- support crops: what a support image becomes before the backbone (the query's counterpart is the model's
 # ImageTransform); the API, evaluation and training all cut them here, by the paper's procedure -------------------
-def crop_support(image: np.ndarray, box_xyxy: np.ndarray | list[float], size: int = 320,
-                 context: int = 16) -> tuple[np.ndarray, np.ndarray]:
+def crop_support(image: np.ndarray, box_xyxy: np.ndarray | list[float], size: int = SUPPORT_SIZE,
+                 context: int = SUPPORT_CONTEXT) -> tuple[np.ndarray, np.ndarray]:
     """Cut a square support crop centred on the box.
 
     The square's side is the box's long side plus ``context`` pixels on each end; parts of the square outside the

@@ -12,11 +12,17 @@ negatives' offsets all see the same merged detections.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from .defaults import DETECTIONS_PER_IMAGE, HEAD_NMS_THRESH
+
 Run = tuple[np.ndarray, np.ndarray, np.ndarray]  # boxes [D, 4] XYXY in input pixels, scores [D], labels [D]
+# The config keys an opened detector takes at run time (``ClassRegistry.apply_overrides``, profiles, ``--set`` with
+# ``--onnx-dir``): the query scales, which no weight or graph bakes in.
+RUNTIME_KEYS = ("model.input.extra_test_sizes", "model.input.extra_test_max_box")
 
 
 @dataclass(frozen=True)
@@ -37,9 +43,9 @@ class QueryScales:
     max_size: int
     extra: tuple[int, ...] = ()
     max_box: float = 0.0
-    nms_thresh: float = 0.5
+    nms_thresh: float = HEAD_NMS_THRESH
     part_suppression: float = 0.0
-    max_detections: int = 100
+    max_detections: int = DETECTIONS_PER_IMAGE
 
     def __post_init__(self) -> None:
         for s in self.extra:
@@ -113,3 +119,28 @@ def merge_scales(runs: list[Run], scales: QueryScales, height: int, width: int) 
         keep = keep[drop_parts(boxes[keep], labels[keep], scales.part_suppression)]
     keep = keep[: scales.max_detections]
     return boxes[keep], scores[keep], labels[keep]
+
+
+def runtime_scales(overrides: Sequence[str], scales: QueryScales | None) -> tuple[tuple[int, ...], float]:
+    """(extra test sizes, their max box) after dotted ``overrides`` of ``RUNTIME_KEYS`` on ``scales`` (None: the
+    schema's defaults), each checked by the config schema as ``--set`` is.
+
+    Raises:
+        ConfigError: an unknown key (with the nearest valid one), a bad value, or a key outside ``RUNTIME_KEYS``.
+    """
+    from .config import ConfigError, load_config
+
+    keys = [o.split("=", 1)[0].strip() for o in overrides]
+    cfg = load_config(None, list(overrides))  # the schema's own checks: unknown keys, types, ranges
+    baked = [k for k in keys if k not in RUNTIME_KEYS]
+    if baked:
+        raise ConfigError(f"{', '.join(baked)} cannot change on an opened detector: it is part of the model or its "
+                          f"exported graphs (give it when the model is built, or export again with it); run-time keys "
+                          f"are {', '.join(RUNTIME_KEYS)}")
+    extra = scales.extra if scales is not None else ()
+    max_box = scales.max_box if scales is not None else 0.0
+    if RUNTIME_KEYS[0] in keys:
+        extra = tuple(int(s) for s in cfg.model.input.extra_test_sizes)
+    if RUNTIME_KEYS[1] in keys:
+        max_box = float(cfg.model.input.extra_test_max_box)
+    return extra, max_box

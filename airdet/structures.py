@@ -44,6 +44,20 @@ class Detections:
     def __repr__(self) -> str:
         return f"Detections({len(self)} boxes, classes={self.class_names})"
 
+    def to_json(self, track_ids: Sequence[int] | None = None) -> list[dict]:
+        """The one JSON shape of detections (``airdet detect``'s JSONL lines, the console's answers): per box
+        ``{"box": [x1, y1, x2, y2], "score": s, "name": n}`` (pixels to 0.01, scores to 1e-4), with ``"raw_score"``
+        where the scores are calibrated and ``"track_id"`` where ``track_ids`` [D] are given."""
+        out = []
+        for i, (box, score, name) in enumerate(zip(self.boxes_xyxy.tolist(), self.scores.tolist(), self.names)):
+            d = {"box": [round(v, 2) for v in box], "score": round(score, 4), "name": name}
+            if self.raw_scores is not None:
+                d["raw_score"] = round(float(self.raw_scores[i]), 4)
+            if track_ids is not None:
+                d["track_id"] = int(track_ids[i])
+            out.append(d)
+        return out
+
 
 @dataclass
 class ClassPrototypes:

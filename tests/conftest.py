@@ -79,7 +79,7 @@ def two():
     """The shipped model with the demo set's first two classes (3 shots each). Shared by the modules that use it:
     a test makes its own ``Detector(two.model, two.config)`` and copies the classes in, never changing this one."""
     from airdet import Detector
-    from airdet.bank_tools import coco_shots
+    from airdet.classes.coco import coco_shots
     from airdet.pretrained import DEMO_SET
 
     det = Detector.from_pretrained()

@@ -7,7 +7,7 @@ from PIL import Image
 from safetensors import safe_open
 
 from airdet import Detections, Detector
-from airdet.class_bank import ClassBankError
+from airdet.classes import ClassBankError
 from airdet.images import load_image
 from tests.conftest import build_tiny, tiny_config
 
@@ -322,7 +322,7 @@ def test_appending_shots_equals_registering_them_all_at_once(det, rng):
 
 
 def test_a_full_class_drops_its_most_redundant_old_shot_and_keeps_the_new(det, rng):
-    from airdet.class_bank import shots_to_keep
+    from airdet.classes.shots import shots_to_keep
 
     # shot 1 is a near-copy of shot 0 and leans towards the new shot 3: the most like the others, it goes first;
     # then shots 0 and 2 are alike to nothing (a tie: the earlier goes); the new shot always stays

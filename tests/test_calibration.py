@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from airdet import Detector
-from airdet.bank_tools import coco_shots
-from airdet.class_bank import ClassBank
+from airdet.classes.coco import coco_shots
+from airdet.classes import read_header
 from airdet.pretrained import DEMO_SET
 
 QUERIES = sorted((DEMO_SET / "queries").glob("*.jpg"))
@@ -29,7 +29,7 @@ def test_calibration_is_deterministic_stored_and_monotone_within_a_class(two, tm
     assert all(isinstance(v, float) and np.isfinite(v) for v in shifts.values())
     assert det.calibrate() == shifts  # deterministic
     det.save_classes(tmp_path / "c.classes")
-    assert ClassBank.read_metadata(tmp_path / "c.classes")["calibration"] == [shifts[n] for n in det.classes]
+    assert read_header(tmp_path / "c.classes")["calibration"] == [shifts[n] for n in det.classes]
     other = Detector(det.model, det.config)
     other.load_classes(tmp_path / "c.classes")
     assert [e.calibration for e in other.class_entries()] == [shifts[n] for n in det.classes]
@@ -113,7 +113,7 @@ def test_frames_that_show_the_classes_calibrate_with_their_objects_left_out(two)
 
 
 def test_shot_frames_gather_a_frames_boxes_keep_the_newest_and_shrink_large_frames():
-    from airdet.bank_tools import ShotFrames
+    from airdet.live import ShotFrames
 
     rng = np.random.default_rng(0)
     a, b, c = (rng.integers(0, 255, (120, 160, 3), dtype=np.uint8) for _ in range(3))

@@ -94,15 +94,16 @@ def test_fingerprint_does_not_depend_on_the_thread_count(tmp_path):
 
 def test_bank_with_the_legacy_fingerprint_still_loads(tmp_path):
     from airdet import Detector
-    from airdet.class_bank import ClassBank
+    from airdet.classes import read_header, save_bank
 
     det = Detector.from_pretrained()
     gen = torch.Generator().manual_seed(0)
     crops = (torch.rand(2, 64, 64, 3, generator=gen) * 255).to(torch.uint8).numpy()
     det.add_class("thing", list(crops), [[8, 8, 56, 56]] * 2)
     # a bank written by a release whose fingerprint summed in float32
-    det._bank.save(tmp_path / "old.safetensors", model_fingerprint(det.model, legacy=True), det.model_name)
+    save_bank(tmp_path / "old.safetensors", det.class_entries(), None, model_fingerprint(det.model, legacy=True),
+              det.model_name)
     other = Detector.from_pretrained()
     other.load_classes(tmp_path / "old.safetensors")
     assert other.classes == ["thing"]
-    assert ClassBank.read_metadata(tmp_path / "old.safetensors")["model_fingerprint"] != other.fingerprint
+    assert read_header(tmp_path / "old.safetensors")["model_fingerprint"] != other.fingerprint

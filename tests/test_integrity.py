@@ -24,7 +24,7 @@ from safetensors.torch import save as save_st
 from airdet import images as airdet_io
 from airdet.api import Detector
 from airdet.checkpoint import CheckpointError, config_path, load_checkpoint
-from airdet.class_bank import ClassBankError
+from airdet.classes import ClassBankError
 from airdet.images import load_image
 from airdet.structures import check_box, check_score_threshold
 from tests.conftest import build_tiny, tiny_config
@@ -267,7 +267,7 @@ def test_kill_9_during_bank_writes_never_leaves_a_corrupt_bank_and_leftovers_are
 CKPT_WRITER = """
 import sys, torch
 from pathlib import Path
-from airdet.engine.state import save_training_state
+from airdet.training.state import save_training_state
 model = torch.nn.Linear(256, 256)
 opt = torch.optim.SGD(model.parameters(), lr=0.1, momentum=0.9)
 model(torch.ones(1, 256)).sum().backward(); opt.step()
@@ -281,7 +281,7 @@ while True:
 
 @pytest.mark.slow
 def test_kill_9_during_training_checkpoints_always_leaves_a_loadable_latest(tmp_path):
-    from airdet.engine.state import latest_checkpoint, load_training_state, save_training_state
+    from airdet.training.state import latest_checkpoint, load_training_state, save_training_state
 
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
     rng = random.Random(1)

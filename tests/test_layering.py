@@ -11,7 +11,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "airdet"
 
 # The robot-facing front-ends and the shell: they build on the Detector API, and nothing below them imports them.
 FRONT_ENDS = ("airdet.cli", "airdet.service", "airdet.ros", "airdet.sources", "airdet.sinks", "airdet.stream",
-              "airdet.track", "airdet.bank_tools", "airdet.demo")
+              "airdet.track", "airdet.live", "airdet.demo")
 # What the network may import: itself, the plain types, and the leaves with no imports of their own.
 MODEL_MAY_IMPORT = ("airdet.model", "airdet.structures", "airdet.config", "airdet.defaults", "airdet.version")
 # The leaves: imported by everything, they import nothing of the package (the CLI's --help reads them).
@@ -105,7 +105,7 @@ def test_the_torch_free_runtime_imports_no_torch_at_module_level():
     # everything OnnxDetector and `airdet detect --onnx-dir` load, followed through the package's own imports;
     # tests/runtime/test_torch_free.py runs them in a venv without torch
     roots = ["airdet.runtime.onnx_detector", "airdet.cli", "airdet.cli.detect", "airdet.cli.classes", "airdet.stream",
-             "airdet.sources", "airdet.sinks", "airdet.bank_tools"]
+             "airdet.sources", "airdet.sinks", "airdet.live"]
     seen, todo = set(), list(roots)
     while todo:
         name = todo.pop()
@@ -120,4 +120,4 @@ def test_the_torch_free_runtime_imports_no_torch_at_module_level():
         assert not heavy, f"{name} imports {sorted(heavy)} at module level: the runtime install has none"
         # a package's __init__ runs before any of its modules
         todo += [t for t in ours if t != name] + [name.rsplit(".", 1)[0]]
-    assert "airdet.registry" in seen and "airdet.class_bank" in seen
+    assert "airdet.classes.registry" in seen and "airdet.classes.bank_file" in seen

@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from airdet import Detector
-from airdet.bank_tools import coco_shots
-from airdet.class_bank import ClassBank, ClassBankError, Negatives
+from airdet.classes.coco import coco_shots
+from airdet.classes import ClassBankError, Negatives, read_header
 from airdet.defaults import NEGATIVE_MAX_OFFSET, NEGATIVE_MAX_SATURATED_OFFSET
 from airdet.pretrained import DEMO_SET
-from airdet.registry import negative_offset, support_shots, suppress_by_negatives
+from airdet.classes.negatives import negative_offset, suppress_by_negatives
+from airdet.classes.shots import support_shots
 
 QUERIES = sorted((DEMO_SET / "queries").glob("*.jpg"))
 
@@ -104,7 +105,7 @@ def test_a_detection_marked_wrong_is_gone_and_the_rest_stay(demo, tmp_path):
     assert mark.gaps().shape == (1,) and 0 <= mark.gaps()[0] <= NEGATIVE_MAX_SATURATED_OFFSET
     # the bank keeps it: format 2, loaded back into another detector, the same detections
     det.save_classes(tmp_path / "b.classes")
-    assert ClassBank.read_metadata(tmp_path / "b.classes")["negatives"] == [
+    assert read_header(tmp_path / "b.classes")["negatives"] == [
         int(n == before.names[wrong]) for n in det.classes]
     again = Detector(det.model, det.config)
     again.load_classes(tmp_path / "b.classes")
@@ -142,11 +143,11 @@ def test_shared_negatives_guard_every_class_and_a_full_set_keeps_the_newest(demo
     assert len(d) >= 2
     regions = [d.boxes_xyxy[i].tolist() for i in range(min(len(d), 3))]
     assert det.add_negatives(None, [q] * len(regions), regions, max_negatives=2) == 2
-    shared = det.bank_state()[1]
+    shared = det.bank_state().shared
     newest, _ = support_shots("x", [q] * 2, regions[-2:], det.support_size, det.support_context)
     assert np.array_equal(shared.crops.crops, newest)  # the newest two of those marked
     det.save_classes(tmp_path / "s.classes")
-    meta = ClassBank.read_metadata(tmp_path / "s.classes")
+    meta = read_header(tmp_path / "s.classes")
     assert meta["shared_negatives"] == 2 and meta["format"] == "airdet-classes/2"
     other = Detector(det.model, det.config)
     other.load_classes(tmp_path / "s.classes")
@@ -171,7 +172,7 @@ def test_a_failed_offset_measurement_leaves_the_negatives_as_they_were(demo, mon
 
     def broken(*args, **kwargs):
         raise RuntimeError("engine failed")
-    monkeypatch.setattr(det, "_shortfalls", broken)
+    monkeypatch.setattr("airdet.classes.registry.shortfalls", broken)
     with pytest.raises(RuntimeError, match="engine failed"):
         det.add_negatives(d.names[0], [QUERIES[8]], [d.boxes_xyxy[1].tolist()])
     after = next(e for e in det.class_entries() if e.name == d.names[0]).negatives

@@ -74,7 +74,7 @@ def test_a_detector_at_two_scales_detects_the_merge_of_its_runs(two, engine):
     from airdet.images import load_image
 
     arr = load_image(image)
-    protos = det._detection_set().prototypes
+    protos = det.detection_set().prototypes
     runs = [det._run_at([arr], protos, 0.05, None)[0], det._run_at([arr], protos, 0.05, (720, 1200))[0]]
     b, s, lb = merge_scales(runs, det.query_scales, *arr.shape[:2])
     assert np.allclose(both.scores, s, atol=1e-6) and np.array_equal(both.labels, lb)

@@ -8,7 +8,8 @@ import torch
 from torchvision.ops import batched_nms
 
 from ..defaults import SCORE_THRESHOLD
-from ..class_bank import ClassBank
+from ..classes.entries import StoreState
+from ..classes.store import ClassStore
 from ..images import ImageLike, load_image
 from ..structures import Detections, check_box, check_score_threshold
 
@@ -18,7 +19,7 @@ class SupportMatcher:
     scores)``; this class does registration, input checks, per-class NMS and the top-k."""
 
     def __init__(self, nms_thresh: float = 0.5, max_dets: int = 100) -> None:
-        self._bank = ClassBank()
+        self._bank = ClassStore()
         self.nms_thresh, self.max_dets = nms_thresh, max_dets
 
     @property
@@ -40,6 +41,13 @@ class SupportMatcher:
 
     def remove_class(self, name: str) -> None:
         self._bank.remove(name)
+
+    def bank_state(self) -> StoreState:
+        """The classes, to put back with ``restore_bank_state`` (``airdet.live``'s all or nothing)."""
+        return self._bank.state()
+
+    def restore_bank_state(self, state: StoreState) -> None:
+        self._bank.restore(state)
 
     def detect(self, image: ImageLike, score_threshold: float = SCORE_THRESHOLD) -> Detections:
         check_score_threshold(score_threshold)

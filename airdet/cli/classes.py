@@ -82,8 +82,28 @@ def _classes(n: int) -> str:
     return f"{n} class{'es' if n != 1 else ''}"
 
 
+def parse_box(text: str) -> list[float]:
+    """``"X1,Y1,X2,Y2"`` -> four floats (pixels)."""
+    try:
+        box = [float(v) for v in text.replace(" ", "").split(",")]
+    except ValueError as e:
+        raise ValueError(f"--box {text!r}: expected X1,Y1,X2,Y2 in pixels, e.g. --box 10,20,110,220") from e
+    if len(box) != 4:
+        raise ValueError(f"--box {text!r}: expected 4 numbers X1,Y1,X2,Y2, got {len(box)}")
+    return box
+
+
+def _live(args: argparse.Namespace, engine: bool = False, create: bool = False):
+    """The model the options name, live over ``--bank`` (every change saved all or nothing, as the console's)."""
+    from ..classes import check_bank_path
+    from ..live import LiveDetector
+
+    check_bank_path(args.bank, create)
+    return LiveDetector(open_model(args, engine=engine), args.bank)
+
+
 def add(args: argparse.Namespace) -> int:
-    from ..bank_tools import add_from_coco, load_bank_into, parse_box
+    from ..classes.coco import coco_shots
 
     if args.from_coco:
         if args.name or args.image or args.box:
@@ -95,59 +115,54 @@ def add(args: argparse.Namespace) -> int:
         if not args.image or len(args.image) != len(args.box or []):
             raise ValueError(f"give one --box per --image (got {len(args.image or [])} images and "
                              f"{len(args.box or [])} boxes)")
-    det = open_model(args, engine=False)
-    load_bank_into(det, args.bank, create=True)
+    boxes = [parse_box(b) for b in args.box or []]
+    live = _live(args, create=True)
     if args.from_coco:
-        added = add_from_coco(det, args.from_coco, args.images, shots=args.shots, progress=not args.no_progress,
-                              replace=args.replace)
+        added = live.add_classes(coco_shots(args.from_coco, args.images, args.shots), replace=args.replace,
+                                 progress=not args.no_progress)
         print("added " + ", ".join(f"{n} ({_shots(k)})" for n, k in added))
     else:
-        det.add_class(args.name, args.image, [parse_box(b) for b in args.box], replace=args.replace)
+        live.add_class(args.name, args.image, boxes, replace=args.replace)
         print(f"added {args.name!r} ({_shots(len(args.image))})")
-    det.save_classes(args.bank)
-    print(f"{args.bank}: {_classes(len(det.classes))} for model {det.model_name}")
+    print(f"{args.bank}: {_classes(len(live.classes))} for model {live.detector.model_name}")
     return 0
 
 
 def _banked(args: argparse.Namespace) -> tuple:
-    """(the detector with ``--bank`` loaded, the parsed ``--box`` list) for a command that changes a class of an
+    """(the live detector over ``--bank``, the parsed ``--box`` list) for a command that changes a class of an
     existing bank; the arguments, the bank and the class (``args.name``, when given) checked first."""
-    from ..bank_tools import load_bank_into, parse_box
-
     if len(args.image) != len(args.box):
         raise ValueError(f"give one --box per --image (got {len(args.image)} images and {len(args.box)} boxes)")
     if not Path(args.bank).is_file():
         raise ValueError(f"--bank {args.bank}: no such bank file (create it with `airdet classes add`)")
     boxes = [parse_box(b) for b in args.box]
-    det = open_model(args, engine=False)
-    load_bank_into(det, args.bank)
-    if args.name and args.name not in det.classes:
-        raise ValueError(f"{args.bank} has no class {args.name!r}; its classes: {', '.join(det.classes)}")
-    return det, boxes
+    live = _live(args)
+    if args.name and args.name not in live.classes:
+        raise ValueError(f"{args.bank} has no class {args.name!r}; its classes: {', '.join(live.classes)}")
+    return live, boxes
 
 
 def add_shots(args: argparse.Namespace) -> int:
-    det, boxes = _banked(args)
-    shots = det.add_shots(args.name, args.image, boxes, max_shots=args.max_shots)
-    det.save_classes(args.bank)
-    print(f"{args.name!r}: {_shots(shots)} (added {len(args.image)}); {args.bank}: {_classes(len(det.classes))}")
+    live, boxes = _banked(args)
+    shots = live.add_shots(args.name, args.image, boxes, max_shots=args.max_shots)
+    print(f"{args.name!r}: {_shots(shots)} (added {len(args.image)}); {args.bank}: {_classes(len(live.classes))}")
     return 0
 
 
 def add_negatives(args: argparse.Namespace) -> int:
     if bool(args.name) == args.all:
         raise ValueError("give a class NAME, or --all for negatives that guard every class")
-    det, boxes = _banked(args)
-    count = det.add_negatives(args.name, args.image, boxes)
-    det.save_classes(args.bank)
+    live, boxes = _banked(args)
+    count = live.add_negatives(args.name, args.image, boxes)
     whose = repr(args.name) if args.name else "every class"
     print(f"{whose}: {count} negative{'s' if count != 1 else ''} (added {len(args.image)}); {args.bank}: "
-          f"{_classes(len(det.classes))}")
+          f"{_classes(len(live.classes))}")
     return 0
 
 
 def calibrate(args: argparse.Namespace) -> int:
-    from ..bank_tools import check_bank_path, coco_frames, evenly, load_bank_into
+    from ..classes import check_bank_path
+    from ..classes.coco import coco_frames, evenly
 
     if bool(args.background) == bool(args.from_coco):
         raise ValueError("give --background (frames holding none of the classes) or --from-coco (frames with "
@@ -165,15 +180,13 @@ def calibrate(args: argparse.Namespace) -> int:
         from ..sources.files import ImageFiles
 
         frames, ignore = evenly(ImageFiles(args.background).paths, args.frames), None
-    det = open_model(args)
-    load_bank_into(det, args.bank)
-    if not det.classes:
+    live = _live(args, engine=True)
+    if not live.classes:
         raise ValueError(f"{args.bank} holds no class to calibrate")
     what = "their objects left out" if ignore is not None else "holding none of the classes"
-    print(f"calibrating {_classes(len(det.classes))} against {len(frames)} frames ({what}), "
+    print(f"calibrating {_classes(len(live.classes))} against {len(frames)} frames ({what}), "
           f"{args.rate:g} false alarms per frame at 0.3")
-    shifts = det.calibrate(background=frames, rate=args.rate, ignore=ignore)
-    det.save_classes(args.bank)
+    shifts, _ = live.calibrate(args.rate, frames, ignore)
     for name, shift in shifts.items():
         print(f"  {name if name.isprintable() else ascii(name)}  shift {shift:.2f}"
               + ("  (quiet there: not raised)" if shift == 0 else ""))
@@ -182,9 +195,9 @@ def calibrate(args: argparse.Namespace) -> int:
 
 
 def list_(args: argparse.Namespace) -> int:
-    from ..class_bank import ClassBank
+    from ..classes import read_header
 
-    meta = ClassBank.read_metadata(args.bank)
+    meta = read_header(args.bank)
     print(f"{args.bank}: {_classes(len(meta['names']))}, model {meta['model_name'] or '?'} "
           f"(fingerprint {meta['model_fingerprint']})")
     for name, k, m in zip(meta["names"], meta["shots"], meta["negatives"]):
@@ -197,15 +210,16 @@ def list_(args: argparse.Namespace) -> int:
 
 
 def remove(args: argparse.Namespace) -> int:
-    from ..bank_tools import remove_from_bank
+    from ..classes.bank_file import remove_from_file
 
-    left = remove_from_bank(args.bank, args.name)
+    left = remove_from_file(args.bank, args.name)
     print(f"removed {args.name!r}; {args.bank} has {_classes(len(left))}: {', '.join(left)}")
     return 0
 
 
 def show(args: argparse.Namespace) -> int:
-    from ..bank_tools import bank_entries, contact_sheet
+    from ..classes.bank_file import bank_entries
+    from ..classes.contact_sheet import contact_sheet
 
     meta, entries = bank_entries(args.bank)
     out = args.out or str(Path(args.bank).with_suffix(".png"))

@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--out-bag needs a ROS bag --source")
     if args.out_bag:
         BagSink.check_paths(args.source, args.out_bag)
-    from ..bank_tools import check_bank_path, load_bank_into
+    from ..classes import check_bank_path
 
     check_bank_path(args.bank)
     tracker = None
@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     source = open_source(args.source, stride=args.stride, topic=args.topic)
     try:
         det = open_model(args)
-        load_bank_into(det, args.bank)
+        det.load_classes(args.bank)
         if args.calibrated_scores:
             det.set_calibrated_scores(True)
     except BaseException:

@@ -67,8 +67,8 @@ def load_test_set(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from ..data.dataset import load_coco
-    from ..engine.evaluate import EvalConfig, evaluate
-    from ..engine.report import report_markdown, write_report
+    from ..evaluation.evaluate import EvalConfig, evaluate
+    from ..evaluation.report import report_markdown, write_report
 
     test, ids = load_test_set(args)
     where = args.coco or args.voc or args.lvis

@@ -11,7 +11,7 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
-from ..defaults import PROFILES, SCORE_THRESHOLD
+from ..defaults import ENGINES, PROFILES, SCORE_THRESHOLD
 
 
 def _bounded(convert: Callable[[str], Any], ok: Callable[[Any], bool], want: str) -> Callable[[str], Any]:
@@ -82,7 +82,7 @@ def add_model_options(p: argparse.ArgumentParser, device: bool = True, preset: b
 
 def add_engine_options(p: argparse.ArgumentParser, what: str = "detection") -> None:
     """``--engine`` and ``--onnx-dir``, the same for every command that detects (``Detector``'s arguments)."""
-    p.add_argument("--engine", choices=("torch", "torch-compile", "onnxruntime"), default=None,
+    p.add_argument("--engine", choices=ENGINES, default=None,
                    help=f"what runs {what}: PyTorch, PyTorch with a compiled backbone (the first frame compiles, "
                         "~1.5 min), or ONNX Runtime (CPU; pip install 'airdet[onnx]') (default: torch; onnxruntime "
                         "with --onnx-dir)")
@@ -128,15 +128,18 @@ def open_model(args: argparse.Namespace, overrides: list[str] | None = None, eng
     graphs; anything else ``airdet.api.open_detector`` (``engine=False``: the torch engine)."""
     onnx_dir = getattr(args, "onnx_dir", None)
     name = getattr(args, "engine", None)
+    # a profile is config overrides, applied before --set's (which win): one path for both, in every engine
+    profile = list(PROFILES[args.profile]) if getattr(args, "profile", None) else []
+    wanted = [*profile, *args.model_overrides, *(overrides or [])]
     if onnx_dir and not args.checkpoint and not getattr(args, "preset", None) and name in (None, "onnxruntime"):
-        if args.model_overrides or overrides:
-            raise ValueError("--set does not apply to exported graphs (their inference settings are baked in): "
-                             "export again with the setting (airdet export-onnx --set KEY=VALUE --out DIR)")
         if getattr(args, "device", "cpu") != "cpu":
             raise ValueError("--onnx-dir runs on the CPU (ONNX Runtime); drop --device")
         from ..runtime.onnx_detector import OnnxDetector
 
-        return _with_profile(OnnxDetector(onnx_dir), args)
+        det = OnnxDetector(onnx_dir)
+        if wanted:  # the run-time keys (query scales); the rest are baked into the graphs: refused, named
+            det.apply_overrides(wanted)
+        return det
     try:
         from ..api import open_detector
     except ImportError as e:
@@ -145,13 +148,5 @@ def open_model(args: argparse.Namespace, overrides: list[str] | None = None, eng
                               "graphs: --onnx-dir DIR (airdet export-onnx on a machine with torch)") from e
         raise
     name = name or ("onnxruntime" if onnx_dir else "torch")
-    return _with_profile(open_detector(args.checkpoint, getattr(args, "preset", None), getattr(args, "device", "cpu"),
-                                       name if engine else "torch", onnx_dir if engine else None,
-                                       overrides=[*args.model_overrides, *(overrides or [])] or None), args)
-
-
-def _with_profile(det: Any, args: argparse.Namespace) -> Any:
-    """``--profile``, where the command has it, applied to the opened detector."""
-    if getattr(args, "profile", None):
-        det.set_profile(args.profile)
-    return det
+    return open_detector(args.checkpoint, getattr(args, "preset", None), getattr(args, "device", "cpu"),
+                         name if engine else "torch", onnx_dir if engine else None, overrides=wanted or None)

@@ -46,7 +46,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def train(args: argparse.Namespace) -> int:
     from ..config import load_config
-    from ..engine.train import train as run_training
+    from ..training.train import train as run_training
 
     cfg = load_config(args.config, args.overrides)
     summary = run_training(cfg, resume=args.resume, progress=not args.no_progress, init_weights=args.init_weights,
@@ -56,7 +56,7 @@ def train(args: argparse.Namespace) -> int:
 
 
 def finetune(args: argparse.Namespace) -> int:
-    from ..engine.finetune import finetune as run_finetune
+    from ..training.finetune import finetune as run_finetune
 
     summary = run_finetune(args.checkpoint, args.coco, args.classes, args.shots, args.out, images=args.images,
                            seed=args.seed, overrides=args.overrides, progress=not args.no_progress, recipe=args.recipe)
@@ -66,7 +66,7 @@ def finetune(args: argparse.Namespace) -> int:
 
 
 def export(args: argparse.Namespace) -> int:
-    from ..engine.export import export_run
+    from ..training.export import export_run
 
     summary = export_run(args.run_dir, args.out, half=not args.fp32, recipe=args.recipe, command=args.command,
                          overrides=args.overrides)

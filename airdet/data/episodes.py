@@ -15,6 +15,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import Dataset, Sampler
 
+from ..defaults import SUPPORT_CONTEXT, SUPPORT_SIZE
 from ..images import load_image, support_tensors
 from ..model.transform import to_unit_float
 from .base_set import QueryRecord
@@ -83,7 +84,7 @@ class EpisodeDataset(Dataset):
     """
 
     def __init__(self, dataset: DetectionDataset, records: list[QueryRecord], pool: SupportPool, shots: int = 10,
-                 ways: int = 2, support_size: int = 320, context: int = 16, seed: int = 0, flip: bool = True,
+                 ways: int = 2, support_size: int = SUPPORT_SIZE, context: int = SUPPORT_CONTEXT, seed: int = 0, flip: bool = True,
                  self_support: bool = False) -> None:
         if ways < 2:
             raise ValueError("contrastive episodes need ways >= 2 (the class plus at least one negative)")

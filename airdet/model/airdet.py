@@ -28,6 +28,7 @@ import torch
 from torch import Tensor, nn
 from torch.profiler import record_function
 
+from ..config import SharedProposalsConfig
 from ..structures import ClassPrototypes
 from .backbones.base import STRIDES, Backbone
 from .glr import MeanAggregator, ShotsAggregator
@@ -35,8 +36,8 @@ from .roi_heads import RelationROIHeads
 from .roi_ops import roi_align_c4
 from .roi_pyramid import ROIPyramid, merge_by_index
 from .rpn import SupportGuidedRPN
-from .scs import CrossScaleFusion, SingleScaleAttention
-from .shared_proposals import (Proposals, SharedSettings, agnostic_kernels, class_filter, pool_proposals,
+from .scs import CrossScaleFusion, SingleScaleAttention, shot_kernels
+from .shared_proposals import (Proposals, agnostic_kernels, class_filter, pool_proposals,
                                proposer_pairs, rank_classes)
 from .roi_heads import split_by_image
 from .transform import ImageTransform
@@ -48,22 +49,6 @@ def chunks(n: int, size: int) -> list[tuple[slice, int]]:
     if size <= 0:
         return [(slice(None), 0)]
     return [(slice(s, s + size), s) for s in range(0, n, size)]
-
-
-def shot_kernels(feats: dict[str, Tensor], boxes: Tensor, levels: tuple[str, ...], pooler_size: int
-                 ) -> dict[str, Tensor]:
-    """Each support shot's RPN kernel per level: {level: [N, K, C_level]} from the crops' feature maps
-    ({level: [N * K, C, h, w]}) and the boxes in the crops [N, K, 4].
-
-    R_s with Conv and MLP fixed to 1, i.e. the spatial mean of a ROIAlign of the box (reference notes); the class's
-    kernel is the mean of its shots' kernels.
-    """
-    n, k = boxes.shape[:2]
-    idx = torch.arange(n * k, device=boxes.device, dtype=boxes.dtype)[:, None]
-    rois = torch.cat([idx, boxes.reshape(-1, 4)], dim=1)
-    s = pooler_size
-    return {level: roi_align_c4(feats[level], rois, (s, s), 1.0 / STRIDES[level])
-            .mean(dim=(2, 3)).unflatten(0, (n, -1)) for level in levels}
 
 
 class AirDet(nn.Module):
@@ -86,7 +71,7 @@ class AirDet(nn.Module):
             are the same; the temporaries (about 30 MB per class at stride 4, 150 kB per ROI) stop growing with
             the number of classes.
         proposals: "per_class" (the paper's: each class its own proposals) or "shared" (one pool per frame).
-        shared: the shared mode's settings.
+        shared: the shared mode's settings (``SharedProposalsConfig`` says what each means).
         pyramid: with shared pooling, a stride-16 level that small ROIs are pooled from (None: all from res5).
     """
 
@@ -94,13 +79,13 @@ class AirDet(nn.Module):
                  aggregator: ShotsAggregator | MeanAggregator, roi_heads: RelationROIHeads,
                  transform: ImageTransform, roi_pooling: str = "per_roi", pooler_size: int = 7,
                  support_pooler_size: int = 14, branch_chunk: int = 0, roi_chunk: int = 0,
-                 proposals: str = "per_class", shared: SharedSettings = SharedSettings(),
+                 proposals: str = "per_class", shared: SharedProposalsConfig | None = None,
                  pyramid: ROIPyramid | None = None) -> None:
         super().__init__()
         if proposals not in ("per_class", "shared"):
             raise ValueError(f"proposals must be 'per_class' or 'shared', got {proposals!r}")
         self.proposals = proposals
-        self.shared = shared
+        self.shared = shared if shared is not None else SharedProposalsConfig()
         if branch_chunk < 0 or roi_chunk < 0:
             raise ValueError(f"branch_chunk and roi_chunk must be >= 0, got {branch_chunk} and {roi_chunk}")
         self.branch_chunk = branch_chunk
@@ -195,9 +180,11 @@ class AirDet(nn.Module):
         """``pool_query`` on the sources of res4 [B, C4, h, w]: rois [R, 5] -> (ROI features, query terms)."""
         return self.pool_query(self.query_sources(res4), rois)
 
-    def encode_supports(self, crops: Tensor, boxes: Tensor,
-                        backbone: Callable[[Tensor], dict[str, Tensor]] | None = None) -> ClassPrototypes:
-        """Encode K shots of each of N classes into their prototypes.
+    def encode_shots(self, crops: Tensor, boxes: Tensor,
+                     backbone: Callable[[Tensor], dict[str, Tensor]] | None = None) -> tuple[ClassPrototypes, Tensor]:
+        """Encode K shots of each of N classes: their prototypes, and each shot's res4 RPN kernel (what the rule
+        that picks which shots a class keeps compares). The one support encoder: the API, the ONNX support graph
+        and ``encode_supports`` all run it.
 
         Args:
             crops: [N, K, 3, S, S] support crops, RGB in [0, 1].
@@ -206,12 +193,16 @@ class AirDet(nn.Module):
                 crops (default: this model's backbone; an inference engine may pass its own run of the same one).
 
         Returns:
-            ClassPrototypes with N entries.
+            (ClassPrototypes with N entries, shot kernels [N, K, C4]).
         """
-        n, k = crops.shape[:2]
         feats = (backbone or self.backbone)(self.transform.normalize(crops.flatten(0, 1)))
         kernels = self.support_kernels(feats, boxes)
-        return self.encode_support_features(kernels, feats["res4"], boxes)
+        return self.encode_support_features(kernels, feats["res4"], boxes), kernels["res4"]
+
+    def encode_supports(self, crops: Tensor, boxes: Tensor,
+                        backbone: Callable[[Tensor], dict[str, Tensor]] | None = None) -> ClassPrototypes:
+        """The prototypes of ``encode_shots``: [N, K, 3, S, S] crops and [N, K, 4] boxes -> N classes."""
+        return self.encode_shots(crops, boxes, backbone)[0]
 
     def support_kernels(self, feats: dict[str, Tensor], boxes: Tensor) -> dict[str, Tensor]:
         """Each shot's RPN kernel per fusion level, {level: [N, K, C_level]}; see ``shot_kernels``."""

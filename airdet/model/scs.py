@@ -10,7 +10,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from .backbones.base import STRIDES
 from .relations import ChannelRelation, conv_bn_relu, depthwise_correlate
+from .roi_ops import roi_align_c4
 
 
 def area_downsample(x: Tensor, size: tuple[int, int]) -> Tensor:
@@ -96,3 +98,19 @@ class CrossScaleFusion(nn.Module):
         if self.fine:
             maps.append(c3 + self.fine_scale * self.fine_project(self.resize(fused, c3.shape[-2:])))
         return maps
+
+
+def shot_kernels(feats: dict[str, Tensor], boxes: Tensor, levels: tuple[str, ...], pooler_size: int
+                 ) -> dict[str, Tensor]:
+    """Each support shot's RPN kernel per level: {level: [N, K, C_level]} from the crops' feature maps
+    ({level: [N * K, C, h, w]}) and the boxes in the crops [N, K, 4].
+
+    R_s with Conv and MLP fixed to 1, i.e. the spatial mean of a ROIAlign of the box (reference notes); the class's
+    kernel is the mean of its shots' kernels.
+    """
+    n, k = boxes.shape[:2]
+    idx = torch.arange(n * k, device=boxes.device, dtype=boxes.dtype)[:, None]
+    rois = torch.cat([idx, boxes.reshape(-1, 4)], dim=1)
+    s = pooler_size
+    return {level: roi_align_c4(feats[level], rois, (s, s), 1.0 / STRIDES[level])
+            .mean(dim=(2, 3)).unflatten(0, (n, -1)) for level in levels}

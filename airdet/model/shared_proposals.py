@@ -31,18 +31,6 @@ from .nms import first_per_group
 QUOTA_PRIORITY = 1.0e4
 
 
-class SharedSettings(NamedTuple):
-    """The shared mode's settings (``SharedProposalsConfig`` says what each means)."""
-
-    quota: int = 25
-    candidates: int = 100
-    pool_size: int = 300
-    nms_thresh: float = 0.7
-    filter_k: int = 2
-    rpn_classes: int = 0
-    proposer_rank: int = 0
-
-
 class Proposals(NamedTuple):
     """Proposals of many branches: boxes [P, 4] XYXY in resized pixels, branch [P], objectness [P] (logits), and
     rank [P], the position of each within its branch by objectness (0 = best)."""

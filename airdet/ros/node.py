@@ -119,7 +119,7 @@ def main() -> None:
             rate = req.get("rate", CALIBRATION_SHOT_FRAMES_RATE)
             if isinstance(rate, bool) or not isinstance(rate, (int, float)):
                 raise ValueError(f'"rate": a number of false alarms per frame, got {rate!r}')
-            shifts, frames = core.calibrate(float(rate), images, bool(req.get("view", False)))
+            shifts, frames = core.live.calibrate(float(rate), core.background(images, bool(req.get("view", False))))
             event = {"ok": True, "command": "calibrate", "frames": frames, "shifts": shifts,
                      "classes": core.classes()}
         except (ValueError, TypeError, OSError) as e:
@@ -134,17 +134,18 @@ def main() -> None:
                 if not isinstance(req, dict) or not (isinstance(req.get("name"), str) or (
                         kind == "add_negatives" and "name" in req and req["name"] is None)):
                     raise ValueError('expected JSON {"name": ..., ...}')
-                if kind == "add_class":
-                    classes = core.add_class(req["name"], req.get("boxes") or [], req.get("images"),
-                                             bool(req.get("replace", False)))
-                elif kind == "add_shots":
-                    core.add_shots(req["name"], req.get("boxes") or [], req.get("images"))
-                    classes = core.classes()
-                elif kind == "add_negatives":
-                    core.add_negatives(req["name"], req.get("boxes") or [], req.get("images"))
-                    classes = core.classes()
+                name, boxes = req["name"], req.get("boxes") or []
+                if kind == "remove_class":
+                    core.live.remove_class(name)
                 else:
-                    classes = core.remove_class(req["name"])
+                    images = core.shot_images(name, boxes, req.get("images"))
+                    if kind == "add_class":
+                        core.live.add_class(name, images, boxes, bool(req.get("replace", False)))
+                    elif kind == "add_shots":
+                        core.live.add_shots(name, images, boxes)
+                    else:
+                        core.live.add_negatives(name, images, boxes)
+                classes = core.classes()
                 event = {"ok": True, "command": kind, "name": req["name"], "classes": classes}
                 pub_classes.publish(String(names()))
             except (ValueError, KeyError, TypeError, OSError) as e:

@@ -13,10 +13,10 @@ from typing import Protocol, runtime_checkable
 from torch import Tensor
 
 from ..checkpoint import model_fingerprint
+from ..defaults import ENGINES, SUPPORT_CONTEXT, SUPPORT_SIZE
 from ..model.airdet import AirDet
 from ..structures import ClassPrototypes
 
-ENGINES = ("torch", "torch-compile", "onnxruntime")
 
 
 @runtime_checkable
@@ -67,7 +67,7 @@ def default_onnx_dir(model: AirDet) -> Path:
 
 
 def open_engine(name: str, model: AirDet, onnx_dir: str | Path | None = None,
-                support_crop: tuple[int, int] = (320, 16)) -> Engine:
+                support_crop: tuple[int, int] = (SUPPORT_SIZE, SUPPORT_CONTEXT)) -> Engine:
     """The engine ``name`` for ``model``.
 
     Args:

@@ -136,3 +136,32 @@ def run_class_graph(session: Any, maps: dict[str, Any], image_size: tuple[int, i
     boxes, scores, labels = (np.concatenate(x) for x in zip(*parts))
     top = np.argsort(-scores, kind="stable")[:detections_per_image]
     return [boxes[top], scores[top], labels[top]]
+
+
+def run_frames(sessions: tuple[Any, Any], manifest: dict, frames: list[Any], prepare: Any, kernels: dict[str, Any],
+               prototypes: Any, score_threshold: float, class_chunk: int = 0) -> list[tuple[Any, Any, Any]]:
+    """The ONNX frame loop, the same for the PyTorch-side engine and the torch-free detector: each frame through
+    ``prepare``, the query graph and the class graph (``run_class_graph``).
+
+    Args:
+        sessions: the (query, classes) sessions.
+        manifest: the export's manifest (its query outputs, stride and detection cap).
+        frames: the images, in whatever ``prepare`` takes.
+        prepare: frame -> (the query graph's [1, 3, H', W'] float32 input, the resized (h, w) before padding, what
+            the resized boxes are divided by to come back to the frame's pixels: a scalar or [4] XYXY factors).
+        kernels, prototypes, score_threshold, class_chunk: as ``run_class_graph``.
+
+    Returns:
+        Per frame (boxes [D, 4] XYXY in its pixels, scores [D], labels [D] int64), by score.
+    """
+    query, classes = sessions
+    outputs = manifest["query"]["outputs"]
+    out = []
+    for frame in frames:
+        batch, (h, w), divisor = prepare(frame)
+        check_query_size(manifest, h, w, manifest["rpn_stride"])
+        maps = dict(zip(outputs, query.run(None, {"image": batch})))
+        boxes, scores, labels = run_class_graph(classes, maps, (h, w), kernels, prototypes, float(score_threshold),
+                                                manifest["detections_per_image"], class_chunk)
+        out.append((boxes / divisor, scores, labels))
+    return out

@@ -96,8 +96,5 @@ class SupportGraph(nn.Module):
         self.model = model
 
     def forward(self, crops: Tensor, boxes: Tensor) -> tuple[Tensor, ...]:
-        m = self.model
-        feats = m.backbone(m.transform.normalize(crops))
-        kernels = m.support_kernels(feats, boxes[None])
-        p = m.encode_support_features(kernels, feats["res4"], boxes[None])
-        return (*[p.rpn_kernels[lv] for lv in m.fusion.levels], p.roi, kernels["res4"][0])
+        p, shots = self.model.encode_shots(crops[None], boxes[None])
+        return (*[p.rpn_kernels[lv] for lv in self.model.fusion.levels], p.roi, shots[0])

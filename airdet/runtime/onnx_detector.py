@@ -14,18 +14,16 @@ way (the graphs carry the model's fingerprint), and the detections are the PyTor
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from ..defaults import SCORE_THRESHOLD
-from ..images import ImageLike, load_image
 from ..query_scales import QueryScales
-from ..registry import ClassRegistry
-from ..structures import ClassPrototypes, Detections, check_score_threshold
-from .graph_files import (CLASSES_FILE, QUERY_FILE, SUPPORTS_FILE, OnnxEngineError, check_query_size, open_sessions,
-                          read_manifest, run_class_graph, verify_files)
+from ..classes import ClassRegistry
+from ..defaults import ONNX_CLASS_CHUNK
+from ..structures import ClassPrototypes
+from .graph_files import (CLASSES_FILE, QUERY_FILE, SUPPORTS_FILE, OnnxEngineError, open_sessions, read_manifest,
+                          run_frames, verify_files)
 from .preprocess import prepare_query, prepare_supports
 
 
@@ -70,6 +68,8 @@ class OnnxDetector(ClassRegistry):
         self.levels = [n for n in self.query_outputs if not n.startswith("roi_")]
         self.support_outputs = self.manifest["supports"]["outputs"]
         st = self.manifest["settings"]
+        # per-class proposals: NMS is per class, so chunks of classes give the same detections in less memory
+        self.class_chunk = ONNX_CLASS_CHUNK if st.get("proposals") == "per_class" else 0
         self.query_scales = QueryScales(int(pre["min_size_test"]), int(pre["max_size"]),
                                         tuple(int(v) for v in pre.get("extra_test_sizes", ())),
                                         float(pre.get("extra_test_max_box", 0.0)),
@@ -98,37 +98,14 @@ class OnnxDetector(ClassRegistry):
         proto = ClassPrototypes({lv: outs[f"kernel_{lv}"] for lv in self.levels}, outs["prototypes"])
         return proto, outs["shot_kernels"]
 
-    def detect(self, image: ImageLike, score_threshold: float = SCORE_THRESHOLD) -> Detections:
-        """Detect every registered class in one image (``Detector.detect``): boxes XYXY in the image's pixels."""
-        return self.detect_batch([image], score_threshold)[0]
-
-    def detect_batch(self, images: Sequence[ImageLike], score_threshold: float = SCORE_THRESHOLD) -> list[Detections]:
-        """``detect`` for several images (one graph run each; an empty list gives an empty list).
-
-        Raises:
-            ValueError: an undecodable image or a threshold outside [0, 1].
-            RuntimeError: no class is registered.
-        """
-        check_score_threshold(score_threshold)
-        if images is None or isinstance(images, (str, bytes)) or not isinstance(images, Sequence):
-            raise ValueError(f"images: expected a list of images, got {type(images).__name__}")
-        arrays = [load_image(im, what=f"query image {i}") for i, im in enumerate(images)]
-        dset = self._detection_set()
-        # the classes, then their negatives as pseudo-classes
-        return [self._detections(dset, b, s, lb, float(score_threshold))
-                for b, s, lb in self._run_set(arrays, dset, float(score_threshold))]
-
     def _run_at(self, images: list[np.ndarray], prototypes: ClassPrototypes, score_threshold: float,
                 size: tuple[int, int] | None = None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         kernels = {lv: np.asarray(prototypes.rpn_kernels[lv], np.float32) for lv in self.levels}
-        roi = np.asarray(prototypes.roi, np.float32)
         pre = self.preprocess if size is None else {**self.preprocess, "min_size_test": size[0], "max_size": size[1]}
-        out = []
-        for arr in images:
-            batch, (h, w), (sx, sy) = prepare_query(arr, pre)
-            check_query_size(self.manifest, h, w, self.manifest["rpn_stride"])
-            maps = dict(zip(self.query_outputs, self.query.run(None, {"image": batch})))
-            boxes, scores, labels = run_class_graph(self.classes_graph, maps, (h, w), kernels, roi,
-                                                    float(score_threshold), self.manifest["detections_per_image"])
-            out.append((boxes / np.asarray([sx, sy, sx, sy], np.float32), scores, labels))
-        return out
+
+        def prepare(arr: np.ndarray) -> tuple[np.ndarray, tuple[int, int], np.ndarray]:
+            batch, hw, (sx, sy) = prepare_query(arr, pre)
+            return batch, hw, np.asarray([sx, sy, sx, sy], np.float32)
+
+        return run_frames((self.query, self.classes_graph), self.manifest, images, prepare, kernels,
+                          np.asarray(prototypes.roi, np.float32), score_threshold, self.class_chunk)

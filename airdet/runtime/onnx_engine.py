@@ -12,6 +12,7 @@ see the same input tensors; the manifest records them for the torch-free runtime
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -24,13 +25,14 @@ import torch
 from torch import Tensor
 
 from ..checkpoint import model_fingerprint
+from ..defaults import ONNX_CLASS_CHUNK, SUPPORT_CONTEXT, SUPPORT_SIZE
 from ..images import atomic_write_bytes, file_sha256
 from ..model.airdet import AirDet
 from ..version import __version__
 from ..structures import ClassPrototypes
 from .graph_files import (CLASSES_FILE, FORMAT, MANIFEST_FILE, OPTIMIZATION_LEVELS, QUERY_FILE, SUPPORTS_FILE,
                           OnnxEngineError,
-                          check_query_size, open_sessions, read_manifest, run_class_graph, verify_files)
+                          open_sessions, read_manifest, run_frames, verify_files)
 from .graphs import (ClassGraph, QueryGraph, SupportGraph, class_input_names, query_output_names,
                      support_output_names)
 
@@ -61,7 +63,7 @@ def inference_settings(model: AirDet) -> dict:
             **({"fine_pre_nms_top_n": rpn.fine_pre_nms_top_n["test"]} if rpn.fine else {}),
             **({"fine_quota": rpn.fine_quota["test"]} if rpn.fine and rpn.fine_quota["test"] else {}),
             **({"fine_pooling_below": model.pyramid.fine_below} if model.pyramid is not None else {}),
-            **({f"shared_{k}": v for k, v in model.shared._asdict().items()} if model.proposals == "shared" else {})}
+            **({f"shared_{k}": v for k, v in dataclasses.asdict(model.shared).items()} if model.proposals == "shared" else {})}
 
 
 def _export(module: torch.nn.Module, args: tuple, path: Path, input_names: list[str], output_names: list[str],
@@ -93,7 +95,7 @@ def _sample_prototypes(model: AirDet, n: int, feats: tuple[Tensor, ...]) -> list
 
 @torch.no_grad()
 def export_onnx(model: AirDet, out_dir: str | Path, sample_size: tuple[int, int] = (480, 640),
-                support_crop: tuple[int, int] = (320, 16)) -> dict:
+                support_crop: tuple[int, int] = (SUPPORT_SIZE, SUPPORT_CONTEXT)) -> dict:
     """Write ``query.onnx``, ``classes.onnx``, ``supports.onnx`` and ``manifest.json`` for ``model`` (fp32) into
     ``out_dir``.
 
@@ -179,7 +181,7 @@ class OnnxRuntimeEngine:
     LEVELS = OPTIMIZATION_LEVELS
 
     def __init__(self, model: AirDet, onnx_dir: str | Path, threads: int | None = None, optimization: str = "all",
-                 verify: bool = True, class_chunk: int = 8) -> None:
+                 verify: bool = True, class_chunk: int = ONNX_CLASS_CHUNK) -> None:
         if optimization not in self.LEVELS:
             raise ValueError(f"optimization must be one of {self.LEVELS}, got {optimization!r}")
         if class_chunk < 0:
@@ -206,10 +208,6 @@ class OnnxRuntimeEngine:
         self.query_outputs = self.manifest["query"]["outputs"]
         self.levels = [name for name in self.query_outputs if not name.startswith("roi_")]
 
-    def check_size(self, height: int, width: int) -> None:
-        """The class graph takes the top pre_nms_top_n anchors of each branch: the res4 map must have that many."""
-        check_query_size(self.manifest, height, width, self.model.rpn.stride)
-
     def run_query(self, batch: Tensor) -> dict[str, np.ndarray]:
         """[1, 3, H, W] normalised, padded -> the query graph's outputs by name."""
         outs = self.query.run(None, {"image": batch.numpy()})
@@ -223,26 +221,19 @@ class OnnxRuntimeEngine:
         levels = dict.fromkeys([*self.levels, "res4"])
         return {lv: torch.from_numpy(np.concatenate([r[lv] for r in runs])) for lv in levels}
 
-    def run_classes(self, maps: dict[str, np.ndarray], image_size: tuple[int, int], prototypes: ClassPrototypes,
-                    score_threshold: float) -> list[np.ndarray]:
-        """The class graph on one image's maps: [boxes [D, 4] resized pixels, scores [D], labels [D]], by score."""
-        kernels = {lv: prototypes.rpn_kernels[lv].float().cpu().numpy() for lv in self.levels}
-        return run_class_graph(self.classes, maps, image_size, kernels, prototypes.roi.float().cpu().numpy(),
-                               score_threshold, self.model.roi_heads.detections_per_image, self.class_chunk)
-
     @torch.no_grad()
     def detect(self, images: list[Tensor], prototypes: ClassPrototypes, score_threshold: float | None = None,
                size: tuple[int, int] | None = None) -> list[dict]:
         """Detect all N classes of ``prototypes`` in every image ([3, H, W] RGB in [0, 1]); labels index them.
         ``size``: the query's (short side, long-side cap) instead of the model's test scale (the graphs take any)."""
         threshold = self.model.roi_heads.score_threshold if score_threshold is None else float(score_threshold)
-        out = []
-        for image in images:
+
+        def prepare(image: Tensor) -> tuple[np.ndarray, tuple[int, int], np.floating]:
             batch, sizes, scales = self.model.transform([image.cpu().float()], size)
-            h, w = (int(v) for v in sizes[0])
-            self.check_size(h, w)
-            maps = self.run_query(batch)
-            boxes, scores, labels = self.run_classes(maps, (h, w), prototypes, threshold)
-            out.append({"boxes": torch.from_numpy(boxes) / scales[0], "scores": torch.from_numpy(scores),
-                        "labels": torch.from_numpy(labels.astype(np.int64))})
-        return out
+            return batch.numpy(), (int(sizes[0][0]), int(sizes[0][1])), scales[0].numpy()
+
+        kernels = {lv: prototypes.rpn_kernels[lv].float().cpu().numpy() for lv in self.levels}
+        runs = run_frames((self.query, self.classes), {**self.manifest, "rpn_stride": self.model.rpn.stride}, images,
+                          prepare, kernels, prototypes.roi.float().cpu().numpy(), threshold, self.class_chunk)
+        return [{"boxes": torch.from_numpy(b), "scores": torch.from_numpy(s), "labels": torch.from_numpy(lb)}
+                for b, s, lb in runs]

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..defaults import SUPPORT_CONTEXT, SUPPORT_SIZE
 from ..images import atomic_write_bytes, file_sha256, load_image
 from ..model.airdet import AirDet
 from .onnx_engine import (CLASSES_FILE, MANIFEST_FILE, QUERY_FILE, SUPPORTS_FILE, OnnxEngineError, export_onnx,
@@ -37,7 +38,7 @@ def calibration_batches(model: AirDet, images: Iterable[np.ndarray | str | Path]
 
 def quantize_engine(model: AirDet, out_dir: str | Path, calibration: Iterable[np.ndarray | str | Path],
                     onnx_dir: str | Path | None = None, method: str = "minmax",
-                    support_crop: tuple[int, int] = (320, 16)) -> dict:
+                    support_crop: tuple[int, int] = (SUPPORT_SIZE, SUPPORT_CONTEXT)) -> dict:
     """Write an engine folder whose query graph is int8 (QDQ), from ``onnx_dir`` (an fp32 export of ``model``; None:
     exported here first).
 

@@ -16,12 +16,13 @@ from typing import Any
 from fastapi import Depends, FastAPI, HTTPException, Request
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response, StreamingResponse
 
-from ..bank_tools import BankSaveError, contact_sheet
-from ..class_bank import ClassBankError
+from ..classes import ClassBankError
+from ..classes.contact_sheet import contact_sheet
+from ..live import BankSaveError
 from ..defaults import CALIBRATION_SHOT_FRAMES_RATE
 from ..structures import check_score_threshold
 from .auth import host_name, token_matches
-from .state import Console, UploadError, decode_upload, detections_json
+from .state import Console, UploadError, decode_upload
 
 STATIC = Path(__file__).parent / "static"
 IMAGE_TYPES = ("image/jpeg", "image/png", "image/bmp", "image/webp", "application/octet-stream")
@@ -209,7 +210,7 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
         if not console.detector.classes:
             raise HTTPException(409, "no class registered: POST /classes first")
         dets, ms = await run(console.detect, image, t)
-        return {"detections": detections_json(dets), "ms": round(ms, 2), "height": image.shape[0],
+        return {"detections": dets.to_json(), "ms": round(ms, 2), "height": image.shape[0],
                 "width": image.shape[1]}
 
     @app.get("/classes", dependencies=[Depends(check_read)])
@@ -227,7 +228,7 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
         if not isinstance(name, str) or not name.strip():
             raise ValueError("field 'name': a non-empty class name is required")
         replace = str(form.get("replace", "false")).lower() == "true"
-        await run(console.add_class, name.strip(), images, boxes, replace)
+        await run(console.live.add_class, name.strip(), images, boxes, replace)
         return {"name": name.strip(), "shots": len(images), "classes": console.detector.classes}
 
     @app.post("/classes/{name:path}/shots", dependencies=[Depends(check_write)])
@@ -237,7 +238,7 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
         if name not in console.detector.classes:
             raise KeyError(f"no class named {name!r}; registered: {console.detector.classes}")
         _, images, boxes = await shots_form(request, "POST /classes/NAME/shots", "boxes (JSON), images (files)")
-        shots = await run(console.add_shots, name, images, boxes)
+        shots = await run(console.live.add_shots, name, images, boxes)
         return {"name": name, "shots": shots, "added": len(images)}
 
     @app.post("/classes/{name:path}/negatives", dependencies=[Depends(check_write)])
@@ -248,12 +249,12 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
         if name not in console.detector.classes:
             raise KeyError(f"no class named {name!r}; registered: {console.detector.classes}")
         _, images, boxes = await shots_form(request, "POST /classes/NAME/negatives", "boxes (JSON), images (files)")
-        count = await run(console.add_negatives, name, images, boxes)
+        count = await run(console.live.add_negatives, name, images, boxes)
         return {"name": name, "negatives": count, "added": len(images)}
 
     @app.delete("/classes/{name:path}", dependencies=[Depends(check_write)])
     async def remove_class(name: str) -> dict:
-        await run(console.remove_class, name)
+        await run(console.live.remove_class, name)
         return {"removed": name, "classes": console.detector.classes}
 
     @app.get("/classes/{name:path}/supports", dependencies=[Depends(check_read)])
@@ -294,8 +295,8 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
             raise ValueError(f"rate: false alarms per frame, a number in (0, 100], got {rate!r}")
         if not isinstance(view, bool):
             raise ValueError(f"view: true or false, got {view!r}")
-        shifts, frames = await run(console.calibrate, float(rate), view)
-        return {"frames": frames, "shifts": shifts, "calibrated_scores": console.calibrated_scores}
+        shifts, frames = await run(console.live.calibrate, float(rate), console.view() if view else [])
+        return {"frames": frames, "shifts": shifts, "calibrated_scores": console.live.calibrated_scores}
 
     @app.put("/settings", dependencies=[Depends(check_write)])
     async def settings(request: Request) -> dict:
@@ -311,14 +312,14 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
             raise ValueError(f"calibrated_scores: true or false, got {on!r}")
         t = threshold(str(body["score_threshold"])) if "score_threshold" in body else None
         if on is not None:
-            await run(console.set_calibrated_scores, on)
+            await run(console.live.set_calibrated_scores, on)
         if t is not None:
             console.score_threshold = t
         return await get_settings()
 
     @app.get("/settings", dependencies=[Depends(check_read)])
     async def get_settings() -> dict:
-        return {"score_threshold": console.score_threshold, "calibrated_scores": console.calibrated_scores}
+        return {"score_threshold": console.score_threshold, "calibrated_scores": console.live.calibrated_scores}
 
     @app.post("/frames", status_code=202, dependencies=[Depends(check_write)])
     async def post_frame(request: Request) -> dict:

@@ -66,7 +66,7 @@ def serve(detector, bank: str | None, host: str = "127.0.0.1", port: int = 8000,
     loopback = is_loopback(host)
     console = Console(detector, bank, score_threshold=score_threshold)
     if calibrated_scores:
-        console.set_calibrated_scores(True)
+        console.live.set_calibrated_scores(True)
     app = create_app(console, ServiceConfig(token=token, auth_reads=not loopback,
                                             allowed_hosts=frozenset(allowed_host_names(host)) if loopback else None))
     if created:

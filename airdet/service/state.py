@@ -12,12 +12,11 @@ from typing import Any, Callable
 import numpy as np
 from PIL import Image
 
-from ..defaults import CALIBRATION_SHOT_FRAMES_RATE, SCORE_THRESHOLD
-from ..slot import FrameSlot
 from ..api import Detector
-from ..bank_tools import (ShotFrames, add_and_persist, add_negatives_and_persist, calibrate_and_persist,
-                          change_and_persist, remove_and_persist, set_calibrated_scores_and_persist)
+from ..defaults import SCORE_THRESHOLD
 from ..images import load_image
+from ..live import LiveDetector
+from ..slot import FrameSlot
 from ..visualize import draw_detections
 
 
@@ -63,14 +62,10 @@ def encode_jpeg(rgb: np.ndarray, quality: int = 85) -> bytes:
     return buf.getvalue()
 
 
-def detections_json(dets: Any) -> list[dict]:
-    return [{"box": [round(float(v), 1) for v in b], "score": round(float(s), 4), "name": n}
-            for b, s, n in zip(dets.boxes_xyxy, dets.scores, dets.names)]
-
-
 class Console:
-    """Everything the endpoints act on. Model work (detect, add class) runs in order on one thread, so the event
-    loop never blocks on it and the model is never used by two threads at once.
+    """Everything the endpoints act on: the live detector (``live``: the class verbs, persisted all or nothing) and
+    the stream. Model work (detect, the class verbs) runs in order on one thread, so the event loop never blocks on
+    it and the model is never used by two threads at once.
 
     Args:
         detector: the detector (its bank is loaded from ``bank_path`` if that file exists).
@@ -81,6 +76,7 @@ class Console:
     def __init__(self, detector: Detector, bank_path: str | Path | None = None, score_threshold: float = SCORE_THRESHOLD) -> None:
         self.detector = detector
         self.bank_path = Path(bank_path) if bank_path else None
+        self.live = LiveDetector(detector, self.bank_path)
         self.score_threshold = score_threshold
         self.model_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="airdet-model")
         self.lock = threading.Lock()  # the counters and the latest result
@@ -94,11 +90,8 @@ class Console:
         self.last_error: str | None = None
         self.latest: dict[str, Any] = {"seq": 0, "jpeg": None, "raw_jpeg": None, "detections": [], "ms": 0.0}
         self.latest_image: np.ndarray | None = None  # the stream's last processed frame, for calibrate(view=True)
-        self.shot_frames = ShotFrames()  # the frames shots were boxed on, for calibrate
         self._stop = threading.Event()
         self._stream_thread = threading.Thread(target=self._stream_loop, name="airdet-stream", daemon=True)
-        if self.bank_path and self.bank_path.exists():
-            detector.load_classes(self.bank_path)
         self._stream_thread.start()
 
     # -- model work, in order on the model thread ------------------------------------------------------------------
@@ -107,57 +100,20 @@ class Console:
 
     def detect(self, image: np.ndarray, score_threshold: float | None = None) -> tuple[Any, float]:
         t0 = time.perf_counter()
-        dets = self.detector.detect(image, score_threshold=self.score_threshold if score_threshold is None
-                                    else score_threshold)
+        dets = self.live.detect(image, self.score_threshold if score_threshold is None else score_threshold)
         ms = (time.perf_counter() - t0) * 1000
         with self.lock:
             self.detect_calls += 1
             self.detect_ms_total += ms
         return dets, ms
 
-    def add_class(self, name: str, images: list[np.ndarray], boxes: list[list[float]], replace: bool = False) -> None:
-        """Register and persist; on a failed save the class is taken out again (memory and disk agree)."""
-        add_and_persist(self.detector, self.bank_path, name, images, boxes, replace)
-        self.shot_frames.record(images, boxes)
-
-    def add_shots(self, name: str, images: list[np.ndarray], boxes: list[list[float]]) -> int:
-        """More shots for a registered class (a detection the operator marked right), persisted all or nothing;
-        returns the class's shot count."""
-        change_and_persist(self.detector, self.bank_path, lambda: self.detector.add_shots(name, images, boxes))
-        self.shot_frames.record(images, boxes)
-        return next(e.shots for e in self.detector.class_entries() if e.name == name)
-
-    def add_negatives(self, name: str, images: list[np.ndarray], boxes: list[list[float]]) -> int:
-        """Negatives for a registered class (a detection the operator marked wrong), persisted all or nothing;
-        returns the class's negative count."""
-        return add_negatives_and_persist(self.detector, self.bank_path, name, images, boxes)
-
-    def calibrate(self, rate: float = CALIBRATION_SHOT_FRAMES_RATE, view: bool = False
-                  ) -> tuple[dict[str, float | None], int]:
-        """Calibrate every class's scores against the frames shots were boxed on in this run (their boxed objects
-        left out) and, with ``view``, the stream's last frame as one holding none of the classes; calibrated scores
-        on from then on, persisted all or nothing. Returns (each class's shift, the frames used)."""
-        extra = []
-        if view:
-            with self.lock:
-                frame = self.latest_image
-            if frame is None:
-                raise ValueError("view: the stream has no frame yet (POST /frames or start with --source)")
-            extra.append(frame)
-        return calibrate_and_persist(self.detector, self.bank_path, self.shot_frames, extra, rate)
-
-    def set_calibrated_scores(self, on: bool) -> None:
-        """Report calibrated scores (a class without a calibration is calibrated from its shots) or raw ones;
-        persisted all or nothing."""
-        set_calibrated_scores_and_persist(self.detector, self.bank_path, on)
-
-    @property
-    def calibrated_scores(self) -> bool:
-        return bool(getattr(self.detector, "calibrated_scores", False))
-
-    def remove_class(self, name: str) -> None:
-        """Unregister and persist, all or nothing (a failed save puts the class back)."""
-        remove_and_persist(self.detector, self.bank_path, name)
+    def view(self) -> list[np.ndarray]:
+        """The stream's last frame, as one holding none of the classes (``POST /calibrate {"view": true}``)."""
+        with self.lock:
+            frame = self.latest_image
+        if frame is None:
+            raise ValueError("view: the stream has no frame yet (POST /frames or start with --source)")
+        return [frame]
 
     # -- the stream ------------------------------------------------------------------------------------------------
     def post_frame(self, image: np.ndarray) -> int:
@@ -201,7 +157,7 @@ class Console:
         with self.lock:
             self.frames_done += 1
             self.latest = {"seq": seq, "jpeg": jpeg, "raw_jpeg": raw,
-                           "detections": [] if dets is None else detections_json(dets), "ms": round(ms, 1)}
+                           "detections": [] if dets is None else dets.to_json(), "ms": round(ms, 1)}
             self.latest_image = image
 
     def metrics(self) -> dict[str, Any]:

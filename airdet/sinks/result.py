@@ -32,10 +32,7 @@ class FrameResult:
         rec: dict[str, Any] = {
             "index": self.frame.index, "name": self.frame.name, "timestamp": self.frame.timestamp,
             "height": int(self.frame.image.shape[0]), "width": int(self.frame.image.shape[1]),
-            "boxes": [[round(float(v), 2) for v in b] for b in d.boxes_xyxy],
-            "scores": [round(float(s), 4) for s in d.scores], "names": d.names, "ms": round(self.ms, 2)}
-        if self.track_ids is not None:
-            rec["track_ids"] = [int(t) for t in self.track_ids]
+            "detections": d.to_json(self.track_ids), "ms": round(self.ms, 2)}
         if self.frame.bag_time_ns is not None:
             rec["bag_time_ns"] = self.frame.bag_time_ns
         return rec

@@ -8,7 +8,7 @@ import pytest
 from PIL import Image
 
 from airdet.api import Detector
-from airdet.class_bank import ClassBank, ClassBankError
+from airdet.classes import ClassBankError, read_header
 from airdet.cli import main
 from tests.conftest import build_tiny, tiny_config
 from tests.fixtures import make_coco
@@ -53,7 +53,7 @@ def test_add_list_remove_show(ckpts, tmp_path, capsys):
     with Image.open(tmp_path / "sheet.png") as sheet:
         assert sheet.size[1] > 2 * 128 and sheet.size[0] > 180 + 2 * 128
     assert main(["classes", "remove", "helmet", "--bank", str(bank)]) == 0
-    assert ClassBank.read_metadata(bank)["names"] == ["vest"]
+    assert read_header(bank)["names"] == ["vest"]
     assert main(["classes", "remove", "helmet", "--bank", str(bank)]) == 2
     assert "no class named 'helmet'" in capsys.readouterr().err
     # a duplicate is refused and the file is unchanged
@@ -67,7 +67,7 @@ def test_a_bank_from_another_model_is_refused_naming_both(ckpts, tmp_path, capsy
     bank = tmp_path / "site.classes"
     assert main(["classes", "add", *coco_args(coco), "--shots", "2", "--bank", str(bank), "--checkpoint", str(a),
                  "--no-progress"]) == 0
-    assert ClassBank.read_metadata(bank)["names"] == ["star", "ring", "cross"]
+    assert read_header(bank)["names"] == ["star", "ring", "cross"]
     capsys.readouterr()
     assert main(["classes", "add", *coco_args(coco), "--bank", str(bank), "--checkpoint", str(b),
                  "--no-progress"]) == 2
@@ -95,7 +95,7 @@ def test_tampered_bank_files_are_refused_with_the_reason(ckpts, tmp_path):
     bank = tmp_path / "site.classes"
     assert main(["classes", "add", *coco_args(coco), "--shots", "1", "--bank", str(bank), "--checkpoint",
                  str(a), "--no-progress"]) == 0
-    meta = ClassBank.read_metadata(bank)
+    meta = read_header(bank)
     det = Detector.from_checkpoint(a)
     tensors = load_file(bank)
     header = {"format": "airdet-classes/1", "model_fingerprint": meta["model_fingerprint"], "model_name": "x",
@@ -129,7 +129,7 @@ def test_tampered_bank_files_are_refused_with_the_reason(ckpts, tmp_path):
 
 
 def test_coco_categories_with_one_name_or_only_dropped_boxes_are_refused_with_the_reason(tmp_path):
-    from airdet.bank_tools import coco_shots
+    from airdet.classes.coco import coco_shots
 
     Image.new("RGB", (20, 20)).save(tmp_path / "a.jpg")
     base = {"images": [{"id": 1, "file_name": "a.jpg", "width": 20, "height": 20}]}
@@ -173,7 +173,7 @@ def test_add_shots_appends_to_a_banked_class(ckpts, tmp_path, capsys):
     assert main(["classes", "add-shots", "helmet", *args[:4], "--bank", str(tmp_path / "none.classes"), *ck]) == 2
     assert "no such bank file" in capsys.readouterr().err and bank.read_bytes() == before
     assert main(["classes", "add-shots", "helmet", *args[:4], "--max-shots", "2", "--bank", str(bank), *ck]) == 0
-    assert ClassBank.read_metadata(bank)["shots"] == [2]
+    assert read_header(bank)["shots"] == [2]
 
 
 def test_add_negatives_to_a_class_and_to_every_class(ckpts, tmp_path, capsys):
@@ -223,7 +223,7 @@ def test_calibrate_a_bank_against_frames_of_the_place_and_detect_with_calibrated
                  "--frames", "4", "--rate", "0.5"]) == 0
     out = capsys.readouterr().out
     assert "against 4 frames (their objects left out)" in out and "shift" in out
-    meta = ClassBank.read_metadata(bank)
+    meta = read_header(bank)
     assert len(meta["calibration"]) == len(meta["names"]) and all(v >= 0 for v in meta["calibration"])
     det = Detector.from_checkpoint(a)
     det.load_classes(bank)

@@ -175,7 +175,7 @@ def test_eval_cli_with_a_model_checkpoint(tmp_path, capsys):
 @pytest.mark.slow
 def test_train_export_finetune_chain_from_the_shell(tmp_path, capsys):
     """The CLI paths of train, export and finetune (with a recipe file) on the tiny fixture, in one chain."""
-    from tests.engine.train_helpers import train_overrides
+    from tests.training.train_helpers import train_overrides
 
     run = tmp_path / "run"
     assert main(["train", "airdet_lite0", *train_overrides(tmp_path, run, 2), "--no-progress"]) == 0

@@ -33,9 +33,10 @@ def read_jsonl(path):
 def assert_same(lines, dets_list):
     assert len(lines) == len(dets_list)
     for line, dets in zip(lines, dets_list):
-        np.testing.assert_allclose(np.asarray(line["boxes"]).reshape(-1, 4), dets.boxes_xyxy, atol=0.006)
-        np.testing.assert_allclose(line["scores"], dets.scores, atol=6e-5)
-        assert line["names"] == dets.names
+        got = line["detections"]
+        np.testing.assert_allclose(np.asarray([d["box"] for d in got]).reshape(-1, 4), dets.boxes_xyxy, atol=0.006)
+        np.testing.assert_allclose([d["score"] for d in got], dets.scores, atol=6e-5)
+        assert [d["name"] for d in got] == dets.names
 
 
 def test_folder_outputs_equal_the_python_api(setup, tmp_path, capsys):
@@ -56,9 +57,9 @@ def test_folder_outputs_equal_the_python_api(setup, tmp_path, capsys):
     results = json.loads((out / "results.json").read_text())
     cats = json.loads((out / "results.categories.json").read_text())
     assert [c["name"] for c in cats["categories"]] == ["star", "ring"]
-    assert len(results) == sum(len(line["boxes"]) for line in lines)
+    assert len(results) == sum(len(line["detections"]) for line in lines)
     r = results[0]
-    box = lines[0]["boxes"][0]
+    box = lines[0]["detections"][0]["box"]
     assert r["image_id"] == 0 and r["bbox"] == pytest.approx([box[0], box[1], box[2] - box[0], box[3] - box[1]],
                                                             abs=0.02)
     summary = json.loads((out / "summary.json").read_text())
@@ -122,16 +123,17 @@ def test_bag_in_bag_out_opens_in_rosbags_with_the_detections(setup, tmp_path, ca
             assert names == [["star", "ring"]]
     for msg, line in zip(msgs, lines):
         assert (msg.header.stamp.sec, msg.header.frame_id) == (int(line["timestamp"]), "camera")
-        assert len(msg.detections) == len(line["boxes"])
-        d, (x1, y1, x2, y2) = msg.detections[0], line["boxes"][0]
+        first = line["detections"][0]
+        assert len(msg.detections) == len(line["detections"])
+        d, (x1, y1, x2, y2) = msg.detections[0], first["box"]
         center = d.bbox.center.position if ros2 else d.bbox.center
         assert (center.x, center.y, d.bbox.size_x) == pytest.approx(((x1 + x2) / 2, (y1 + y2) / 2, x2 - x1), abs=0.01)
         hyp = d.results[0]
         if ros2:
-            assert hyp.hypothesis.class_id == line["names"][0]
-            assert hyp.hypothesis.score == pytest.approx(line["scores"][0], abs=1e-4)
+            assert hyp.hypothesis.class_id == first["name"]
+            assert hyp.hypothesis.score == pytest.approx(first["score"], abs=1e-4)
         else:
-            assert ["star", "ring"][hyp.id] == line["names"][0]
+            assert ["star", "ring"][hyp.id] == first["name"]
 
 
 def test_bad_input_is_one_clear_line_and_exit_code_2(setup, tmp_path, capsys):

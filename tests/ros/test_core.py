@@ -9,6 +9,11 @@ from airdet.ros.core import DetectorNode
 from tests.fixtures import scene_frames, tiny_detector
 
 
+def shots(node: DetectorNode, verb: str, name, boxes, images=None, **kwargs):
+    """A class verb as the ROS wrapper sends it: the boxes on ``images`` or on the last received frame."""
+    return getattr(node.live, verb)(name, node.shot_images(name, boxes, images), boxes, **kwargs)
+
+
 @pytest.fixture(scope="module")
 def ckpt(tmp_path_factory):
     return tiny_detector(tmp_path_factory.mktemp("roscore"))[1]
@@ -18,12 +23,13 @@ def test_frames_in_detections_out_and_run_time_classes(ckpt, tmp_path):
     bank = tmp_path / "node.classes"
     node = DetectorNode(Detector.from_checkpoint(ckpt), bank, score_threshold=0.0)
     with pytest.raises(ValueError, match="no frame received yet"):
-        node.add_class("star", [[10, 10, 60, 60]])
+        shots(node, "add_class", "star", [[10, 10, 60, 60]])
     frames = scene_frames(3, seed=4)
     node.submit(frames[0], stamp=1, frame_id="cam")
     assert node.step(timeout=0.01) is None  # no class yet: nothing to detect
     node.submit(frames[1], stamp=2, frame_id="cam")
-    assert node.add_class("star", [[10, 10, 60, 60], [20, 20, 90, 90]]) == ["star"]  # two shots on the last frame
+    # two shots on the last frame
+    assert shots(node, "add_class", "star", [[10, 10, 60, 60], [20, 20, 90, 90]]) == ["star"]
     assert bank.is_file()
     for i, f in enumerate(frames):
         node.submit(f, stamp=10 + i, frame_id="cam")
@@ -37,10 +43,10 @@ def test_frames_in_detections_out_and_run_time_classes(ckpt, tmp_path):
     again = DetectorNode(Detector.from_checkpoint(ckpt), bank)  # a restart keeps the classes
     assert again.classes() == ["star"]
     with pytest.raises(KeyError):
-        again.remove_class("ring")
-    assert again.remove_class("star") == [] and not bank.exists()
+        again.live.remove_class("ring")
+    assert again.live.remove_class("star") == [] and not bank.exists()
     with pytest.raises(ValueError, match="outside"):
-        node.add_class("bad", [[0, 0, 900, 900]])
+        shots(node, "add_class", "bad", [[0, 0, 900, 900]])
     assert node.classes() == ["star"]
 
 
@@ -61,68 +67,68 @@ def test_airdet_ros_without_ros_is_one_line_naming_what_to_install(monkeypatch, 
 
 
 def test_add_shots_on_the_last_frame_is_saved(ckpt, tmp_path):
-    from airdet.class_bank import ClassBank
+    from airdet.classes import read_header
 
     bank = tmp_path / "node.classes"
     node = DetectorNode(Detector.from_checkpoint(ckpt), bank, score_threshold=0.0)
     frames = scene_frames(2, seed=4)
     node.submit(frames[0], stamp=1, frame_id="cam")
-    node.add_class("star", [[10, 10, 60, 60]])
+    shots(node, "add_class", "star", [[10, 10, 60, 60]])
     node.submit(frames[1], stamp=2, frame_id="cam")
-    assert node.add_shots("star", [[20, 20, 90, 90], [5, 5, 50, 50]]) == 3
-    assert ClassBank.read_metadata(bank)["shots"] == [3]
+    assert shots(node, "add_shots", "star", [[20, 20, 90, 90], [5, 5, 50, 50]]) == 3
+    assert read_header(bank)["shots"] == [3]
     before = bank.read_bytes()
     with pytest.raises(KeyError, match="no class named 'ring'"):
-        node.add_shots("ring", [[10, 10, 60, 60]])
+        shots(node, "add_shots", "ring", [[10, 10, 60, 60]])
     with pytest.raises(ValueError, match="outside"):
-        node.add_shots("star", [[0, 0, 900, 900]])
+        shots(node, "add_shots", "star", [[0, 0, 900, 900]])
     assert bank.read_bytes() == before
 
 
 def test_add_negatives_on_the_last_frame_is_saved(ckpt, tmp_path):
-    from airdet.class_bank import ClassBank
+    from airdet.classes import read_header
 
     bank = tmp_path / "node.classes"
     node = DetectorNode(Detector.from_checkpoint(ckpt), bank, score_threshold=0.0)
     frames = scene_frames(2, seed=5)
     node.submit(frames[0], stamp=1, frame_id="cam")
-    node.add_class("star", [[10, 10, 60, 60]])
+    shots(node, "add_class", "star", [[10, 10, 60, 60]])
     node.submit(frames[1], stamp=2, frame_id="cam")
-    assert node.add_negatives("star", [[40, 40, 100, 100]]) == 1
-    assert node.add_negatives(None, [[0, 0, 50, 50], [60, 10, 120, 70]]) == 2  # guards every class
-    meta = ClassBank.read_metadata(bank)
+    assert shots(node, "add_negatives", "star", [[40, 40, 100, 100]]) == 1
+    assert shots(node, "add_negatives", None, [[0, 0, 50, 50], [60, 10, 120, 70]]) == 2  # guards every class
+    meta = read_header(bank)
     assert meta["negatives"] == [1] and meta["shared_negatives"] == 2
     before = bank.read_bytes()
     with pytest.raises(KeyError, match="no class named 'ring'"):
-        node.add_negatives("ring", [[10, 10, 60, 60]])
+        shots(node, "add_negatives", "ring", [[10, 10, 60, 60]])
     assert bank.read_bytes() == before
 
 
 def test_calibrate_on_the_frames_shots_were_boxed_on_is_saved_and_holds_each_class_to_its_rate(ckpt, tmp_path,
                                                                                                   monkeypatch):
-    from airdet import bank_tools
-    from airdet.registry import covered
+    from airdet.classes.measures import covered
+    from airdet.live import BankSaveError
 
     bank = tmp_path / "node.classes"
     node = DetectorNode(Detector.from_checkpoint(ckpt), bank, score_threshold=0.3)
     with pytest.raises(ValueError, match="no class registered"):
-        node.calibrate()
+        node.live.calibrate()
     frames = scene_frames(3, seed=4)
     node.submit(frames[0])
-    node.add_class("star", [[10, 10, 60, 60], [20, 20, 90, 90]])  # two shots on one frame: one frame to calibrate on
+    shots(node, "add_class", "star", [[10, 10, 60, 60], [20, 20, 90, 90]])  # two shots on one frame: one frame to calibrate on
     node.submit(frames[1])
-    node.add_shots("star", [[30, 30, 80, 80]])
-    assert len(node.shot_frames) == 2
+    shots(node, "add_shots", "star", [[30, 30, 80, 80]])
+    assert len(node.live.shot_frames) == 2
     before = bank.read_bytes()
     with pytest.raises(ValueError, match="rate"):
-        node.calibrate(rate=0)
+        node.live.calibrate(rate=0)
 
     def full(*_):
-        raise bank_tools.BankSaveError("could not save the class bank: disk full")
+        raise BankSaveError("could not save the class bank: disk full")
 
-    monkeypatch.setattr(bank_tools, "persist_bank", full)
-    with pytest.raises(bank_tools.BankSaveError):
-        node.calibrate(rate=0.5)
+    monkeypatch.setattr(node.live, "persist", full)
+    with pytest.raises(BankSaveError):
+        node.live.calibrate(rate=0.5)
     monkeypatch.undo()
     # refused or failed: the file, the class's calibration, the kept frames and the score mode as they were
     det = node.detector
@@ -130,7 +136,7 @@ def test_calibrate_on_the_frames_shots_were_boxed_on_is_saved_and_holds_each_cla
     assert det.class_entries()[0].calibration is None
 
     node.submit(frames[2])  # the view: a frame holding none of the classes, all of it background
-    shifts, used = node.calibrate(rate=0.5, view=True)
+    shifts, used = node.live.calibrate(0.5, node.background(view=True))
     assert used == 3 and set(shifts) == {"star"} and det.calibrated_scores
     # the promise: at 0.5 false alarms per frame on 3 frames, at most ceil(1.5) = 2 boxes >= 0.3 outside the boxed
     # objects (one more for a tie)
@@ -142,4 +148,4 @@ def test_calibrate_on_the_frames_shots_were_boxed_on_is_saved_and_holds_each_cla
     assert again.detector.calibrated_scores
     assert again.detector.class_entries()[0].calibration == pytest.approx(shifts["star"])
     with pytest.raises(ValueError, match="nothing to calibrate on"):
-        again.calibrate()  # no shot boxed in this run, no frame given
+        again.live.calibrate()  # no shot boxed in this run, no frame given

@@ -173,8 +173,9 @@ def test_a_bag_played_through_the_node_gives_what_airdet_detect_gives(master, tm
         node.wait(timeout=30)
     for f, line in zip(frames, lines):
         m = got[rospy.Time(*f.stamp).to_nsec()]
-        assert len(m.detections) == len(line["boxes"])
-        for d, (x1, y1, x2, y2), score, name in zip(m.detections, line["boxes"], line["scores"], line["names"]):
+        assert len(m.detections) == len(line["detections"])
+        for d, mine in zip(m.detections, line["detections"]):
+            (x1, y1, x2, y2), score, name = mine["box"], mine["score"], mine["name"]
             assert (d.bbox.center.x, d.bbox.center.y, d.bbox.size_x, d.bbox.size_y) == pytest.approx(
                 ((x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1), abs=0.02)
             assert d.results[0].score == pytest.approx(score, abs=1e-4)

@@ -11,7 +11,7 @@ import torch
 pytest.importorskip("onnxruntime", reason="onnxruntime not installed: pip install 'airdet[onnx]' (make test installs it)")
 
 from airdet import Detector  # noqa: E402
-from airdet.bank_tools import coco_shots  # noqa: E402
+from airdet.classes.coco import coco_shots  # noqa: E402
 from airdet.cli import main  # noqa: E402
 from airdet.images import load_image  # noqa: E402
 from airdet.pretrained import DEMO_SET  # noqa: E402
@@ -233,15 +233,27 @@ def test_cli_export_onnx_and_detect_with_the_onnxruntime_engine(tmp_path, capsys
                      "--score-threshold", "0.1", "--engine", engine, "--no-progress", *extra]) == 0
         outs[engine] = [json.loads(line) for line in (out / "detections.jsonl").read_text().splitlines()]
     assert len(outs["torch"]) == len(outs["onnxruntime"]) == 3
+    def names_boxes(line: dict) -> tuple[list[str], np.ndarray]:
+        return [d["name"] for d in line["detections"]], np.array([d["box"] for d in line["detections"]])
+
     for a, b in zip(outs["torch"], outs["onnxruntime"]):
-        assert a["names"] == b["names"] and len(a["names"]) > 0
-        assert np.abs(np.array(a["boxes"]) - np.array(b["boxes"])).max() <= 1.0
+        (na, ba), (nb, bb) = names_boxes(a), names_boxes(b)
+        assert na == nb and len(na) > 0 and np.abs(ba - bb).max() <= 1.0
     # --onnx-dir alone: the torch-free detector over the same graphs, the same boxes
     assert main(["detect", "--bank", str(bank), "--source", str(src), "--out", str(tmp_path / "alone"), "--draw",
                  "none", "--score-threshold", "0.1", "--no-progress", "--onnx-dir", str(tmp_path / "g")]) == 0
     alone = [json.loads(line) for line in (tmp_path / "alone" / "detections.jsonl").read_text().splitlines()]
     for a, b in zip(outs["onnxruntime"], alone):
-        assert a["names"] == b["names"] and np.abs(np.array(a["boxes"]) - np.array(b["boxes"])).max() <= 1.0
+        (na, ba), (nb, bb) = names_boxes(a), names_boxes(b)
+        assert na == nb and np.abs(ba - bb).max() <= 1.0
+    # the run-time keys compose with a profile on exported graphs too (--set after it wins); the rest are refused
+    capsys.readouterr()
+    assert main(["detect", "--bank", str(bank), "--source", str(src), "--out", str(tmp_path / "scales"), "--draw",
+                 "none", "--no-progress", "--onnx-dir", str(tmp_path / "g"), "--profile", "accurate",
+                 "--set", "model.input.extra_test_sizes=[600]"]) == 0
+    assert main(["detect", "--bank", str(bank), "--source", str(src), "--onnx-dir", str(tmp_path / "g"),
+                 "--set", "model.rpn.nms_thresh=0.5"]) == 2
+    assert "model.rpn.nms_thresh cannot change on an opened detector" in capsys.readouterr().err
     capsys.readouterr()
     assert main(["detect", "--bank", str(bank), "--source", str(src), "--engine", "torch", "--onnx-dir",
                  str(tmp_path / "g")]) != 0
@@ -249,7 +261,8 @@ def test_cli_export_onnx_and_detect_with_the_onnxruntime_engine(tmp_path, capsys
 
 
 def test_torch_compile_engine_is_selected_without_touching_the_model(tmp_path):
-    """(Its speed and equality with eager are measured by benchmarks/torch_compile.py: compiling takes minutes.)"""
+    """(Its speed and equality with eager were measured by the torch.compile experiment, docs/experiments.md:
+    compiling takes minutes.)"""
     from airdet.runtime import CompiledTorchEngine
 
     det = Detector.from_pretrained(engine="torch-compile")

@@ -20,7 +20,7 @@ TOKEN = "s" * 24
 def test_no_generated_request_gets_a_server_error(tmp_path):
     _, ckpt, _ = tiny_detector(tmp_path)
     console = Console(Detector.from_checkpoint(ckpt), tmp_path / "fuzz.classes")
-    console.add_class("star", scene_frames(1), [[10, 10, 60, 60]])
+    console.live.add_class("star", scene_frames(1), [[10, 10, 60, 60]])
     app = create_app(console, ServiceConfig(token=TOKEN, max_upload_bytes=2**20, max_pixels=10**6))
     schema = schemathesis.openapi.from_asgi("/openapi.json", app)
     tried = {}

@@ -28,7 +28,7 @@ def test_jsonl_has_one_complete_line_per_frame_as_it_goes(tmp_path):
     sink.write(FRAMES[0])
     first = (tmp_path / "out" / "detections.jsonl").read_text()  # on disk before close: nothing is buffered
     assert json.loads(first) == {"index": 0, "name": "a", "timestamp": 1.5, "height": 40, "width": 60,
-                                 "boxes": [[1.0, 2.0, 11.0, 22.0]], "scores": [0.9], "names": ["vest"], "ms": 3.0}
+                                 "detections": [{"box": [1.0, 2.0, 11.0, 22.0], "score": 0.9, "name": "vest"}], "ms": 3.0}
     for r in FRAMES[1:]:
         sink.write(r)
     sink.close()

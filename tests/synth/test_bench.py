@@ -67,7 +67,7 @@ def test_on_the_fly_episodes_feed_training(tiny):
 
 def test_evaluator_reads_a_stored_split(tiny):
     from airdet.baselines import TemplateMatcher
-    from airdet.engine.evaluate import EvalConfig, evaluate
+    from airdet.evaluation.evaluate import EvalConfig, evaluate
 
     out, _ = tiny
     test = load_coco(out / "indomain_instance" / "test" / "instances.json")
@@ -85,7 +85,7 @@ def test_evaluator_reads_a_stored_split(tiny):
 
 def test_training_on_the_fly_from_the_benchmark(tiny, tmp_path):
     from airdet.config import load_config
-    from airdet.engine.train import train
+    from airdet.training.train import train
     from tests.conftest import TINY
 
     out, _ = tiny
@@ -157,7 +157,7 @@ def test_photo_base_adds_unused_photographs_outside_the_test_folders_and_the_cac
     import shutil
 
     from airdet.cli import main
-    from airdet.engine.feature_cache import CacheError, CacheSpec, bench_sha256, cached_classes
+    from airdet.training.feature_cache import CacheError, CacheSpec, bench_sha256, cached_classes
     from airdet.synth.photo_base import build_photo_base
 
     src, manifest = tiny

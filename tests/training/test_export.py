@@ -5,9 +5,9 @@ from safetensors import safe_open
 
 from airdet import Detector
 from airdet.config import load_config
-from airdet.engine.export import export_run, final_losses
-from airdet.engine.train import train
-from tests.engine.train_helpers import train_overrides
+from airdet.training.export import export_run, final_losses
+from airdet.training.train import train
+from tests.training.train_helpers import train_overrides
 
 
 @pytest.mark.slow

@@ -5,8 +5,8 @@ import pytest
 import torch
 
 from airdet.config import load_config
-from airdet.engine.train import train
-from tests.engine.train_helpers import train_overrides
+from airdet.training.train import train
+from tests.training.train_helpers import train_overrides
 
 
 def losses(out):
@@ -52,7 +52,7 @@ def test_bad_inputs(tmp_path):
 @pytest.mark.slow
 def test_finetune_on_kshot_novel_data(tmp_path):
     from airdet.data.dataset import load_coco
-    from airdet.engine.finetune import finetune
+    from airdet.training.finetune import finetune
 
     base = tmp_path / "base"
     train(load_config("airdet_lite0", train_overrides(tmp_path, base, 2)), progress=False)
@@ -192,7 +192,7 @@ def test_periodic_evaluation_lands_in_the_metrics_log(tmp_path):
     # The last iteration's evaluation is of the final weights: the evaluator run on the saved model agrees.
     from airdet import Detector
     from airdet.data.dataset import load_coco
-    from airdet.engine.evaluate import EvalConfig, evaluate
+    from airdet.evaluation.evaluate import EvalConfig, evaluate
 
     val = load_coco(data / "instances.json", data / "images")
     report = evaluate(Detector.from_checkpoint(out / "model_final.safetensors"),
@@ -207,7 +207,7 @@ def test_module_health_measures_without_changing_the_model():
     as they were."""
     import torch
 
-    from airdet.engine.health import ModuleHealth
+    from airdet.training.health import ModuleHealth
     from tests.conftest import build_tiny
     from tests.model.test_airdet import episode
 

@@ -8,9 +8,9 @@ from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
 from airdet.data.dataset import DatasetError, load_coco
-from airdet.engine.coco_metrics import METRICS, coco_metrics
-from airdet.engine.evaluate import EvalConfig, evaluate
-from airdet.engine.report import write_report
+from airdet.evaluation.coco_metrics import METRICS, coco_metrics
+from airdet.evaluation.evaluate import EvalConfig, evaluate
+from airdet.evaluation.report import write_report
 from airdet.structures import Detections
 from tests.fixtures import make_coco
 

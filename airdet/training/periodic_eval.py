@@ -9,7 +9,7 @@ from ..model.airdet import AirDet
 def periodic_eval(model: AirDet, cfg: AirDetConfig) -> dict[str, float]:
     """AP of the current model on the validation split (few images, one support group): a training signal."""
     from ..api import Detector
-    from .evaluate import EvalConfig, evaluate
+    from ..evaluation.evaluate import EvalConfig, evaluate
 
     d = cfg.data
     val = load_coco(d.val_json, d.val_images or None, name="val")

@@ -11,9 +11,9 @@ import time
 import pytest
 
 from airdet.config import load_config
-from airdet.engine.state import ResumeError, latest_checkpoint
-from airdet.engine.train import TrainingError, train
-from tests.engine.train_helpers import train_overrides
+from airdet.training.state import ResumeError, latest_checkpoint
+from airdet.training.train import TrainingError, train
+from tests.training.train_helpers import train_overrides
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 # Take every anchor and ROI, so that no random subsampling separates the runs being compared.

@@ -10,23 +10,21 @@ import torch
 from airdet.synth.synthetic import SyntheticEpisodes
 from airdet.build import build_model
 from airdet.config import load_config
-from airdet.engine.feature_cache import (
+from airdet.training.cached_episodes import CachedEpisodes, cached_inputs, collate_cached
+from airdet.training.feature_cache import (
     LEVELS,
-    CachedEpisodes,
     CacheError,
     build_lock,
     cache_spec,
     cached_classes,
-    cached_inputs,
-    collate_cached,
     ensure_cache,
     render_cache_empty_scene,
     render_cache_scene,
     render_cache_shot,
     scene_transform,
 )
-from airdet.engine.train import EpisodeModel
-from airdet.model.airdet import shot_kernels
+from airdet.training.train import EpisodeModel
+from airdet.model.scs import shot_kernels
 from airdet.model.transform import to_unit_float
 from tests.conftest import TINY
 
@@ -211,7 +209,7 @@ def test_cache_needs_a_frozen_backbone_and_a_synthetic_benchmark(tiny_bench):
 
 @pytest.mark.slow
 def test_training_over_the_cache_runs_and_resumes(cache, tmp_path):
-    from airdet.engine.train import train
+    from airdet.training.train import train
 
     cfg, _, _, folder = cache
     run = tmp_path / "run"
@@ -312,8 +310,8 @@ def test_cached_res3_step_equals_the_live_step_with_res4_training():
 
 def test_l2sp_pulls_the_trained_backbone_towards_its_imagenet_weights():
     from airdet.build import build_backbone
-    from airdet.engine.optim import build_optimizer
-    from airdet.engine.train import _anchor_backbone, _pull_towards_anchors
+    from airdet.training.optim import build_optimizer
+    from airdet.training.train import _anchor_backbone, _pull_towards_anchors
 
     cfg = load_config("airdet_lite0", TINY + ["model.backbone.frozen_stages=3", "model.backbone.weights=imagenet"])
     model = _model(cfg)
@@ -338,7 +336,7 @@ def test_l2sp_pulls_the_trained_backbone_towards_its_imagenet_weights():
 
 
 def test_cache_key_ignores_build_times_but_not_the_splits(tmp_path):
-    from airdet.engine.feature_cache import bench_sha256
+    from airdet.training.feature_cache import bench_sha256
 
     def write(build_seconds: float, held_out: list[str]) -> str:
         (tmp_path / "splits.json").write_text(json.dumps({"seed": 0, "base": ["a", "b", "c"]}))

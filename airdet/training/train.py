@@ -20,10 +20,12 @@ from ..build import build_model
 from ..checkpoint import save_checkpoint
 from ..config import AirDetConfig, config_to_dict
 from ..data.episodes import EpisodeDataset, EpisodeSampler, collate_episodes, episode_inputs
-from ..model.airdet import AirDet, shot_kernels
+from ..model.airdet import AirDet
+from ..model.scs import shot_kernels
 from ..model.losses import LOSS_KEYS
 from .distributed import DistInfo, all_reduce_mean, barrier, cleanup, init_distributed
-from .feature_cache import CachedEpisodes, cache_spec, cached_inputs, collate_cached, ensure_cache
+from .cached_episodes import CachedEpisodes, cached_inputs, collate_cached
+from .feature_cache import cache_spec, ensure_cache
 from .health import ModuleHealth
 from .metrics_log import MetricsLog
 from .optim import build_optimizer, build_scheduler, schedule_steps

@@ -1,0 +1,114 @@
+"""The live detector (``airdet.live``): every class verb persisted before it returns, all or nothing, whatever part
+of the change fails; and the one JSON shape, the profiles and ``airdet.load`` it is opened through."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import airdet
+from airdet.api import Detector
+from airdet.classes import read_header
+from airdet.classes.bank_file import remove_from_file
+from airdet.config import ConfigError
+from airdet.live import BankSaveError, LiveDetector
+from tests.fixtures import scene_frames, tiny_detector
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory):
+    return tiny_detector(tmp_path_factory.mktemp("live"))[1]
+
+
+def two_classes(ckpt, bank):
+    live = LiveDetector(Detector.from_checkpoint(ckpt), bank)
+    frames = scene_frames(3, seed=2)
+    live.add_class("star", frames[:2], [[10, 10, 60, 60], [20, 20, 90, 90]])
+    live.add_class("ring", frames[1:], [[30, 30, 100, 100], [5, 5, 70, 70]])
+    return live, frames
+
+
+def test_a_change_that_fails_half_way_puts_everything_back(ckpt, tmp_path, monkeypatch):
+    bank = tmp_path / "b.classes"
+    live, frames = two_classes(ckpt, bank)
+    live.calibrate(rate=0.5)  # calibrated scores on: an added class is calibrated as part of the add
+    before, entries = bank.read_bytes(), live.detector.class_entries()
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("the engine failed while re-calibrating")
+
+    monkeypatch.setattr("airdet.classes.registry.calib.background_shifts", broken)
+    for verb, args in [("add_class", ("cross", frames[:1], [[0, 0, 50, 50]])),
+                       ("add_shots", ("star", frames[2:], [[40, 40, 90, 90]])),
+                       ("add_negatives", ("star", frames[2:], [[60, 10, 120, 70]]))]:
+        with pytest.raises(RuntimeError, match="re-calibrating"):
+            getattr(live, verb)(*args)
+        # the class was added, or its shots or negatives, then the calibration failed: all of it is undone
+        assert live.classes == ["star", "ring"] and bank.read_bytes() == before
+        assert [(e.name, e.shots, e.calibration) for e in live.detector.class_entries()] == \
+            [(e.name, e.shots, e.calibration) for e in entries]
+        assert live.detector.negative_counts() == {"star": 0, "ring": 0, None: 0}
+    assert live.calibrated_scores
+
+
+def test_a_failed_save_leaves_memory_as_the_file(ckpt, tmp_path, monkeypatch):
+    bank = tmp_path / "b.classes"
+    live, frames = two_classes(ckpt, bank)
+    before = bank.read_bytes()
+
+    def full(*_):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(live.detector, "save_classes", full)
+    with pytest.raises(BankSaveError, match="nothing was changed"):
+        live.remove_class("ring")
+    with pytest.raises(BankSaveError):
+        live.calibrate(rate=0.5)
+    assert live.classes == ["star", "ring"] and not live.calibrated_scores and bank.read_bytes() == before
+    assert live.detector.calibration_background is None
+
+
+def test_removing_a_class_keeps_every_other_class_s_calibration(ckpt, tmp_path):
+    bank = tmp_path / "b.classes"
+    live, _ = two_classes(ckpt, bank)
+    shifts, _ = live.calibrate(rate=0.5)
+    remove_from_file(bank, "star")  # `airdet classes remove`: the file alone
+    assert read_header(bank)["calibration"] == [shifts["ring"]]
+    again = LiveDetector(Detector.from_checkpoint(ckpt), bank)
+    assert again.remove_class("ring") == [] and not bank.exists()  # the last class: no file
+
+
+def test_detections_have_one_json_shape(ckpt, tmp_path):
+    live, frames = two_classes(ckpt, None)
+    dets = live.detect(frames[0], 0.0)
+    out = dets.to_json(track_ids=list(range(len(dets))))
+    assert len(out) == len(dets) > 0 and json.loads(json.dumps(out)) == out
+    assert set(out[0]) == {"box", "score", "name", "track_id"} and out[0]["name"] in live.classes
+    np.testing.assert_allclose([d["box"] for d in out], dets.boxes_xyxy, atol=0.006)
+    live.set_calibrated_scores(True)
+    assert "raw_score" in live.detect(frames[0], 0.0).to_json()[0]
+
+
+def test_a_profile_is_config_overrides_and_composes_with_set(ckpt):
+    det = airdet.load(ckpt, profile="accurate")
+    assert det.query_scales.extra == (720,)
+    det = airdet.load(ckpt, profile="accurate", overrides=["model.input.extra_test_sizes=[600]"])
+    assert det.query_scales.extra == (600,)  # the given override after the profile's: it wins
+    det.set_profile("fast")
+    assert det.query_scales.extra == ()
+    det.apply_overrides(["model.input.extra_test_sizes=[640]", "model.input.extra_test_max_box=48"])
+    assert det.query_scales.extra == (640,) and det.query_scales.max_box == 48.0
+    with pytest.raises(ConfigError, match="cannot change on an opened detector"):
+        det.apply_overrides(["model.rpn.nms_thresh=0.5"])
+    with pytest.raises(ConfigError, match="did you mean 'model.input.extra_test_sizes'"):
+        det.apply_overrides(["model.input.extra_test_size=[640]"])
+    with pytest.raises(ValueError, match="unknown profile"):
+        airdet.load(ckpt, profile="fastest")
+
+
+def test_load_names_what_it_cannot_open(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no checkpoint or exported folder"):
+        airdet.load(tmp_path / "missing.safetensors")
+    with pytest.raises(KeyError, match="no shipped model 'nope'"):
+        airdet.load("nope")
