@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from airdet import Detector
-from airdet.bank_tools import coco_shots
+from airdet.classes.coco import coco_shots
 from airdet.data.dataset import load_coco
 from airdet.images import load_image
 from airdet.synth.scenes import background_crop

@@ -14,7 +14,6 @@ Writes calibration_SET.json and .md into ``--out``.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import time
 from pathlib import Path
@@ -23,13 +22,10 @@ import numpy as np
 
 from airdet.api import open_detector
 from airdet.defaults import SCORE_THRESHOLD
-from airdet.engine.coco_metrics import coco_metrics
-from airdet.engine.evaluate import EvalConfig, run_group, sample_support_group
+from airdet.evaluation.coco_metrics import coco_metrics
+from airdet.evaluation.evaluate import EvalConfig, run_group, sample_support_group
 
-_spec = importlib.util.spec_from_file_location("negatives_mission", Path(__file__).with_name("negatives_mission.py"))
-_nm = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_nm)
-at_threshold = _nm.at_threshold
+from common import at_threshold, test_set
 
 
 class Calibrated:
@@ -68,7 +64,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("docs/benchmarks"))
     args = ap.parse_args()
     t_start = time.perf_counter()
-    test, source, ids, pool, gt = _nm.test_set(args.bench / args.set, args.max_images)
+    test, source, ids, pool, gt = test_set(args.bench / args.set, args.max_images)
     det = open_detector(args.checkpoint, engine=args.engine)
     cfg = EvalConfig(shots=[args.shots], seeds=list(range(args.groups)))
     rows = []

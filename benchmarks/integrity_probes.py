@@ -27,7 +27,7 @@ from safetensors.torch import save as save_st
 
 from airdet import Detector
 from airdet.checkpoint import CheckpointError, config_path, load_checkpoint
-from airdet.class_bank import ClassBankError
+from airdet.classes import ClassBankError
 from airdet.data.dataset import load_coco
 from airdet.pretrained import pretrained_path
 

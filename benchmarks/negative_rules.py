@@ -1,5 +1,5 @@
 """Which rule should negatives apply? One engine pass per support group with the harvested negatives as
-pseudo-classes (``benchmarks/negatives_mission.py``'s mission), then every rule applied to the same raw output:
+pseudo-classes (``common.harvest``: the detector's top false positives on mission images), then every rule applied to the same raw output:
 
 - ``drop m``: a detection goes when an overlapping negative of its class scores at least its score + m (m < 0: a
   negative a hair below the class drops it too; near 1 scores saturate);
@@ -19,7 +19,6 @@ pseudo-classes (``benchmarks/negatives_mission.py``'s mission), then every rule 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import time
 from pathlib import Path
@@ -29,14 +28,14 @@ import numpy as np
 from airdet.api import open_detector
 from airdet.data.dataset import load_coco
 from airdet.defaults import NEGATIVE_IOU, SCORE_THRESHOLD
-from airdet.engine.coco_metrics import coco_metrics
-from airdet.engine.evaluate import sample_support_group
+from airdet.evaluation.coco_metrics import coco_metrics
+from airdet.evaluation.evaluate import sample_support_group
 from airdet.images import load_image
-from airdet.registry import box_iou, suppress_by_negatives
+from airdet.classes.measures import box_iou
+from airdet.classes.negatives import suppress_by_negatives
 
-_spec = importlib.util.spec_from_file_location("negatives_mission", Path(__file__).with_name("negatives_mission.py"))
-_nm = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_nm)
+import common
+from common import harvest, test_set
 
 RULES = [("shipped", 0.0), ("offset", 0.0), ("offset", 0.25), ("offset", 0.5), ("drop", 0.1), ("drop", 0.0),
          ("logit", 0.1), ("logit", 0.25), ("logit", 0.5), ("ratio", 0.0), ("subtract", 0.0)]
@@ -84,7 +83,7 @@ def main() -> None:
                     help="config override for --checkpoint (repeatable)")
     args = ap.parse_args()
     t0 = time.perf_counter()
-    test, source, ids, pool, gt = _nm.test_set(args.bench / args.set, args.max_images)
+    test, source, ids, pool, gt = test_set(args.bench / args.set, args.max_images)
     mission_root = args.bench / "val_indomain_instance" / "test"
     mission = load_coco(mission_root / "instances.json")
     mission_ids = sorted(mission.images)[: args.mission_images]
@@ -101,17 +100,17 @@ def main() -> None:
             det.add_class(test.categories[c], [load_image(source.image_path(s.image_id)) for s in shots],
                           [s.box_xyxy for s in shots])
             names[len(names)] = c
-        negatives, _ = _nm.harvest(det, mission, mission_ids, args.negatives)
+        negatives, _ = harvest(det, mission, mission_ids, args.negatives)
         for name, (images, boxes) in negatives.items():
             det.add_negatives(name, images, boxes)
-        dset = det._detection_set()
+        dset = det.detection_set()
         raw, spent = {}, {"classes": 0.0, "negatives": 0.0}
         for iid in sorted(test.images):
             image = load_image(test.image_path(iid))
             t1 = time.perf_counter()
-            out = det._run([image], dset.prototypes, 0.05)[0]
+            out = det.run([image], dset.prototypes, 0.05)[0]
             t2 = time.perf_counter()
-            neg = (det._run([image], dset.negatives, 0.05)[0] if dset.negatives is not None
+            neg = (det.run([image], dset.negatives, 0.05)[0] if dset.negatives is not None
                    else (np.zeros((0, 4), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int64)))
             spent["classes"] += t2 - t1
             spent["negatives"] += time.perf_counter() - t2
@@ -135,7 +134,7 @@ def main() -> None:
                                         "bbox": [x1, y1, x2 - x1, y2 - y1], "score": float(score)})
             stats, _, _ = coco_metrics(gt, results, ids, sorted(test.images))
             key = f"{rule[0]} {rule[1]:g}" if rule[0] in ("drop", "logit", "offset") else rule[0]
-            table.setdefault(key, []).append({"AP": stats["AP"], **_nm.at_threshold(results, gt, SCORE_THRESHOLD)})
+            table.setdefault(key, []).append({"AP": stats["AP"], **common.at_threshold(results, gt, SCORE_THRESHOLD)})
         print(json.dumps({"group": g, **{k: v[-1] for k, v in table.items()}}), flush=True)
     cmd = (f"python benchmarks/negative_rules.py --bench {args.bench} --set {args.set} --groups {args.groups} "
            f"--max-images {args.max_images} --mission-images {args.mission_images} --negatives {args.negatives}"

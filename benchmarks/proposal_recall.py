@@ -52,8 +52,8 @@ def proposal_recall(det: Detector, test, supports, images: int, shots: int, tops
                                 key=lambda a: a.image_id)[:shots]
                 det.add_class(name, [load_image(supports.image_path(a.image_id)) for a in chosen],
                               [a.bbox_xyxy for a in chosen])
-            names, protos = det._bank.snapshot()
-            proto = protos.index([names.index(name)])
+            dset = det.detection_set()
+            proto = dset.prototypes.index([dset.names.index(name)])
             with torch.no_grad():
                 fused = model.fusion({lv: feats[lv] for lv in model.fusion.levels}, proto.rpn_kernels)
             mine = [a for a in anns if a.category_id == c]

@@ -20,7 +20,7 @@ import torch
 
 from airdet.data.dataset import load_coco
 from airdet.data.support import SupportPool
-from airdet.engine.evaluate import EvalConfig, run_group, sample_support_group
+from airdet.evaluation.evaluate import EvalConfig, run_group, sample_support_group
 from airdet.images import atomic_write_bytes
 
 SETS = ("indomain_instance", "crossdomain_instance", "indomain_category", "crossdomain_category")

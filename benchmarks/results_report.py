@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from airdet.data.dataset import load_coco
-from airdet.engine.coco_metrics import coco_metrics
+from airdet.evaluation.coco_metrics import coco_metrics
 from airdet.images import atomic_write_bytes
 
 SETS = ("indomain_instance", "crossdomain_instance", "indomain_category", "crossdomain_category")

@@ -15,7 +15,6 @@ Writes shots_by_appending_SET.json and .md into ``--out``.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import time
 from pathlib import Path
@@ -24,13 +23,12 @@ import numpy as np
 
 from airdet.api import open_detector
 from airdet.defaults import EVAL_SCORE_THRESHOLD
-from airdet.engine.coco_metrics import coco_metrics
-from airdet.engine.evaluate import sample_support_group
+from airdet.evaluation.coco_metrics import coco_metrics
+from airdet.evaluation.evaluate import sample_support_group
 from airdet.images import load_image
+from common import test_set
 
-_spec = importlib.util.spec_from_file_location("negatives_mission", Path(__file__).with_name("negatives_mission.py"))
-_nm = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_nm)
+
 
 
 def score(det, test, names: dict[str, int], ids: list[int], gt: dict) -> dict:
@@ -58,7 +56,7 @@ def main() -> None:
     args = ap.parse_args()
     t_start = time.perf_counter()
     counts = sorted(args.shots)
-    test, source, ids, pool, gt = _nm.test_set(args.bench / args.set, args.max_images)
+    test, source, ids, pool, gt = test_set(args.bench / args.set, args.max_images)
     det = open_detector(args.checkpoint, engine=args.engine)
     rows = []
     for g in range(args.groups):

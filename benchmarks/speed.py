@@ -20,7 +20,6 @@ import argparse
 import itertools
 import json
 import platform
-import statistics
 import tempfile
 import time
 import warnings
@@ -30,11 +29,12 @@ import numpy as np
 import torch
 
 from airdet import Detector
-from airdet.bank_tools import coco_shots as bank_shots
+from airdet.classes.coco import coco_shots as bank_shots
 from airdet.build import build_model
 from airdet.config import load_config, preset_names
 from airdet.images import load_image
 from airdet.pretrained import DEMO_SET
+from common import render_calibration, timed
 
 STAGES = ("backbone", "rank_classes", "fusion", "rpn", "pool_proposals", "pooling", "class_filter", "head",
           "postprocess")
@@ -75,17 +75,6 @@ def scenes(bench: Path | None, count: int) -> list[np.ndarray]:
             test = sorted((bench / name / "test").glob("*.jpg"))
             picked += test[:: max(1, len(test) // per)][:per]
     return [load_image(f) for f in picked]
-
-
-def timed(fn, repeats: int) -> float:
-    """Median ms of ``repeats`` calls after one warm-up call."""
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1000 * statistics.median(times)
 
 
 def stage_profile(det: Detector, frame: np.ndarray) -> dict[str, float]:
@@ -172,8 +161,6 @@ def int8_engine_dir(args: argparse.Namespace, overrides: list[str], tmp: Path, m
     """An int8 engine folder for the model with ``overrides``, made once per mode (calibration renderings shared)."""
     key = " ".join(overrides)
     if key not in made:
-        from int8_engine import render_calibration
-
         from airdet.runtime.quantize import quantize_engine
 
         if args.bench is None:
