@@ -179,6 +179,12 @@ class ModelConfig:
 class DataConfig:
     synthetic: str = ""  # a built synthetic benchmark folder: train on its base classes, rendered on the fly
     synthetic_repeats: int = bounded(10, 1)  # records per synthetic base class (one pass of the sampler)
+    # Near objects in synthetic training scenes (live and cached): the share of objects drawn near the camera,
+    # their long side 0.5-1.3x the frame's short side and cut by its edges (synth.scenes.compose's near_prob; 0:
+    # every object whole, at most 0.7x, the scenes of the builds before), and the share of support shots drawn near
+    # (whole in the frame: an operator boxes what is in view), so queries meet supports from 0.1x to 10x their size.
+    near_fraction: float = bounded(0.0, 0, 1)
+    near_support_fraction: float = bounded(0.0, 0, 1)
     # Heads-only training over cached backbone features (airdet/training/feature_cache.py): a folder under which the
     # cache of these settings is built once and reused ("" = render and run the backbone at every step).
     feature_cache: str = ""

@@ -11,7 +11,7 @@ from .options import add_progress, positive_float, positive_int, unit_float
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="the synthetic few-shot benchmark")
     bench = p.add_subparsers(dest="bench_command", required=True,
-                             metavar="{build,demo-set,demo-bag,validation,photo-base}")
+                             metavar="{build,demo-set,demo-bag,validation,photo-base,near}")
     b = bench.add_parser("build", help="render the benchmark's stored test sets and write its manifest")
     b.add_argument("--preset", default="default", choices=("tiny", "default"))
     b.add_argument("--out", default="data/synth")
@@ -43,6 +43,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--bench", required=True)
     add_progress(b)
     b.set_defaults(func=photo_base)
+    b = bench.add_parser("near", help="near test splits: the instance classes' test scenes with objects near the camera "
+                                      "(filling the frame, cut by its edges), their own support pools")
+    b.add_argument("--bench", required=True)
+    b.add_argument("--near-prob", type=unit_float, default=None, help="share of objects drawn near (default 0.6)")
+    add_progress(b)
+    b.set_defaults(func=near)
 
 
 def build(args: argparse.Namespace) -> int:
@@ -82,6 +88,15 @@ def validation(args: argparse.Namespace) -> int:
     print(f"validation split: {len(r['held_out_base'])} base classes of {len(r['held_out_groups'])} groups held out "
           f"({r['base_remaining']} left for training); " + ", ".join(
               f"{s}: {len(c)} classes" for s, c in r["splits"].items()) + f"; {r['build_seconds']} s")
+    return 0
+
+
+def near(args: argparse.Namespace) -> int:
+    from ..synth.near import NEAR_FILE, NEAR_PROB, build_near
+
+    r = build_near(args.bench, args.near_prob or NEAR_PROB, progress=not args.no_progress)
+    print(f"{NEAR_FILE}: " + ", ".join(f"{s} ({r['stats']['splits'][s]['test']['boxes']} boxes)" for s in r["splits"])
+          + f", {r['near_prob']:g} of the objects near; {r['build_seconds']} s")
     return 0
 
 

@@ -6,7 +6,10 @@ import io
 
 import numpy as np
 
-METRICS = ("AP", "AP50", "AP75", "APs", "APm", "APl", "AR1", "AR10", "AR100", "ARs", "ARm", "ARl")
+# COCOeval's 12 summary metrics, then AP over the near objects: those covering at least NEAR_SHARE of their frame
+# (a robot that drives up to an object sees it fill the frame; COCO's "large" starts at 96 x 96 px, 3 % of 640x480)
+METRICS = ("AP", "AP50", "AP75", "APs", "APm", "APl", "AR1", "AR10", "AR100", "ARs", "ARm", "ARl", "APnear")
+NEAR_SHARE = 0.25
 
 
 def coco_metrics(gt: dict, results: list[dict], category_ids: list[int], image_ids: list[int]
@@ -14,8 +17,9 @@ def coco_metrics(gt: dict, results: list[dict], category_ids: list[int], image_i
     """COCOeval (bbox) restricted to the given classes and images.
 
     Returns:
-        (the 12 summary metrics in percent, per-class AP in percent, the COCOeval object for PR curves).
-        With no detections at all, every metric is 0.
+        (the 12 summary metrics and APnear in percent, per-class AP in percent, the COCOeval object for PR curves).
+        With no detections at all, every metric is 0; a metric whose objects the images do not hold (no near
+        object, say) is 0 too, as COCOeval's -1 is clipped.
     """
     from pycocotools.coco import COCO
     from pycocotools.cocoeval import COCOeval
@@ -33,8 +37,27 @@ def coco_metrics(gt: dict, results: list[dict], category_ids: list[int], image_i
         ev.evaluate()
         ev.accumulate()
         ev.summarize()
-    stats = {m: float(max(v, 0.0)) * 100 for m, v in zip(METRICS, ev.stats)}
+        stats = {m: float(max(v, 0.0)) * 100 for m, v in zip(METRICS, ev.stats)}
+        stats["APnear"] = near_ap(coco_gt, coco_dt, category_ids, image_ids)
     return stats, per_class_ap(ev), ev
+
+
+def near_ap(coco_gt, coco_dt, category_ids: list[int], image_ids: list[int]) -> float:
+    """AP (IoU 0.5:0.95, 100 detections) over the objects whose area is at least ``NEAR_SHARE`` of their image's,
+    in percent (0 without such objects). COCOeval's area ranges are absolute: the frames' median area sets it."""
+    from pycocotools.cocoeval import COCOeval
+
+    wanted = set(image_ids)
+    areas = [img["width"] * img["height"] for img in coco_gt.dataset["images"] if img["id"] in wanted]
+    if not areas:
+        return 0.0
+    ev = COCOeval(coco_gt, coco_dt, "bbox")
+    ev.params.catIds, ev.params.imgIds = list(category_ids), list(image_ids)
+    ev.params.areaRng, ev.params.areaRngLbl = [[NEAR_SHARE * float(np.median(areas)), 1e10]], ["near"]
+    ev.evaluate()
+    ev.accumulate()
+    p = ev.eval["precision"][:, :, :, 0, -1]
+    return float(p[p > -1].mean() * 100) if (p > -1).any() else 0.0
 
 
 def per_class_ap(ev, iou_index: int | None = None) -> dict[int, float]:

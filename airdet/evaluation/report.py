@@ -15,7 +15,7 @@ def report_markdown(report: dict, title: str = "Few-shot evaluation") -> str:
              f"{len(report['classes'])} classes, {len(report['seeds'])} support groups per shot count.", ""]
     if report["skipped"]:
         lines += ["Skipped while loading: " + ", ".join(f"{n} {r}" for r, n in report["skipped"].items()), ""]
-    cols = ("AP", "AP50", "AP75", "APs", "APm", "APl", "AR1", "AR10", "AR100")
+    cols = ("AP", "AP50", "AP75", "APs", "APm", "APl", "APnear", "AR1", "AR10", "AR100")
     lines += ["| shots | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
     for k, res in sorted(report["shots"].items(), key=lambda kv: int(kv[0])):
         lines.append(f"| {k} | " + " | ".join(f"{res['mean'][m]:.2f} ± {res['std'][m]:.2f}" for m in cols) + " |")

@@ -127,16 +127,19 @@ def _jpeg(img: np.ndarray) -> bytes:
 
 def render_split(out: Path, split: str, classes: list[BenchClass], by_name: dict[str, ObjectAsset],
                  distractors: list[str], backgrounds: list, p: BenchPreset, seed: int, stats: dict, progress: bool,
-                 files: dict[str, str], split_index: int | None = None) -> None:
+                 files: dict[str, str], split_index: int | None = None, near_prob: float = 0.0,
+                 parts: tuple[str, ...] = ("test", "supports")) -> None:
     """Render one split's test scenes and support images (``split_index`` seeds its random streams; default its
-    position in SPLITS, so the stored test sets never depend on what else is rendered)."""
+    position in SPLITS, so the stored test sets never depend on what else is rendered); ``near_prob``: the share
+    of test-scene objects drawn near the camera, filling and leaving the frame (``compose``); ``parts``: which of
+    the two to render."""
     from tqdm import tqdm
 
     index = SPLITS.index(split) if split_index is None else split_index
 
     h, w = p.scene_size
     cats = [{"id": c.id, "name": c.name, "level": c.level} for c in classes]
-    for part in ("test", "supports"):
+    for part in parts:
         images, anns = [], []
         n = p.test_scenes if part == "test" else p.support_renders * len(classes)
         for i in tqdm(range(n), desc=f"{split}/{part}", disable=not progress, leave=False):
@@ -152,7 +155,7 @@ def render_split(out: Path, split: str, classes: list[BenchClass], by_name: dict
                     objs.append((by_name[distractors[int(rng.integers(len(distractors)))]], -1))
                 objs = objs[: p.max_objects]
                 objs = [objs[j] for j in rng.permutation(len(objs))]
-                scene, placed = compose(rng, objs, backgrounds, h, w)
+                scene, placed = compose(rng, objs, backgrounds, h, w, near_prob=near_prob)
             else:
                 c = classes[i // p.support_renders]
                 asset = by_name[c.support_assets[int(rng.integers(len(c.support_assets)))]]

@@ -12,6 +12,9 @@ import numpy as np
 
 from .sources import ObjectAsset, load_asset, load_background
 
+# A near object's long side, as a fraction of the frame's short side: from half the frame to larger than it.
+NEAR_RANGE = (0.5, 1.3)
+
 
 @dataclass
 class PlacedObject:
@@ -71,37 +74,53 @@ def log_uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
 
 def compose(rng: np.random.Generator, objects: list[tuple[ObjectAsset, int]], backgrounds: list[tuple[str, str]],
             h: int = 480, w: int = 640, size_range: tuple[float, float] = (12, 0.7), occluder_prob: float = 0.3,
-            min_visible: float = 0.3) -> tuple[np.ndarray, list[PlacedObject]]:
+            min_visible: float = 0.3, near_prob: float = 0.0, near_range: tuple[float, float] = NEAR_RANGE,
+            cut: bool = True) -> tuple[np.ndarray, list[PlacedObject]]:
     """Paste ``objects`` ((asset, label) pairs, in order: later ones occlude earlier ones) on a background crop.
 
     Object long sides are log-uniform between ``size_range[0]`` pixels (under COCO's 32x32 "small") and
-    ``size_range[1]`` x the image's short side. A background patch may cover part of an object. Returns the
-    scene and, per object, the box of its visible pixels and its visible fraction (crowd-like if under
-    ``min_visible``: the builder marks such boxes iscrowd so evaluation ignores them).
+    ``size_range[1]`` x the image's short side. With ``near_prob`` > 0 each object is, with that probability, near
+    the camera instead: its long side log-uniform in ``near_range`` x the short side (up to larger than the frame),
+    its centre anywhere in the frame, so that it fills the frame and, with ``cut``, is cut by its edges (without,
+    it is shrunk to fit, as a far object too large is). A background patch may cover part of an object. Returns
+    the scene and, per object, the box of its visible pixels (the part inside the frame: COCO's convention) and its
+    visible fraction, the parts outside the frame counted as hidden (crowd-like if under ``min_visible``: the
+    builder marks such boxes iscrowd so evaluation ignores them). With ``near_prob`` 0 no draw is added: the scenes
+    of a seed are those of the builds before near objects.
     """
     img = background_crop(rng, backgrounds, h, w).astype(np.float32)
     owner = np.full((h, w), -1, np.int32)
     areas = []
     for i, (asset, _) in enumerate(objects):
         rgba = load_asset(asset)
-        long_side = log_uniform(rng, size_range[0], size_range[1] * min(h, w))
-        obj = augment_object(rng, rgba, long_side)
+        near = near_prob > 0 and rng.random() < near_prob
+        lo, hi = (near_range[0] * min(h, w), near_range[1] * min(h, w)) if near else \
+            (size_range[0], size_range[1] * min(h, w))
+        obj = augment_object(rng, rgba, log_uniform(rng, lo, hi))
         oh, ow = obj.shape[:2]
-        if oh >= h or ow >= w:
-            s = 0.9 * min(h / oh, w / ow)
-            obj = cv2.resize(obj, (max(2, int(ow * s)), max(2, int(oh * s))))
-            oh, ow = obj.shape[:2]
-        y, x = int(rng.integers(0, h - oh + 1)), int(rng.integers(0, w - ow + 1))
-        a = obj[..., 3:4].astype(np.float32) / 255
-        region = img[y: y + oh, x: x + ow]
-        img[y: y + oh, x: x + ow] = region * (1 - a) + obj[..., :3] * a
-        solid = obj[..., 3] > 127
-        owner[y: y + oh, x: x + ow][solid] = i
-        areas.append(int(solid.sum()))
+        if near and cut:  # its centre anywhere in the frame: the rest may lie outside it
+            y, x = int(rng.integers(-(oh // 2), h - oh // 2)), int(rng.integers(-(ow // 2), w - ow // 2))
+        else:
+            if oh >= h or ow >= w:
+                s = 0.9 * min(h / oh, w / ow)
+                obj = cv2.resize(obj, (max(2, int(ow * s)), max(2, int(oh * s))))
+                oh, ow = obj.shape[:2]
+            y, x = int(rng.integers(0, h - oh + 1)), int(rng.integers(0, w - ow + 1))
+        areas.append(int((obj[..., 3] > 127).sum()))  # the whole object's, inside the frame or not
+        # the part inside the frame: (vy, vx) its top left in the frame, vh x vw its size
+        vy, vx = max(y, 0), max(x, 0)
+        vh, vw = min(y + oh, h) - vy, min(x + ow, w) - vx
+        if vh <= 0 or vw <= 0:
+            continue
+        part = obj[vy - y: vy - y + vh, vx - x: vx - x + vw]
+        a = part[..., 3:4].astype(np.float32) / 255
+        region = img[vy: vy + vh, vx: vx + vw]
+        img[vy: vy + vh, vx: vx + vw] = region * (1 - a) + part[..., :3] * a
+        owner[vy: vy + vh, vx: vx + vw][part[..., 3] > 127] = i
         if rng.random() < occluder_prob:  # a background patch over part of the object
-            ph, pw = int(oh * rng.uniform(0.2, 0.5)), int(ow * rng.uniform(0.2, 0.5))
+            ph, pw = int(vh * rng.uniform(0.2, 0.5)), int(vw * rng.uniform(0.2, 0.5))
             if ph > 1 and pw > 1:
-                py, px = y + int(rng.integers(0, oh - ph + 1)), x + int(rng.integers(0, ow - pw + 1))
+                py, px = vy + int(rng.integers(0, vh - ph + 1)), vx + int(rng.integers(0, vw - pw + 1))
                 patch = background_crop(rng, backgrounds, ph, pw)
                 img[py: py + ph, px: px + pw] = patch
                 owner[py: py + ph, px: px + pw] = -1

@@ -29,11 +29,13 @@ class SyntheticEpisodes(Dataset):
         seed: base seed; an episode is fixed by (seed, draw id).
         repeats: records per base class (the sampler's notion of one pass over the data).
         scene_size: (h, w) of query scenes; default: the benchmark's.
+        near_fraction, near_support_fraction: the share of query objects and of support shots drawn near the camera
+            (``compose``'s ``near_prob``; query objects are cut by the frame, supports kept whole).
     """
 
     def __init__(self, bench_dir: str | Path, shots: int = 10, ways: int = 2, support_size: int = 320,
-                 context: int = 16, seed: int = 0, repeats: int = 10, scene_size: tuple[int, int] | None = None
-                 ) -> None:
+                 context: int = 16, seed: int = 0, repeats: int = 10, scene_size: tuple[int, int] | None = None,
+                 near_fraction: float = 0.0, near_support_fraction: float = 0.0) -> None:
         meta = json.loads((Path(bench_dir) / "splits.json").read_text())
         from .photo_base import photo_base_assets
         from .validation import held_out_classes
@@ -51,6 +53,7 @@ class SyntheticEpisodes(Dataset):
         self.scene_size = tuple(scene_size or meta["scene_size"])
         self.shots, self.ways, self.support_size, self.context = shots, ways, support_size, context
         self.seed, self.repeats = seed, repeats
+        self.near_fraction, self.near_support_fraction = near_fraction, near_support_fraction
         self.records = list(range(len(self.assets) * repeats))  # the sampler only needs the count
         self.dropped = 0
 
@@ -61,7 +64,8 @@ class SyntheticEpisodes(Dataset):
         shots = []
         for _ in range(self.shots):
             scene, placed = compose(rng, [(self.assets[cls], 0)], self.backgrounds, *self.scene_size,
-                                    size_range=(48, 0.6), occluder_prob=0.0)
+                                    size_range=(48, 0.6), occluder_prob=0.0, near_prob=self.near_support_fraction,
+                                    cut=False)
             shots.append((scene, placed[0].box_xyxy))
         return support_tensors(shots, self.support_size, self.context)
 
@@ -74,7 +78,7 @@ class SyntheticEpisodes(Dataset):
         objs = [(self.assets[positive], 1) for _ in range(int(rng.integers(1, 3)))]
         objs += [(self.assets[c], -1) for c in distractors[: int(rng.integers(0, 4))]]
         objs = [objs[i] for i in rng.permutation(len(objs))]
-        scene, placed = compose(rng, objs, self.backgrounds, *self.scene_size)
+        scene, placed = compose(rng, objs, self.backgrounds, *self.scene_size, near_prob=self.near_fraction)
         boxes = [o.box_xyxy for o in placed if o.label == 1 and o.visible >= 0.3]
         return scene, boxes, positive, negatives
 

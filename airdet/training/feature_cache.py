@@ -84,14 +84,19 @@ class CacheSpec:
     version: int = CACHE_VERSION
     empty_scenes: int = 0  # object-free scenes (not part of the key: see the module's docstring)
     top: str = "res4"  # the deepest level cached; the stages above it train
+    near_fraction: float = 0.0  # data.near_fraction: the share of scene objects drawn near and cut by the frame
+    near_support_fraction: float = 0.0  # data.near_support_fraction: of support shots drawn near
 
     def base(self) -> dict:
-        """The fields that name the folder: everything but ``empty_scenes``, and ``top`` where it is res4 (the
-        caches built before it was a field keep their names)."""
+        """The fields that name the folder: everything but ``empty_scenes``, and the later fields where they hold
+        their defaults (``top`` res4, no near objects), so the caches built before them keep their names."""
         fields = dataclasses.asdict(self)
         fields.pop("empty_scenes")
         if fields["top"] == "res4":
             fields.pop("top")
+        for k in ("near_fraction", "near_support_fraction"):
+            if not fields[k]:
+                fields.pop(k)
         return fields
 
     def levels(self) -> tuple[str, ...]:
@@ -205,7 +210,7 @@ def render_cache_scene(episodes, classes: np.ndarray, spec: CacheSpec, i: int) -
     objs = [(episodes.assets[positive], 1) for _ in range(int(rng.integers(1, 3)))]
     objs += [(episodes.assets[c], -1) for c in distractors]
     objs = [objs[j] for j in rng.permutation(len(objs))]
-    scene, placed = compose(rng, objs, episodes.backgrounds, *episodes.scene_size)
+    scene, placed = compose(rng, objs, episodes.backgrounds, *episodes.scene_size, near_prob=spec.near_fraction)
     boxes = [[float(v) for v in o.box_xyxy] for o in placed if o.label == 1 and o.visible >= 0.3]
     return scene, {"scene": i, "positive": positive, "present": sorted({positive, *distractors}), "boxes": boxes}
 
@@ -218,7 +223,7 @@ def render_cache_shot(episodes, spec: CacheSpec, cls: int, j: int) -> tuple[Tens
 
     rng = np.random.default_rng([spec.seed, SHOT_TAG, int(cls), j])
     scene, placed = compose(rng, [(episodes.assets[int(cls)], 0)], episodes.backgrounds, *episodes.scene_size,
-                            size_range=(48, 0.6), occluder_prob=0.0)
+                            size_range=(48, 0.6), occluder_prob=0.0, near_prob=spec.near_support_fraction, cut=False)
     crop, box = support_tensors([(scene, placed[0].box_xyxy)], spec.support_size, spec.support_context)
     return crop[0], box[0]
 
@@ -231,7 +236,8 @@ def render_cache_empty_scene(episodes, spec: CacheSpec, i: int) -> tuple[np.ndar
 
     rng = np.random.default_rng([spec.seed, EMPTY_TAG, i])
     present = [int(c) for c in rng.permutation(len(episodes.assets))[: int(rng.integers(0, 4))]]
-    scene, _ = compose(rng, [(episodes.assets[c], -1) for c in present], episodes.backgrounds, *episodes.scene_size)
+    scene, _ = compose(rng, [(episodes.assets[c], -1) for c in present], episodes.backgrounds, *episodes.scene_size,
+                       near_prob=spec.near_fraction)
     return scene, {"scene": i, "positive": None, "present": sorted(present), "boxes": []}
 
 
@@ -297,11 +303,12 @@ def _verified_shards(root: Path, spec: CacheSpec) -> dict[str, dict]:
     if not path.is_file():
         return {}
     manifest = json.loads(path.read_text())
-    theirs = dict(manifest.get("spec", {}))
-    theirs.pop("empty_scenes", None)
-    if theirs.get("top") == "res4":
-        theirs.pop("top")
-    if theirs != json.loads(json.dumps(spec.base())):
+    try:  # the fields that name the folder, as ``base`` gives them (a manifest from before a field lacks it)
+        theirs = CacheSpec(**{k: tuple(v) if isinstance(v, list) else v
+                              for k, v in manifest.get("spec", {}).items()}).base()
+    except TypeError as e:
+        raise CacheError(f"{path}: its spec is not this version's ({e}); delete {root} to rebuild it") from e
+    if json.loads(json.dumps(theirs)) != json.loads(json.dumps(spec.base())):
         raise CacheError(f"{path}: its spec differs from the requested one; delete {root} to rebuild it")
     good = {}
     for name, entry in manifest.get("shards", {}).items():
@@ -410,7 +417,8 @@ def cache_spec(cfg, backbone: Backbone) -> CacheSpec:
                      tuple(backbone.pixel_mean), tuple(backbone.pixel_std), d.cache_scenes, d.cache_scene_shard,
                      d.cache_classes, d.cache_class_shard, d.cache_shots, tuple(m.input.min_size_train),
                      m.input.max_size, m.input.support_size, m.input.support_context, m.head.support_pooler_size,
-                     d.cache_seed, empty_scenes=d.cache_empty_scenes, top=top)
+                     d.cache_seed, empty_scenes=d.cache_empty_scenes, top=top, near_fraction=d.near_fraction,
+                     near_support_fraction=d.near_support_fraction)
 
 
 # -------------------------------------------------------------------------------------------------------- episodes

@@ -36,7 +36,8 @@ def build_episodes(cfg: AirDetConfig, info: DistInfo | None = None) -> tuple[Epi
             raise DatasetError(f"data.synthetic={d.synthetic!r} is not a built benchmark (no splits.json); "
                                f"run: airdet bench build --out {d.synthetic}")
         episodes = SyntheticEpisodes(d.synthetic, d.shots, d.ways, cfg.model.input.support_size,
-                                     cfg.model.input.support_context, cfg.train.episode_seed, d.synthetic_repeats)
+                                     cfg.model.input.support_context, cfg.train.episode_seed, d.synthetic_repeats,
+                                     near_fraction=d.near_fraction, near_support_fraction=d.near_support_fraction)
         held = f" ({len(episodes.held_out)} held out for validation)" if episodes.held_out else ""
         return episodes, (f"synthetic: {len(episodes.assets)} base classes{held} from {d.synthetic}, rendered on "
                           "the fly")

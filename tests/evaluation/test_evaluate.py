@@ -126,3 +126,18 @@ def test_too_few_support_candidates_is_a_clear_error(tmp_path):
     with pytest.raises(DatasetError, match="fewer than K=5"):
         evaluate(GroundTruthOracle(test), test, [1], support_source=ds, cfg=EvalConfig(shots=[5], seeds=[0]),
                  progress=False)
+
+
+def test_ap_over_near_objects_counts_only_objects_covering_a_quarter_of_their_frame():
+    gt = {"images": [{"id": 1, "width": 100, "height": 100}, {"id": 2, "width": 100, "height": 100}],
+          "categories": [{"id": 1, "name": "box"}],
+          "annotations": [{"id": 1, "image_id": 1, "category_id": 1, "bbox": [0, 0, 80, 70], "area": 5600,
+                           "iscrowd": 0},
+                          {"id": 2, "image_id": 2, "category_id": 1, "bbox": [80, 80, 10, 10], "area": 100,
+                           "iscrowd": 0}]}
+    found = [{"image_id": 1, "category_id": 1, "bbox": [0, 0, 80, 70], "score": 0.9}]  # the near one only
+    stats, _, _ = coco_metrics(gt, found, [1], [1, 2])
+    assert stats["APnear"] == pytest.approx(100.0) and stats["AP"] < 60
+    missed = [{"image_id": 2, "category_id": 1, "bbox": [80, 80, 10, 10], "score": 0.9}]  # the small one only
+    stats, _, _ = coco_metrics(gt, missed, [1], [1, 2])
+    assert stats["APnear"] == 0.0 and stats["APs"] == pytest.approx(100.0)

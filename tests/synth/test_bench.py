@@ -189,3 +189,38 @@ def test_photo_base_adds_unused_photographs_outside_the_test_folders_and_the_cac
         cached_classes(CacheSpec(**{**spec.__dict__, "classes": 2}), len(after.assets), after.photo_classes)
     with pytest.raises(FileExistsError):
         build_photo_base(out, progress=False)
+
+
+def test_near_splits_hold_frame_filling_and_cut_objects_leave_everything_else_and_are_deterministic(tiny, tmp_path):
+    import hashlib
+    import shutil
+
+    from airdet.cli import main
+    from airdet.synth.near import NEAR_OF, build_near
+    from airdet.training.feature_cache import bench_sha256
+
+    src, manifest = tiny
+    out = tmp_path / "bench"
+    shutil.copytree(src, out)
+    key = bench_sha256(out)
+    assert main(["bench", "near", "--bench", str(out), "--no-progress"]) == 0
+    for rel, sha in manifest["files"].items():  # every stored file is byte-identical
+        assert hashlib.sha256((out / rel).read_bytes()).hexdigest() == sha, rel
+    assert bench_sha256(out) == key  # training and its caches do not see the near splits
+    for split in NEAR_OF:
+        test = load_coco(out / f"near_{split}" / "test" / "instances.json")
+        ours = json.loads((out / f"near_{split}" / "supports" / "instances.json").read_text())
+        assert ours == json.loads((out / split / "supports" / "instances.json").read_text())  # the split's pool
+        w, h = 320, 240  # the tiny preset's scenes
+        boxes = [a.bbox_xywh for a in test.annotations if not a.iscrowd]
+        near = [b for b in boxes if b[2] * b[3] >= 0.25 * w * h]
+        cut = [b for b in near if b[0] <= 0 or b[1] <= 0 or b[0] + b[2] >= w or b[1] + b[3] >= h]
+        assert len(test.images) == 16 and len(near) >= 4 and cut, (len(boxes), len(near), len(cut))
+    with pytest.raises(FileExistsError):
+        build_near(out, progress=False)
+    again = tmp_path / "again"
+    shutil.copytree(src, again)
+    build_near(again, progress=False)
+    for split in NEAR_OF:
+        rel = f"near_{split}/test/instances.json"
+        assert (again / rel).read_bytes() == (out / rel).read_bytes()

@@ -364,3 +364,21 @@ def test_a_second_builder_waits_for_the_first_and_builds_nothing(cache, tiny_ben
     twin.join(timeout=60)
     assert result == [folder]
     assert {p: p.stat().st_mtime_ns for p in folder.rglob("*.npy")} == mtimes
+
+
+def test_near_objects_name_a_cache_of_their_own_and_render_frame_filling_scenes(cache, tiny_bench):
+    import dataclasses
+
+    from airdet.synth.synthetic import SyntheticEpisodes
+
+    cfg, model, spec, _ = cache
+    assert "near_fraction" not in spec.base()  # without near objects the caches built before keep their names
+    near = dataclasses.replace(spec, near_fraction=1.0)
+    assert near.key() != spec.key() and dataclasses.replace(spec, near_support_fraction=0.5).key() != spec.key()
+    episodes = SyntheticEpisodes(tiny_bench[0], shots=1, ways=2, seed=0)
+    h, w = episodes.scene_size
+    areas = []
+    for i in range(6):
+        _, rec = render_cache_scene(episodes, cached_classes(spec, len(episodes.assets)), near, i)
+        areas += [(x2 - x1) * (y2 - y1) / (h * w) for x1, y1, x2, y2 in rec["boxes"]]
+    assert areas and max(areas) >= 0.25
