@@ -14,7 +14,7 @@ $(BIN)/python:
 $(VENV)/.installed: $(BIN)/python pyproject.toml
 	@echo "make: installing pip, then torch, then airdet into $(VENV) (a few minutes on a cold machine)"
 	$(BIN)/pip install --progress-bar on --upgrade pip
-	# torch/torchvision pinned to the versions served locally on the project's machines; any >=2.1 works.
+	# torch/torchvision pinned to the versions served locally on the project's machines; any >=2.6 works (earlier ones are refused: torch.load could run code before 2.6).
 	$(BIN)/pip install --progress-bar on torch==2.14.1 torchvision==0.29.1
 	$(BIN)/pip install --progress-bar on -e '.[torch]'
 	touch $@

@@ -24,6 +24,38 @@ ImageLike = Union[str, os.PathLike, Image.Image, np.ndarray]
 # decompression bomb is refused from its header, before decoding. Raise it with AIRDET_MAX_PIXELS or by setting
 # this attribute; Pillow's own global limit is never changed.
 MAX_PIXELS = int(os.environ.get("AIRDET_MAX_PIXELS", 50_000_000))
+# What an image file from outside may be (Pillow opens any format it knows by content: EPS would run Ghostscript).
+IMAGE_FORMATS = ("JPEG", "PNG", "BMP", "TIFF", "WEBP", "PPM", "GIF")
+
+
+def check_pixels(width: int, height: int, what: str) -> None:
+    """ValueError for an image over ``MAX_PIXELS`` (read from a header before anything is decoded)."""
+    if int(width) * int(height) > MAX_PIXELS:
+        raise ValueError(f"{what}: {width}x{height} = {int(width) * int(height) / 1e6:.0f} megapixels, over the "
+                         f"limit of {MAX_PIXELS / 1e6:.0f} (a decompression bomb, or set AIRDET_MAX_PIXELS)")
+
+
+def check_encoded(data: bytes | np.ndarray, what: str = "image") -> None:
+    """Refuse encoded image bytes (a compressed ROS message, say) before they are decoded: their format must be one
+    of ``IMAGE_FORMATS`` and the size their header declares within ``MAX_PIXELS`` (a few-MB PNG can declare
+    gigapixels, which OpenCV would allocate). Reads the header only.
+
+    Raises:
+        ValueError: not an image of those formats, or over the pixel limit.
+    """
+    import io
+
+    raw = data.tobytes() if isinstance(data, np.ndarray) else bytes(data)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(io.BytesIO(raw), formats=IMAGE_FORMATS) as img:
+                size = img.size
+    except Image.DecompressionBombError as e:
+        raise ValueError(f"{what}: refused as a decompression bomb ({e})") from e
+    except (UnidentifiedImageError, OSError, SyntaxError) as e:
+        raise ValueError(f"{what}: the data is not an image of {', '.join(IMAGE_FORMATS)} ({type(e).__name__})") from e
+    check_pixels(*size, what)
 
 
 def _to_uint8(arr: np.ndarray, what: str) -> np.ndarray:
@@ -96,12 +128,8 @@ def load_image(image: ImageLike, what: str = "image") -> np.ndarray:
             with warnings.catch_warnings():
                 # our own limit below replaces Pillow's warning; its hard error is caught as a bomb too
                 warnings.simplefilter("ignore", Image.DecompressionBombWarning)
-                with Image.open(path) as img:
-                    w, h = img.size
-                    if w * h > MAX_PIXELS:
-                        raise ValueError(f"{what}: {path} is {w}x{h} = {w * h / 1e6:.0f} megapixels, over the limit "
-                                         f"of {MAX_PIXELS / 1e6:.0f} (a decompression bomb, or set "
-                                         "AIRDET_MAX_PIXELS)")
+                with Image.open(path, formats=IMAGE_FORMATS) as img:
+                    check_pixels(*img.size, f"{what} {path}")
                     img.load()
                     return _from_pil(img, f"{what} {path}")
         except Image.DecompressionBombError as e:
@@ -109,11 +137,11 @@ def load_image(image: ImageLike, what: str = "image") -> np.ndarray:
         except (UnidentifiedImageError, OSError) as e:
             raise ValueError(f"{what}: cannot decode {path} as an image ({e})") from e
     if isinstance(image, Image.Image):
-        if image.size[0] * image.size[1] > MAX_PIXELS:
-            raise ValueError(f"{what}: a {image.size[0]}x{image.size[1]} image is over the limit of "
-                             f"{MAX_PIXELS / 1e6:.0f} megapixels (set AIRDET_MAX_PIXELS)")
+        check_pixels(*image.size, what)
         return _from_pil(image, what)
     if isinstance(image, np.ndarray):
+        if image.ndim >= 2:
+            check_pixels(image.shape[1], image.shape[0], what)
         return _from_array(image, what)
     raise TypeError(f"{what}: expected a path, PIL image or numpy array, got {type(image).__name__}")
 

@@ -40,11 +40,14 @@ class Stats:
     received: int = 0
     processed: int = 0
     dropped: int = 0
+    failed: int = 0  # frames whose detection raised: each costs that frame, the node goes on
+    last_error: str | None = None
     ms_total: float = 0.0
     started: float = field(default_factory=time.time)
 
     def as_dict(self, classes: list[str]) -> dict[str, Any]:
         return {"received": self.received, "processed": self.processed, "dropped": self.dropped,
+                "failed": self.failed, "last_error": self.last_error,
                 "ms_per_frame": round(self.ms_total / self.processed, 2) if self.processed else 0.0,
                 "classes": classes, "uptime_s": round(time.time() - self.started, 1)}
 
@@ -77,7 +80,9 @@ class DetectorNode:
         self.stats.received, self.stats.dropped = self._slot.posted, self._slot.dropped
 
     def step(self, timeout: float = 0.5) -> Processed | None:
-        """Process the newest frame (waiting up to ``timeout`` s for one). None if no frame or no class."""
+        """Process the newest frame (waiting up to ``timeout`` s for one). None if no frame, no class, or the frame
+        failed: a frame the engine cannot take (too small for its anchors, say) or a class removed meanwhile costs
+        that frame only, counted in ``stats.failed`` with its error, and the node goes on."""
         item = self._slot.take(timeout)
         if item is None:
             return None
@@ -85,11 +90,17 @@ class DetectorNode:
         if not self.detector.classes:
             return None
         t0 = time.perf_counter()
-        dets = self.live.detect(image, self.score_threshold)
+        try:
+            dets = self.live.detect(image, self.score_threshold)
+            annotated = np.asarray(draw_detections(image, dets))
+        except Exception as e:  # noqa: BLE001: whatever one frame raises, the node serves the next
+            self.stats.failed += 1
+            self.stats.last_error = f"frame {stamp}: {type(e).__name__}: {e}"[:300]
+            return None
         ms = (time.perf_counter() - t0) * 1000
         self.stats.processed += 1
         self.stats.ms_total += ms
-        return Processed(dets, np.asarray(draw_detections(image, dets)), stamp, frame_id, ms)
+        return Processed(dets, annotated, stamp, frame_id, ms)
 
     def shot_images(self, name: str | None, boxes: list[list[float]], images: list[Any] | None = None
                     ) -> list[np.ndarray]:

@@ -165,11 +165,16 @@ def main() -> None:
     stop = threading.Event()
     rospy.on_shutdown(stop.set)
     while not stop.is_set():
-        p = core.step(timeout=0.2)
+        p = core.step(timeout=0.2)  # a frame that fails costs that frame (counted in ~diagnostics)
         if p is None:
+            if core.stats.last_error:
+                rospy.logwarn_throttle(5, f"airdet: {core.stats.failed} frames failed, the last: {core.stats.last_error}")
             continue
-        pub_det.publish(to_detection_array(msg_classes, p, core.classes()))
-        pub_img.publish(to_image(p.annotated, p))
+        try:
+            pub_det.publish(to_detection_array(msg_classes, p, p.detections.class_names))
+            pub_img.publish(to_image(p.annotated, p))
+        except Exception as e:  # noqa: BLE001: a publish that fails (the node shutting down, say) costs one frame
+            rospy.logwarn_throttle(5, f"airdet: could not publish a frame's detections: {type(e).__name__}: {e}")
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from ..slot import FrameSlot
+from ..images import check_pixels
 from .frame import Frame, SourceError
 
 
@@ -107,6 +108,11 @@ def open_camera(spec: str | int) -> LiveSource:
         cap.release()
         raise SourceError(f"cannot open camera {spec!r} (is it connected, and is it free? try `v4l2-ctl "
                           "--list-devices`)")
+    try:  # a stream's declared size, before a frame is decoded
+        check_pixels(cap.get(cv2.CAP_PROP_FRAME_WIDTH), cap.get(cv2.CAP_PROP_FRAME_HEIGHT), f"camera {spec!r}")
+    except ValueError as e:
+        cap.release()
+        raise SourceError(str(e)) from e
     name = f"camera{target}" if isinstance(target, int) else "camera"
     live = LiveSource(cap, name=name)
     live.fps = float(cap.get(cv2.CAP_PROP_FPS)) or 30.0

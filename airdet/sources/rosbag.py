@@ -13,7 +13,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ..images import load_image
+from ..images import check_encoded, check_pixels, load_image
 from .frame import Frame, SourceError
 
 IMAGE = "sensor_msgs/msg/Image"
@@ -82,6 +82,7 @@ def decode_image(msg: Any, msgtype: str, what: str = "image message") -> np.ndar
     # rosbags gives numpy arrays, rospy gives bytes
     data = np.frombuffer(raw, np.uint8) if isinstance(raw, (bytes, bytearray, memoryview)) else np.asarray(raw, np.uint8)
     if msgtype == COMPRESSED:
+        check_encoded(data, f"{what} ({msg.format!r})")  # the size from the header, before OpenCV allocates it
         decoded = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
         if decoded is None:
             raise ValueError(f"{what}: compressed data ({msg.format!r}) does not decode")
@@ -94,6 +95,7 @@ def decode_image(msg: Any, msgtype: str, what: str = "image message") -> np.ndar
     channels, dtype, order = ENCODINGS[enc]
     dt = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    check_pixels(w, h, what)
     row = w * channels * dt.itemsize
     if h < 1 or w < 1 or step < row or data.size < h * step:
         raise ValueError(f"{what}: {data.size} bytes do not hold a {w}x{h} {enc} image with step {step}")

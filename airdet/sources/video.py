@@ -6,6 +6,7 @@ from pathlib import Path
 
 import cv2
 
+from ..images import check_pixels
 from .frame import Frame, SourceError
 
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v", ".mpg", ".mpeg")
@@ -30,6 +31,12 @@ class VideoFile:
         self._cap = cv2.VideoCapture(str(self.path))
         if not self._cap.isOpened():
             raise SourceError(f"cannot open {self.path} as a video (OpenCV could not decode it)")
+        try:  # the stream's declared size, before a frame is decoded
+            check_pixels(self._cap.get(cv2.CAP_PROP_FRAME_WIDTH), self._cap.get(cv2.CAP_PROP_FRAME_HEIGHT),
+                         f"video {self.path}")
+        except ValueError as e:
+            self._cap.release()
+            raise SourceError(str(e)) from e
         self.fps = float(self._cap.get(cv2.CAP_PROP_FPS)) or 0.0
         count = int(self._cap.get(cv2.CAP_PROP_FRAME_COUNT))
         self.frame_count = count if count > 0 else None

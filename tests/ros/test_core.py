@@ -149,3 +149,24 @@ def test_calibrate_on_the_frames_shots_were_boxed_on_is_saved_and_holds_each_cla
     assert again.detector.class_entries()[0].calibration == pytest.approx(shifts["star"])
     with pytest.raises(ValueError, match="nothing to calibrate on"):
         again.live.calibrate()  # no shot boxed in this run, no frame given
+
+
+def test_a_frame_that_fails_costs_that_frame_and_the_node_goes_on(ckpt, tmp_path, monkeypatch):
+    node = DetectorNode(Detector.from_checkpoint(ckpt), None, score_threshold=0.0)
+    frames = scene_frames(2, seed=6)
+    node.submit(frames[0], stamp=1)
+    shots(node, "add_class", "star", [[10, 10, 60, 60]])
+    real = node.detector.detect
+
+    def once(*args, **kwargs):  # the engine refuses one frame (a 2 x 4000 frame has too few anchors, say)
+        monkeypatch.setattr(node.detector, "detect", real)
+        raise ValueError("query resized to 2x4000 has 0 anchors")
+
+    monkeypatch.setattr(node.detector, "detect", once)
+    node.submit(frames[0], stamp=2)
+    assert node.step(timeout=0.01) is None
+    d = node.diagnostics()
+    assert d["failed"] == 1 and "0 anchors" in d["last_error"] and d["processed"] == 0
+    node.submit(frames[1], stamp=3)
+    p = node.step(timeout=0.01)
+    assert p is not None and p.stamp == 3 and node.diagnostics()["processed"] == 1
