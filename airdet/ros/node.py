@@ -23,19 +23,25 @@ Parameters: ``~image_topic`` (default /camera/image_raw), ``~compressed`` (defau
 ``~device`` (cpu), ``~threads`` (0: torch's default), ``~engine`` (torch | torch-compile | onnxruntime),
 ``~onnx_dir`` (the onnxruntime engine's graphs; default: exported once into ~/.cache/airdet/onnx/), ``~profile``
 (fast | accurate: query scales, ``Detector.set_profile``; default: the model's config), ``~calibrated_scores``
-(false: report the bank's calibrated scores from the start).
+(false: report the bank's calibrated scores from the start), ``~image_root`` (the folder whose files ``images``
+may name; default none: commands register from the received frames only).
+
+Commands are checked as the console checks its requests (``airdet.commands``): at most 10 boxes (one class's
+shots) or 60 calibration images per command, JSON booleans only, a finite rate, paths inside ``~image_root``.
 """
 from __future__ import annotations
 
 import json
 import threading
+from pathlib import Path
 
 import numpy as np
 import rospy
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import String
 
-from ..defaults import CALIBRATION_SHOT_FRAMES_RATE, SCORE_THRESHOLD
+from ..commands import parse_calibrate_command, parse_class_command
+from ..defaults import SCORE_THRESHOLD
 from ..sinks.ros_messages import DETECTION_ARRAY, typestore
 from ..sources.rosbag import COMPRESSED, IMAGE, decode_image
 from .core import DetectorNode, Processed
@@ -84,6 +90,7 @@ def main() -> None:
     from ..api import open_detector
 
     topic = rospy.get_param("~image_topic", "/camera/image_raw")
+    image_root = Path(rospy.get_param("~image_root", "")) if rospy.get_param("~image_root", "") else None
     compressed = bool(rospy.get_param("~compressed", topic.rstrip("/").endswith("compressed")))
     det = open_detector(rospy.get_param("~checkpoint", "") or None, None, rospy.get_param("~device", "cpu"),
                         rospy.get_param("~engine", "torch"), rospy.get_param("~onnx_dir", "") or None)
@@ -109,17 +116,9 @@ def main() -> None:
         core.submit(rgb, msg.header.stamp, msg.header.frame_id)
 
     def calibrate(msg: String) -> None:
-        try:
-            req = json.loads(msg.data or "{}")
-            if not isinstance(req, dict) or set(req) - {"rate", "images", "view"}:
-                raise ValueError('expected JSON {"rate": 0.01, "images": [paths], "view": false} (each optional)')
-            images = req.get("images")
-            if images is not None and not (isinstance(images, list) and all(isinstance(p, str) for p in images)):
-                raise ValueError('"images": a list of image paths')
-            rate = req.get("rate", CALIBRATION_SHOT_FRAMES_RATE)
-            if isinstance(rate, bool) or not isinstance(rate, (int, float)):
-                raise ValueError(f'"rate": a number of false alarms per frame, got {rate!r}')
-            shifts, frames = core.live.calibrate(float(rate), core.background(images, bool(req.get("view", False))))
+        try:  # the console's parser and limits (airdet.commands)
+            rate, images, view = parse_calibrate_command(msg.data, image_root)
+            shifts, frames = core.live.calibrate(rate, core.background(images, view))
             event = {"ok": True, "command": "calibrate", "frames": frames, "shifts": shifts,
                      "classes": core.classes()}
         except (ValueError, TypeError, OSError) as e:
@@ -129,24 +128,20 @@ def main() -> None:
 
     def command(kind: str):
         def handle(msg: String) -> None:
-            try:
-                req = json.loads(msg.data)
-                if not isinstance(req, dict) or not (isinstance(req.get("name"), str) or (
-                        kind == "add_negatives" and "name" in req and req["name"] is None)):
-                    raise ValueError('expected JSON {"name": ..., ...}')
-                name, boxes = req["name"], req.get("boxes") or []
+            try:  # the console's parser and limits (airdet.commands): boxes, paths and booleans checked first
+                cmd = parse_class_command(msg.data, kind, image_root)
                 if kind == "remove_class":
-                    core.live.remove_class(name)
+                    core.live.remove_class(cmd.name)
                 else:
-                    images = core.shot_images(name, boxes, req.get("images"))
+                    images = core.shot_images(cmd.name, cmd.boxes, cmd.images)
                     if kind == "add_class":
-                        core.live.add_class(name, images, boxes, bool(req.get("replace", False)))
+                        core.live.add_class(cmd.name, images, cmd.boxes, cmd.replace)
                     elif kind == "add_shots":
-                        core.live.add_shots(name, images, boxes)
+                        core.live.add_shots(cmd.name, images, cmd.boxes)
                     else:
-                        core.live.add_negatives(name, images, boxes)
+                        core.live.add_negatives(cmd.name, images, cmd.boxes)
                 classes = core.classes()
-                event = {"ok": True, "command": kind, "name": req["name"], "classes": classes}
+                event = {"ok": True, "command": kind, "name": cmd.name, "classes": classes}
                 pub_classes.publish(String(names()))
             except (ValueError, KeyError, TypeError, OSError) as e:
                 event = {"ok": False, "command": kind, "error": str(e.args[0] if isinstance(e, KeyError) else e)}

@@ -17,6 +17,7 @@ from fastapi import Depends, FastAPI, HTTPException, Request
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response, StreamingResponse
 
 from ..classes import ClassBankError
+from ..commands import bounded_json, check_rate, strict_bool
 from ..classes.contact_sheet import contact_sheet
 from ..live import BankSaveError
 from ..defaults import CALIBRATION_SHOT_FRAMES_RATE
@@ -26,31 +27,6 @@ from .state import Console, UploadError, decode_upload
 
 STATIC = Path(__file__).parent / "static"
 IMAGE_TYPES = ("image/jpeg", "image/png", "image/bmp", "image/webp", "application/octet-stream")
-
-
-def bounded_json(text: str | bytes, what: str, max_bytes: int = 64 * 1024, max_depth: int = 8) -> Any:
-    """``json.loads`` after refusing, without parsing, a body over ``max_bytes`` or nested deeper than ``max_depth``
-    (Python's parser recurses: 100,000 nested lists raised RecursionError, a 500 and a reset connection)."""
-    if isinstance(text, str):
-        text = text.encode()
-    if len(text) > max_bytes:
-        raise ValueError(f"{what}: {len(text)} bytes of JSON, over the limit of {max_bytes}")
-    depth, in_string, escaped = 0, False, False
-    for byte in text:
-        if in_string:
-            escaped, in_string = (False, True) if escaped else (byte == 0x5C, byte != 0x22)
-        elif byte == 0x22:
-            in_string = True
-        elif byte in (0x5B, 0x7B):
-            depth += 1
-            if depth > max_depth:
-                raise ValueError(f"{what}: JSON nested deeper than {max_depth} levels")
-        elif byte in (0x5D, 0x7D):
-            depth -= 1
-    try:
-        return json.loads(text)
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{what}: not valid JSON ({e})") from None
 
 
 @dataclass
@@ -290,12 +266,9 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
                             "{\"rate\": 0.01})", max_depth=2)
         if not isinstance(body, dict) or set(body) - {"rate", "view"}:
             raise ValueError("POST /calibrate accepts only {\"rate\": number, \"view\": bool}")
-        rate, view = body.get("rate", CALIBRATION_SHOT_FRAMES_RATE), body.get("view", False)
-        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 < rate <= 100:
-            raise ValueError(f"rate: false alarms per frame, a number in (0, 100], got {rate!r}")
-        if not isinstance(view, bool):
-            raise ValueError(f"view: true or false, got {view!r}")
-        shifts, frames = await run(console.live.calibrate, float(rate), console.view() if view else [])
+        rate = check_rate(body.get("rate", CALIBRATION_SHOT_FRAMES_RATE))
+        view = strict_bool(body.get("view", False), "view")
+        shifts, frames = await run(console.live.calibrate, rate, console.view() if view else [])
         return {"frames": frames, "shifts": shifts, "calibrated_scores": console.live.calibrated_scores}
 
     @app.put("/settings", dependencies=[Depends(check_write)])
