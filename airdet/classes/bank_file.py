@@ -21,7 +21,7 @@ from safetensors.numpy import save as save_safetensors
 
 from ..defaults import NEGATIVE_MAX_OFFSET
 from ..images import atomic_write_bytes
-from ..structures import ClassPrototypes
+from ..structures import ClassPrototypes, check_class_name
 from .entries import BankEntry, Negatives, SupportCrops, as_array
 
 
@@ -32,6 +32,15 @@ READABLE_FORMATS = ("airdet-classes/1", FORMAT)
 # so they detect as they did.
 OFFSETS_RULE = "saturation"
 SHARED = "shared"  # the tensor-name key of the negatives that guard every class
+# What a bank's header may declare, checked before anything is read or allocated from it: a crafted header must not
+# hang or kill the process that loads it (the console loads a bank at start, the ROS node too).
+MAX_BANK_BYTES = 2**30
+MAX_BANK_CLASSES = 10_000
+MAX_BANK_SHOTS = 1_000  # per class
+MAX_BANK_NEGATIVES = 1_000  # per class, and shared
+MAX_CALIBRATION_SHIFT = 50.0  # logits: beyond it a shift silently disables or forces a class
+MAX_CROP_SIDE = 4096  # a stored support crop's side, in pixels
+CROP_FORMATS = ("JPEG", "PNG")
 
 
 class ClassBankError(ValueError):
@@ -57,8 +66,16 @@ def _encode_jpeg(crop: np.ndarray) -> np.ndarray:
 
 
 def _decode_jpeg(data: np.ndarray) -> np.ndarray:
-    with Image.open(io.BytesIO(data.tobytes())) as img:
+    with Image.open(io.BytesIO(data.tobytes()), formats=CROP_FORMATS) as img:
+        if max(img.size) > MAX_CROP_SIDE:
+            raise ValueError(f"a {img.size[0]}x{img.size[1]} crop, over {MAX_CROP_SIDE} px a side")
         return np.asarray(img.convert("RGB"))
+
+
+def header_sha256(meta: dict[str, str]) -> str:
+    """SHA-256 of a bank's header fields (all but this one), in key order: an edited header is caught on load."""
+    body = json.dumps({k: meta[k] for k in sorted(meta) if k != "header_sha256"}, sort_keys=True)
+    return hashlib.sha256(body.encode()).hexdigest()
 
 
 def save_bank(path: str | Path, entries: list[BankEntry], shared: Negatives | None, fingerprint: str,
@@ -91,6 +108,7 @@ def save_bank(path: str | Path, entries: list[BankEntry], shared: Negatives | No
             "negatives": json.dumps(counts), "shared_negatives": str(len(shared) if shared is not None else 0),
             "calibration": json.dumps([e.calibration for e in entries]), "negative_offsets": OFFSETS_RULE,
             "content_sha256": content_sha256(tensors)}
+    meta["header_sha256"] = header_sha256(meta)
     atomic_write_bytes(path, save_safetensors(tensors, metadata=meta))
 
 
@@ -106,34 +124,46 @@ def read_header(path: str | Path) -> dict[str, Any]:
         raise ClassBankError(f"{path} is not a readable class-bank file ({e})") from e
     if meta.get("format") not in READABLE_FORMATS:
         raise ClassBankError(f"{path} is not an airdet class bank (format {meta.get('format')!r})")
+    if "header_sha256" in meta and header_sha256(meta) != meta["header_sha256"]:
+        raise ClassBankError(f"{path}: its header does not match the SHA-256 recorded with it (the header was "
+                             "edited or damaged); register the classes again or restore the file")
     try:
         names, shots = json.loads(meta["names"]), json.loads(meta["shots"])
     except (KeyError, ValueError) as e:
         raise ClassBankError(f"{path}: the class list in its header is missing or not JSON ({e})") from e
     if (not isinstance(names, list) or not all(isinstance(n, str) and n.strip() for n in names)
             or len(set(names)) != len(names)):
-        raise ClassBankError(f"{path}: class names must be distinct non-empty strings, got {names!r}")
+        raise ClassBankError(f"{path}: class names must be distinct non-empty strings, got {str(names)[:200]}")
+    if len(names) > MAX_BANK_CLASSES:
+        raise ClassBankError(f"{path}: {len(names)} classes, over the limit of {MAX_BANK_CLASSES}")
+    for name in names:  # the rule every front-end applies to a new class, also to one read from a file
+        try:
+            check_class_name(name)
+        except ValueError as e:
+            raise ClassBankError(f"{path}: {e}") from None
     if not isinstance(shots, list) or len(shots) != len(names) or not all(
-            isinstance(s, int) and not isinstance(s, bool) and s >= 1 for s in shots):
-        raise ClassBankError(f"{path}: need one positive shot count per class ({len(names)} classes), got "
-                             f"{shots!r}")
+            isinstance(s, int) and not isinstance(s, bool) and 1 <= s <= MAX_BANK_SHOTS for s in shots):
+        raise ClassBankError(f"{path}: need one positive shot count, at most {MAX_BANK_SHOTS}, per class "
+                             f"({len(names)} classes), got {str(shots)[:200]}")
     try:  # format 1 has no negatives
         negatives = json.loads(meta.get("negatives", json.dumps([0] * len(names))))
         shared = int(meta.get("shared_negatives", "0"))
     except ValueError as e:
         raise ClassBankError(f"{path}: the negative counts in its header are not numbers ({e})") from e
-    if (not isinstance(negatives, list) or len(negatives) != len(names) or shared < 0
-            or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in negatives)):
-        raise ClassBankError(f"{path}: need one negative count >= 0 per class ({len(names)} classes), got "
-                             f"{negatives!r} (shared {shared})")
+    if (not isinstance(negatives, list) or len(negatives) != len(names) or not 0 <= shared <= MAX_BANK_NEGATIVES
+            or not all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= MAX_BANK_NEGATIVES
+                       for c in negatives)):
+        raise ClassBankError(f"{path}: need one negative count >= 0, at most {MAX_BANK_NEGATIVES}, per class "
+                             f"({len(names)} classes), got {str(negatives)[:200]} (shared {shared})")
     try:
         calibration = json.loads(meta.get("calibration", json.dumps([None] * len(names))))
     except ValueError as e:
         raise ClassBankError(f"{path}: the calibration in its header is not JSON ({e})") from e
     if not isinstance(calibration, list) or len(calibration) != len(names) or not all(
-            c is None or (isinstance(c, (int, float)) and not isinstance(c, bool) and np.isfinite(c))
-            for c in calibration):
-        raise ClassBankError(f"{path}: need one finite calibration (or null) per class, got {calibration!r}")
+            c is None or (isinstance(c, (int, float)) and not isinstance(c, bool)
+                          and abs(c) <= MAX_CALIBRATION_SHIFT) for c in calibration):  # NaN fails the comparison
+        raise ClassBankError(f"{path}: need one finite calibration within {MAX_CALIBRATION_SHIFT:g} logits (or "
+                             f"null) per class, got {str(calibration)[:200]}")
     return {"format": meta["format"], "model_fingerprint": meta.get("model_fingerprint", ""),
             "model_name": meta.get("model_name", ""), "names": names, "shots": shots,
             "negatives": negatives, "shared_negatives": shared, "calibration": calibration,
@@ -141,7 +171,8 @@ def read_header(path: str | Path) -> dict[str, Any]:
 
 
 def read_bank(path: str | Path, fingerprint: str, device: Any = None, model_name: str = "",
-              layout: dict[str, tuple[int, ...]] | None = None) -> tuple[list[BankEntry], Negatives | None]:
+              layout: dict[str, tuple[int, ...]] | None = None, verify: bool = True
+              ) -> tuple[list[BankEntry], Negatives | None]:
     """Read a class-bank file, refusing one made by a different model or whose contents disagree: (its classes,
     the negatives that guard every class or None).
 
@@ -151,7 +182,8 @@ def read_bank(path: str | Path, fingerprint: str, device: Any = None, model_name
     tensor, finite values, the stored support crops (K JPEGs and a [K, 4] box array per class), and each set of
     negatives (one row per negative in every prototype tensor, of the classes' layout, with its crops).
     The prototypes come as numpy arrays with ``device`` None, else as torch tensors on it. Files of format 1
-    (before negatives) load as they are.
+    (before negatives) load as they are. A file without the SHA-256 of its tensors is refused unless ``verify`` is
+    False (the file is then trusted as it is).
 
     Raises:
         FileNotFoundError: no such file.
@@ -164,10 +196,15 @@ def read_bank(path: str | Path, fingerprint: str, device: Any = None, model_name
         ours = f"{model_name or 'unnamed model'} (fingerprint {fingerprint})"
         raise ClassBankError(f"{path} was made by a different model: {theirs}; this detector is {ours}. Register "
                              "the classes again with this model")
+    if path.stat().st_size > MAX_BANK_BYTES:
+        raise ClassBankError(f"{path}: {path.stat().st_size} bytes, over the limit of {MAX_BANK_BYTES}")
     try:
         tensors = load_safetensors(path.read_bytes())
     except (SafetensorError, ValueError, OSError) as e:
         raise ClassBankError(f"{path} is not a readable class-bank file ({e})") from e
+    if meta["content_sha256"] is None and verify:
+        raise ClassBankError(f"{path} records no SHA-256 of its contents, so a change to it cannot be told from the "
+                             "bank as written; load it unverified only if you trust the file (verify=False)")
     if meta["content_sha256"] is not None and content_sha256(tensors) != meta["content_sha256"]:
         raise ClassBankError(f"{path}: its tensors do not match the SHA-256 in its header (the file was changed "
                              "or damaged); register the classes again or restore the file")
@@ -222,7 +259,8 @@ def read_bank(path: str | Path, fingerprint: str, device: Any = None, model_name
             if offsets is not None and (offsets.shape != (m,) or not np.isfinite(offsets).all()
                                         or (offsets < 0).any()):
                 raise ValueError(f"negative_offsets.{key} should be {m} finite floats >= 0")
-        except (KeyError, OSError, ValueError, TypeError, RuntimeError, AttributeError) as e:
+        except (KeyError, OSError, ValueError, TypeError, RuntimeError, AttributeError,
+                Image.DecompressionBombError) as e:
             raise ClassBankError(f"{path}: the negative crops of {key} are damaged ({e})") from e
         protos = ClassPrototypes({k.split(".", 1)[1]: v for k, v in rows.items() if k != "roi"}, rows["roi"])
         if offsets is not None:
@@ -251,7 +289,7 @@ def read_bank(path: str | Path, fingerprint: str, device: Any = None, model_name
                     raise ValueError(f"support_boxes.{i} should be {k}x4 finite floats, got {boxes.dtype} "
                                      f"{tuple(boxes.shape)}")
                 crops = np.stack([_decode_jpeg(tensors[f"support.{i}.{j}"]) for j in range(k)])
-            except (KeyError, OSError, ValueError, TypeError, RuntimeError) as e:
+            except (KeyError, OSError, ValueError, TypeError, RuntimeError, Image.DecompressionBombError) as e:
                 raise ClassBankError(f"{path}: the support crops of class {name!r} are damaged ({e})") from e
             supports = SupportCrops(crops, boxes)
         entries.append(BankEntry(name, stacked.index([i]), k, supports, negatives.get(str(i)),

@@ -427,14 +427,12 @@ class ClassRegistry:
         """The fingerprint a bank file must carry to be loaded (a subclass may accept an older spelling)."""
         return self.fingerprint
 
-    def load_classes(self, path: str | Path, merge: bool = False) -> None:
-        """Load a class bank saved by this model: replaces the registered classes (or adds to them with ``merge``).
-
-        Raises:
-            ClassBankError: a corrupt file or one made by a different model (the bank is then unchanged).
-        """
+    def load_classes(self, path: str | Path, merge: bool = False, verify: bool = True) -> None:
+        """Load a class bank saved by this model: replaces the registered classes (or adds to them with ``merge``);
+        ``verify=False`` loads a file that records no SHA-256 of its contents. Raises ClassBankError for a corrupt
+        file or one made by a different model (the bank is then unchanged)."""
         entries, shared = read_bank(path, self._bank_fingerprint(path), self._bank_device, self.model_name,
-                                    layout=self.prototype_layout())
+                                    layout=self.prototype_layout(), verify=verify)
         if not merge:
             self._bank.replace_all(entries, shared=shared)
             return

@@ -109,7 +109,7 @@ def test_tampered_bank_files_are_refused_with_the_reason(ckpts, tmp_path):
     cases = [
         (write(tensors, names=json.dumps(["a", "b"]), shots="[1, 1]"), "should be floats with one row per class"),
         (write(tensors, names=json.dumps(["a", "a", "b"])), "distinct non-empty strings"),
-        (write(tensors, shots="[1, 0, 1]"), "one positive shot count per class"),
+        (write(tensors, shots="[1, 0, 1]"), "one positive shot count"),
         (write(tensors, names="not json"), "not JSON"),
         (write({**tensors, "roi": tensors["roi"].to(dtype=__import__("torch").int32)}), "should be floats"),
         (write({**tensors, "roi": tensors["roi"] * float("nan")}), "non-finite"),
@@ -122,10 +122,13 @@ def test_tampered_bank_files_are_refused_with_the_reason(ckpts, tmp_path):
         (write(tensors, format="airdet-classes/9"), "not an airdet class bank"),
     ]
     det.add_class("keep", [np.zeros((40, 40, 3), np.uint8)], [[2, 2, 30, 30]])
-    for path, message in cases:
+    for path, message in cases:  # files without their contents' SHA-256: read as trusted, each fault still named
         with pytest.raises(ClassBankError, match=message):
-            det.load_classes(path)
+            det.load_classes(path, verify=False)
         assert det.classes == ["keep"]
+    with pytest.raises(ClassBankError, match="records no SHA-256 of its contents"):
+        det.load_classes(write(tensors))  # by default a file that cannot be verified is refused
+    assert det.classes == ["keep"]
 
 
 def test_coco_categories_with_one_name_or_only_dropped_boxes_are_refused_with_the_reason(tmp_path):
@@ -235,3 +238,57 @@ def test_calibrate_a_bank_against_frames_of_the_place_and_detect_with_calibrated
     assert main(["detect", "--bank", str(bank), "--source", str(coco.parent / "images"), "--checkpoint", str(a),
                  "--out", str(out_dir), "--calibrated-scores", "--draw", "none", "--no-progress"]) == 0
     assert (out_dir / "detections.jsonl").is_file()
+
+
+def test_a_crafted_bank_header_is_refused_before_anything_is_allocated(ckpts, tmp_path):
+    from safetensors import safe_open
+    from safetensors.numpy import load_file, save_file
+
+    from airdet.classes.bank_file import header_sha256
+
+    a, _, coco = ckpts
+    bank = tmp_path / "site.classes"
+    assert main(["classes", "add", *coco_args(coco), "--shots", "1", "--bank", str(bank), "--checkpoint",
+                 str(a), "--no-progress"]) == 0
+    with safe_open(str(bank), framework="numpy") as f:
+        header = f.metadata()
+    tensors = load_file(bank)
+    det = Detector.from_checkpoint(a)
+
+    def crafted(**changes):
+        """The bank with its header edited and, as an attacker would, its header hash recomputed."""
+        meta = {**header, **changes}
+        meta["header_sha256"] = header_sha256(meta)
+        path = tmp_path / f"c{len(list(tmp_path.glob('c*.classes')))}.classes"
+        save_file(tensors, path, metadata=meta)
+        return path
+
+    n = len(json.loads(header["names"]))
+    edited = tmp_path / "edited.classes"
+    save_file(tensors, edited, metadata={**header, "shots": json.dumps([1] * (n - 1) + [2])})  # hash left as it was
+    cases = [
+        (edited, "its header does not match the SHA-256"),
+        (crafted(shots=json.dumps([10**12] * n)), "at most 1000"),  # was read as 10^12 JPEGs to decode
+        (crafted(negatives=json.dumps([10**9] * n)), "at most 1000"),
+        (crafted(shared_negatives="9" * 50), "at most 1000"),
+        (crafted(calibration=json.dumps([10**400 if i == 0 else None for i in range(n)])), "calibration within"),
+        (crafted(calibration=json.dumps([1e300] + [None] * (n - 1))), "calibration within"),
+        (crafted(names=json.dumps(["bad\x1b[2Jname"] + json.loads(header["names"])[1:])), "control"),
+    ]
+    for path, message in cases:
+        with pytest.raises(ClassBankError, match=message):
+            det.load_classes(path)
+        assert det.classes == []
+    # a support crop that is a decompression bomb, or not a JPEG / PNG, is a damaged crop, not a traceback
+    big = np.frombuffer(__import__("tests.sources.test_pixel_caps", fromlist=["png_header"]).png_header(40_000, 40_000),
+                        np.uint8)
+    key = next(k for k in tensors if k.startswith("support.0."))
+    bomb = tmp_path / "bomb.classes"
+    bombed = {**tensors, key: big}
+    from airdet.classes.bank_file import content_sha256
+    meta = {**header, "content_sha256": content_sha256(bombed)}
+    meta["header_sha256"] = header_sha256(meta)
+    save_file(bombed, bomb, metadata=meta)
+    with pytest.raises(ClassBankError, match="support crops of class"):
+        det.load_classes(bomb)
+
