@@ -42,6 +42,20 @@ def build_parser() -> OneLineParser:
     return parser
 
 
+def hoist_threads(argv: list[str]) -> list[str]:
+    """``--threads N`` wherever it stands (``airdet detect ... --threads 1`` too), moved before the command, where
+    the parser reads it."""
+    front, rest, i = [], [], 0
+    while i < len(argv):
+        if argv[i] == "--threads" and i + 1 < len(argv):
+            front += argv[i: i + 2]
+            i += 2
+            continue
+        (front if argv[i].startswith("--threads=") else rest).append(argv[i])
+        i += 1
+    return front + rest
+
+
 def join_negative_values(argv: list[str]) -> list[str]:
     """``--box -5,0,10,10`` as ``--box=-5,0,10,10``: argparse reads a value that starts with '-' and is not a plain
     number as an option (the box is then refused for its numbers, with a message that says why)."""
@@ -73,7 +87,7 @@ def parse(parser: OneLineParser, argv: list[str]) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
-        args = parse(parser, join_negative_values(sys.argv[1:] if argv is None else list(argv)))
+        args = parse(parser, join_negative_values(hoist_threads(sys.argv[1:] if argv is None else list(argv))))
     except SystemExit as e:  # --help, --version (0) or a usage error (2, one line on stderr): a code, not a raise
         return int(e.code or 0)
     if args.threads is not None:

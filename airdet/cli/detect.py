@@ -92,7 +92,9 @@ def run(args: argparse.Namespace) -> int:
         for s in sinks:
             s.close()
         raise
-    print(f"detecting {len(det.classes)} class{'es' if len(det.classes) != 1 else ''} ({', '.join(det.classes)}) in {args.source} -> {out}", file=sys.stderr)
+    n = len(det.classes)  # names pass the class-name rule on load: no control character reaches the terminal
+    print(f"detecting {n} class{'es' if n != 1 else ''} ({', '.join(det.classes)}) in {args.source} -> {out}",
+          file=sys.stderr)
     summary = run_stream(det, source, sinks, score_threshold=args.score_threshold, max_fps=args.max_fps,
                          tracker=tracker, progress=not args.no_progress, max_frames=args.max_frames)
     record = summary.as_dict() | {"source": str(args.source), "bank": str(args.bank), "model": det.model_name,

@@ -38,12 +38,22 @@ MAX_THREADS = max(64, 4 * (os.cpu_count() or 1))
 thread_count = _bounded(int, lambda v: 1 <= v <= MAX_THREADS, f"a whole number in [1, {MAX_THREADS}]")
 
 
+class DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Each option's default after its help, unless the help says it already or there is none to say."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "(default" in text or action.default in (None, argparse.SUPPRESS) or action.default == []:
+            return text
+        return super()._get_help_string(action)
+
+
 class OneLineParser(argparse.ArgumentParser):
     """argparse, with a usage error as one line (``airdet <command>: error: ...``, exit 2) instead of the usage
     block and the error; ``--help`` still prints the full usage, with each option's default."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
-        kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
+        kwargs.setdefault("formatter_class", DefaultsFormatter)
         super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> None:  # type: ignore[override]

@@ -78,6 +78,9 @@ def _export(module: torch.nn.Module, args: tuple, path: Path, input_names: list[
             warnings.simplefilter("ignore")
             torch.onnx.export(module, args, tmp, input_names=input_names, output_names=output_names,
                               dynamic_axes=dynamic_axes, opset_version=OPSET, do_constant_folding=True, dynamo=False)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o644 & ~umask)  # mkstemp made it 0600: the graphs are read by the group, as the manifest is
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -111,6 +114,11 @@ def export_onnx(model: AirDet, out_dir: str | Path, sample_size: tuple[int, int]
     """
     # The wrappers must be in eval mode: the exporter puts a module back in the mode it found it in, and a wrapper
     # built in training mode would leave the caller's model in training mode after the export.
+    import importlib.util
+
+    for module, extra in (("onnx", "onnx"), ("onnxruntime", "onnx")):  # torch's exporter needs onnx, and says only
+        if importlib.util.find_spec(module) is None:                  # "Module onnx is not installed!"
+            raise ImportError(f"exporting to ONNX needs the {module} package: pip install 'airdet[{extra}]'")
     model = model.eval().float()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

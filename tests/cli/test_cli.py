@@ -277,3 +277,13 @@ def test_unclear_inputs_get_messages_that_name_them(tmp_path):
         load_support_file(bad)
     with pytest.raises(IsADirectoryError, match="is a folder; give a file path"):
         atomic_write_bytes(tmp_path, b"x")
+
+
+def test_threads_may_follow_the_command_and_help_says_each_default_once(capsys):
+    from airdet.cli import hoist_threads
+
+    assert hoist_threads(["detect", "--bank", "b", "--threads", "1"]) == ["--threads", "1", "detect", "--bank", "b"]
+    assert hoist_threads(["demo", "--threads=2"]) == ["--threads=2", "demo"]
+    assert main(["detect", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "(default: the model's config) (default: None)" not in text and "(default: None)" not in text

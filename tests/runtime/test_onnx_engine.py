@@ -110,6 +110,18 @@ def test_class_count_is_a_run_time_input(shipped):
     assert empty["boxes"].shape == (0, 4) and len(empty["scores"]) == 0
 
 
+def test_exported_graphs_are_readable_by_the_group_as_the_manifest(shipped):
+    import os
+    import stat
+
+    _, onnx_dir, _ = shipped
+    umask = os.umask(0)
+    os.umask(umask)
+    for f in ("query.onnx", "classes.onnx", "supports.onnx", "manifest.json"):
+        mode = stat.S_IMODE((onnx_dir / f).stat().st_mode)
+        assert mode == 0o644 & ~umask, (f, oct(mode))
+
+
 def test_image_size_is_dynamic(shipped):
     det, onnx_dir, _ = shipped
     engine = OnnxRuntimeEngine(det.model, onnx_dir)
