@@ -20,6 +20,14 @@ FORMAT = "airdet-onnx/2"
 READABLE_FORMATS = ("airdet-onnx/1", FORMAT)  # format 1: no supports.onnx and no preprocessing record
 QUERY_FILE, CLASSES_FILE, SUPPORTS_FILE, MANIFEST_FILE = "query.onnx", "classes.onnx", "supports.onnx", "manifest.json"
 OPTIMIZATION_LEVELS = ("disable", "basic", "extended", "all")
+# A graph file's largest size (protobuf's own limit) and the protobuf bytes of an external-data reference (the
+# "location" key of a TensorProto's external_data): an export is self-contained, and a crafted graph must not make
+# ONNX Runtime read a file outside the folder as weights.
+MAX_GRAPH_BYTES = 2**31 - 1
+EXTERNAL_DATA_KEY = b"\x0a\x08location"
+# The manifest's numbers the runtime computes with, and their bounds.
+MANIFEST_NUMBERS = {"num_anchors": (1, 64), "pre_nms_top_n": (1, 100_000), "detections_per_image": (1, 10_000),
+                    "rpn_stride": (1, 256)}
 
 
 class OnnxEngineError(RuntimeError):
@@ -38,16 +46,44 @@ def read_manifest(onnx_dir: str | Path) -> dict:
         raise OnnxEngineError(f"{path}: unreadable manifest ({e})") from e
     if manifest.get("format") not in READABLE_FORMATS:
         raise OnnxEngineError(f"{path}: format {manifest.get('format')!r}, expected one of {READABLE_FORMATS}")
+    for key, (lo, hi) in MANIFEST_NUMBERS.items():
+        v = manifest.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi):
+            raise OnnxEngineError(f"{path}: {key} {v!r}, expected a whole number in [{lo}, {hi}]; re-export the engine")
     return manifest
 
 
-def verify_files(onnx_dir: str | Path, manifest: dict) -> None:
-    """Check each graph file's SHA-256 against the manifest; OnnxEngineError naming the first that differs."""
-    for name, rec in manifest["files"].items():
+def verify_files(onnx_dir: str | Path, manifest: dict, required: tuple[str, ...] = (QUERY_FILE, CLASSES_FILE)
+                 ) -> None:
+    """Check the graphs against the manifest: every file the runtime opens (``required``) listed with its size and
+    SHA-256, each listed file of that size (at most ``MAX_GRAPH_BYTES``) and hash, none referring to external data.
+
+    Raises:
+        OnnxEngineError: naming the first file that is unlisted, missing, changed or not self-contained.
+    """
+    files = manifest.get("files")
+    if not isinstance(files, dict):
+        raise OnnxEngineError(f"{onnx_dir}: the manifest lists no files; re-export the engine")
+    for name in required:
+        rec = files.get(name)
+        if not isinstance(rec, dict) or not isinstance(rec.get("sha256"), str) or not isinstance(rec.get("bytes"), int):
+            raise OnnxEngineError(f"{onnx_dir}: the manifest records no size and SHA-256 of {name}, which the runtime "
+                                  "opens; re-export the engine")
+    for name, rec in files.items():
         path = Path(onnx_dir) / name
-        if not path.is_file() or file_sha256(path) != rec["sha256"]:
-            raise OnnxEngineError(f"{path}: missing or changed since export (SHA-256 differs from the manifest); "
+        if Path(name).name != name or not path.is_file():
+            raise OnnxEngineError(f"{path}: missing, or not a file of the folder; re-export the engine")
+        size = path.stat().st_size
+        if not isinstance(rec, dict) or size != rec.get("bytes") or size > MAX_GRAPH_BYTES:
+            want = rec.get("bytes") if isinstance(rec, dict) else None
+            raise OnnxEngineError(f"{path}: {size} bytes, not the manifest's {want} (or over {MAX_GRAPH_BYTES}); "
                                   "re-export the engine")
+        if file_sha256(path) != rec.get("sha256"):
+            raise OnnxEngineError(f"{path}: changed since export (SHA-256 differs from the manifest); re-export the "
+                                  "engine")
+        if name.endswith(".onnx") and EXTERNAL_DATA_KEY in path.read_bytes():
+            raise OnnxEngineError(f"{path} refers to external data; the runtime takes self-contained graphs only "
+                                  "(as airdet export-onnx writes them)")
 
 
 def default_threads() -> int:

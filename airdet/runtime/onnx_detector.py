@@ -56,7 +56,7 @@ class OnnxDetector(ClassRegistry):
                                   f"{', '.join(missing)}), which the torch-free runtime needs; re-export it on a "
                                   f"machine with torch: airdet export-onnx --checkpoint MODEL --out {onnx_dir}")
         if verify:
-            verify_files(self.onnx_dir, self.manifest)
+            verify_files(self.onnx_dir, self.manifest, (QUERY_FILE, CLASSES_FILE, SUPPORTS_FILE))
         self.query, self.classes_graph, self.supports_graph = open_sessions(
             self.onnx_dir, self.manifest, (QUERY_FILE, CLASSES_FILE, SUPPORTS_FILE), threads, optimization)
         self.fingerprint = self.manifest["fingerprint"]

@@ -284,3 +284,35 @@ def test_torch_compile_engine_is_selected_without_touching_the_model(tmp_path):
     with pytest.raises(ValueError, match="onnx_dir goes with"):
         det.set_engine("torch", onnx_dir=tmp_path)
     assert det.engine == "torch-compile"
+
+
+def test_a_crafted_export_folder_is_refused_with_the_reason(shipped, tmp_path):
+    from airdet.images import file_sha256
+    from airdet.runtime.graph_files import OnnxEngineError, verify_files, read_manifest
+
+    det, onnx_dir, _ = shipped
+
+    def crafted(edit) -> Path:
+        out = tmp_path / f"g{len(list(tmp_path.iterdir()))}"
+        shutil.copytree(onnx_dir, out)
+        manifest = json.loads((out / "manifest.json").read_text())
+        edit(out, manifest)
+        (out / "manifest.json").write_text(json.dumps(manifest))
+        return out
+
+    def external(out, manifest):  # a graph that names a file outside the folder as its weights, hash recomputed
+        with open(out / "classes.onnx", "ab") as f:
+            f.write(b"\x0a\x08location\x12\x0b/etc/passwd")
+        manifest["files"]["classes.onnx"] = {"bytes": (out / "classes.onnx").stat().st_size,
+                                             "sha256": file_sha256(out / "classes.onnx")}
+
+    cases = [
+        (crafted(lambda out, m: m.update(files={})), "records no size and SHA-256 of query.onnx"),
+        (crafted(lambda out, m: m["files"].update({"../secret": {"bytes": 1, "sha256": "0"}})), "not a file of"),
+        (crafted(external), "refers to external data"),
+        (crafted(lambda out, m: m.update(num_anchors=10**9)), "num_anchors"),
+    ]
+    for folder, message in cases:
+        with pytest.raises(OnnxEngineError, match=message):
+            verify_files(folder, read_manifest(folder))
+    assert verify_files(onnx_dir, read_manifest(onnx_dir)) is None  # the export itself passes
