@@ -16,6 +16,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=port_number, default=8000)
     p.add_argument("--token-file", help="bearer token file (created, mode 0600, if missing; default "
                                         "~/.config/airdet/console.token)")
+    p.add_argument("--tls-cert", help="serve HTTPS with this PEM certificate (with --tls-key): beyond loopback the "
+                                      "token otherwise travels in clear (docs/console.md)")
+    p.add_argument("--tls-key", help="the certificate's PEM private key")
     p.add_argument("--source", help="feed the live stream from any airdet detect source (video, camera, bag, ...)")
     p.add_argument("--topic", help="image topic of a bag --source")
     p.add_argument("--stride", type=positive_int, default=1)
@@ -40,11 +43,17 @@ def run(args: argparse.Namespace) -> int:
         raise ImportError("the console needs FastAPI and uvicorn: pip install 'airdet[serve]'") from e
     from ..service.server import serve
 
+    if bool(args.tls_cert) != bool(args.tls_key):
+        raise ValueError("give --tls-cert and --tls-key together (a PEM certificate and its private key)")
+    for f in (args.tls_cert, args.tls_key):
+        if f and not __import__("pathlib").Path(f).is_file():
+            raise ValueError(f"no such file: {f}")
     check_bind(args.host, args.port)  # before the model loads: a port in use is one line, not uvicorn's exit 3
     det = open_model(args)
     serve(det, args.bank, host=args.host, port=args.port, token_file=args.token_file, source=args.source,
           topic=args.topic, stride=args.stride, max_fps=args.max_fps, score_threshold=args.score_threshold,
-          loop=args.loop, calibrated_scores=args.calibrated_scores)
+          loop=args.loop, calibrated_scores=args.calibrated_scores, tls=(args.tls_cert, args.tls_key)
+          if args.tls_cert else None)
     return 0
 
 

@@ -58,7 +58,10 @@ def feed(console: Console, spec: str, stride: int = 1, topic: str | None = None,
 
 def serve(detector, bank: str | None, host: str = "127.0.0.1", port: int = 8000, token_file: str | None = None,
           source: str | None = None, topic: str | None = None, stride: int = 1, max_fps: float | None = None,
-          score_threshold: float = SCORE_THRESHOLD, loop: bool | None = None, calibrated_scores: bool = False) -> None:
+          score_threshold: float = SCORE_THRESHOLD, loop: bool | None = None, calibrated_scores: bool = False,
+          tls: tuple[str, str] | None = None) -> None:
+    """Serve the console (``tls``: a PEM certificate and key, for HTTPS). The token is shown in the page's URL only
+    when it is made; later starts name the file that holds it (a terminal's scroll-back is no place for a secret)."""
     import uvicorn
 
     token_path = Path(token_file) if token_file else Path.home() / ".config" / "airdet" / "console.token"
@@ -69,20 +72,25 @@ def serve(detector, bank: str | None, host: str = "127.0.0.1", port: int = 8000,
         console.live.set_calibrated_scores(True)
     app = create_app(console, ServiceConfig(token=token, auth_reads=not loopback,
                                             allowed_hosts=frozenset(allowed_host_names(host)) if loopback else None))
-    if created:
-        print(f"airdet serve: new token written to {token_path} (mode 0600)", file=sys.stderr)
     shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else (f"[{host}]" if ":" in host else host)
-    print(f"airdet console: http://{shown}:{port}/?token={token}\n"
-          f"  {len(detector.classes)} classes{f' from {bank}' if bank else ''}; changes are saved "
+    url = f"{'https' if tls else 'http'}://{shown}:{port}/"
+    if created:
+        print(f"airdet serve: new token written to {token_path} (mode 0600); open {url}?token={token}",
+              file=sys.stderr)
+    else:
+        print(f"airdet console: {url}?token=<the token in {token_path}>", file=sys.stderr)
+    print(f"  {len(detector.classes)} classes{f' from {bank}' if bank else ''}; changes are saved "
           f"{f'to {bank}' if bank else 'nowhere (no --bank)'}", file=sys.stderr)
     if not loopback:
         print(f"  WARNING: bound beyond loopback ({host or 'every interface'}): every call needs the token, and "
-              "anyone on the network can try it", file=sys.stderr)
+              "anyone on the network can try it" + ("" if tls else "; without --tls-cert it travels in clear"),
+              file=sys.stderr)
     stop = threading.Event()
     if source:
         feed(console, source, stride=stride, topic=topic, max_fps=max_fps, stop=stop, loop=loop)
     try:
-        uvicorn.run(app, host=host, port=port, log_level="warning")
+        uvicorn.run(app, host=host, port=port, log_level="warning",
+                    **({"ssl_certfile": tls[0], "ssl_keyfile": tls[1]} if tls else {}))
     finally:
         stop.set()
         console.close()
