@@ -87,7 +87,8 @@ class Detector(ClassRegistry):
     def set_engine(self, engine: str, onnx_dir: str | Path | None = None) -> None:
         """Switch what runs ``detect`` (see the class's ``engine`` argument); the class bank is kept."""
         # onnxruntime and torch.compile load only when asked for
-        self._engine = open_engine(engine, self.model, onnx_dir, (self.support_size, self.support_context))
+        self._engine = open_engine(engine, self.model, onnx_dir, (self.support_size, self.support_context),
+                                   fingerprint=self.fingerprint)
 
     @classmethod
     def from_preset(cls, name: str = "airdet_lite0", device: str | torch.device = "cpu",

@@ -54,7 +54,7 @@ class TorchEngine:
         return self.model.detect(images, prototypes, score_threshold=score_threshold, size=size)
 
 
-def default_onnx_dir(model: AirDet) -> Path:
+def default_onnx_dir(model: AirDet, fingerprint: str | None = None) -> Path:
     """Where ``open_engine`` keeps a model's exported graphs when no folder is given: one folder per model and
     inference settings (they are baked into the graphs), so switching a setting back and forth exports once each."""
     import hashlib
@@ -63,11 +63,12 @@ def default_onnx_dir(model: AirDet) -> Path:
     from .onnx_engine import inference_settings
 
     settings = hashlib.sha256(json.dumps(inference_settings(model), sort_keys=True).encode()).hexdigest()[:8]
-    return Path.home() / ".cache" / "airdet" / "onnx" / f"{model_fingerprint(model)}-{settings}"
+    return Path.home() / ".cache" / "airdet" / "onnx" / f"{fingerprint or model_fingerprint(model)}-{settings}"
 
 
 def open_engine(name: str, model: AirDet, onnx_dir: str | Path | None = None,
-                support_crop: tuple[int, int] = (SUPPORT_SIZE, SUPPORT_CONTEXT)) -> Engine:
+                support_crop: tuple[int, int] = (SUPPORT_SIZE, SUPPORT_CONTEXT), fingerprint: str | None = None
+                ) -> Engine:
     """The engine ``name`` for ``model``.
 
     Args:
@@ -77,6 +78,7 @@ def open_engine(name: str, model: AirDet, onnx_dir: str | Path | None = None,
         onnx_dir: with "onnxruntime", the folder ``airdet export-onnx`` wrote; None exports once into
             ``default_onnx_dir(model)`` and reuses it while it is intact and traced from this package's code.
         support_crop: (side, context) of the support crops, recorded in an export (``export_onnx``).
+        fingerprint: the model's ``model_fingerprint``, when the caller has it (it hashes every weight).
 
     Raises:
         ValueError: an unknown name, ``onnx_dir`` with another engine, or "onnxruntime" off the CPU.
@@ -99,7 +101,7 @@ def open_engine(name: str, model: AirDet, onnx_dir: str | Path | None = None,
         read_manifest
 
     if onnx_dir is None:
-        onnx_dir = default_onnx_dir(model)
+        onnx_dir = default_onnx_dir(model, fingerprint)
         # (re-)exported when missing, damaged, or traced from other code than this package's
         try:
             manifest = read_manifest(onnx_dir)
@@ -108,4 +110,4 @@ def open_engine(name: str, model: AirDet, onnx_dir: str | Path | None = None,
             stale = True
         if stale:
             export_onnx(model, onnx_dir, support_crop=support_crop)
-    return OnnxRuntimeEngine(model, onnx_dir)
+    return OnnxRuntimeEngine(model, onnx_dir, fingerprint=fingerprint)

@@ -183,13 +183,14 @@ class OnnxRuntimeEngine:
             class and each call keeps its best ``detections_per_image``, which contain the image's best, so the
             detections are the same while the memory stops growing with the class count. Per-class proposals only:
             with shared proposals the frame's pool is built from every class at once, so the graph runs once.
+        fingerprint: the model's ``model_fingerprint`` when the caller has it (default: computed here).
     """
 
     name = "onnxruntime"
     LEVELS = OPTIMIZATION_LEVELS
 
     def __init__(self, model: AirDet, onnx_dir: str | Path, threads: int | None = None, optimization: str = "all",
-                 verify: bool = True, class_chunk: int = ONNX_CLASS_CHUNK) -> None:
+                 verify: bool = True, class_chunk: int = ONNX_CLASS_CHUNK, fingerprint: str | None = None) -> None:
         if optimization not in self.LEVELS:
             raise ValueError(f"optimization must be one of {self.LEVELS}, got {optimization!r}")
         if class_chunk < 0:
@@ -198,7 +199,7 @@ class OnnxRuntimeEngine:
         self.model = model.eval()
         self.onnx_dir = Path(onnx_dir)
         self.manifest = read_manifest(onnx_dir)
-        fingerprint = model_fingerprint(model)
+        fingerprint = fingerprint or model_fingerprint(model)
         if self.manifest["fingerprint"] != fingerprint:
             raise OnnxEngineError(f"{onnx_dir} was exported from another model (fingerprint "
                                   f"{self.manifest['fingerprint']}, this model's is {fingerprint}); re-export it")
