@@ -89,13 +89,17 @@ class ClassCommand:
 
     name: str | None  # None: negatives that guard every class
     boxes: list[list[float]]
-    images: list[Path] | None  # None: the boxes lie on the last received frame
+    images: list[Path] | None  # None: the boxes lie on a received frame
     replace: bool = False
+    camera: str | None = None  # which camera's frame (several cameras: the ROS 2 node); None: the first
+    stamp: tuple[int, int] | None = None  # that frame's header stamp (sec, nanosec); None: the newest
 
 
 def parse_class_command(text: str | bytes, kind: str, root: Path | None = None, max_shots: int = MAX_SHOTS
                         ) -> ClassCommand:
-    """``{"name": ..., "boxes": [[x1, y1, x2, y2], ...], "images": [paths]?, "replace": false?}``, checked.
+    """``{"name": ..., "boxes": [[x1, y1, x2, y2], ...], "images": [paths]?, "replace": false?, "camera": topic?,
+    "stamp": {"sec": s, "nanosec": ns}?}``, checked (``camera`` and ``stamp`` pick the received frame the boxes lie
+    on, where a node keeps several).
 
     Raises:
         ValueError: a malformed body, an unknown field, a name that is not a string (null only for add_negatives),
@@ -103,7 +107,7 @@ def parse_class_command(text: str | bytes, kind: str, root: Path | None = None, 
             paths outside ``root``.
     """
     req = bounded_json(text or b"{}", f"{kind} (JSON)", max_depth=4)
-    allowed = {"name"} | ({"boxes", "images"} if kind != "remove_class" else set()) | (
+    allowed = {"name"} | ({"boxes", "images", "camera", "stamp"} if kind != "remove_class" else set()) | (
         {"replace"} if kind == "add_class" else set())
     if not isinstance(req, dict) or set(req) - allowed or "name" not in req:
         raise ValueError(f"{kind}: expected a JSON object with {', '.join(sorted(allowed))}")
@@ -124,7 +128,16 @@ def parse_class_command(text: str | bytes, kind: str, root: Path | None = None, 
     if images is not None and len(images) != len(boxes):
         raise ValueError(f"{kind}: {len(images)} images but {len(boxes)} boxes (one box per image)")
     replace = strict_bool(req.get("replace", False), f"{kind}: replace")
-    return ClassCommand(name, [[float(v) for v in b] for b in boxes], images, replace)
+    camera, stamp = req.get("camera"), req.get("stamp")
+    if camera is not None and not isinstance(camera, str):
+        raise ValueError(f"{kind}: 'camera' must be an image topic, got {camera!r}")
+    if stamp is not None:
+        ok = isinstance(stamp, dict) and set(stamp) == {"sec", "nanosec"} and all(
+            isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 2**63 for v in stamp.values())
+        if not ok:
+            raise ValueError(f'{kind}: \'stamp\' must be {{"sec": int, "nanosec": int}}, got {stamp!r}')
+        stamp = (stamp["sec"], stamp["nanosec"])
+    return ClassCommand(name, [[float(v) for v in b] for b in boxes], images, replace, camera, stamp)
 
 
 def parse_calibrate_command(text: str | bytes, root: Path | None = None, max_images: int = CALIBRATION_FRAMES

@@ -11,7 +11,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "airdet"
 
 # The robot-facing front-ends and the shell: they build on the Detector API, and nothing below them imports them.
 FRONT_ENDS = ("airdet.cli", "airdet.service", "airdet.ros", "airdet.sources", "airdet.sinks", "airdet.stream",
-              "airdet.track", "airdet.live", "airdet.demo")
+              "airdet.track", "airdet.live", "airdet.demo", "airdet.ros2")
 # What the network may import: itself, the plain types, and the leaves with no imports of their own.
 MODEL_MAY_IMPORT = ("airdet.model", "airdet.structures", "airdet.config", "airdet.defaults", "airdet.version")
 # The leaves: imported by everything, they import nothing of the package (the CLI's --help reads them).
