@@ -13,6 +13,7 @@ import hashlib
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -32,6 +33,28 @@ SHOT_FRAME_SIDE = ACCURATE_SHORT_SIDE
 
 class BankSaveError(OSError):
     """The class bank could not be written; the detector's classes were put back as they were."""
+
+
+@dataclass
+class CalibrationReport:
+    """What a calibration did: each class's shift, the frames it ran on, and for each class (how many of its own
+    shots the calibration takes under the default threshold, how many it detected there before: ``ClassRegistry.
+    shots_below``): a class calibrated past its own examples will miss them in the field, and says so."""
+
+    shifts: dict[str, float | None]
+    frames: int
+    shots_below: dict[str, tuple[int, int]]
+
+    @property
+    def warnings(self) -> list[str]:
+        return [f"{name}: calibrated (shift {self.shifts.get(name) or 0:.2f}), {lost} of the {raw} shots it detected "
+                f"at {SCORE_THRESHOLD} score under it, so detections like its own examples would be lost: calibrate "
+                "at a higher rate, or add shots" for name, (lost, raw) in self.shots_below.items() if lost]
+
+    def to_json(self) -> dict:
+        return {"frames": self.frames, "shifts": self.shifts,
+                "shots_below": {n: {"lost": lost, "detected": raw} for n, (lost, raw) in self.shots_below.items()},
+                "warnings": self.warnings}
 
 
 class ShotFrames:
@@ -159,13 +182,14 @@ class LiveDetector:
         return self.classes
 
     def calibrate(self, rate: float = CALIBRATION_SHOT_FRAMES_RATE, background: Sequence[ImageLike] = (),
-                  ignore: Sequence[Sequence[Sequence[float]]] | None = None) -> tuple[dict[str, float | None], int]:
+                  ignore: Sequence[Sequence[Sequence[float]]] | None = None) -> CalibrationReport:
         """Calibrate every class's scores (``Detector.calibrate``) against the frames shots were boxed on in this
         run, their boxed objects left out, and ``background`` (frames or paths; ``ignore``: per frame the boxes of
         objects in it, None: it holds none of the classes); calibrated scores are on from then on.
 
         Returns:
-            (each class's shift, the number of frames calibrated on).
+            Each class's shift, the number of frames calibrated on, and how many of each class's own shots it would
+            no longer detect at the default threshold (with a warning per class that would miss some).
 
         Raises:
             ValueError: no class, no frame to calibrate on, a bad rate, or a detector without calibration.
@@ -187,7 +211,9 @@ class LiveDetector:
             self.detector.set_calibrated_scores(True)
             return shifts
 
-        return self._change(change), len(frames)
+        shifts = self._change(change)
+        with self.lock:
+            return CalibrationReport(shifts, len(frames), self.detector.shots_below())
 
     def set_calibrated_scores(self, on: bool) -> None:
         """Report calibrated scores (a class without a calibration is calibrated from its shots) or raw ones."""

@@ -72,7 +72,7 @@ def test_a_failed_save_leaves_memory_as_the_file(ckpt, tmp_path, monkeypatch):
 def test_removing_a_class_keeps_every_other_class_s_calibration(ckpt, tmp_path):
     bank = tmp_path / "b.classes"
     live, _ = two_classes(ckpt, bank)
-    shifts, _ = live.calibrate(rate=0.5)
+    shifts = live.calibrate(rate=0.5).shifts
     remove_from_file(bank, "star")  # `airdet classes remove`: the file alone
     assert read_header(bank)["calibration"] == [shifts["ring"]]
     again = LiveDetector(Detector.from_checkpoint(ckpt), bank)
@@ -112,3 +112,29 @@ def test_load_names_what_it_cannot_open(tmp_path):
         airdet.load(tmp_path / "missing.safetensors")
     with pytest.raises(KeyError, match="no shipped model 'nope'"):
         airdet.load("nope")
+
+
+@pytest.mark.slow
+def test_calibration_counts_the_negatives_and_warns_when_it_loses_a_class_s_own_shots(two):
+    from airdet.images import load_image
+    from airdet.pretrained import DEMO_SET
+
+    queries = sorted((DEMO_SET / "queries").glob("*.jpg"))
+    background = [load_image(q) for q in queries[12:18]]
+    plain = LiveDetector(Detector(two.model, two.config))
+    plain.detector.replace_classes(two.class_entries())
+    marked = LiveDetector(Detector(two.model, two.config))
+    marked.detector.replace_classes(two.class_entries())
+    name = marked.classes[0]
+    alarms = [(float(s), i, box.tolist()) for i, f in enumerate(background)
+              for box, s, n in zip(*(lambda d: (d.boxes_xyxy, d.scores, d.names))(marked.detect(f, 0.05)))
+              if n == name]
+    _, i, box = max(alarms)  # the class's top false alarm over the frames: what sets its shift at 1 per 6 frames
+    marked.add_negatives(name, [background[i]], [box])
+    without, with_negative = plain.calibrate(0.1, background), marked.calibrate(0.1, background)
+    assert with_negative.shifts[name] < without.shifts[name]  # a false alarm a negative removes counts for none
+    # calibrated on the class's own frames, their objects not left out: every shot it detected there is lost
+    frames = [load_image(DEMO_SET / "supports" / f"{i:05d}.jpg") for i in range(10)]
+    strict = plain.calibrate(0.01, frames)
+    assert strict.warnings and all(lost == raw for lost, raw in strict.shots_below.values())
+    assert "calibrate at a higher rate" in strict.warnings[0] and strict.to_json()["warnings"] == strict.warnings

@@ -96,6 +96,28 @@ def shots_shift(encode: Encode, run: Run, e: BankEntry, entries: list[BankEntry]
     return float((logit(np.asarray(positives)).mean() + logit(np.asarray(negatives)).mean()) / 2)
 
 
+def shots_below(run: Run, dset: DetectionSet, entries: list[BankEntry], names: list[str] | None,
+                score_threshold: float = SCORE_THRESHOLD) -> dict[str, tuple[int, int]]:
+    """Per class with stored crops (``names``: those only): (how many of its own shots its calibration takes under
+    ``score_threshold``, how many it detects there uncalibrated). A shot is detected when the class scores a box at
+    IoU >= 0.5 with the shot's box on the shot's crop, ``run`` running every class as detection does. A class whose
+    calibration loses its own examples will lose them in the field: the rate was too low for it."""
+    out: dict[str, tuple[int, int]] = {}
+    for e in entries:
+        if e.supports is None or (names is not None and e.name not in names):
+            continue
+        c, lost, raw = dset.names.index(e.name), 0, 0
+        for crop, box in zip(e.supports.crops, np.asarray(e.supports.boxes, np.float32)):
+            b, s, lb = run([crop], dset.prototypes, CALIBRATION_FLOOR)[0]
+            mine = (lb == c) & (box_iou(b, box[None])[:, 0] >= 0.5) if len(b) else np.zeros(0, bool)
+            best = float(s[mine].max()) if mine.any() else 0.0
+            if best >= score_threshold:
+                raw += 1
+                lost += bool(sigmoid(logit(np.asarray([best])) - (e.calibration or 0.0))[0] < score_threshold)
+        out[e.name] = (lost, raw)
+    return out
+
+
 def engine_threshold(dset: DetectionSet, score_threshold: float) -> float:
     """The raw threshold an engine runs at for calibrated scores: the lowest raw score that any class calibrates to
     ``score_threshold``."""

@@ -1,6 +1,17 @@
 """Negatives as rules (``ClassRegistry.add_negatives``): regions that look like a class but are not, encoded as
-one-shot prototypes and run as pseudo-classes beside the classes. The functions take the engine as a ``run``
-callable (images, prototypes, threshold -> per image (boxes, scores, labels)), so every engine shares them."""
+one-shot prototypes and run as pseudo-classes beside the classes, in a run of their own. The functions take the
+engine as a ``run`` callable (images, prototypes, threshold -> per image (boxes, scores, labels)), so every engine
+shares them.
+
+A detection goes when a negative that guards its class scores an overlapping box (IoU >= ``NEGATIVE_IOU``) with a
+logit at least the class's, less the negative's offset and ``NEGATIVE_LOGIT_MARGIN`` (``suppress_by_negatives``).
+A class's negative gets, as its offset, how far it scores the marked region below the class there, measured as
+detection runs them when it is added (``shortfalls``) and made up as ``negative_offset`` rules (in full up to a
+logit where the negative saturates on its region, 0.25 where it does not), so that the region marked wrong is
+dropped where the two saturate near 1 (a one-shot negative of the very region a class scores 0.9966 scores 0.9927);
+shared negatives have none. A region that is one of the class's own shots is refused (``refuse_own_shots``):
+marking the class's own example wrong would suppress the class itself.
+"""
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence

@@ -58,8 +58,8 @@ class ClassRegistry:
         """Bank tensor name -> the shape of one class's row: what bank files are checked against."""
         raise NotImplementedError
 
-    def _prepare(self, image: np.ndarray) -> Any:
-        return image  # a decoded [H, W, 3] uint8 image -> what _run_at takes
+    def _prepare(self, image: np.ndarray) -> Any:  # a decoded [H, W, 3] uint8 image -> what _run_at takes
+        return image
 
     def _run_at(self, images: list, prototypes: ClassPrototypes, score_threshold: float,
                 size: tuple[int, int] | None) -> RawRun:
@@ -144,8 +144,7 @@ class ClassRegistry:
             self._bank.restore(before)
             raise
 
-    def bank_state(self) -> StoreState:
-        """Everything the bank holds (classes, shared negatives, calibration), for ``restore_bank_state``."""
+    def bank_state(self) -> StoreState:  # everything the bank holds, for restore_bank_state
         return self._bank.state()
 
     def restore_bank_state(self, state: StoreState) -> None:
@@ -218,17 +217,11 @@ class ClassRegistry:
     def add_negatives(self, name: str | None, images: Sequence[ImageLike] | ImageLike,
                       boxes: Sequence[Sequence[float]], max_negatives: int = MAX_NEGATIVES) -> int:
         """Mark regions that look like class ``name`` but are not ("this is not a helmet"); ``name`` None marks
-        background that guards every class, those registered later included.
-
-        Each region is encoded alone, as a one-shot prototype, and detection runs the negatives as pseudo-classes
-        in a run of their own: a detection goes when a negative that guards its class scores an overlapping box
-        (IoU >= ``NEGATIVE_IOU``) with a logit at least the class's, less the negative's offset and
-        ``NEGATIVE_LOGIT_MARGIN`` (``classes.negatives.suppress_by_negatives``). A class's negative gets, as its
-        offset, how far it scores the marked region below the class there, measured as detection runs them when it
-        is added (``classes.negatives.shortfalls``) and made up as ``negative_offset`` rules; shared negatives have
-        none. A negative costs what a class costs at detection. A class keeps at most ``max_negatives``, the newest.
-        A region that is one of the class's own shots (for ``name`` None, of any class's) is refused
-        (``refuse_own_shots``): marking the class's own example wrong would suppress the class itself.
+        background that guards every class, those registered later included. Each region is encoded alone, as a
+        one-shot prototype, run as a pseudo-class beside the classes; a detection goes where a negative that guards
+        its class scores an overlapping box about as high (the rule, the offsets and why:
+        ``airdet.classes.negatives``). A region that is one of the class's own shots is refused. A class keeps at
+        most ``max_negatives``, the newest. A negative costs what a class costs at detection.
 
         Returns:
             The class's (or the shared set's) negative count afterwards.
@@ -267,11 +260,10 @@ class ClassRegistry:
                 self._recalibrate(e.name)
         return len(merged)
 
-    def clear_negatives(self, name: str | None) -> None:
-        self._bank.set_negatives(name, None)  # None: the shared ones
+    def clear_negatives(self, name: str | None) -> None:  # None: the shared ones
+        self._bank.set_negatives(name, None)
 
-    def negative_counts(self) -> dict[str | None, int]:
-        """Negatives per class, and under None the shared ones."""
+    def negative_counts(self) -> dict[str | None, int]:  # per class, and under None the shared ones
         shared = self._bank.shared_negatives
         return {**{e.name: len(e.negatives) if e.negatives is not None else 0 for e in self._bank.entries()},
                 None: len(shared) if shared is not None else 0}
@@ -280,17 +272,14 @@ class ClassRegistry:
         """A consistent copy of the registered classes: name, prototype, shots and support crops of each."""
         return self._bank.entries()
 
-    def replace_classes(self, entries: list[BankEntry]) -> None:
-        """Make ``entries`` (e.g. an earlier ``class_entries()``) the registered classes, in their order."""
+    def replace_classes(self, entries: list[BankEntry]) -> None:  # e.g. an earlier class_entries(), in order
         self._bank.replace_all(list(entries))
 
     def class_supports(self, name: str) -> SupportCrops | None:
-        """The support crops class ``name`` was encoded from ([K, S, S, 3] uint8 and [K, 4] boxes in crop pixels),
-        or None for a class loaded from an older bank file that stored none. Raises KeyError for an unknown name."""
+        """Class ``name``'s support crops (None: an older bank stored none); KeyError for an unknown name."""
         return self._bank.entry(name).supports
 
-    def remove_class(self, name: str) -> None:
-        """Unregister a class. Raises KeyError if there is none of that name."""
+    def remove_class(self, name: str) -> None:  # KeyError if there is none of that name
         self._bank.remove(name)
 
     # -- calibration -----------------------------------------------------------------------------------------------
@@ -306,8 +295,7 @@ class ClassRegistry:
 
     @property
     def calibration_background(self) -> list[np.ndarray] | None:
-        """The frames of the place ``calibrate(background=...)`` kept for classes changed later (None: none)."""
-        return self._bank.calibration.background
+        return self._bank.calibration.background  # the frames calibrate(background=...) kept (None: none)
 
     def set_calibrated_scores(self, on: bool = True) -> None:
         """Report calibrated scores from now on (calibrating each class that has no calibration), or raw ones; all
@@ -326,7 +314,8 @@ class ClassRegistry:
         (``airdet.classes.calibration``):
 
         - with ``background``, frames of the place that hold none of the classes (what the robot sees with nothing
-          to find): every class runs over them together, and each class's shift lets it raise about ``rate`` false
+          to find): every class runs over them together, as detection runs them (the negatives applied: a false
+          alarm a negative removes is none), and each class's shift lets it raise about ``rate`` false
           alarms per such frame at the default threshold ``SCORE_THRESHOLD`` (``background_shifts``; a quiet class
           is not raised). The frames are kept (in memory, not in the bank) for classes changed later. Frames the
           operator boxed the classes in are frames of the place too: give their objects' boxes with ``ignore``, and
@@ -353,9 +342,9 @@ class ClassRegistry:
                 state.background, state.rate, state.ignore = frames, float(rate), regions
             entries = self._bank.entries()
             wanted = [e for e in entries if names is None or e.name in names]
-            if state.background is not None and wanted:
-                out = calib.background_shifts(self.run, self.detection_set(), state.background, state.ignore,
-                                              state.rate, [e.name for e in wanted])
+            if state.background is not None and wanted:  # as detection runs: the negatives applied
+                out = calib.background_shifts(self._as_detected, self.detection_set(), state.background,
+                                              state.ignore, state.rate, [e.name for e in wanted])
             else:
                 out = {e.name: calib.shots_shift(self._encode, self.run, e, entries) for e in wanted}
             for name, shift in out.items():
@@ -389,15 +378,14 @@ class ClassRegistry:
         dset = self.detection_set()
         if not images:
             return []
-        return [self._detections(dset, b, s, lb, score_threshold)
-                for b, s, lb in self._run_set(images, dset, score_threshold)]
-
-    def _run_set(self, images: list, dset: DetectionSet, score_threshold: float) -> RawRun:
-        """The classes on ``images`` and, in a run of their own, the negatives (labels N.. after the classes'):
-        apart, the negatives take none of the classes' shared proposals nor their places among an image's
-        ``detections_per_image``, so without a negative in play the classes' detections are what they would be
-        with no negatives at all."""
         t = calib.engine_threshold(dset, score_threshold) if self.calibrated_scores else score_threshold
+        return [self._detections(dset, b, s, lb, score_threshold) for b, s, lb in self._run_set(images, dset, t)]
+
+    def _run_set(self, images: list, dset: DetectionSet, t: float) -> RawRun:
+        """The classes on ``images`` at the raw engine threshold ``t`` and, in a run of their own, the negatives
+        (labels N.. after the classes'): apart, the negatives take none of the classes' shared proposals nor their
+        places among an image's ``detections_per_image``, so without a negative in play the classes' detections are
+        what they would be with no negatives at all."""
         out = self.run(images, dset.prototypes, t)
         if dset.negatives is None:
             return out
@@ -405,6 +393,23 @@ class ClassRegistry:
         n = len(dset.names)
         return [(np.concatenate([b, nb]), np.concatenate([s, ns]), np.concatenate([lb, nl + n]))
                 for (b, s, lb), (nb, ns, nl) in zip(out, neg)]
+
+    def _as_detected(self, images: list, _prototypes: Any, t: float) -> RawRun:
+        """The registered classes on ``images`` as detection runs them, the negatives applied, raw scores down to
+        ``t``: what calibration measures (a ``run`` callable of ``airdet.classes.calibration``)."""
+        dset = self.detection_set()
+        out = []
+        for b, s, lb in self._run_set(images, dset, t):
+            keep = suppress_by_negatives(b, s, lb, len(dset.names), dset.guards, offsets=dset.offsets)
+            out.append((b[keep], s[keep], lb[keep]))
+        return out
+
+    def shots_below(self, names: list[str] | None = None, score_threshold: float = SCORE_THRESHOLD
+                    ) -> dict[str, tuple[int, int]]:
+        """For each class with stored crops (``names``: those only): (how many of its own shots its calibration takes
+        under ``score_threshold``, how many it detects uncalibrated): ``airdet.classes.calibration.shots_below``."""
+        return calib.shots_below(self._as_detected, self.detection_set(), self._bank.entries(), names,
+                                 score_threshold)
 
     def _detections(self, dset: DetectionSet, boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray,
                     score_threshold: float) -> Detections:

@@ -3,6 +3,7 @@ scores, list, remove, show)."""
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from ..defaults import CALIBRATION_BACKGROUND_RATE, CALIBRATION_FRAMES, MAX_SHOTS
@@ -186,10 +187,13 @@ def calibrate(args: argparse.Namespace) -> int:
     what = "their objects left out" if ignore is not None else "holding none of the classes"
     print(f"calibrating {_classes(len(live.classes))} against {len(frames)} frames ({what}), "
           f"{args.rate:g} false alarms per frame at 0.3")
-    shifts, _ = live.calibrate(args.rate, frames, ignore)
-    for name, shift in shifts.items():
-        print(f"  {name if name.isprintable() else ascii(name)}  shift {shift:.2f}"
-              + ("  (quiet there: not raised)" if shift == 0 else ""))
+    report = live.calibrate(args.rate, frames, ignore)
+    for name, shift in report.shifts.items():
+        lost, raw = report.shots_below.get(name, (0, 0))
+        print(f"  {name}  shift {shift:.2f}" + ("  (quiet there: not raised)" if shift == 0 else "")
+              + (f"  {raw - lost} of the {raw} shots it detected at 0.3 still detected" if raw else ""))
+    for w in report.warnings:
+        print(f"airdet: warning: {w}", file=sys.stderr)
     print(f"{args.bank}: calibrated; report calibrated scores with `airdet detect --calibrated-scores`")
     return 0
 

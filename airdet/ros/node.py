@@ -118,9 +118,10 @@ def main() -> None:
     def calibrate(msg: String) -> None:
         try:  # the console's parser and limits (airdet.commands)
             rate, images, view = parse_calibrate_command(msg.data, image_root)
-            shifts, frames = core.live.calibrate(rate, core.background(images, view))
-            event = {"ok": True, "command": "calibrate", "frames": frames, "shifts": shifts,
-                     "classes": core.classes()}
+            report = core.live.calibrate(rate, core.background(images, view))
+            event = {"ok": True, "command": "calibrate", **report.to_json(), "classes": core.classes()}
+            for w in report.warnings:
+                rospy.logwarn(f"airdet: calibrate: {w}")
         except (ValueError, TypeError, OSError) as e:
             event = {"ok": False, "command": "calibrate", "error": str(e)}
             rospy.logwarn(f"airdet: calibrate refused: {event['error']}")

@@ -163,8 +163,10 @@ class AirDetNode(Node):
             frames = [load_image(p, what=f"calibration image {i}") for i, p in enumerate(images or [])]
             if view:
                 frames.append(self.hub.frame())
-            shifts, used = self.live.calibrate(rate, frames)
-            event = {"ok": True, "command": "calibrate", "frames": used, "shifts": shifts}
+            report = self.live.calibrate(rate, frames)
+            event = {"ok": True, "command": "calibrate", **report.to_json()}
+            for w in report.warnings:
+                self.get_logger().warning(f"airdet: calibrate: {w}")
         except (ValueError, TypeError, OSError) as e:
             event = {"ok": False, "command": "calibrate", "error": str(e)}
         self._event(event)

@@ -268,8 +268,8 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
             raise ValueError("POST /calibrate accepts only {\"rate\": number, \"view\": bool}")
         rate = check_rate(body.get("rate", CALIBRATION_SHOT_FRAMES_RATE))
         view = strict_bool(body.get("view", False), "view")
-        shifts, frames = await run(console.live.calibrate, rate, console.view() if view else [])
-        return {"frames": frames, "shifts": shifts, "calibrated_scores": console.live.calibrated_scores}
+        report = await run(console.live.calibrate, rate, console.view() if view else [])
+        return {**report.to_json(), "calibrated_scores": console.live.calibrated_scores}
 
     @app.put("/settings", dependencies=[Depends(check_write)])
     async def settings(request: Request) -> dict:

@@ -136,7 +136,8 @@ def test_calibrate_on_the_frames_shots_were_boxed_on_is_saved_and_holds_each_cla
     assert det.class_entries()[0].calibration is None
 
     node.submit(frames[2])  # the view: a frame holding none of the classes, all of it background
-    shifts, used = node.live.calibrate(0.5, node.background(view=True))
+    report = node.live.calibrate(0.5, node.background(view=True))
+    shifts, used = report.shifts, report.frames
     assert used == 3 and set(shifts) == {"star"} and det.calibrated_scores
     # the promise: at 0.5 false alarms per frame on 3 frames, at most ceil(1.5) = 2 boxes >= 0.3 outside the boxed
     # objects (one more for a tie)

@@ -187,7 +187,8 @@ $("calibrate").onclick = async () => {
     const r = await call("POST", "calibrate", JSON.stringify({ view: $("calibrate-view").checked }));
     const shifts = Object.values(r.shifts), stricter = shifts.filter((v) => v > 0).length;
     message(`calibrated on ${r.frames} frame${r.frames === 1 ? "" : "s"}: ${stricter} of ${shifts.length} ` +
-      `class${shifts.length === 1 ? "" : "es"} made stricter`);
+      `class${shifts.length === 1 ? "" : "es"} made stricter` +
+      (r.warnings && r.warnings.length ? `. Warning: ${r.warnings.join(" ")}` : ""));
     $("calibrated").checked = r.calibrated_scores;
   } catch (e) { message(e.message); }
 };
