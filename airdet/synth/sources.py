@@ -257,7 +257,8 @@ def discover_objects(preset: str, report: SourceReport, limit_per_source: int | 
                 assets.append(ObjectAsset("procedural", f"{shape}-photo", f"{shape}/{i}/textured", "photo"))
         report.found["procedural"] = report.kept["procedural"] = len(assets)
         return assets
-    missing = [str(p) for p in (OPENCLIPART, TUXPAINT, EMOJI_FONT) if not p.exists()]
+    # the wallpapers too: without them the scenes' backgrounds differ, and so every figure measured on the build
+    missing = [str(p) for p in (OPENCLIPART, TUXPAINT, EMOJI_FONT, *WALLPAPER_DIRS) if not p.exists()]
     if missing:
         raise FileNotFoundError(
             f"the default benchmark needs Debian packages that are not installed ({', '.join(missing)}): "
