@@ -8,11 +8,11 @@ import sys
 ROS_MODULES = ("rospy", "sensor_msgs", "std_msgs")
 
 
-def missing_ros_module() -> str | None:
-    """The first ROS 1 module that cannot be imported, or None when all can."""
+def missing_ros_module(modules: tuple[str, ...] = ROS_MODULES) -> str | None:
+    """The first of ``modules`` (default: ROS 1's) that cannot be imported, or None when all can."""
     import importlib.util
 
-    for name in ROS_MODULES:
+    for name in modules:
         try:
             if importlib.util.find_spec(name) is None:
                 return name

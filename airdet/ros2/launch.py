@@ -4,20 +4,14 @@ from __future__ import annotations
 
 import sys
 
+from ..ros.launch import missing_ros_module
+
 ROS2_MODULES = ("rclpy", "sensor_msgs", "std_msgs")
 
 
 def missing_ros2_module() -> str | None:
     """The first ROS 2 module that cannot be imported, or None when all can."""
-    import importlib.util
-
-    for name in ROS2_MODULES:
-        try:
-            if importlib.util.find_spec(name) is None:
-                return name
-        except (ImportError, ValueError):
-            return name
-    return None
+    return missing_ros_module(ROS2_MODULES)
 
 
 def main() -> None:

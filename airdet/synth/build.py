@@ -119,6 +119,17 @@ def make_splits(assets: list[ObjectAsset], p: BenchPreset, seed: int) -> tuple[d
     return splits, base
 
 
+def write_record(path: Path, record: dict) -> dict:
+    """A build's record as JSON, written atomically (``Counter`` values as plain dicts); returns the record with
+    the file's SHA-256."""
+    record = {k: (dict(v) if isinstance(v, Counter) else v) for k, v in record.items()}
+    if isinstance(record.get("stats"), dict):
+        record["stats"] = {k: (dict(v) if isinstance(v, Counter) else v) for k, v in record["stats"].items()}
+    blob = json.dumps(record, indent=1).encode()
+    atomic_write_bytes(path, blob)
+    return {**record, "sha256": hashlib.sha256(blob).hexdigest()}
+
+
 def _jpeg(img: np.ndarray) -> bytes:
     buf = io.BytesIO()
     Image.fromarray(img).save(buf, format="JPEG", quality=90, optimize=False)

@@ -11,15 +11,13 @@ training and the feature caches are keyed on) does not change: training never re
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 import time
 from collections import Counter
 from pathlib import Path
 
-from ..images import atomic_write_bytes
-from .build import PRESETS, SPLITS, BenchClass, render_split
+from .build import PRESETS, SPLITS, BenchClass, render_split, write_record
 from .sources import ObjectAsset, SourceReport, discover_objects
 
 NEAR_FILE = "near_splits.json"
@@ -64,9 +62,5 @@ def build_near(bench_dir: str | Path, near_prob: float = NEAR_PROB, progress: bo
                      files, split_index=200 + SPLITS.index(split), near_prob=near_prob, parts=("test",))
         shutil.copytree(bench / split / "supports", bench / name / "supports")
     record = {"near_prob": near_prob, "of": list(NEAR_OF), "splits": [f"near_{s}" for s in NEAR_OF],
-              "stats": {k: (dict(v) if isinstance(v, Counter) else v) for k, v in stats.items()},
-              "files": files, "build_seconds": round(time.perf_counter() - t0, 1)}
-    blob = json.dumps(record, indent=1).encode()
-    atomic_write_bytes(bench / NEAR_FILE, blob)
-    record["sha256"] = hashlib.sha256(blob).hexdigest()
-    return record
+              "stats": stats, "files": files, "build_seconds": round(time.perf_counter() - t0, 1)}
+    return write_record(bench / NEAR_FILE, record)

@@ -15,13 +15,11 @@ stay novel, its domain does not. Results on such a benchmark say so.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 from dataclasses import asdict
 from pathlib import Path
 
-from ..images import atomic_write_bytes
 from .sources import ObjectAsset, SourceReport, discover_objects
 
 PHOTO_BASE_FILE = "photo_base.json"
@@ -77,7 +75,6 @@ def build_photo_base(bench_dir: str | Path, progress: bool = True) -> dict:
               "excluded": {"used by a novel split": len(photos) - len(unused),
                            "in a cross-domain test class's folder": len(unused) - len(kept)},
               "test_folders": sorted(folders), "build_seconds": round(time.perf_counter() - t0, 1)}
-    blob = json.dumps(record, indent=1).encode()
-    atomic_write_bytes(bench / PHOTO_BASE_FILE, blob)
-    record["sha256"] = hashlib.sha256(blob).hexdigest()
-    return record
+    from .build import write_record
+
+    return write_record(bench / PHOTO_BASE_FILE, record)

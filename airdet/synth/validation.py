@@ -12,7 +12,6 @@ disjoint from training and from test.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 from collections import Counter, defaultdict
@@ -20,8 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..images import atomic_write_bytes
-from .build import PRESETS, BenchClass, render_split
+from .build import PRESETS, BenchClass, render_split, write_record
 from .sources import ObjectAsset
 
 VAL_SPLITS = ("val_indomain_instance", "val_indomain_category")
@@ -84,9 +82,5 @@ def build_validation(bench_dir: str | Path, seed: int = 0, group_fraction: float
     record = {"seed": seed, "group_fraction": group_fraction, "held_out_groups": sorted(val_groups),
               "held_out_base": held_out, "base_remaining": len(meta["base"]) - len(held_out),
               "splits": {s: [c.__dict__ for c in cs] for s, cs in zip(VAL_SPLITS, (inst, cats))},
-              "stats": {k: (dict(v) if isinstance(v, Counter) else v) for k, v in stats.items()},
-              "files": files, "build_seconds": round(time.perf_counter() - t0, 1)}
-    blob = json.dumps(record, indent=1).encode()
-    atomic_write_bytes(bench / VAL_FILE, blob)
-    record["sha256"] = hashlib.sha256(blob).hexdigest()
-    return record
+              "stats": stats, "files": files, "build_seconds": round(time.perf_counter() - t0, 1)}
+    return write_record(bench / VAL_FILE, record)
