@@ -29,6 +29,11 @@ T = TypeVar("T")
 # The frames kept for calibration are shrunk to the accurate profile's largest query scale (detection shrinks
 # them further): 60 frames of a 1080p camera hold 170 MB, not 370.
 SHOT_FRAME_SIDE = ACCURATE_SHORT_SIDE
+# ... and to at most this many pixels (a 720 x 65,000 panorama upload would keep 140 MB a frame), so that the kept
+# frames stay under about 0.5 GB whatever is uploaded.
+SHOT_FRAME_PIXELS = 2_500_000
+# The most classes a live detector takes: each costs its prototype at every frame; a request beyond is refused.
+MAX_LIVE_CLASSES = 1000
 
 
 class BankSaveError(OSError):
@@ -90,8 +95,10 @@ class ShotFrames:
                 self._frames.popitem(last=False)
 
     def _shrunk(self, image: np.ndarray) -> tuple[np.ndarray, float]:
-        """A copy of ``image`` (the caller may reuse its buffer) with a short side of at most ``short_side``."""
-        scale = min(1.0, self.short_side / min(image.shape[:2]))
+        """A copy of ``image`` (the caller may reuse its buffer) with a short side of at most ``short_side`` and at
+        most ``SHOT_FRAME_PIXELS`` pixels."""
+        h, w = image.shape[:2]
+        scale = min(1.0, self.short_side / min(h, w), (SHOT_FRAME_PIXELS / (h * w)) ** 0.5)
         if scale == 1.0:
             return image.copy(), 1.0
         size = (max(1, round(image.shape[1] * scale)), max(1, round(image.shape[0] * scale)))
@@ -146,7 +153,9 @@ class LiveDetector:
 
     # -- the verbs -------------------------------------------------------------------------------------------------
     def add_class(self, name: str, images: list, boxes: list, replace: bool = False) -> list[str]:
-        """Register ``name`` from one box per image (``Detector.add_class``); returns the classes afterwards."""
+        """Register ``name`` from one box per image (``Detector.add_class``); returns the classes afterwards.
+        ValueError beyond ``MAX_LIVE_CLASSES`` classes."""
+        self._room_for([name], replace)
         self._change(lambda: self.detector.add_class(name, images, boxes, replace=replace))
         self._record(images, boxes)
         return self.classes
@@ -156,6 +165,8 @@ class LiveDetector:
         """Register several classes, (name, images, boxes) each, in one change (``airdet classes add
         --from-coco``): every class or none. Returns (name, shots) per class."""
         from tqdm import tqdm
+
+        self._room_for([name for name, _, _ in plan], replace)
 
         def change() -> list[tuple[str, int]]:
             for name, images, boxes in tqdm(plan, desc="registering classes", unit="class", disable=not progress):
@@ -256,6 +267,12 @@ class LiveDetector:
         except OSError as e:
             raise BankSaveError(f"could not save the class bank {self.bank}: {e.strerror or e}; nothing was "
                                 "changed") from e
+
+    def _room_for(self, names: list[str], replace: bool) -> None:
+        new = [n for n in names if not (replace and n in self.classes)]
+        if len(self.classes) + len(new) > MAX_LIVE_CLASSES:
+            raise ValueError(f"{len(self.classes)} classes are registered and {len(new)} more would pass the limit "
+                             f"of {MAX_LIVE_CLASSES}: remove classes first")
 
     def _record(self, images: list, boxes: list) -> None:
         if all(isinstance(im, np.ndarray) for im in images):  # decoded frames (a transport's), not files

@@ -138,3 +138,20 @@ def test_calibration_counts_the_negatives_and_warns_when_it_loses_a_class_s_own_
     strict = plain.calibrate(0.01, frames)
     assert strict.warnings and all(lost == raw for lost, raw in strict.shots_below.values())
     assert "calibrate at a higher rate" in strict.warnings[0] and strict.to_json()["warnings"] == strict.warnings
+
+
+def test_kept_frames_and_the_class_count_are_bounded(ckpt, monkeypatch):
+    import airdet.live as live_module
+    from airdet.live import ShotFrames
+
+    kept = ShotFrames()
+    kept.record([np.zeros((400, 20_000, 3), np.uint8)], [[10, 10, 200, 200]])  # a panorama
+    (frame,), ((box,),) = kept.frames()
+    assert frame.shape[0] * frame.shape[1] <= 1.01 * live_module.SHOT_FRAME_PIXELS  # to a pixel of rounding
+    assert box[2] == pytest.approx(200 * frame.shape[1] / 20_000, rel=0.01)  # the box follows the shrink
+    monkeypatch.setattr(live_module, "MAX_LIVE_CLASSES", 2)
+    live, frames = two_classes(ckpt, None)
+    with pytest.raises(ValueError, match="limit of 2"):
+        live.add_class("cross", frames[:1], [[0, 0, 50, 50]])
+    live.add_class("star", frames[:1], [[0, 0, 50, 50]], replace=True)  # a replacement takes no room
+    assert live.classes == ["star", "ring"]
