@@ -30,6 +30,8 @@ class UploadError(ValueError):
 
 # JPEG's largest side: a frame the stream could not encode is refused at upload, not found later
 MAX_SIDE = 65_500
+# Requests queued for the model thread at once; beyond it a request is answered 503 at once
+MAX_PENDING = 32
 
 
 def decode_upload(data: bytes, max_bytes: int, max_pixels: int, what: str = "image") -> np.ndarray:
@@ -80,6 +82,7 @@ class Console:
         self.score_threshold = score_threshold
         self.model_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="airdet-model")
         self.lock = threading.Lock()  # the counters and the latest result
+        self._pending = 0  # model-thread work queued or running
         self.started = time.time()
         self.detect_calls = 0
         self.detect_ms_total = 0.0
@@ -96,7 +99,19 @@ class Console:
 
     # -- model work, in order on the model thread ------------------------------------------------------------------
     def submit(self, fn: Callable, *args: Any, **kwargs: Any) -> Future:
-        return self.model_thread.submit(fn, *args, **kwargs)
+        """Queue ``fn`` on the model thread; UploadError (503) when ``MAX_PENDING`` are already waiting (each holds a
+        decoded frame: an unbounded queue is unbounded memory)."""
+        with self.lock:
+            if self._pending >= MAX_PENDING:
+                raise UploadError(f"{self._pending} requests are waiting for the model; try again shortly", 503)
+            self._pending += 1
+        future = self.model_thread.submit(fn, *args, **kwargs)
+        future.add_done_callback(self._done)
+        return future
+
+    def _done(self, _: Future) -> None:
+        with self.lock:
+            self._pending -= 1
 
     def detect(self, image: np.ndarray, score_threshold: float | None = None) -> tuple[Any, float]:
         t0 = time.perf_counter()

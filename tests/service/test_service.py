@@ -376,3 +376,26 @@ def test_calibrate_on_the_boxed_frames_and_switch_calibrated_scores(service, mod
     assert client.put("/settings", content=b'{"calibrated_scores": 1}', headers=AUTH).status_code == 422
     r = client.put("/settings", content=b'{"calibrated_scores": true, "score_threshold": 0.4}', headers=AUTH)
     assert r.json() == {"score_threshold": 0.4, "calibrated_scores": True}
+
+
+def test_the_model_queue_is_bounded_with_a_503(tmp_path, monkeypatch):
+    import threading
+
+    from airdet.service import state
+
+    monkeypatch.setattr(state, "MAX_PENDING", 2)
+    det = Detector.from_checkpoint(tiny_detector(tmp_path)[1])
+    console = state.Console(det)
+    gate = threading.Event()
+    try:
+        console.submit(gate.wait)
+        console.submit(gate.wait)
+        with pytest.raises(state.UploadError, match="2 requests are waiting") as e:
+            console.submit(gate.wait)
+        assert e.value.status == 503
+        gate.set()
+        console.model_thread.submit(lambda: None).result(timeout=10)
+        assert console.submit(lambda: 1).result(timeout=10) == 1  # room again once the queue drains
+    finally:
+        gate.set()
+        console.close()
