@@ -111,7 +111,9 @@ def test_decompression_bombs_are_refused_from_the_header(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="over the limit"):
         load_image(Image.new("RGB", (200, 100)))
     assert Image.MAX_IMAGE_PIXELS == before  # Pillow's global limit is never touched
-    assert load_image(np.zeros((200, 100, 3), np.uint8)).shape == (200, 100, 3)  # arrays are already in memory
+    with pytest.raises(ValueError, match="over the limit"):  # arrays too: the detector would copy and resize it
+        load_image(np.zeros((200, 100, 3), np.uint8))
+    assert load_image(np.zeros((100, 100, 3), np.uint8)).shape == (100, 100, 3)
 
 
 # --- property-based: the only exceptions that escape are the project's own or ValueError/TypeError -----------------

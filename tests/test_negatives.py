@@ -192,6 +192,7 @@ def test_a_bank_from_before_the_saturation_rule_detects_as_it_did(demo, tmp_path
     n = int.from_bytes(raw[:8], "little")
     header = json.loads(raw[8: 8 + n])
     assert header["__metadata__"].pop("negative_offsets") == "saturation"
+    header["__metadata__"].pop("header_sha256")  # a bank written then had neither field
     blob = json.dumps(header).encode()
     (tmp_path / "old.classes").write_bytes(len(blob).to_bytes(8, "little") + blob + raw[8 + n:])
     for path, want in [("new.classes", 0.6), ("old.classes", NEGATIVE_MAX_OFFSET)]:
