@@ -7,7 +7,7 @@ Runtime, ONNX Runtime with the int8 query graph), threads and shots, with the st
 
 ``onnxruntime-int8`` is the ONNX Runtime engine with its query graph quantised (``airdet export-onnx --int8``),
 calibrated on renderings of the benchmark's base-class training scenes (never a test set): its accuracy is in
-docs/runtime.md (benchmarks/int8_engine.py), its speed here beside the others.
+docs/runtime.md (measured by the int8 experiment, docs/experiments.md), its speed here beside the others.
 
 Scenes: the shipped demo set's queries and, where a built default benchmark is found (``--bench``), images of its
 in-domain and cross-domain instance test sets, all 640x480, resized by the model's test rule. Classes: registered
@@ -322,7 +322,7 @@ def main() -> None:
                         choices=[*Detector.ENGINES, INT8])
     parser.add_argument("--calibration", type=int, default=50,
                         help=f"base-class training scenes rendered to calibrate {INT8}")
-    parser.add_argument("--classes", type=int, nargs="+", default=[1, 5, 20, 50, 100])
+    parser.add_argument("--classes", type=int, nargs="+", default=[1, 5, 20, 50, 100, 200])
     parser.add_argument("--modes", nargs="+", default=list(MODES), choices=list(MODES))
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="model config overrides for every mode, e.g. model.shared_proposals.filter_k=2")
