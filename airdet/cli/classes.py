@@ -170,8 +170,9 @@ def calibrate(args: argparse.Namespace) -> int:
                          "their objects boxed), one of the two")
     if args.images and not args.from_coco:
         raise ValueError("--images is the folder of --from-coco's images")
-    if not args.rate > 0:
-        raise ValueError(f"--rate must be > 0 false alarms per frame, got {args.rate}")
+    from ..commands import check_rate
+
+    check_rate(args.rate, "--rate")  # finite, in (0, 100]: --rate inf ended in an OverflowError
     check_bank_path(args.bank)
     if not Path(args.bank).is_file():
         raise ValueError(f"--bank {args.bank}: no such bank file (create it with `airdet classes add`)")

@@ -14,7 +14,7 @@ from PIL import Image
 
 from ..api import Detector
 from ..defaults import SCORE_THRESHOLD
-from ..images import load_image
+from ..images import IMAGE_FORMATS, load_image
 from ..live import LiveDetector
 from ..slot import FrameSlot
 from ..visualize import draw_detections
@@ -41,7 +41,7 @@ def decode_upload(data: bytes, max_bytes: int, max_pixels: int, what: str = "ima
     if not data:
         raise UploadError(f"{what}: empty upload")
     try:
-        img = Image.open(io.BytesIO(data))
+        img = Image.open(io.BytesIO(data), formats=IMAGE_FORMATS)  # not EPS (Ghostscript) or other exotica
         w, h = img.size
     except Image.DecompressionBombError as e:  # over twice Pillow's own pixel limit: refused at open
         raise UploadError(f"{what}: refused as a decompression bomb ({e})", status=413) from e

@@ -218,7 +218,8 @@ def test_calibrate_a_bank_against_frames_of_the_place_and_detect_with_calibrated
     # one source of frames, not both or neither; a bad rate: refused, the bank untouched
     for bad, why in ((["--background", str(coco.parent / "images"), *coco_args(coco)], "one of the two"),
                      ([], "one of the two"),
-                     (["--background", str(coco.parent / "images"), "--rate", "0"], "--rate must be > 0")):
+                     (["--background", str(coco.parent / "images"), "--rate", "0"], "--rate: false alarms per frame"),
+                     (["--background", str(coco.parent / "images"), "--rate", "inf"], "a number in (0, 100]")):
         assert main(["classes", "calibrate", "--bank", str(bank), "--checkpoint", str(a), *bad]) == 2
         assert why in capsys.readouterr().err
     assert bank.read_bytes() == before
