@@ -54,10 +54,14 @@ CALIBRATION_OTHERS = 6
 # Named settings (ClassRegistry.set_profile, the CLI's --profile, the ROS node's ~profile): config overrides applied
 # through the same path as --set (a --set given with a profile is applied after it), of the query-scale keys only,
 # which exported graphs take too (airdet.query_scales.RUNTIME_KEYS). "fast" is one pass at the model's own scale
-# (what the shipped config does); "accurate" adds a pass at a 720 px short side (docs/results.md: AP and time).
+# (what the shipped config does); "accurate" adds a pass at a 720 px short side (small objects); "near" a pass at a
+# 288 px short side, where an object that fills the frame is the size the model was trained on (docs/results.md: AP
+# and time of each).
 ACCURATE_SHORT_SIDE = 720
+NEAR_SHORT_SIDE = 288
 PROFILES = {"fast": ("model.input.extra_test_sizes=[]", "model.input.extra_test_max_box=0"),
-            "accurate": (f"model.input.extra_test_sizes=[{ACCURATE_SHORT_SIDE}]", "model.input.extra_test_max_box=0")}
+            "accurate": (f"model.input.extra_test_sizes=[{ACCURATE_SHORT_SIDE}]", "model.input.extra_test_max_box=0"),
+            "near": (f"model.input.extra_test_sizes=[{NEAR_SHORT_SIDE}]", "model.input.extra_test_max_box=0")}
 
 # What runs detection (airdet.runtime.open_engine; the CLI's --engine): eager PyTorch, PyTorch with its query
 # backbone compiled by torch.compile, ONNX Runtime (CPU).

@@ -110,8 +110,8 @@ class ClassRegistry:
 
     def set_profile(self, name: str) -> None:
         """A named setting (``airdet.defaults.PROFILES``, config overrides of the query scales): "fast" (one pass
-        at the model's scale) or "accurate" (a second pass at a 720 px short side, merged). ValueError for another
-        name."""
+        at the model's scale), "near" (a second pass at 288 px: objects that fill the frame) or "accurate" (a
+        second pass at 720 px: small objects), merged. ValueError for another name."""
         if name not in PROFILES:
             raise ValueError(f"unknown profile {name!r}; choose from {sorted(PROFILES)}")
         self.apply_overrides(PROFILES[name])

@@ -22,7 +22,7 @@ Parameters: ``~image_topic`` (default /camera/image_raw), ``~compressed`` (defau
 /compressed), ``~checkpoint`` (default: the shipped airdet_lite0), ``~bank``, ``~score_threshold`` (0.3),
 ``~device`` (cpu), ``~threads`` (0: torch's default), ``~engine`` (torch | torch-compile | onnxruntime),
 ``~onnx_dir`` (the onnxruntime engine's graphs; default: exported once into ~/.cache/airdet/onnx/), ``~profile``
-(fast | accurate: query scales, ``Detector.set_profile``; default: the model's config), ``~calibrated_scores``
+(fast | near | accurate: query scales, ``Detector.set_profile``; default: the model's config), ``~calibrated_scores``
 (false: report the bank's calibrated scores from the start), ``~image_root`` (the folder whose files ``images``
 may name; default none: commands register from the received frames only).
 
