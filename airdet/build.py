@@ -23,6 +23,7 @@ from .model.pre import BoxBranch, PrototypeRelationEmbedding
 from .model.relation_head import MultiRelationClassifier
 from .model.roi_heads import RelationROIHeads
 from .model.roi_pyramid import ROIPyramid
+from .model.agnostic_proposals import AgnosticProposer
 from .model.rpn import SupportGuidedRPN
 from .model.scs import CrossScaleFusion, SingleScaleAttention
 from .model.transform import ImageTransform
@@ -126,8 +127,17 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
     if h.fine_pooling_below:
         with module_stream(seed, "pyramid"):
             pyramid = ROIPyramid(ch["res4"], c5, h.fine_pooling_below)
+    agnostic = None
+    if m.proposals == "agnostic" and not m.agnostic_rpn:
+        raise ValueError("model.proposals: agnostic needs model.agnostic_rpn: true (the class-agnostic proposal "
+                         "network, trained: configs/synthetic_airdet_lite0_agnostic.yaml)")
+    if m.agnostic_rpn:
+        with module_stream(seed, "agnostic"):
+            # copies of the fusion and RPN just built (a trained model's own weights replace them: init_from)
+            agnostic = AgnosticProposer(fusion, rpn, ch, m.agnostic.pool_size, m.agnostic.train_pool)
     return AirDet(b, fusion, rpn, aggregator, heads, transform, h.roi_pooling, h.pooler_size, h.support_pooler_size,
-                  h.branch_chunk, h.roi_chunk, m.proposals, shared, pyramid)
+                  h.branch_chunk, h.roi_chunk, m.proposals, shared, pyramid, agnostic, m.agnostic.k,
+                  m.agnostic.loss_weight)
 
 
 # Trained weights shipped inside the package (preset name -> file); the other presets have ImageNet backbones only.

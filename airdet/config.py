@@ -147,6 +147,20 @@ class SharedProposalsConfig:
 
 
 @dataclass
+class AgnosticConfig:
+    """``model.proposals: agnostic``: one class-agnostic proposal network per frame on the query's own maps (its own
+    copy of the fusion with a learned kernel, and its own RPN), each pooled box scored against the ``k`` classes
+    its descriptor resembles most (docs/design.md, "Class-agnostic proposals")."""
+
+    pool_size: int = bounded(300, 1)  # proposals per frame at test time, pooled once
+    train_pool: int = bounded(512, 1)  # per training query: what the branches' ROI samplers draw from besides their own
+    # classes the relation head scores per pooled box, by the cosine of its descriptor to each prototype's (a value
+    # at or over the class count: every class)
+    k: int = bounded(2, 1)
+    loss_weight: float = bounded(1.0, 0)  # of its RPN losses in training (every object's box of the scene)
+
+
+@dataclass
 class ModelConfig:
     scs: bool = True  # support-guided cross-scale fusion; off = A-RPN's res4-only attention
     glr: bool = True  # global-local relation over shots; off = mean of shots
@@ -166,9 +180,14 @@ class ModelConfig:
     # converted release weights (airdet convert release); the preset airdet_r101_release sets it.
     release_numerics: bool = False
     # How proposals meet classes at inference: "per_class" (the paper's: each class its own proposals, each scored
-    # against it; cost linear in the class count) or "shared" (one pool per frame, see SharedProposalsConfig).
-    proposals: str = one_of("per_class", ("per_class", "shared"))
+    # against it; cost linear in the class count), "shared" (one pool per frame from every class's RPN, see
+    # SharedProposalsConfig) or "agnostic" (one class-agnostic RPN per frame, see AgnosticConfig).
+    proposals: str = one_of("per_class", ("per_class", "shared", "agnostic"))
     shared_proposals: SharedProposalsConfig = field(default_factory=SharedProposalsConfig)
+    # The class-agnostic proposal network's modules exist (and train) when this is on, whatever ``proposals`` says:
+    # a model trained with them runs in any of the three modes.
+    agnostic_rpn: bool = False
+    agnostic: AgnosticConfig = field(default_factory=AgnosticConfig)
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     input: InputConfig = field(default_factory=InputConfig)
     rpn: RPNConfig = field(default_factory=RPNConfig)

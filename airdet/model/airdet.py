@@ -17,7 +17,8 @@ the compiled backbone and the ONNX graphs in ``airdet.runtime``)::
     roi_heads.postprocess  -> boxes, scores, branch, image (threshold, per-class NMS, per-image cap)
 
 ``proposals="shared"`` puts one more stage between the RPN and pooling (``shared_proposals``): a frame-wide pool of
-boxes pooled once, each scored against the classes a cheap filter picks.
+boxes pooled once, each scored against the classes a cheap filter picks. ``proposals="agnostic"`` builds that pool
+from one class-agnostic RPN per frame instead (``agnostic_proposals``): no per-class fusion or RPN at all.
 """
 from __future__ import annotations
 
@@ -30,6 +31,7 @@ from torch.profiler import record_function
 
 from ..config import SharedProposalsConfig
 from ..structures import ClassPrototypes
+from .agnostic_proposals import AgnosticProposer
 from .backbones.base import STRIDES, Backbone
 from .glr import MeanAggregator, ShotsAggregator
 from .roi_heads import RelationROIHeads
@@ -70,9 +72,13 @@ class AirDet(nn.Module):
             head for this many ROIs at a time (0: all at once). Every step is per branch or per ROI, so the detections
             are the same; the temporaries (about 30 MB per class at stride 4, 150 kB per ROI) stop growing with
             the number of classes.
-        proposals: "per_class" (the paper's: each class its own proposals) or "shared" (one pool per frame).
+        proposals: "per_class" (the paper's: each class its own proposals), "shared" (one pool per frame from every
+            class's RPN) or "agnostic" (one pool per frame from ``agnostic``, no class's fusion or RPN).
         shared: the shared mode's settings (``SharedProposalsConfig`` says what each means).
         pyramid: with shared pooling, a stride-16 level that small ROIs are pooled from (None: all from res5).
+        agnostic: the class-agnostic proposal network (trained with the rest when given, on every object's box).
+        agnostic_k: in agnostic mode, the classes each pooled box is scored against.
+        agnostic_loss_weight: of the agnostic network's losses in training.
     """
 
     def __init__(self, backbone: Backbone, fusion: CrossScaleFusion | SingleScaleAttention, rpn: SupportGuidedRPN,
@@ -80,11 +86,20 @@ class AirDet(nn.Module):
                  transform: ImageTransform, roi_pooling: str = "per_roi", pooler_size: int = 7,
                  support_pooler_size: int = 14, branch_chunk: int = 0, roi_chunk: int = 0,
                  proposals: str = "per_class", shared: SharedProposalsConfig | None = None,
-                 pyramid: ROIPyramid | None = None) -> None:
+                 pyramid: ROIPyramid | None = None, agnostic: AgnosticProposer | None = None, agnostic_k: int = 2,
+                 agnostic_loss_weight: float = 1.0) -> None:
         super().__init__()
-        if proposals not in ("per_class", "shared"):
-            raise ValueError(f"proposals must be 'per_class' or 'shared', got {proposals!r}")
+        if proposals not in ("per_class", "shared", "agnostic"):
+            raise ValueError(f"proposals must be 'per_class', 'shared' or 'agnostic', got {proposals!r}")
+        if proposals == "agnostic" and agnostic is None:
+            raise ValueError("proposals='agnostic' needs the class-agnostic proposal network (model.agnostic_rpn: "
+                             "true, and weights trained with it)")
+        if agnostic_k < 1:
+            raise ValueError(f"agnostic_k must be >= 1, got {agnostic_k}")
         self.proposals = proposals
+        self.agnostic = agnostic
+        self.agnostic_k = agnostic_k
+        self.agnostic_loss_weight = agnostic_loss_weight
         self.shared = shared if shared is not None else SharedProposalsConfig()
         if branch_chunk < 0 or roi_chunk < 0:
             raise ValueError(f"branch_chunk and roi_chunk must be >= 0, got {branch_chunk} and {roi_chunk}")
@@ -228,8 +243,8 @@ class AirDet(nn.Module):
         return ClassPrototypes({lv: kv.mean(dim=1) for lv, kv in kernels.items()}, self.aggregator(shots))
 
     def forward(self, images: list[Tensor], prototypes: ClassPrototypes, query_index: Tensor, labels: Tensor,
-                gt_boxes: list[Tensor] | None = None, score_threshold: float | None = None
-                ) -> tuple[list[dict[str, Tensor]], dict[str, Tensor]]:
+                gt_boxes: list[Tensor] | None = None, score_threshold: float | None = None,
+                object_boxes: list[Tensor] | None = None) -> tuple[list[dict[str, Tensor]], dict[str, Tensor]]:
         """Detect the branches' classes in their query images; with gt_boxes, also return the losses.
 
         Args:
@@ -240,6 +255,8 @@ class AirDet(nn.Module):
             gt_boxes: per branch [n_i, 4] XYXY boxes of the branch's class in its image, in input pixels; an
                 empty tensor makes it a negative branch. Required in training mode.
             score_threshold: at inference, keep detections scoring at least this (default: the head's).
+            object_boxes: per image [m_i, 4] every object's box (any class), in input pixels: what the class-agnostic
+                proposal network trains on. Required in training when the model has one.
 
         Returns:
             (detections, losses): per image a dict of "boxes" [D, 4] XYXY in input pixels, "scores" [D],
@@ -249,11 +266,12 @@ class AirDet(nn.Module):
             raise ValueError("training mode needs gt_boxes (one tensor per branch)")
         feats, image_sizes, box_scales = self.query_features(images)
         return self.forward_features(feats, image_sizes, box_scales, prototypes, query_index, labels, gt_boxes,
-                                     score_threshold)
+                                     score_threshold, object_boxes)
 
     def forward_features(self, feats: dict[str, Tensor], image_sizes: Tensor, box_scales: Tensor,
                          prototypes: ClassPrototypes, query_index: Tensor, labels: Tensor,
-                         gt_boxes: list[Tensor] | None = None, score_threshold: float | None = None
+                         gt_boxes: list[Tensor] | None = None, score_threshold: float | None = None,
+                         object_boxes: list[Tensor] | None = None
                          ) -> tuple[list[dict[str, Tensor]], dict[str, Tensor]]:
         """``forward`` from the query images' backbone features on (see ``query_features`` for their shapes).
 
@@ -268,6 +286,19 @@ class AirDet(nn.Module):
             proposals, rpn_losses = self.rpn(fused, image_sizes[query_index], gt)
         if self.proposals == "shared":
             proposals = self.share_proposals(proposals, query_index)
+        agnostic_losses: dict[str, Tensor] = {}
+        if self.agnostic is not None and gt is not None:
+            if object_boxes is None or len(object_boxes) != len(image_sizes):
+                raise ValueError("the class-agnostic proposal network trains on every object's box: object_boxes "
+                                 "needs one [m, 4] tensor per query image (a feature cache built before it lacks "
+                                 "them: rebuild the cache)")
+            with record_function("airdet.agnostic_rpn"):
+                scaled = [o * s for o, s in zip(object_boxes, box_scales)]
+                agn, agnostic_losses = self.agnostic(feats, image_sizes, scaled)
+            agnostic_losses = {k: v * self.agnostic_loss_weight for k, v in agnostic_losses.items()}
+            # every branch also samples its ROIs from its image's agnostic proposals: the boxes agnostic inference
+            # shows the head, other objects among them as the natural hard negatives
+            proposals = [torch.cat([p, agn[q]]) for p, q in zip(proposals, query_index.tolist())]
         with record_function("airdet.pooling"):
             boxes, roi_branch, targets = self.roi_heads.select(proposals, gt)
             rois = torch.cat([query_index[roi_branch, None].to(boxes.dtype), boxes], dim=1)
@@ -277,7 +308,7 @@ class AirDet(nn.Module):
                                                      query_index, labels, image_sizes, targets, score_threshold)
         for det, scale in zip(detections, box_scales):
             det["boxes"] = det["boxes"] / scale
-        return detections, {**rpn_losses, **head_losses}
+        return detections, {**rpn_losses, **agnostic_losses, **head_losses}
 
     @staticmethod
     def share_proposals(proposals: list[Tensor], query_index: Tensor) -> list[Tensor]:
@@ -313,6 +344,8 @@ class AirDet(nn.Module):
         each stage once over everything: the form the ONNX class graph traces."""
         if self.proposals == "shared":
             return self.infer_shared(maps, sources, image_sizes, prototypes, query_index, score_threshold, chunked)
+        if self.proposals == "agnostic":
+            return self.infer_agnostic(maps, image_sizes, sources, prototypes, query_index, score_threshold, chunked)
         bc, rc = (self.branch_chunk, self.roi_chunk) if chunked else (0, 0)
         one_image = maps["res4"].shape[0] == 1
         boxes_parts, branch_parts = [], []
@@ -351,7 +384,7 @@ class AirDet(nn.Module):
                      prototypes: ClassPrototypes, query_index: Tensor, score_threshold: float | Tensor,
                      chunked: bool = True) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """``infer_flat`` with proposals shared by all classes (``airdet.model.shared_proposals``)."""
-        cfg, heads = self.shared, self.roi_heads
+        cfg = self.shared
         bc, rc = (self.branch_chunk, self.roi_chunk) if chunked else (0, 0)
         num_images = image_sizes.shape[0]
         one_image = maps["res4"].shape[0] == 1
@@ -392,9 +425,31 @@ class AirDet(nn.Module):
             voters = cand[props.rank[cand] < cfg.proposer_rank]  # the proposals that make a class a proposer
             prop_roi, prop_branch = proposer_pairs(boxes, pool_image, props.boxes[voters], props.branch[voters],
                                                    image[voters], cfg.nms_thresh)
+        return self.score_pool(sources, boxes, pool_image, image_sizes, prototypes, query_index, score_threshold,
+                               cfg.filter_k, prop_roi, prop_branch, rc)
+
+    def infer_agnostic(self, maps: dict[str, Tensor], image_sizes: Tensor, sources: tuple[Tensor, ...],
+                       prototypes: ClassPrototypes, query_index: Tensor, score_threshold: float | Tensor,
+                       chunked: bool = True) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """``infer_flat`` with the frame's pool from the class-agnostic proposal network: one fusion and one RPN per
+        image whatever the class count, each pooled box scored against the ``agnostic_k`` classes most like it.
+        ``maps`` holds one map per image ([B, C, h, w], B = len(image_sizes))."""
+        with record_function("airdet.agnostic_rpn"):
+            p = self.agnostic.propose(maps, image_sizes)
+        none = p.branch[:0]  # no proposer pairs: no class proposed anything
+        return self.score_pool(sources, p.boxes, p.branch, image_sizes, prototypes, query_index, score_threshold,
+                               self.agnostic_k, none, none, self.roi_chunk if chunked else 0)
+
+    def score_pool(self, sources: tuple[Tensor, ...], boxes: Tensor, pool_image: Tensor, image_sizes: Tensor,
+                   prototypes: ClassPrototypes, query_index: Tensor, score_threshold: float | Tensor, k: int,
+                   prop_roi: Tensor, prop_branch: Tensor, roi_chunk: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """A frame's pool of boxes [R, 4] (resized pixels; pool_image [R]) pooled once, ``roi_chunk`` at a time, each
+        scored by the relation head against the ``k`` branches its descriptor resembles most (and the given proposer
+        pairs), then post-processed: ``RelationROIHeads.postprocess``' flat detections."""
+        heads = self.roi_heads
         rois = torch.cat([pool_image[:, None].to(boxes.dtype), boxes], dim=1)
         feats, terms = [], []
-        for sl, _ in chunks(len(rois), rc):
+        for sl, _ in chunks(len(rois), roi_chunk):
             with record_function("airdet.pooling"):
                 f, t = self.pool_query(sources, rois[sl])
             feats.append(f)
@@ -402,10 +457,10 @@ class AirDet(nn.Module):
         roi_feats = torch.cat(feats)
         query_terms = None if terms[0] is None else tuple(torch.cat(x) for x in zip(*terms))
         with record_function("airdet.class_filter"):
-            pair_roi, pair_branch = class_filter(roi_feats.mean(dim=(2, 3)), class_desc, pool_image, query_index,
-                                                 cfg.filter_k, prop_roi, prop_branch)
+            pair_roi, pair_branch = class_filter(roi_feats.mean(dim=(2, 3)), prototypes.roi.mean(dim=(2, 3)),
+                                                 pool_image, query_index, k, prop_roi, prop_branch)
         logits, deltas = [boxes.new_zeros(0, 2)], [boxes.new_zeros(0, 4)]
-        for sl, _ in chunks(len(pair_roi), rc):
+        for sl, _ in chunks(len(pair_roi), roi_chunk):
             r = pair_roi[sl]
             with record_function("airdet.head"):
                 lg, dl = heads.score(roi_feats[r], None if query_terms is None else (query_terms[0][r], query_terms[1][r]),

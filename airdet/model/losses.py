@@ -10,6 +10,8 @@ from torch import Tensor
 
 # Every loss the model returns in training, in logging order.
 LOSS_KEYS = ("loss_rpn_cls", "loss_rpn_box", "loss_cls", "loss_box_reg")
+# the class-agnostic proposal network's, where the model has one (model.agnostic_rpn)
+AGNOSTIC_LOSS_KEYS = ("loss_agnostic_cls", "loss_agnostic_box")
 
 
 def rpn_objectness_loss(logits: Tensor, labels: Tensor) -> Tensor:

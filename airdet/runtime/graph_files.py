@@ -156,6 +156,7 @@ def run_class_graph(session: Any, maps: dict[str, Any], image_size: tuple[int, i
     import numpy as np
 
     feeds = dict(maps)
+    accepted = {i.name for i in session.get_inputs()}
     feeds["image_size"] = np.asarray(image_size, dtype=np.float32)
     feeds["score_threshold"] = np.asarray(score_threshold, dtype=np.float32)
     n = len(prototypes)
@@ -165,7 +166,8 @@ def run_class_graph(session: Any, maps: dict[str, Any], image_size: tuple[int, i
         for lv, k in kernels.items():
             feeds[f"kernel_{lv}"] = k[s: s + step]
         feeds["prototypes"] = prototypes[s: s + step]
-        boxes, scores, labels = session.run(None, feeds)
+        # only the graph's own inputs: the agnostic mode's class graph reads no RPN kernel (the exporter drops them)
+        boxes, scores, labels = session.run(None, {k: v for k, v in feeds.items() if k in accepted})
         parts.append((boxes, scores, labels.astype(np.int64) + s))
     if len(parts) == 1:
         return list(parts[0])

@@ -63,7 +63,9 @@ def inference_settings(model: AirDet) -> dict:
             **({"fine_pre_nms_top_n": rpn.fine_pre_nms_top_n["test"]} if rpn.fine else {}),
             **({"fine_quota": rpn.fine_quota["test"]} if rpn.fine and rpn.fine_quota["test"] else {}),
             **({"fine_pooling_below": model.pyramid.fine_below} if model.pyramid is not None else {}),
-            **({f"shared_{k}": v for k, v in dataclasses.asdict(model.shared).items()} if model.proposals == "shared" else {})}
+            **({f"shared_{k}": v for k, v in dataclasses.asdict(model.shared).items()} if model.proposals == "shared" else {}),
+            **({"agnostic_k": model.agnostic_k, "agnostic_pool_size": model.agnostic.rpn.post_nms_top_n["test"]}
+               if model.proposals == "agnostic" else {})}
 
 
 def _export(module: torch.nn.Module, args: tuple, path: Path, input_names: list[str], output_names: list[str],

@@ -11,6 +11,7 @@ from torch import Tensor
 from torch.utils.data import Dataset
 
 from ..data.episodes import branch_targets
+from ..model.scs import shot_kernels
 from .feature_cache import CacheError, CacheSpec
 
 
@@ -90,7 +91,32 @@ class CachedEpisodes(Dataset):
                 "image_size": torch.tensor(rec["image_size"]), "box_scale": torch.tensor(rec["box_scale"]),
                 "boxes": torch.tensor(rec["boxes"], dtype=torch.float32).reshape(-1, 4),
                 "kernels": {lv: torch.stack(v) for lv, v in kernels.items()}, f"support_{top}": torch.cat(maps),
-                "support_boxes": torch.stack(boxes), "category_ids": classes, "draw": draw}
+                "support_boxes": torch.stack(boxes), "category_ids": classes, "draw": draw,
+                # every object's box (caches built before them have none: the agnostic proposer cannot train on them)
+                **({"objects": torch.tensor(rec["objects"], dtype=torch.float32).reshape(-1, 4)}
+                   if "objects" in rec else {})}
+
+    @torch.no_grad()
+    def mean_kernels(self, levels: tuple[str, ...], backbone, pooler_size: int, sample: int = 256
+                     ) -> dict[str, Tensor]:
+        """The mean support kernel {level: [C]} over the cached classes' shots; a level above the cache's top (res4
+        over a res3 cache) from ``sample`` shots run through ``backbone.res4``."""
+        out = {}
+        cached = [lv for lv in levels if lv in self.spec.levels()]
+        for lv in cached:
+            parts = [np.asarray(self._array(name, f"kernel_{lv}"), dtype=np.float64) for name in self.spec.shot_shards()]
+            out[lv] = torch.from_numpy(np.concatenate([p.reshape(-1, p.shape[-1]) for p in parts]).mean(axis=0)).float()
+        for lv in levels:
+            if lv in cached:
+                continue
+            if lv != "res4" or self.spec.top != "res3":
+                raise CacheError(f"no cached kernels of {lv} in a cache up to {self.spec.top}")
+            name = self.spec.shot_shards()[0]
+            maps = torch.from_numpy(np.array(self._array(name, "res3")[:sample])).float()
+            boxes = torch.from_numpy(np.array(self._array(name, "boxes"))).reshape(-1, 4)[: len(maps)]
+            res4 = backbone.res4(maps)
+            out[lv] = shot_kernels({"res4": res4}, boxes[None], ("res4",), pooler_size)["res4"][0].mean(dim=0)
+        return out
 
 
 def collate_cached(batch: list[dict]) -> dict:
@@ -109,7 +135,8 @@ def collate_cached(batch: list[dict]) -> dict:
             "kernels": {lv: torch.cat([b["kernels"][lv] for b in batch]) for lv in batch[0]["kernels"]},
             **{k: torch.cat([b[k] for b in batch]) for k in ("support_res3", "support_res4") if k in batch[0]},
             "support_boxes": torch.stack([b["support_boxes"] for b in batch]),
-            "category_ids": [b["category_ids"] for b in batch], "draws": [b["draw"] for b in batch]}
+            "category_ids": [b["category_ids"] for b in batch], "draws": [b["draw"] for b in batch],
+            **({"objects": [b["objects"] for b in batch]} if all("objects" in b for b in batch) else {})}
 
 
 def cached_inputs(batch: dict, device: torch.device | str = "cpu") -> dict:
@@ -120,4 +147,5 @@ def cached_inputs(batch: dict, device: torch.device | str = "cpu") -> dict:
             "kernels": {lv: v.to(device) for lv, v in batch["kernels"].items()},
             **{k: batch[k].to(device) for k in ("support_res3", "support_res4") if k in batch},
             "crop_boxes": batch["support_boxes"].flatten(0, 1).to(device),
+            **({"object_boxes": [o.to(device) for o in batch["objects"]]} if "objects" in batch else {}),
             **branch_targets(batch["boxes"], ways, device)}

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..checkpoint import load_checkpoint, read_sidecar, save_checkpoint
 from ..config import config_differences, config_to_dict, load_config
-from ..model.losses import LOSS_KEYS
+from ..model.losses import AGNOSTIC_LOSS_KEYS, LOSS_KEYS
 
 # Where the data and outputs lived does not change the model.
 NOT_PART_OF_THE_RECIPE = ("name", "data.synthetic", "train.output_dir", "model.backbone.weights",
@@ -23,7 +23,8 @@ def final_losses(metrics_path: str | Path, last: int = 5) -> dict[str, float]:
     records = [r for r in records if "total_loss" in r][-last:]
     if not records:
         raise ValueError(f"{metrics_path} holds no loss records")
-    return {k: float(np.mean([r[k] for r in records])) for k in (*LOSS_KEYS, "total_loss") if k in records[0]}
+    return {k: float(np.mean([r[k] for r in records])) for k in (*LOSS_KEYS, *AGNOSTIC_LOSS_KEYS, "total_loss")
+            if k in records[0]}
 
 
 def export_run(run_dir: str | Path, out: str | Path, half: bool = True, recipe: str | None = None,

@@ -212,7 +212,10 @@ def render_cache_scene(episodes, classes: np.ndarray, spec: CacheSpec, i: int) -
     objs = [objs[j] for j in rng.permutation(len(objs))]
     scene, placed = compose(rng, objs, episodes.backgrounds, *episodes.scene_size, near_prob=spec.near_fraction)
     boxes = [[float(v) for v in o.box_xyxy] for o in placed if o.label == 1 and o.visible >= 0.3]
-    return scene, {"scene": i, "positive": positive, "present": sorted({positive, *distractors}), "boxes": boxes}
+    # every object's box, the distractors' too: what a class-agnostic proposal network learns objectness from
+    objects = [[float(v) for v in o.box_xyxy] for o in placed if o.visible >= 0.3]
+    return scene, {"scene": i, "positive": positive, "present": sorted({positive, *distractors}), "boxes": boxes,
+                   "objects": objects}
 
 
 def render_cache_shot(episodes, spec: CacheSpec, cls: int, j: int) -> tuple[Tensor, Tensor]:
@@ -236,9 +239,10 @@ def render_cache_empty_scene(episodes, spec: CacheSpec, i: int) -> tuple[np.ndar
 
     rng = np.random.default_rng([spec.seed, EMPTY_TAG, i])
     present = [int(c) for c in rng.permutation(len(episodes.assets))[: int(rng.integers(0, 4))]]
-    scene, _ = compose(rng, [(episodes.assets[c], -1) for c in present], episodes.backgrounds, *episodes.scene_size,
-                       near_prob=spec.near_fraction)
-    return scene, {"scene": i, "positive": None, "present": sorted(present), "boxes": []}
+    scene, placed = compose(rng, [(episodes.assets[c], -1) for c in present], episodes.backgrounds,
+                            *episodes.scene_size, near_prob=spec.near_fraction)
+    objects = [[float(v) for v in o.box_xyxy] for o in placed if o.visible >= 0.3]
+    return scene, {"scene": i, "positive": None, "present": sorted(present), "boxes": [], "objects": objects}
 
 
 def scene_transform(spec: CacheSpec, shard: int) -> ImageTransform:

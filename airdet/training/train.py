@@ -22,7 +22,7 @@ from ..config import AirDetConfig, config_to_dict
 from ..data.episodes import EpisodeDataset, EpisodeSampler, collate_episodes, episode_inputs
 from ..model.airdet import AirDet
 from ..model.scs import shot_kernels
-from ..model.losses import LOSS_KEYS
+from ..model.losses import AGNOSTIC_LOSS_KEYS, LOSS_KEYS
 from .distributed import DistInfo, all_reduce_mean, barrier, cleanup, init_distributed
 from .cached_episodes import CachedEpisodes, cached_inputs, collate_cached
 from .feature_cache import cache_spec, ensure_cache
@@ -59,10 +59,12 @@ class EpisodeModel(nn.Module):
             prototypes = m.encode_support_features(kernels, support_res4, inputs["crop_boxes"],
                                                    self.support_res5_grad)
             _, losses = m.forward_features(feats, inputs["image_sizes"], inputs["box_scales"], prototypes,
-                                           inputs["query_index"], inputs["labels"], inputs["gt_boxes"])
+                                           inputs["query_index"], inputs["labels"], inputs["gt_boxes"],
+                                           object_boxes=inputs.get("object_boxes"))
             return losses
         prototypes = m.encode_supports(inputs["crops"], inputs["crop_boxes"])
-        _, losses = m(inputs["images"], prototypes, inputs["query_index"], inputs["labels"], inputs["gt_boxes"])
+        _, losses = m(inputs["images"], prototypes, inputs["query_index"], inputs["labels"], inputs["gt_boxes"],
+                      object_boxes=inputs.get("object_boxes"))
         return losses
 
 
@@ -115,9 +117,9 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
     # Each module from its own stream of the run's seed: the same initial weights on every rank (DDP also
     # broadcasts rank 0's), and presets that share a module start it identically.
     model = build_model(cfg.model, seed=t_cfg.seed).to(device)
-    init_note = ""
+    init_note, new_params = "", []
     if init_weights is not None and not resume:  # (a resumed run restores its own weights)
-        init_note = _load_initial_weights(model, init_weights, t_cfg.init_new_modules)
+        init_note, new_params = _load_initial_weights(model, init_weights, t_cfg.init_new_modules)
     collate, to_inputs = collate_episodes, episode_inputs
     if episodes is None and cfg.data.feature_cache:
         episodes, prep_report = _cached_episodes(cfg, model, info, progress)
@@ -128,6 +130,8 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
         prep_report = f"{len(episodes.records)} given episode records"
     if prepare_only:
         return {"prepared": prep_report, **({"init_weights": init_note} if init_note else {})}
+    if model.agnostic is not None and any(k.startswith("agnostic.") for k in new_params):
+        init_note += _start_agnostic(model, episodes)
     wrapper: nn.Module = EpisodeModel(model, t_cfg.support_res5_grad)
     if info.enabled:
         wrapper = nn.parallel.DistributedDataParallel(
@@ -168,7 +172,8 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
     t_start, last_ckpt_s, iteration = time.perf_counter(), [], start_iter
     peak_rss = 0
     health = ModuleHealth(model) if t_cfg.health and info.is_main else None
-    loss_sum, loss_count = torch.zeros(len(LOSS_KEYS)), 0  # averaged over each logging period
+    loss_keys = LOSS_KEYS + (AGNOSTIC_LOSS_KEYS if model.agnostic is not None else ())
+    loss_sum, loss_count = torch.zeros(len(loss_keys)), 0  # averaged over each logging period
     for batch in loader:
         logged = info.is_main and ((iteration + 1) % t_cfg.log_period == 0 or iteration + 1 == t_cfg.max_iter
                                    or iteration == 0)
@@ -178,9 +183,9 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
         with torch.autocast("cuda", enabled=use_amp):
             losses = wrapper(inputs)
         total = sum(losses.values())
-        values = all_reduce_mean(torch.stack([losses[k].detach().float() for k in LOSS_KEYS]), info)
+        values = all_reduce_mean(torch.stack([losses[k].detach().float() for k in loss_keys]), info)
         if not torch.isfinite(values).all() or not math.isfinite(float(total.detach())):
-            named = {k: float(v) for k, v in zip(LOSS_KEYS, values)}
+            named = {k: float(v) for k, v in zip(loss_keys, values)}
             raise TrainingError(f"non-finite loss at iteration {iteration + 1}: {named}; stopping. The last good "
                                 f"checkpoint ({latest_checkpoint(out)}) is unchanged; lower train.lr or enable "
                                 "train.clip_grad_norm")
@@ -200,15 +205,15 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
         if logged:
             elapsed = time.perf_counter() - t_start
             mean = loss_sum / loss_count
-            record = {k: float(v) for k, v in zip(LOSS_KEYS, mean)}
+            record = {k: float(v) for k, v in zip(loss_keys, mean)}
             record.update(total_loss=float(mean.sum()), logged_iterations=loss_count,
                           lr=optimizer.param_groups[0]["lr"], iters_per_s=(iteration - start_iter) / max(elapsed, 1e-9),
                           **module_health)
             log.write(iteration, record)
-            loss_sum, loss_count = torch.zeros(len(LOSS_KEYS)), 0
+            loss_sum, loss_count = torch.zeros(len(loss_keys)), 0
         if bar is not None:
             bar.update(1)
-            bar.set_postfix({k.replace("loss_", ""): f"{float(v):.3f}" for k, v in zip(LOSS_KEYS, values)})
+            bar.set_postfix({k.replace("loss_", ""): f"{float(v):.3f}" for k, v in zip(loss_keys, values)})
         if iteration % t_cfg.checkpoint_period == 0 or iteration == t_cfg.max_iter:
             if not all(torch.isfinite(p).all() for p in model.parameters()):
                 raise TrainingError(f"non-finite weights after iteration {iteration}; not saving a checkpoint. "
@@ -238,10 +243,12 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
     return summary
 
 
-def _load_initial_weights(model: AirDet, path: str | Path, new_modules: tuple[str, ...] = ()) -> str:
+def _load_initial_weights(model: AirDet, path: str | Path, new_modules: tuple[str, ...] = ()
+                          ) -> tuple[str, list[str]]:
     """Copy a checkpoint's weights into ``model`` (a second stage, e.g. end to end after heads-only training);
-    returns the line ``data_preparation.txt`` records for provenance. Parameters under the prefixes
-    ``new_modules`` may be missing from it (they keep their initialisation, and the line names them).
+    returns the line ``data_preparation.txt`` records for provenance, and the parameters new to it. Parameters
+    under the prefixes ``new_modules`` may be missing from it (they keep their initialisation, and the line names
+    them).
 
     Raises:
         FileNotFoundError: no such checkpoint.
@@ -268,7 +275,19 @@ def _load_initial_weights(model: AirDet, path: str | Path, new_modules: tuple[st
                          "stage from a checkpoint of the same preset and module switches (model.scs/glr/pre)")
     model.load_state_dict(theirs, strict=not new)
     fresh = f"; new, from this run's seed: {', '.join(new)}" if new else ""
-    return f"initial weights: {path} (sha256 {file_sha256(path)}){fresh}\n"
+    return f"initial weights: {path} (sha256 {file_sha256(path)}){fresh}\n", new
+
+
+def _start_agnostic(model: AirDet, episodes) -> str:
+    """A class-agnostic proposal network new to the initial weights starts from the trained support-guided fusion
+    and RPN, with the mean kernel of the cached classes' shots (the generic object they have seen most of); the
+    line ``data_preparation.txt`` records."""
+    if not isinstance(episodes, CachedEpisodes):
+        model.agnostic.init_from(model.fusion, model.rpn)
+        return "agnostic proposer: the trained fusion and RPN, kernels of ones\n"
+    kernels = episodes.mean_kernels(model.fusion.levels, model.backbone, model.support_pooler_size)
+    model.agnostic.init_from(model.fusion, model.rpn, kernels)
+    return f"agnostic proposer: the trained fusion and RPN, the mean kernel of {len(episodes.classes)} classes' shots\n"
 
 
 def _anchor_backbone(model: AirDet, optimizer: torch.optim.Optimizer, name: str, weights: str | None, device: str,

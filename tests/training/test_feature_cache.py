@@ -382,3 +382,35 @@ def test_near_objects_name_a_cache_of_their_own_and_render_frame_filling_scenes(
         _, rec = render_cache_scene(episodes, cached_classes(spec, len(episodes.assets)), near, i)
         areas += [(x2 - x1) * (y2 - y1) / (h * w) for x1, y1, x2, y2 in rec["boxes"]]
     assert areas and max(areas) >= 0.25
+
+
+@pytest.mark.slow
+def test_the_agnostic_network_trains_over_a_cache_on_every_objects_box(res3_cache, tmp_path):
+    """Cached scenes record every object (the unannotated distractors too); a stage that adds the class-agnostic
+    proposal network to trained weights starts it from their fusion and RPN and the cached shots' mean kernel, and
+    trains it on those boxes."""
+    from airdet.checkpoint import load_checkpoint, save_checkpoint
+    from airdet.training.train import train
+
+    cfg, model, spec, folder = res3_cache
+    records = [r for name in spec.scene_shards() for r in json.loads((folder / name / "meta.json").read_text())["records"]]
+    assert all(len(r["objects"]) >= len(r["boxes"]) for r in records)
+    assert any(len(r["objects"]) > len(r["boxes"]) for r in records)  # distractors boxed too
+    ds = CachedEpisodes(folder, shots=2, ways=2, seed=3)
+    kernels = ds.mean_kernels(model.fusion.levels, model.backbone, model.support_pooler_size)
+    assert {lv: k.shape[0] for lv, k in kernels.items()} == {lv: model.backbone.channels[lv] for lv in model.fusion.levels}
+    start = tmp_path / "start.safetensors"
+    save_checkpoint(start, model, cfg)
+    run = tmp_path / "run"
+    agn = load_config("airdet_lite0", TINY + CACHE + [
+        "model.backbone.frozen_stages=3", f"data.synthetic={cfg.data.synthetic}",
+        f"data.feature_cache={cfg.data.feature_cache}", "model.agnostic_rpn=true", "train.init_new_modules=[agnostic.]",
+        "train.max_iter=2", "train.batch_size=1", f"train.output_dir={run}", "train.checkpoint_period=2"])
+    train(agn, progress=False, init_weights=start)
+    note = (run / "data_preparation.txt").read_text()
+    assert "new, from this run's seed: agnostic." in note and "the mean kernel of 3 classes' shots" in note
+    trained = dict(load_checkpoint(run / "model_final.safetensors")[0].named_parameters())
+    assert not torch.equal(trained["agnostic.rpn.objectness.weight"], dict(model.rpn.named_parameters())["objectness.weight"])
+    logged = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert all(np.isfinite(r["loss_agnostic_cls"]) for r in logged if "loss_agnostic_cls" in r)
+    assert any("loss_agnostic_cls" in r for r in logged)
