@@ -137,7 +137,7 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
             agnostic = AgnosticProposer(fusion, rpn, ch, m.agnostic.pool_size, m.agnostic.train_pool)
     return AirDet(b, fusion, rpn, aggregator, heads, transform, h.roi_pooling, h.pooler_size, h.support_pooler_size,
                   h.branch_chunk, h.roi_chunk, m.proposals, shared, pyramid, agnostic, m.agnostic.k,
-                  m.agnostic.loss_weight)
+                  m.agnostic.loss_weight, m.agnostic.guided_classes, m.agnostic.guided_proposals)
 
 
 # Trained weights shipped inside the package (preset name -> file); the other presets have ImageNet backbones only.

@@ -158,6 +158,10 @@ class AgnosticConfig:
     # at or over the class count: every class)
     k: int = bounded(2, 1)
     loss_weight: float = bounded(1.0, 0)  # of its RPN losses in training (every object's box of the scene)
+    # A cascade: per frame, the classes this many whose prototype is most like one of the pooled boxes also propose
+    # through their support-guided fusion and RPN, their first guided_proposals joining the pool (0: off)
+    guided_classes: int = bounded(0, 0)
+    guided_proposals: int = bounded(25, 1)
 
 
 @dataclass

@@ -1,6 +1,7 @@
 """Speed and size: parameters of every preset, and ms per frame on real scenes against the number of classes, per
-proposal mode (the paper's per-class proposals, or proposals shared by all classes), engine (PyTorch, ONNX
-Runtime, ONNX Runtime with the int8 query graph), threads and shots, with the stage profile and the ratio to the backbone alone measured in the same run.
+proposal mode (the paper's per-class proposals, proposals shared by all classes, or class-agnostic ones where the
+model has that network), engine (PyTorch, ONNX Runtime, ONNX Runtime with the int8 query graph), threads and shots,
+with the stage profile and the ratios to the backbone alone and to the 1-class frame measured in the same run.
 
     python benchmarks/speed.py --out docs/benchmarks                      # the full table (about 30 minutes)
     python benchmarks/speed.py --classes 1 5 --threads 2 --engines torch  # a quick look
@@ -36,10 +37,12 @@ from airdet.images import load_image
 from airdet.pretrained import DEMO_SET
 from common import render_calibration, timed
 
-STAGES = ("backbone", "rank_classes", "fusion", "rpn", "pool_proposals", "pooling", "class_filter", "head",
-          "postprocess")
-# each mode as the model config overrides that select it (Detector.from_pretrained(..., overrides=...))
-MODES = {"per_class": ["model.proposals=per_class"], "shared": ["model.proposals=shared"]}
+STAGES = ("backbone", "rank_classes", "fusion", "rpn", "agnostic_rpn", "pool_proposals", "pooling", "class_filter",
+          "head", "postprocess")
+# each mode as the model config overrides that select it (Detector.from_pretrained(..., overrides=...)); agnostic
+# needs a model trained with the class-agnostic proposal network (model.agnostic_rpn) and is skipped without one
+MODES = {"per_class": ["model.proposals=per_class"], "shared": ["model.proposals=shared"],
+         "agnostic": ["model.proposals=agnostic"]}
 ORT_STAGES = ("backbone", "fusion", "pooling", "head", "rpn + selection")
 
 
@@ -179,13 +182,17 @@ def bench_detector(args: argparse.Namespace, frames: list[np.ndarray], onnx_dir:
     for threads, engine, mode in itertools.product(args.threads, args.engines, args.modes):
         torch.set_num_threads(threads)
         overrides = MODES[mode] + list(args.set)
+        if mode == "agnostic" and not has_agnostic_network(args):
+            print(f"  {args.checkpoint or args.model} has no class-agnostic proposal network: skipping agnostic")
+            continue
         if engine == INT8:
             det = open_detector(args, engine="onnxruntime", overrides=overrides or None,
                                 onnx_dir=int8_engine_dir(args, overrides, onnx_dir.parent, int8_dirs))
         else:
             det = open_detector(args, engine=engine, overrides=overrides or None,
                                 onnx_dir=onnx_dir if engine == "onnxruntime" and not overrides else None)
-        if mode == args.modes[0]:  # support encoding: the detector's first add_class, then its median
+        encoded = any("add_class_5shot_ms" in r and (r["engine"], r["threads"]) == (engine, threads) for r in rows)
+        if not encoded:  # support encoding, once per engine and threads: the detector's first add_class, then its median
             name, ims, bxs = class_pool(args.bench, 1, 5)[0]
             first = time.perf_counter()
             det.add_class("tmp", ims, bxs)
@@ -216,6 +223,10 @@ def bench_detector(args: argparse.Namespace, frames: list[np.ndarray], onnx_dir:
                 print(json.dumps({k: (round(v, 1) if isinstance(v, float) else v) for k, v in row.items()
                                   if k != "stages"}), flush=True)
     return {"rows": rows}
+
+
+def has_agnostic_network(args: argparse.Namespace) -> bool:
+    return open_detector(args).model.agnostic is not None
 
 
 @torch.no_grad()
@@ -253,7 +264,7 @@ def plot(rows: list[dict], path: Path) -> None:
     for (engine, mode, threads), group in itertools.groupby(
             sorted((r for r in rows if "ms" in r and r["shots"] == 3), key=key), key=key):
         group = sorted(group, key=lambda r: r["classes"])
-        line, = ax.plot([r["classes"] for r in group], [r["ms"] for r in group], "o-" if mode == "shared" else "s--",
+        line, = ax.plot([r["classes"] for r in group], [r["ms"] for r in group], {"shared": "o-", "agnostic": "^-"}.get(mode, "s--"),
                         label=f"{engine}, {mode}, {threads} thread{'s' * (threads > 1)}")
         ax.axhline(group[0]["backbone_ms"], color=line.get_color(), ls=":", lw=1)
     ax.set_xscale("log")
@@ -277,14 +288,17 @@ def write_markdown(result: dict, path: Path, command: str) -> None:
         "after one warm-up; score threshold 0.05.", "",
         "## Milliseconds per frame", "",
         "| mode | engine | threads | shots | classes | ms per frame | frames per second | backbone alone | ratio to "
-        "backbone | peak RSS |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "backbone | ratio to 1 class | peak RSS |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    group = lambda r: (r.get("mode", "per_class"), r["engine"], r["threads"], r["shots"])  # noqa: E731
+    one = {group(r): r["ms"] for r in rows if r["classes"] == 1}  # the 1-class frame of the same run
     for r in sorted(rows, key=lambda r: (r["threads"], r["shots"], r["classes"], r["engine"], r.get("mode", ""))):
         rss = f"{r['peak_rss_mb']:.0f} MB" if "peak_rss_mb" in r else ""
+        to_one = f"{r['ms'] / one[group(r)]:.2f}x" if group(r) in one else ""
         lines.append(f"| {r.get('mode', 'per_class')} | {r['engine']} | {r['threads']} | {r['shots']} | "
                      f"{r['classes']} | {r['ms']:.0f} | {1000 / r['ms']:.1f} | {r['backbone_ms']:.0f} | "
-                     f"{r['ratio']:.2f}x | {rss} |")
+                     f"{r['ratio']:.2f}x | {to_one} | {rss} |")
     adds = [r for r in result["timings"]["rows"] if "add_class_5shot_ms" in r]
     lines += ["", "`add_class` with 5 shots (the onnxruntime engine runs the support crops through its query "
               "graph): " + ", ".join(f"{r['engine']} {r['add_class_5shot_ms']:.0f} ms (first call "

@@ -40,7 +40,7 @@ from .roi_pyramid import ROIPyramid, merge_by_index
 from .rpn import SupportGuidedRPN
 from .scs import CrossScaleFusion, SingleScaleAttention, shot_kernels
 from .shared_proposals import (Proposals, agnostic_kernels, class_filter, pool_proposals,
-                               proposer_pairs, rank_classes)
+                               proposer_pairs, rank_by_rois, rank_classes)
 from .roi_heads import split_by_image
 from .transform import ImageTransform
 
@@ -79,6 +79,7 @@ class AirDet(nn.Module):
         agnostic: the class-agnostic proposal network (trained with the rest when given, on every object's box).
         agnostic_k: in agnostic mode, the classes each pooled box is scored against.
         agnostic_loss_weight: of the agnostic network's losses in training.
+        agnostic_guided, agnostic_guided_proposals: the cascade of ``infer_agnostic`` (0: off).
     """
 
     def __init__(self, backbone: Backbone, fusion: CrossScaleFusion | SingleScaleAttention, rpn: SupportGuidedRPN,
@@ -87,7 +88,8 @@ class AirDet(nn.Module):
                  support_pooler_size: int = 14, branch_chunk: int = 0, roi_chunk: int = 0,
                  proposals: str = "per_class", shared: SharedProposalsConfig | None = None,
                  pyramid: ROIPyramid | None = None, agnostic: AgnosticProposer | None = None, agnostic_k: int = 2,
-                 agnostic_loss_weight: float = 1.0) -> None:
+                 agnostic_loss_weight: float = 1.0, agnostic_guided: int = 0,
+                 agnostic_guided_proposals: int = 25) -> None:
         super().__init__()
         if proposals not in ("per_class", "shared", "agnostic"):
             raise ValueError(f"proposals must be 'per_class', 'shared' or 'agnostic', got {proposals!r}")
@@ -100,6 +102,11 @@ class AirDet(nn.Module):
         self.agnostic = agnostic
         self.agnostic_k = agnostic_k
         self.agnostic_loss_weight = agnostic_loss_weight
+        if agnostic_guided < 0 or agnostic_guided_proposals < 1:
+            raise ValueError(f"agnostic_guided must be >= 0 and agnostic_guided_proposals >= 1, got {agnostic_guided} "
+                             f"and {agnostic_guided_proposals}")
+        self.agnostic_guided = agnostic_guided
+        self.agnostic_guided_proposals = agnostic_guided_proposals
         self.shared = shared if shared is not None else SharedProposalsConfig()
         if branch_chunk < 0 or roi_chunk < 0:
             raise ValueError(f"branch_chunk and roi_chunk must be >= 0, got {branch_chunk} and {roi_chunk}")
@@ -425,37 +432,70 @@ class AirDet(nn.Module):
             voters = cand[props.rank[cand] < cfg.proposer_rank]  # the proposals that make a class a proposer
             prop_roi, prop_branch = proposer_pairs(boxes, pool_image, props.boxes[voters], props.branch[voters],
                                                    image[voters], cfg.nms_thresh)
-        return self.score_pool(sources, boxes, pool_image, image_sizes, prototypes, query_index, score_threshold,
-                               cfg.filter_k, prop_roi, prop_branch, rc)
+        roi_feats, query_terms = self.pool_rois(sources, boxes, pool_image, rc)
+        return self.score_pool(roi_feats, query_terms, boxes, pool_image, image_sizes, prototypes, query_index,
+                               score_threshold, cfg.filter_k, prop_roi, prop_branch, rc)
 
     def infer_agnostic(self, maps: dict[str, Tensor], image_sizes: Tensor, sources: tuple[Tensor, ...],
                        prototypes: ClassPrototypes, query_index: Tensor, score_threshold: float | Tensor,
                        chunked: bool = True) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """``infer_flat`` with the frame's pool from the class-agnostic proposal network: one fusion and one RPN per
         image whatever the class count, each pooled box scored against the ``agnostic_k`` classes most like it.
-        ``maps`` holds one map per image ([B, C, h, w], B = len(image_sizes))."""
+        ``maps`` holds one map per image ([B, C, h, w], B = len(image_sizes)).
+
+        With ``agnostic_guided`` > 0 (a cascade), the classes that many per image whose prototype is most like one of
+        its pooled boxes also propose through their support-guided fusion and RPN: their first
+        ``agnostic_guided_proposals`` join the pool, each scored against its own class too."""
+        rc = self.roi_chunk if chunked else 0
         with record_function("airdet.agnostic_rpn"):
             p = self.agnostic.propose(maps, image_sizes)
-        none = p.branch[:0]  # no proposer pairs: no class proposed anything
-        return self.score_pool(sources, p.boxes, p.branch, image_sizes, prototypes, query_index, score_threshold,
-                               self.agnostic_k, none, none, self.roi_chunk if chunked else 0)
+        boxes, pool_image = p.boxes, p.branch
+        roi_feats, query_terms = self.pool_rois(sources, boxes, pool_image, rc)
+        class_desc = prototypes.roi.mean(dim=(2, 3))
+        prop_roi = prop_branch = p.branch[:0]  # no class proposed anything
+        if self.agnostic_guided:
+            with record_function("airdet.rank_classes"):
+                chosen = rank_by_rois(roi_feats.mean(dim=(2, 3)), pool_image, class_desc, query_index,
+                                      self.agnostic_guided).nonzero().squeeze(1)
+            one_image = maps["res4"].shape[0] == 1
+            qi = query_index[chosen]
+            with record_function("airdet.fusion"):
+                fused = self.fuse(maps, {lv: k[chosen] for lv, k in prototypes.rpn_kernels.items()},
+                                  None if one_image else qi)
+            with record_function("airdet.rpn"):
+                g = self.rpn.propose(fused, image_sizes[qi])
+            first = (g.rank < self.agnostic_guided_proposals).nonzero().squeeze(1)
+            g_boxes, g_branch = g.boxes[first], chosen[g.branch[first]]
+            g_feats, g_terms = self.pool_rois(sources, g_boxes, query_index[g_branch], rc)
+            prop_roi = torch.cumsum(torch.ones_like(g_branch), 0) - 1 + boxes.shape[0]  # traceable arange
+            prop_branch = g_branch
+            boxes, pool_image = torch.cat([boxes, g_boxes]), torch.cat([pool_image, query_index[g_branch]])
+            roi_feats = torch.cat([roi_feats, g_feats])
+            if query_terms is not None:
+                query_terms = tuple(torch.cat([a, b]) for a, b in zip(query_terms, g_terms))
+        return self.score_pool(roi_feats, query_terms, boxes, pool_image, image_sizes, prototypes, query_index,
+                               score_threshold, self.agnostic_k, prop_roi, prop_branch, rc)
 
-    def score_pool(self, sources: tuple[Tensor, ...], boxes: Tensor, pool_image: Tensor, image_sizes: Tensor,
-                   prototypes: ClassPrototypes, query_index: Tensor, score_threshold: float | Tensor, k: int,
-                   prop_roi: Tensor, prop_branch: Tensor, roi_chunk: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """A frame's pool of boxes [R, 4] (resized pixels; pool_image [R]) pooled once, ``roi_chunk`` at a time, each
-        scored by the relation head against the ``k`` branches its descriptor resembles most (and the given proposer
-        pairs), then post-processed: ``RelationROIHeads.postprocess``' flat detections."""
-        heads = self.roi_heads
-        rois = torch.cat([pool_image[:, None].to(boxes.dtype), boxes], dim=1)
+    def pool_rois(self, sources: tuple[Tensor, ...], boxes: Tensor, image: Tensor, roi_chunk: int
+                  ) -> tuple[Tensor, tuple[Tensor, Tensor] | None]:
+        """``pool_query`` of boxes [R, 4] (resized pixels) of images [R], ``roi_chunk`` at a time."""
+        rois = torch.cat([image[:, None].to(boxes.dtype), boxes], dim=1)
         feats, terms = [], []
         for sl, _ in chunks(len(rois), roi_chunk):
             with record_function("airdet.pooling"):
                 f, t = self.pool_query(sources, rois[sl])
             feats.append(f)
             terms.append(t)
-        roi_feats = torch.cat(feats)
-        query_terms = None if terms[0] is None else tuple(torch.cat(x) for x in zip(*terms))
+        return torch.cat(feats), None if terms[0] is None else tuple(torch.cat(x) for x in zip(*terms))
+
+    def score_pool(self, roi_feats: Tensor, query_terms: tuple[Tensor, Tensor] | None, boxes: Tensor,
+                   pool_image: Tensor, image_sizes: Tensor, prototypes: ClassPrototypes, query_index: Tensor,
+                   score_threshold: float | Tensor, k: int, prop_roi: Tensor, prop_branch: Tensor, roi_chunk: int
+                   ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """A frame's pooled boxes [R, 4] (resized pixels; pool_image [R]; ``pool_rois``' features), each scored by
+        the relation head against the ``k`` branches its descriptor resembles most (and the given proposer pairs),
+        ``roi_chunk`` pairs at a time, then post-processed: ``RelationROIHeads.postprocess``' flat detections."""
+        heads = self.roi_heads
         with record_function("airdet.class_filter"):
             pair_roi, pair_branch = class_filter(roi_feats.mean(dim=(2, 3)), prototypes.roi.mean(dim=(2, 3)),
                                                  pool_image, query_index, k, prop_roi, prop_branch)

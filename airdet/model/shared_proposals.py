@@ -108,6 +108,19 @@ def rank_classes(query_map: Tensor, class_descriptors: Tensor, query_index: Tens
     return above < keep
 
 
+def rank_by_rois(roi_descriptors: Tensor, roi_image: Tensor, class_descriptors: Tensor, query_index: Tensor,
+                 keep: int) -> Tensor:
+    """Which branches also propose through their own fusion and RPN (the agnostic mode's cascade): per image the
+    ``keep`` whose descriptor is most like one of the image's pooled boxes (the maximum cosine over them; ties may
+    keep a few more). roi_descriptors [R, C], roi_image [R], class_descriptors [N, C], query_index [N] -> [N] bool."""
+    sim = F.normalize(class_descriptors, dim=1) @ F.normalize(roi_descriptors, dim=1).T  # [N, R]
+    sim = torch.where(query_index[:, None] == roi_image[None, :], sim, torch.full_like(sim, -2.0))
+    score = torch.cat([sim, torch.full_like(sim[:, :1], -2.0)], dim=1).amax(dim=1)  # an image with no box: -2
+    same = query_index[:, None] == query_index[None, :]
+    above = ((score[None, :] > score[:, None]) & same).sum(dim=1)
+    return above < keep
+
+
 def agnostic_kernels(kernels: dict[str, Tensor], query_index: Tensor, num_images: int) -> dict[str, Tensor]:
     """One class-agnostic RPN kernel per image: the mean of its branches' kernels ({level: [N, C]} -> [B, C])."""
     onehot = (query_index[None, :] == torch.arange(num_images, device=query_index.device)[:, None])

@@ -64,7 +64,8 @@ def inference_settings(model: AirDet) -> dict:
             **({"fine_quota": rpn.fine_quota["test"]} if rpn.fine and rpn.fine_quota["test"] else {}),
             **({"fine_pooling_below": model.pyramid.fine_below} if model.pyramid is not None else {}),
             **({f"shared_{k}": v for k, v in dataclasses.asdict(model.shared).items()} if model.proposals == "shared" else {}),
-            **({"agnostic_k": model.agnostic_k, "agnostic_pool_size": model.agnostic.rpn.post_nms_top_n["test"]}
+            **({"agnostic_k": model.agnostic_k, "agnostic_pool_size": model.agnostic.rpn.post_nms_top_n["test"],
+                "agnostic_guided": model.agnostic_guided, "agnostic_guided_proposals": model.agnostic_guided_proposals}
                if model.proposals == "agnostic" else {})}
 
 

@@ -11,19 +11,26 @@ from tests.model.test_shared_proposals import detections_match, prototypes
 AGNOSTIC = ["model.agnostic_rpn=true", "model.proposals=agnostic", "model.head.score_threshold=0.0"]
 
 
-def score_every_pair(model, image, protos):
-    """The reference: the agnostic network's proposals, pooled, and every (box, class) pair scored by the head."""
+def score_every_pair(model, image, protos, guided: int = 0):
+    """The reference: the agnostic network's proposals (and, with ``guided``, every class's first ``guided``
+    support-guided ones), pooled, and every (box, class) pair scored by the head."""
     feats, sizes, scales = model.query_features([image])
     p = model.agnostic.propose(feats, sizes)
     n = len(protos)
+    boxes = [p.boxes]
+    for c in range(n if guided else 0):
+        fused = model.fuse(feats, {lv: k[c:c + 1] for lv, k in protos.rpn_kernels.items()})
+        g = model.rpn.propose(fused, sizes)
+        boxes.append(g.boxes[g.rank < guided])
+    boxes = torch.cat(boxes)
     sources = model.query_sources(feats["res4"])
-    rois = torch.cat([p.branch[:, None].float(), p.boxes], 1)
+    rois = torch.cat([torch.zeros(len(boxes), 1), boxes], 1)
     roi_feats, terms = model.pool_query(sources, rois)
     r = torch.arange(len(rois)).repeat_interleave(n)
     branch = torch.arange(n).repeat(len(rois))
     logits, deltas = model.roi_heads.score(roi_feats[r], None if terms is None else (terms[0][r], terms[1][r]),
                                            protos.roi, branch)
-    boxes, scores, b, _ = model.roi_heads.postprocess(logits, deltas, p.boxes[r], branch, torch.zeros_like(branch),
+    boxes, scores, b, _ = model.roi_heads.postprocess(logits, deltas, boxes[r], branch, torch.zeros_like(branch),
                                                       sizes, 0.0)
     return {"boxes": boxes / scales[0], "scores": scores, "labels": b}
 
@@ -35,6 +42,18 @@ def test_k_at_the_class_count_scores_every_class_on_the_same_rois(extra):
     image = torch.rand(3, 128, 160)
     with torch.no_grad():
         detections_match(score_every_pair(model, image, protos), model.detect([image], protos)[0])
+
+
+def test_the_cascade_adds_the_most_alike_classes_own_proposals():
+    model = build_tiny(extra=AGNOSTIC + ["model.agnostic.k=3", "model.agnostic.guided_classes=3",
+                                         "model.agnostic.guided_proposals=10"]).eval()
+    protos = prototypes(model, 3, 6)
+    image = torch.rand(3, 128, 160)
+    with torch.no_grad():
+        detections_match(score_every_pair(model, image, protos, guided=10), model.detect([image], protos)[0])
+        model.agnostic_guided = 0
+        without = model.detect([image], protos)[0]
+    detections_match(score_every_pair(model, image, protos), without)
 
 
 def test_a_class_is_found_the_same_whatever_other_classes_are_registered():

@@ -202,7 +202,8 @@ FINE = ["model.rpn.fine_anchor_sizes=[12,24]", "model.head.fine_pooling_below=48
     ("airdet_lite0", FINE), ("airdet_lite0", [*FINE, "model.proposals=shared"]), ("arpn_lite0", FINE),
     ("airdet_lite0", [*FINE, "model.rpn.fine_quota_test=20"]),
     ("airdet_lite0", ["model.agnostic_rpn=true", "model.proposals=agnostic"]),
-    ("airdet_lite0", [*FINE, "model.agnostic_rpn=true", "model.proposals=agnostic", "model.agnostic.k=1"]),
+    ("airdet_lite0", [*FINE, "model.agnostic_rpn=true", "model.proposals=agnostic", "model.agnostic.k=1",
+                      "model.agnostic.guided_classes=1"]),
     ("airdet_lite0", ["model.head.part_suppression=0.8", "model.head.cross_class_nms=0.5"])])
 def test_other_model_variants_export_equal(preset, extra, tmp_path):
     """A-RPN (single-scale attention, mean of shots), per-ROI pooling (the ResNet presets' design), GroupNorm in
