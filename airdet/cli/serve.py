@@ -19,6 +19,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tls-cert", help="serve HTTPS with this PEM certificate (with --tls-key): beyond loopback the "
                                       "token otherwise travels in clear (docs/console.md)")
     p.add_argument("--tls-key", help="the certificate's PEM private key")
+    p.add_argument("--token-reads", action="store_true",
+                   help="reads (the camera frame, the bank's crops, the page) need the token on loopback too: other "
+                        "local users and processes then see nothing (beyond loopback they always need it)")
     p.add_argument("--source", help="feed the live stream from any airdet detect source (video, camera, bag, ...)")
     p.add_argument("--topic", help="image topic of a bag --source")
     p.add_argument("--stride", type=positive_int, default=1)
@@ -53,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     serve(det, args.bank, host=args.host, port=args.port, token_file=args.token_file, source=args.source,
           topic=args.topic, stride=args.stride, max_fps=args.max_fps, score_threshold=args.score_threshold,
           loop=args.loop, calibrated_scores=args.calibrated_scores, tls=(args.tls_cert, args.tls_key)
-          if args.tls_cert else None)
+          if args.tls_cert else None, token_reads=args.token_reads)
     return 0
 
 

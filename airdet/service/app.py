@@ -26,6 +26,18 @@ from .auth import host_name, token_matches
 from .state import Console, UploadError, decode_upload
 
 STATIC = Path(__file__).parent / "static"
+# On every answer. The page loads its script and style from /static only; 'unsafe-inline' styles: the page sets a
+# few element styles from its script.
+SECURITY_HEADERS = {
+    "Content-Security-Policy": "default-src 'self'; img-src 'self' data: blob:; style-src 'self' 'unsafe-inline'; "
+                               "script-src 'self'; connect-src 'self'; object-src 'none'; base-uri 'none'; "
+                               "frame-ancestors 'none'; form-action 'self'",
+    "X-Content-Type-Options": "nosniff",
+    "X-Frame-Options": "DENY",
+    "Referrer-Policy": "no-referrer",
+    "Cross-Origin-Opener-Policy": "same-origin",
+    "Cross-Origin-Resource-Policy": "same-origin",
+}
 IMAGE_TYPES = ("image/jpeg", "image/png", "image/bmp", "image/webp", "application/octet-stream")
 
 
@@ -34,7 +46,8 @@ class ServiceConfig:
     """Limits and auth of the service (only the CLI reads user settings; this takes plain values)."""
 
     token: str
-    auth_reads: bool = False
+    auth_reads: bool = False  # reads need the token too (beyond loopback always; on loopback with --token-reads)
+    loopback: bool = True  # bound to loopback (only the wording of a refusal depends on it)
     allowed_hosts: frozenset[str] | None = None  # Host header names answered (None: any; reads need the token)
     max_upload_bytes: int = 20 * 2**20
     max_pixels: int = 40_000_000
@@ -44,10 +57,20 @@ class ServiceConfig:
 def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
     """The FastAPI app serving ``console``."""
     # no /docs or /redoc: their pages load Swagger UI from a CDN, which an offline robot cannot reach; the schema
-    # stays at /openapi.json
-    app = FastAPI(docs_url=None, redoc_url=None, title="airdet console", version="1", description="Few-shot detection service: register classes "
-                  "from a few boxes, detect them in uploaded or streamed frames.")
+    # is at /openapi.json, a read like any other (below: behind the token wherever reads are)
+    app = FastAPI(docs_url=None, redoc_url=None, openapi_url=None, title="airdet console", version="1",
+                  description="Few-shot detection service: register classes from a few boxes, detect them in "
+                              "uploaded or streamed frames.")
     app.state.console, app.state.cfg = console, cfg
+
+    @app.middleware("http")
+    async def _security_headers(request: Request, call_next):
+        # the page is served by this app alone (no CDN, no inline script): nothing else may run in it, frame it or
+        # learn its URL (which may carry ?token=) from a Referer
+        response = await call_next(request)
+        for name, value in SECURITY_HEADERS.items():
+            response.headers.setdefault(name, value)
+        return response
 
     @app.middleware("http")
     async def _host_check(request: Request, call_next):
@@ -63,15 +86,16 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
             raise HTTPException(401, "this call needs the header 'Authorization: Bearer <token>' (airdet serve "
                                      "prints the token, or see --token-file)")
 
-    def check_read(request: Request) -> None:
-        if not cfg.auth_reads:
-            return
+    def has_token(request: Request) -> bool:
         query = request.query_params.get("token")
-        if token_matches(request.headers.get("authorization"), cfg.token) or (
-                query is not None and token_matches(f"Bearer {query}", cfg.token)):
+        return token_matches(request.headers.get("authorization"), cfg.token) or (
+            query is not None and token_matches(f"Bearer {query}", cfg.token))
+
+    def check_read(request: Request) -> None:
+        if not cfg.auth_reads or has_token(request):
             return
-        raise HTTPException(401, "this service is not bound to loopback: every call needs the token "
-                                 "('Authorization: Bearer <token>' or ?token=)")
+        why = "reads need the token (--token-reads)" if cfg.loopback else "this service is not bound to loopback"
+        raise HTTPException(401, f"{why}: every call needs the token ('Authorization: Bearer <token>' or ?token=)")
 
     @app.exception_handler(UploadError)
     async def _upload(request: Request, e: UploadError) -> JSONResponse:
@@ -138,7 +162,9 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
         else:
             raise UploadError(f"send the image as multipart field {field!r} or as a raw body with Content-Type "
                               f"image/jpeg or image/png (got {ctype or 'none'!r})", status=415)
-        return decode_upload(data, cfg.max_upload_bytes, cfg.max_pixels, "image")
+        # decoded on a worker thread: a large JPEG takes the event loop tens of milliseconds, which the stream and
+        # every other request would wait for
+        return await asyncio.to_thread(decode_upload, data, cfg.max_upload_bytes, cfg.max_pixels, "image")
 
     async def shots_form(request: Request, route: str, fields: str) -> tuple[Any, list, list]:
         """A multipart form of K shots: (the form, K decoded images, K boxes), every field checked."""
@@ -156,8 +182,8 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
             raise ValueError("field 'images': at least one image file")
         if not isinstance(boxes, list) or len(boxes) != len(uploads):
             raise ValueError(f"field 'boxes': one box per image ({len(uploads)} images)")
-        images = [decode_upload(await f.read(), cfg.max_upload_bytes, cfg.max_pixels, f"images[{i}]")
-                  for i, f in enumerate(uploads)]
+        images = [await asyncio.to_thread(decode_upload, await f.read(), cfg.max_upload_bytes, cfg.max_pixels,
+                                          f"images[{i}]") for i, f in enumerate(uploads)]
         return form, images, boxes
 
     def threshold(value: str | None) -> float | None:
@@ -169,10 +195,17 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
             raise ValueError(f"score_threshold must be a number in [0, 1], got {value!r}") from None
 
     @app.get("/health")
-    async def health() -> dict:
+    async def health(request: Request) -> dict:
+        # open to every caller (a supervisor's probe has no token); where reads need the token, the details too
         stream = console.stream_status()
-        return {"status": "ok" if stream["running"] else "degraded", "classes": len(console.detector.classes),
-                "stream": stream}
+        status = {"status": "ok" if stream["running"] else "degraded"}
+        if cfg.auth_reads and not has_token(request):
+            return status
+        return {**status, "classes": len(console.detector.classes), "stream": stream}
+
+    @app.get("/openapi.json", dependencies=[Depends(check_read)], include_in_schema=False)
+    async def openapi() -> dict:
+        return app.openapi()
 
     @app.get("/metrics", dependencies=[Depends(check_read)])
     async def metrics() -> dict:

@@ -59,9 +59,10 @@ def feed(console: Console, spec: str, stride: int = 1, topic: str | None = None,
 def serve(detector, bank: str | None, host: str = "127.0.0.1", port: int = 8000, token_file: str | None = None,
           source: str | None = None, topic: str | None = None, stride: int = 1, max_fps: float | None = None,
           score_threshold: float = SCORE_THRESHOLD, loop: bool | None = None, calibrated_scores: bool = False,
-          tls: tuple[str, str] | None = None) -> None:
-    """Serve the console (``tls``: a PEM certificate and key, for HTTPS). The token is shown in the page's URL only
-    when it is made; later starts name the file that holds it (a terminal's scroll-back is no place for a secret)."""
+          tls: tuple[str, str] | None = None, token_reads: bool = False) -> None:
+    """Serve the console (``tls``: a PEM certificate and key, for HTTPS; ``token_reads``: reads need the token on
+    loopback too, as they always do beyond it). The token is shown in the page's URL only when it is made; later
+    starts name the file that holds it (a terminal's scroll-back is no place for a secret)."""
     import uvicorn
 
     token_path = Path(token_file) if token_file else Path.home() / ".config" / "airdet" / "console.token"
@@ -70,7 +71,7 @@ def serve(detector, bank: str | None, host: str = "127.0.0.1", port: int = 8000,
     console = Console(detector, bank, score_threshold=score_threshold)
     if calibrated_scores:
         console.live.set_calibrated_scores(True)
-    app = create_app(console, ServiceConfig(token=token, auth_reads=not loopback,
+    app = create_app(console, ServiceConfig(token=token, auth_reads=token_reads or not loopback, loopback=loopback,
                                             allowed_hosts=frozenset(allowed_host_names(host)) if loopback else None))
     shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else (f"[{host}]" if ":" in host else host)
     url = f"{'https' if tls else 'http'}://{shown}:{port}/"

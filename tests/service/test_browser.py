@@ -57,8 +57,20 @@ def test_box_a_class_in_the_browser_and_see_it_detected(tmp_path):
         with sync_api.sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox", "--headless=new"])
             page = browser.new_page(viewport={"width": 1280, "height": 800})
+            # the page runs under the console's Content-Security-Policy: anything it blocks is a bug of the page
+            blocked = []
+            page.on("console", lambda m: blocked.append(m.text) if "Content Security Policy" in m.text else None)
+
+            def wait_for(expression: str, timeout: int) -> None:
+                # polled from here: Playwright's wait_for_function compiles its predicate with eval, which the
+                # page's policy (rightly) refuses
+                end = time.time() + timeout / 1000
+                while not page.evaluate(expression):
+                    assert time.time() < end, f"timed out waiting for {expression}"
+                    page.wait_for_timeout(100)
+
             page.goto(f"{base}/?token={token}")
-            page.wait_for_function("document.getElementById('live').naturalWidth > 0", timeout=60_000)
+            wait_for("document.getElementById('live').naturalWidth > 0", timeout=60_000)
             page.click("#pause")
             page.wait_for_selector("#draw:not([hidden])")
             page.wait_for_timeout(300)
@@ -81,7 +93,7 @@ def test_box_a_class_in_the_browser_and_see_it_detected(tmp_path):
             assert classes == [{"name": "satellite antenna", "shots": 1, "negatives": 0}]
             # a later frame with the antenna (00003: at a different place and size)
             post("00003.jpg")
-            page.wait_for_function("[...document.querySelectorAll('#detections li')]"
+            wait_for("[...document.querySelectorAll('#detections li')]"
                                    ".some((li) => li.textContent.startsWith('satellite antenna'))", timeout=120_000)
             # pause on it and mark the detection right: its box on this frame becomes the class's second shot
             page.click("#pause")
@@ -90,7 +102,7 @@ def test_box_a_class_in_the_browser_and_see_it_detected(tmp_path):
             shot = os.environ.get("AIRDET_CONSOLE_SCREENSHOT")
             page.screenshot(path=shot or str(tmp_path / "console.png"))
             button.click()
-            page.wait_for_function("document.getElementById('message').textContent.includes('2 shots')",
+            wait_for("document.getElementById('message').textContent.includes('2 shots')",
                                    timeout=60_000)
             # a frame without an antenna where the model sees one (00001: the sticker on the cat's eye):
             # mark it wrong, and it becomes a negative of the class
@@ -100,7 +112,7 @@ def test_box_a_class_in_the_browser_and_see_it_detected(tmp_path):
             deadline = time.time() + 120
             while httpx.get(base + "/stream/latest", timeout=10).json()["seq"] == seen and time.time() < deadline:
                 time.sleep(0.2)
-            page.wait_for_function("document.getElementById('status').textContent.startsWith('live')"
+            wait_for("document.getElementById('status').textContent.startsWith('live')"
                                    " && [...document.querySelectorAll('#detections li')]"
                                    ".some((li) => li.textContent.startsWith('satellite antenna'))", timeout=120_000)
             page.wait_for_timeout(1500)  # the page's poll shows the new frame
@@ -108,17 +120,18 @@ def test_box_a_class_in_the_browser_and_see_it_detected(tmp_path):
             wrong = page.locator("#detections li", has_text="satellite antenna").locator("button.mark-wrong").first
             wrong.wait_for(timeout=60_000)
             wrong.click()
-            page.wait_for_function("document.getElementById('message').textContent.includes('1 negative')",
+            wait_for("document.getElementById('message').textContent.includes('1 negative')",
                                    timeout=60_000)
-            page.wait_for_function("document.querySelector(\"#classes li[data-name='satellite antenna']\")"
+            wait_for("document.querySelector(\"#classes li[data-name='satellite antenna']\")"
                                    ".textContent.includes('1 negative')", timeout=60_000)
             shot = os.environ.get("AIRDET_CONSOLE_SCREENSHOT_WRONG")
             page.screenshot(path=shot or str(tmp_path / "console_wrong.png"))
             # calibrate on the two frames the shots were boxed on (00000, 00003), their antennas left out
             page.click("#calibrate")
-            page.wait_for_function("document.getElementById('message').textContent.startsWith('calibrated on 2 "
+            wait_for("document.getElementById('message').textContent.startsWith('calibrated on 2 "
                                    "frames')", timeout=120_000)
             assert page.is_checked("#calibrated")
+            assert not blocked, blocked
             browser.close()
         assert httpx.get(base + "/classes", timeout=10).json()["classes"] == [{"name": "satellite antenna",
                                                                                "shots": 2, "negatives": 1}]

@@ -94,8 +94,31 @@ def test_auth(service, model, tmp_path):
     assert remote.get("/classes").status_code == 401
     assert remote.get("/classes", headers=AUTH).status_code == 200
     assert remote.get("/classes", params={"token": TOKEN}).status_code == 200
-    assert remote.get("/health").status_code == 200
+    # a supervisor's probe still gets the status, the details only with the token; the schema is a read
+    assert remote.get("/health").status_code == 200 and set(remote.get("/health").json()) == {"status"}
+    assert "stream" in remote.get("/health", headers=AUTH).json()
+    assert remote.get("/openapi.json").status_code == 401
+    assert "/detect" in remote.get("/openapi.json", headers=AUTH).json()["paths"]
+    assert "/detect" in client.get("/openapi.json").json()["paths"]  # open where reads are
     console.close()
+
+
+def test_token_reads_on_loopback_closes_every_read(model):
+    console = Console(Detector.from_checkpoint(model), None)
+    local = TestClient(create_app(console, ServiceConfig(token=TOKEN, auth_reads=True, loopback=True)))
+    for path in ("/classes", "/bank", "/stream/frame.jpg", "/", "/settings", "/metrics"):
+        r = local.get(path)
+        assert r.status_code == 401 and "--token-reads" in r.json()["detail"], path
+    assert local.get("/classes", params={"token": TOKEN}).status_code == 200
+    console.close()
+
+
+def test_every_answer_carries_the_security_headers(service):
+    client, _, _ = service
+    for r in (client.get("/"), client.get("/classes"), client.get("/health"), add(client, headers={})):
+        assert r.headers["x-content-type-options"] == "nosniff" and r.headers["x-frame-options"] == "DENY"
+        assert "frame-ancestors 'none'" in r.headers["content-security-policy"]
+        assert r.headers["referrer-policy"] == "no-referrer"
 
 
 def test_limits_and_bad_input_are_4xx_with_a_message(service):
