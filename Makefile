@@ -47,6 +47,16 @@ demo: install
 test: install-test runtime-venv
 	$(BIN)/python -m pytest --durations=20
 
+# The quick tier on the lowest versions pyproject.toml allows (.ci/floors.py pins each floor's release series), so
+# that a floor that no longer works fails here, not on a user's machine.
+FLOOR_VENV ?= .venv-floors
+test-floors:
+	$(PY) -m venv $(FLOOR_VENV)
+	$(FLOOR_VENV)/bin/pip install --progress-bar on --upgrade pip
+	$(PY) .ci/floors.py > $(FLOOR_VENV)/floors.txt
+	$(FLOOR_VENV)/bin/pip install --progress-bar on -c $(FLOOR_VENV)/floors.txt -e '.[test]'
+	$(FLOOR_VENV)/bin/python -m pytest -m "not slow" -q
+
 # The quick tier for development: everything but the tests marked slow (make test runs them all, as CI does).
 test-quick: install-test
 	$(BIN)/python -m pytest -m "not slow" --durations=10
@@ -59,4 +69,4 @@ test-ros: install-test
 	$(BIN)/python -c "import site, pathlib; pathlib.Path(site.getsitepackages()[0], 'zz-debian-ros.pth').write_text('/usr/lib/python3/dist-packages\n')"
 	$(BIN)/python -m pytest tests/ros
 
-.PHONY: install install-test runtime-venv demo test test-quick test-ros
+.PHONY: install install-test runtime-venv demo test test-quick test-ros test-floors
