@@ -12,7 +12,7 @@ model:
   agnostic_rpn: true
 train:
   output_dir: outputs/synthetic_airdet_lite0_agnostic
-  max_iter: 2000
+  max_iter: 1000
   checkpoint_period: 250
   head_modules: [fusion, rpn, aggregator, roi_heads, pyramid, agnostic]
   init_new_modules: [agnostic.]
