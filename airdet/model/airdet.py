@@ -354,24 +354,30 @@ class AirDet(nn.Module):
         if self.proposals == "agnostic":
             return self.infer_agnostic(maps, image_sizes, sources, prototypes, query_index, score_threshold, chunked)
         bc, rc = (self.branch_chunk, self.roi_chunk) if chunked else (0, 0)
-        one_image = maps["res4"].shape[0] == 1
-        boxes_parts, branch_parts = [], []
-        for sl, start in chunks(len(query_index), bc):
-            qi = query_index[sl]
-            with record_function("airdet.fusion"):
-                fused = self.fuse(maps, {lv: k[sl] for lv, k in prototypes.rpn_kernels.items()},
-                                  None if one_image else qi)
-            with record_function("airdet.rpn"):
-                p = self.rpn.propose(fused, image_sizes[qi])
-            boxes_parts.append(p.boxes)
-            branch_parts.append(p.branch + start)
-            del fused
-        boxes, roi_branch = torch.cat(boxes_parts), torch.cat(branch_parts)
+        p = self.propose_branches(maps, prototypes.rpn_kernels, query_index, image_sizes, bc)
+        boxes, roi_branch = p.boxes, p.branch
         rois = torch.cat([query_index[roi_branch, None].to(boxes.dtype), boxes], dim=1)
         logits, deltas = self.score_rois(sources, rois, prototypes.roi, roi_branch, rc)
         with record_function("airdet.head"), record_function("airdet.postprocess"):
             return self.roi_heads.postprocess(logits, deltas, boxes, roi_branch, query_index[roi_branch], image_sizes,
                                               score_threshold)
+
+    def propose_branches(self, maps: dict[str, Tensor], kernels: dict[str, Tensor], query_index: Tensor,
+                         image_sizes: Tensor, branch_chunk: int) -> Proposals:
+        """Support-guided fusion and RPN of N branches (kernels {level: [N, C]}, query_index [N] into the maps'
+        images; maps with one image broadcast to every branch), ``branch_chunk`` at a time: their ``Proposals``,
+        branch indexing the N."""
+        one_image = maps["res4"].shape[0] == 1
+        parts = []
+        for sl, start in chunks(len(query_index), branch_chunk):
+            qi = query_index[sl]
+            with record_function("airdet.fusion"):
+                fused = self.fuse(maps, {lv: k[sl] for lv, k in kernels.items()}, None if one_image else qi)
+            with record_function("airdet.rpn"):
+                p = self.rpn.propose(fused, image_sizes[qi])
+            parts.append(p._replace(branch=p.branch + start))
+            del fused  # the chunk's fused maps are its largest temporaries
+        return Proposals(*(torch.cat(x) for x in zip(*parts)))
 
     def score_rois(self, sources: tuple[Tensor, ...], rois: Tensor, prototypes: Tensor, roi_branch: Tensor,
                    roi_chunk: int) -> tuple[Tensor, Tensor]:
@@ -394,7 +400,6 @@ class AirDet(nn.Module):
         cfg = self.shared
         bc, rc = (self.branch_chunk, self.roi_chunk) if chunked else (0, 0)
         num_images = image_sizes.shape[0]
-        one_image = maps["res4"].shape[0] == 1
         class_desc = prototypes.roi.mean(dim=(2, 3))  # [N, C5]
         # which branches go through fusion and the RPN: all, or the best-matching few and one agnostic per image
         kernels, run_query = prototypes.rpn_kernels, query_index
@@ -412,18 +417,9 @@ class AirDet(nn.Module):
                 kernels = {lv: torch.cat([k[idx], agn[lv]]) for lv, k in prototypes.rpn_kernels.items()}
                 run_query = torch.cat([query_index[idx], images])
                 run_branch = torch.cat([run_branch[idx], -1 - images])
-        parts = []
-        for sl, start in chunks(len(run_query), bc):
-            qi = run_query[sl]
-            with record_function("airdet.fusion"):
-                fused = self.fuse(maps, {lv: k[sl] for lv, k in kernels.items()}, None if one_image else qi)
-            with record_function("airdet.rpn"):
-                p = self.rpn.propose(fused, image_sizes[qi])
-            parts.append(p._replace(branch=p.branch + start))
-            del fused
-        local = torch.cat([p.branch for p in parts])  # index into the run branches
-        props = Proposals(torch.cat([p.boxes for p in parts]), run_branch[local],
-                          torch.cat([p.objectness for p in parts]), torch.cat([p.rank for p in parts]))
+        run = self.propose_branches(maps, kernels, run_query, image_sizes, bc)
+        local = run.branch  # index into the run branches
+        props = run._replace(branch=run_branch[local])
         image = run_query[local]
         with record_function("airdet.pool_proposals"):
             cand, pool = pool_proposals(props, image, num_images, cfg.quota, cfg.candidates, cfg.pool_size,
@@ -457,13 +453,8 @@ class AirDet(nn.Module):
             with record_function("airdet.rank_classes"):
                 chosen = rank_by_rois(roi_feats.mean(dim=(2, 3)), pool_image, class_desc, query_index,
                                       self.agnostic_guided).nonzero().squeeze(1)
-            one_image = maps["res4"].shape[0] == 1
-            qi = query_index[chosen]
-            with record_function("airdet.fusion"):
-                fused = self.fuse(maps, {lv: k[chosen] for lv, k in prototypes.rpn_kernels.items()},
-                                  None if one_image else qi)
-            with record_function("airdet.rpn"):
-                g = self.rpn.propose(fused, image_sizes[qi])
+            g = self.propose_branches(maps, {lv: k[chosen] for lv, k in prototypes.rpn_kernels.items()},
+                                      query_index[chosen], image_sizes, self.branch_chunk if chunked else 0)
             first = (g.rank < self.agnostic_guided_proposals).nonzero().squeeze(1)
             g_boxes, g_branch = g.boxes[first], chosen[g.branch[first]]
             g_feats, g_terms = self.pool_rois(sources, g_boxes, query_index[g_branch], rc)
