@@ -107,6 +107,38 @@ def console_probes(results: list[dict]) -> None:
     results.append({"area": "console", "probe": "a 70000x1 PNG to /frames, then a normal frame", "status": r.status_code,
                     "outcome": "right" if r.status_code == 422 and alive else
                     ("wrong" if alive else "crashed"), "detail": "stream alive" if alive else "stream stopped"})
+    # the class verbs beyond add: shots, negatives, calibrate; each refusal must leave the classes as they were
+    def post_regions(path, boxes, n_images=1):
+        return client.post(path, data={"boxes": boxes}, headers=auth,
+                           files=[("images", (f"{i}.png", png(scene), "image/png")) for i in range(n_images)])
+
+    listed = client.get("/classes").json()
+
+    def judge_kept(kind, response, clear_words=()):
+        judge(kind, response, clear_words)
+        if client.get("/classes").json() != listed and results[-1]["outcome"] != "crashed":
+            results[-1]["outcome"] = "wrong"  # refused, but the classes changed
+            results[-1]["detail"] = "classes changed: " + results[-1]["detail"]
+
+    judge_kept("POST /classes/base/shots with a NaN box", post_regions("/classes/base/shots", "[[NaN, 0, 10, 10]]"),
+               ("box",))
+    judge_kept("POST /classes/base/shots with 2 boxes for 1 image",
+               post_regions("/classes/base/shots", "[[10, 10, 120, 120], [5, 5, 50, 50]]"), ("box",))
+    judge_kept("POST /classes/base/shots with 11 images",
+               post_regions("/classes/base/shots", json.dumps([[10, 10, 120, 120]] * 11), 11), ("10",))
+    judge_kept("POST /classes/nobody/shots (no such class)",
+               post_regions("/classes/nobody/shots", "[[10, 10, 120, 120]]"), ("nobody",))
+    judge_kept("POST /classes/base/negatives on the class's own shot",
+               post_regions("/classes/base/negatives", "[[10, 10, 120, 120]]"), ("own shot",))
+    judge_kept("POST /classes/base/negatives with a box outside the image",
+               post_regions("/classes/base/negatives", "[[-50, 10, 120, 120]]"), ("outside",))
+    judge_kept("POST /classes/base/negatives with boxes as a string", post_regions("/classes/base/negatives", '"x"'),
+               ("boxes",))
+    for label, body in (("rate 1e400", '{"rate": 1e400}'), ("rate -1", '{"rate": -1}'),
+                        ('view "false" (a string)', '{"view": "false"}'), ("a list body", "[1, 2]")):
+        judge_kept(f"POST /calibrate with {label}", client.post("/calibrate", content=body, headers={
+            **auth, "Content-Type": "application/json"}), ())
+    judge_kept("POST /calibrate without the token", client.post("/calibrate", json={"rate": 0.01}))
     add("second")  # two classes: the delete below must write the bank, not remove it
     protos_before = client.get("/classes").json()
 
@@ -140,6 +172,12 @@ def cli_probes(results: list[dict], tmp: Path) -> None:
     taken.listen(1)
     port = taken.getsockname()[1]
     one = str(sorted((demo / "queries").glob("*.jpg"))[0])
+    supports = json.loads((demo / "supports/instances.json").read_text())
+    shot = min(supports["annotations"], key=lambda a: a["image_id"])
+    first_class = next(c["name"] for c in supports["categories"] if c["id"] == shot["category_id"])
+    x, y, w, h = shot["bbox"]
+    first_file = next(im["file_name"] for im in supports["images"] if im["id"] == shot["image_id"])
+    first_shot = (str(demo / "supports" / first_file), f"{x},{y},{x + w},{y + h}")
     probes = [
         ("detect --max-fps 1e-300", ["detect", "--bank", str(bank), "--source", one, "--max-fps", "1e-300",
                                      "--out", str(tmp / "o1"), "--no-progress"], "--max-fps"),
@@ -157,6 +195,19 @@ def cli_probes(results: list[dict], tmp: Path) -> None:
                                            str(tmp / "x.classes")], "outside"),
         ("classes add --bank that is a folder", ["classes", "add", "x", "--image", one, "--box", "10,10,50,50",
                                                   "--bank", str(tmp)], "folder"),
+        ("classes add-shots of a class the bank lacks", ["classes", "add-shots", "nobody", "--image", one, "--box",
+                                                         "10,10,50,50", "--bank", str(bank)], "nobody"),
+        ("classes add-shots --box 10,10,10,50 (no width)", ["classes", "add-shots", first_class, "--image", one,
+                                                             "--box", "10,10,10,50", "--bank", str(bank)], "box"),
+        ("classes add-negatives on the class's own shot", ["classes", "add-negatives", first_class, "--image",
+                                                           first_shot[0], "--box", first_shot[1], "--bank", str(bank)],
+         "own shot"),
+        ("classes add-negatives NAME --all", ["classes", "add-negatives", first_class, "--all", "--image", one,
+                                              "--box", "10,10,50,50", "--bank", str(bank)], "--all"),
+        ("classes calibrate --rate -1", ["classes", "calibrate", "--bank", str(bank), "--background", str(demo / "queries"),
+                                         "--rate", "-1"], "--rate"),
+        ("classes calibrate --rate nan", ["classes", "calibrate", "--bank", str(bank), "--background",
+                                          str(demo / "queries"), "--rate", "nan"], "--rate"),
     ]
     for label, argv, clear in probes:
         try:

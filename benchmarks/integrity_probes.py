@@ -28,11 +28,13 @@ from safetensors.torch import save as save_st
 from airdet import Detector
 from airdet.checkpoint import CheckpointError, config_path, load_checkpoint
 from airdet.classes import ClassBankError
+from airdet.classes.bank_file import header_sha256
 from airdet.data.dataset import load_coco
 from airdet.pretrained import pretrained_path
+from airdet.runtime.graph_files import OnnxEngineError
 
 DEMO = Path(__file__).resolve().parents[1] / "airdet" / "assets" / "demo"
-CLEAR = (ClassBankError, CheckpointError, FileNotFoundError, ValueError, TypeError, KeyError, RuntimeError)
+CLEAR = (ClassBankError, CheckpointError, OnnxEngineError, FileNotFoundError, ValueError, TypeError, KeyError, RuntimeError)
 
 
 def state(det: Detector) -> tuple:
@@ -75,6 +77,20 @@ def bank_probes(det: Detector, bank: Path, tmp: Path, tally: Tally, rng: random.
                 m.pop("content_sha256", None)
             variants.append(save_st(tensors, metadata=m))
             labels.append(f"header {key}={value[:30]} ({'hash kept' if keep_hash else 'hash removed'})")
+    # the format-2 fields as a crafter writes them: the header's own SHA-256 recomputed (it is unkeyed), so only the
+    # bounds on each field stand between the file and the allocation it asks for
+    n = len(names)
+    crafted_header = [("shots", json.dumps([10**12] * n)), ("negatives", json.dumps([10**9] * n)),
+                      ("negatives", json.dumps([-1] * n)), ("shared_negatives", "99999999999"),
+                      ("shared_negatives", "x"), ("calibration", json.dumps([1e300] * n)),
+                      ("calibration", json.dumps(["x"] * n)), ("calibration", json.dumps([10**400] * n)),
+                      ("calibration", "[" * 5000 + "]" * 5000), ("negative_offsets", "another rule"),
+                      ("names", json.dumps(["a\x1b[31m"] + names[1:])), ("model_name", "\x1b[2J" * 1000)]
+    for key, value in crafted_header:
+        m = {**meta, key: value}
+        m["header_sha256"] = header_sha256(m)
+        variants.append(save_st(tensors, metadata=m))
+        labels.append(f"format-2 header {key}={value[:30]} (header hash recomputed)")
     nohash = {k: v for k, v in meta.items() if k != "content_sha256"}
     first = next(k for k in tensors if k.startswith("kernel."))
     crafted = [("extra tensor", {**tensors, "extra": tensors["roi"].clone()}),
@@ -115,8 +131,8 @@ def bank_probes(det: Detector, bank: Path, tmp: Path, tally: Tally, rng: random.
             det.load_classes(bank)
             continue
         outcome = "accepted, unchanged" if state(det) == reference else "accepted wrongly"
-        if outcome == "accepted wrongly":
-            print(f"bank probe {i} was accepted and changed the classes: {labels[i]}")
+        effect = "the classes changed" if outcome == "accepted wrongly" else "the same classes"
+        print(f"bank probe {i} was accepted ({effect}): {labels[i]}")
         tally.add("class banks", outcome)
         det.load_classes(bank)
 
@@ -171,6 +187,65 @@ def checkpoint_probes(ckpt: Path, tmp: Path, tally: Tally, rng: random.Random) -
             tally.add("checkpoints", "other exception")
             continue
         tally.add("checkpoints", "accepted wrongly")
+
+
+def onnx_folder_probes(det: Detector, tmp: Path, tally: Tally, rng: random.Random) -> None:
+    """Tampered exported engine folders, opened by the torch-free runtime (``OnnxDetector``) and by the PyTorch-backed
+    engine (``Detector.set_engine``): every one must be refused before a graph runs."""
+    from airdet.runtime import OnnxDetector
+    from airdet.runtime.onnx_engine import export_onnx
+
+    good = tmp / "onnx"
+    export_onnx(det.model, good)
+    manifest = json.loads((good / "manifest.json").read_text())
+
+    def variant(edit) -> Path:
+        d = tmp / f"o{rng.randrange(10**9)}"
+        shutil.copytree(good, d)
+        edit(d)
+        return d
+
+    def set_manifest(**changes):
+        return lambda d: (d / "manifest.json").write_text(json.dumps({**manifest, **changes}))
+
+    def flip(name):
+        def edit(d):
+            b = bytearray((d / name).read_bytes())
+            b[rng.randrange(len(b))] ^= rng.randrange(1, 256)
+            (d / name).write_bytes(bytes(b))
+        return edit
+
+    def external(d):  # a graph that points ONNX Runtime at a file outside the folder, its record fixed to match
+        path = d / "classes.onnx"
+        path.write_bytes(path.read_bytes() + b"\x0a\x08location\x12\x0b/etc/passwd")
+        files = dict(manifest["files"])
+        files["classes.onnx"] = {"bytes": path.stat().st_size, "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+        (d / "manifest.json").write_text(json.dumps({**manifest, "files": files}))
+
+    def swap(d):  # the query graph where the class graph should be
+        shutil.copy(d / "query.onnx", d / "classes.onnx")
+
+    cases = [set_manifest(files={}), set_manifest(files={"query.onnx": manifest["files"]["query.onnx"]}),
+             set_manifest(format="airdet-onnx/9"), set_manifest(num_anchors=10**9), set_manifest(rpn_stride=0),
+             set_manifest(pre_nms_top_n="many"), set_manifest(detections_per_image=True),
+             lambda d: (d / "manifest.json").write_text("not json"), lambda d: (d / "manifest.json").unlink(),
+             lambda d: (d / "classes.onnx").unlink(), flip("classes.onnx"), flip("query.onnx"), flip("supports.onnx"),
+             swap, external, lambda d: (d / "query.onnx").write_bytes(b""),
+             set_manifest(files={**manifest["files"], "../escape.onnx": manifest["files"]["query.onnx"]})]
+    for edit in cases:
+        folder = variant(edit)
+        for opener in (lambda f: OnnxDetector.from_onnx(f), lambda f: det.set_engine("onnxruntime", onnx_dir=f)):
+            try:
+                opener(folder)
+            except CLEAR:
+                tally.add("ONNX folders", "refused", True)
+                continue
+            except Exception as e:
+                print(f"ONNX folder probe: {type(e).__name__}: {e}")
+                tally.add("ONNX folders", "other exception")
+                continue
+            tally.add("ONNX folders", "accepted wrongly")
+        det.set_engine("torch")
 
 
 def api_probes(det: Detector, supports, tally: Tally) -> None:
@@ -235,15 +310,17 @@ def main() -> None:
         shutil.copy(pretrained_path("airdet_lite0"), ckpt)
         shutil.copy(config_path(pretrained_path("airdet_lite0")), config_path(ckpt))
         checkpoint_probes(ckpt, tmp, tally, rng)
+        onnx_folder_probes(det, tmp, tally, rng)
     api_probes(det, supports, tally)
     cols = ["tried", "refused", "state kept", "accepted wrongly", "accepted, unchanged", "other exception"]
     command = f"python benchmarks/integrity_probes.py --seed {args.seed}"
     lines = ["# Integrity probes", "", f"`{command}` (shipped airdet_lite0, a 5-class bank of the demo set). "
              "*accepted, unchanged*: a mutation that left a valid file with the same content (e.g. a flipped byte "
-             "in unused header padding), or a valid edge input. The one class bank *accepted wrongly* is a deliberately crafted "
-             "file (prototype values scaled by 1.01, the content hash removed from its header): it is internally "
-             "consistent, so nothing but a signature could tell it from a legitimate bank, and banks are not signed "
-             "(docs/security.md).", "",
+             "in unused header padding), or a valid edge input. A bank without its content hash is refused (only "
+             "`load_classes(verify=False)` loads one); a bank crafted with both hashes recomputed is internally "
+             "consistent and only a signature could tell it from a legitimate one: banks are not signed "
+             "(docs/security.md). *ONNX folders*: each tampered folder opened by the torch-free runtime and by the "
+             "PyTorch-backed engine.", "",
              "| probes | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
     for kind, r in tally.rows.items():
         lines.append(f"| {kind} | " + " | ".join(str(r[c]) for c in cols) + " |")

@@ -134,6 +134,11 @@ def test_a_negative_that_is_the_class_own_shot_is_refused_and_changes_nothing(de
     assert after.names == before.names and np.array_equal(after.scores, before.scores)
     with pytest.raises(KeyError, match="no class named 'ring'"):
         det.add_negatives("ring", [images[0]], [boxes[0]])
+    # a bad region is named as a negative's region, not as a class called "negatives of ..."
+    with pytest.raises(ValueError, match=f"^negatives of '{name}' region 0: box .* lies outside"):
+        det.add_negatives(name, [images[0]], [[-50, 0, 10, 10]])
+    with pytest.raises(ValueError, match="^shared negatives: 1 images but 2 boxes"):
+        det.add_negatives(None, [images[0]], [[0, 0, 10, 10], [0, 0, 5, 5]])
 
 
 def test_shared_negatives_guard_every_class_and_a_full_set_keeps_the_newest(demo, tmp_path):

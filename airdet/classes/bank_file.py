@@ -164,6 +164,16 @@ def read_header(path: str | Path) -> dict[str, Any]:
                           and abs(c) <= MAX_CALIBRATION_SHIFT) for c in calibration):  # NaN fails the comparison
         raise ClassBankError(f"{path}: need one finite calibration within {MAX_CALIBRATION_SHIFT:g} logits (or "
                              f"null) per class, got {str(calibration)[:200]}")
+    rule = meta.get("negative_offsets")
+    if rule not in (None, OFFSETS_RULE):  # absent: a bank from before the tag (its offsets capped on load)
+        raise ClassBankError(f"{path}: negative offsets set by an unknown rule {str(rule)[:80]!r}; this version "
+                             f"writes {OFFSETS_RULE!r}")
+    model_name = meta.get("model_name", "")
+    if model_name:  # printed in messages: the class-name rule keeps escapes and megabytes off the terminal
+        try:
+            check_class_name(model_name)
+        except ValueError as e:
+            raise ClassBankError(f"{path}: its model name is not a printable name ({e})") from None
     return {"format": meta["format"], "model_fingerprint": meta.get("model_fingerprint", ""),
             "model_name": meta.get("model_name", ""), "names": names, "shots": shots,
             "negatives": negatives, "shared_negatives": shared, "calibration": calibration,

@@ -235,7 +235,8 @@ class ClassRegistry:
         if name is not None:
             self._bank.entry(name)
         what = f"negatives of {name!r}" if name is not None else "shared negatives"
-        crops, crop_boxes = support_shots(what, images, boxes, self.support_size, self.support_context)
+        crops, crop_boxes = support_shots(str(name), images, boxes, self.support_size, self.support_context,
+                                          what=what, item="region")
         protos, kernels = [], []
         for i in range(len(crops)):
             p, k = self._encode(crops[i: i + 1], crop_boxes[i: i + 1])

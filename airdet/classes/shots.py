@@ -14,27 +14,29 @@ from .entries import as_array
 
 
 def support_shots(name: str, images: Sequence[ImageLike] | ImageLike, boxes: Sequence[Sequence[float]], size: int,
-                  context: int) -> tuple[np.ndarray, np.ndarray]:
+                  context: int, what: str | None = None, item: str = "support") -> tuple[np.ndarray, np.ndarray]:
     """Validated shots of class ``name`` -> their support crops [K, S, S, 3] uint8 and boxes in crop pixels [K, 4]
-    float32. A single image with a single box is accepted too.
+    float32. A single image with a single box is accepted too. Messages name the class (``what`` instead, e.g.
+    "negatives of 'helmet'") and each ``item`` by its index.
 
     Raises:
         ValueError: an empty or mismatched support list, a box outside its image or of zero area, an undecodable
             image, naming the class and the shot.
     """
+    label = what or f"class {name!r}"
     images, boxes = one_or_many(images, boxes)
-    for what, value in (("images", images), ("boxes", boxes)):
+    for field, value in (("images", images), ("boxes", boxes)):
         if value is None or isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
-            raise ValueError(f"class {name!r}: {what} must be a list (one per support), got {type(value).__name__}")
+            raise ValueError(f"{label}: {field} must be a list (one per support), got {type(value).__name__}")
     images, boxes = list(images), list(boxes)
     if not images:
-        raise ValueError(f"class {name!r}: the support list is empty; give at least one image and box")
+        raise ValueError(f"{label}: the support list is empty; give at least one image and box")
     if len(images) != len(boxes):
-        raise ValueError(f"class {name!r}: {len(images)} images but {len(boxes)} boxes (one box per image)")
+        raise ValueError(f"{label}: {len(images)} images but {len(boxes)} boxes (one box per image)")
     crops, crop_boxes = [], []
     for i, (img, box) in enumerate(zip(images, boxes)):
-        arr = load_image(img, what=f"class {name!r} support {i}")
-        crop, b = crop_support(arr, check_box(box, arr.shape[0], arr.shape[1], f"class {name!r} support {i}"),
+        arr = load_image(img, what=f"{label} {item} {i}")
+        crop, b = crop_support(arr, check_box(box, arr.shape[0], arr.shape[1], f"{label} {item} {i}"),
                                size, context)
         crops.append(crop)
         crop_boxes.append(b)

@@ -275,6 +275,8 @@ def test_a_crafted_bank_header_is_refused_before_anything_is_allocated(ckpts, tm
         (crafted(calibration=json.dumps([10**400 if i == 0 else None for i in range(n)])), "calibration within"),
         (crafted(calibration=json.dumps([1e300] + [None] * (n - 1))), "calibration within"),
         (crafted(names=json.dumps(["bad\x1b[2Jname"] + json.loads(header["names"])[1:])), "control"),
+        (crafted(model_name="\x1b[2J" * 1000), "model name is not a printable name"),  # printed in messages
+        (crafted(negative_offsets="another rule"), "unknown rule 'another rule'"),
     ]
     for path, message in cases:
         with pytest.raises(ClassBankError, match=message):
