@@ -17,7 +17,7 @@ from .defaults import SCORE_THRESHOLD
 from .model.airdet import AirDet
 from .model.transform import to_unit_float
 from .runtime.engine import ENGINES, Engine, open_engine
-from .structures import ClassPrototypes, Detections, check_score_threshold
+from .structures import ClassPrototypes, Detections, NegativeInputs, check_score_threshold
 
 
 def _check_image_tensors(images: Tensor | Sequence[Tensor]) -> list[Tensor]:
@@ -189,11 +189,17 @@ class Detector(ClassRegistry):
 
     @torch.no_grad()
     def _run_at(self, images: list[np.ndarray] | list[Tensor], prototypes: ClassPrototypes, score_threshold: float,
-                size: tuple[int, int] | None = None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+                size: tuple[int, int] | None = None, negatives: NegativeInputs | None = None
+                ) -> list[tuple[np.ndarray, ...]]:
         tensors = [to_unit_float(torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1), self.device)
                    if isinstance(im, np.ndarray) else im for im in images]
-        out = self._engine.detect(tensors, prototypes.to(self.device), score_threshold=score_threshold, size=size)
-        return [(d["boxes"].cpu().numpy(), d["scores"].cpu().numpy(), d["labels"].cpu().numpy()) for d in out]
+        if negatives is not None:
+            negatives = NegativeInputs(*(torch.as_tensor(np.asarray(x) if not torch.is_tensor(x) else x).to(self.device)
+                                         for x in (negatives.roi, negatives.guards, negatives.slack)))
+        out = self._engine.detect(tensors, prototypes.to(self.device), score_threshold=score_threshold, size=size,
+                                  negatives=negatives)
+        keys = ("boxes", "scores", "labels") + (("negative_logits", "class_logits") if negatives is not None else ())
+        return [tuple(d[k].cpu().numpy() for k in keys) for d in out]
 
 
 def open_detector(checkpoint: str | Path | None = None, preset: str | None = None, device: str = "cpu",

@@ -18,20 +18,21 @@ DETECTIONS_PER_IMAGE = 100
 MAX_SHOTS = 10
 
 # Negatives (ClassRegistry.add_negatives): the most a class (or the shared set) keeps, the newest kept; a detection
-# goes when a negative that guards its class detects a box overlapping it at least NEGATIVE_IOU, scoring at least as
-# high in logits, give or take the negative's own shortfall on the region it was marked on and NEGATIVE_LOGIT_MARGIN
-# (the slack for an engine's rounding: near 1 a score's logit moves 0.5 for 0.001; benchmarks/negative_rules.py).
+# goes when a negative that guards its class scores the detection's own box at least as high in logits as the class,
+# give or take the negative's own shortfall on the region it was marked on and NEGATIVE_LOGIT_MARGIN (the slack for
+# an engine's rounding: near 1 a score's logit moves 0.5 for 0.001). NEGATIVE_IOU: how a marked box finds the
+# class's detection it was marked on (benchmarks/wrong_removes.py).
 MAX_NEGATIVES = 10
 NEGATIVE_IOU = 0.5
 NEGATIVE_LOGIT_MARGIN = 0.05
-# A class's negative makes up its own shortfall on the region it was marked on (ClassRegistry.negative_offset):
-# where the negative scores that region at least NEGATIVE_SATURATED, both sit where the relation head's logits
-# stop meaning much (0.9927 against 0.9966 is 0.77 logits), and up to NEGATIVE_MAX_SATURATED_OFFSET is made up;
-# below it the negative is a poor match of its own region, and only NEGATIVE_MAX_OFFSET (a larger offset there
-# lets it drop true detections anywhere: benchmarks/negative_rules.py).
-NEGATIVE_MAX_OFFSET = 0.25
-NEGATIVE_SATURATED = 0.99
-NEGATIVE_MAX_SATURATED_OFFSET = 1.0
+# A class's negative makes up its own shortfall on the region it was marked on (negatives.negative_offset), in full
+# up to NEGATIVE_MAX_OFFSET logits: a detection then goes where the negative's lead over the class on its box is at
+# least its lead on the region marked wrong, so the marked box goes whatever the two score there (on the demo
+# scenes every one of 143 false boxes, 42 under 32 px among them, against 135 with the earlier caps of 0.25 and 1
+# logit, for 2 more true detections lost: benchmarks/wrong_removes.py). Banks written before offsets were tagged
+# stored the raw shortfall, which detection then capped at NEGATIVE_UNTAGGED_OFFSET: they are capped on load.
+NEGATIVE_MAX_OFFSET = 4.0
+NEGATIVE_UNTAGGED_OFFSET = 0.25
 # A negative this like one of the class's own shots (cosine of their res4 support kernels) is refused: marking the
 # class's own example wrong would suppress the class (an operator's slip, not a look-alike).
 NEGATIVE_SAME_AS_SHOT = 0.995

@@ -21,7 +21,8 @@ import numpy as np
 from PIL import Image
 
 from .classes.bank_file import check_bank_path
-from .defaults import ACCURATE_SHORT_SIDE, CALIBRATION_FRAMES, CALIBRATION_SHOT_FRAMES_RATE, MAX_SHOTS, SCORE_THRESHOLD
+from .defaults import (ACCURATE_SHORT_SIDE, CALIBRATION_FRAMES, CALIBRATION_SHOT_FRAMES_RATE, MAX_SHOTS,
+                       NEGATIVE_IOU, SCORE_THRESHOLD)
 from .images import ImageLike
 from .structures import Detections
 
@@ -186,6 +187,23 @@ class LiveDetector:
         returns the negative count afterwards."""
         self._calibrating()
         return self._change(lambda: self.detector.add_negatives(name, images, boxes))
+
+    def still_detected(self, name: str | None, images: list, boxes: list,
+                       score_threshold: float = SCORE_THRESHOLD) -> int:
+        """How many of the regions just marked wrong (one box per image) a detection of ``name`` (None: of any
+        class) still covers at IoU >= ``NEGATIVE_IOU``: what the answer to "wrong" reports (0: every marked box
+        gone)."""
+        from .classes.measures import box_iou
+
+        left = 0
+        with self.lock:
+            for image, box in zip(images, boxes):
+                d = self.detector.detect(image, score_threshold=score_threshold)
+                mine = np.asarray([name is None or n == name for n in d.names], bool)
+                if mine.any():
+                    left += int((box_iou(d.boxes_xyxy[mine], np.asarray([box], np.float32))[:, 0]
+                                 >= NEGATIVE_IOU).any())
+        return left
 
     def remove_class(self, name: str) -> list[str]:
         """Unregister ``name`` (the other classes keep their calibrations); returns the classes left."""

@@ -60,6 +60,26 @@ class Detections:
 
 
 @dataclass
+class NegativeInputs:
+    """The negatives one detection scores (``AirDet.score_negatives``): regions marked as looking like a class but
+    not being it, each scored on the classes' own detections, never run as a class of its own.
+
+    Attributes:
+        roi: [M, C5, a, a] each negative's one-shot ROI prototype (``ClassPrototypes.roi`` of its encoding).
+        guards: [M] int64, the class index each negative guards (-1: every class).
+        slack: [M] float32 logits added to each negative's logit before it is compared with the class's (the rule's
+            margin and the negative's offset, ``airdet.classes.negatives``).
+    """
+
+    roi: Array
+    guards: Array
+    slack: Array
+
+    def __len__(self) -> int:
+        return self.roi.shape[0]
+
+
+@dataclass
 class ClassPrototypes:
     """Encoded supports of N classes, the only per-class state the model needs at inference.
 

@@ -1,5 +1,6 @@
-"""Negatives (``add_negatives``): the suppression rule on its own, a marked false positive gone from the shipped
-model's detections and the rest kept, a class's own shot refused, the newest kept, and banks of both formats."""
+"""Negatives (``add_negatives``): the rule on its own, a marked false positive gone from the shipped model's
+detections and the rest kept (a small one too, in the classes' own engine call), a class's own shot refused, the
+newest kept, and banks of every offsets rule."""
 import json
 
 import numpy as np
@@ -8,61 +9,37 @@ import pytest
 from airdet import Detector
 from airdet.classes.coco import coco_shots
 from airdet.classes import ClassBankError, Negatives, read_header
-from airdet.defaults import NEGATIVE_MAX_OFFSET, NEGATIVE_MAX_SATURATED_OFFSET
+from airdet.defaults import NEGATIVE_MAX_OFFSET, NEGATIVE_UNTAGGED_OFFSET
 from airdet.pretrained import DEMO_SET
-from airdet.classes.negatives import negative_offset, suppress_by_negatives
+from airdet.classes.entries import DetectionSet
+from airdet.classes.negatives import negative_inputs, negative_offset, negatives_win
+from airdet.structures import ClassPrototypes
 from airdet.classes.shots import support_shots
 
 QUERIES = sorted((DEMO_SET / "queries").glob("*.jpg"))
 
 
-def test_the_rule_drops_a_detection_only_for_an_overlapping_negative_of_its_class_scoring_nearly_as_high():
-    boxes = np.array([[0, 0, 10, 10], [20, 20, 30, 30], [40, 40, 50, 50], [60, 60, 70, 70], [80, 80, 90, 90],
-                      # the negatives' own detections (labels 2, 3, 4 = negatives 0, 1, 2)
-                      [0, 0, 10, 11], [20, 20, 30, 31], [40, 40, 50, 51], [60, 60, 66, 66], [80, 80, 90, 91]],
-                     np.float32)
-    scores = np.array([0.5, 0.5, 0.5, 0.5, 0.9, 0.6, 0.6, 0.6, 0.9, 0.6], np.float32)
-    labels = np.array([0, 1, 0, 0, 0, 2, 2, 4, 2, 2])
-    guards = np.array([0, 1, -1])  # negative 0 guards class 0, negative 1 class 1, negative 2 every class
-    keep = suppress_by_negatives(boxes, scores, labels, num_classes=2, guards=guards, margin=1.0)
-    # 0: beaten by negative 0 (its class); 1: negative 0 guards class 0 only, kept; 2: beaten by the shared one;
-    # 3: the negative's box overlaps it at IoU 0.36 < 0.5, kept; 4: the negative's logit is 1.8 below, kept
-    assert keep.tolist() == [False, True, False, True, True] + [False] * 5
-    no_negatives = suppress_by_negatives(boxes[:5], scores[:5], labels[:5], 2, np.zeros(0, np.int64))
-    assert no_negatives.all()
-    # a tie goes (scores saturate at 1.0): the region is as much like the look-alike as like the class
-    tie = suppress_by_negatives(boxes[[0, 5]], np.array([1.0, 1.0], np.float32), np.array([0, 2]), 2, guards)
-    assert tie.tolist() == [False, False]
-    # near 1 a negative of the very region scores a hair lower (0.9977 against 0.998): within the margin in logits,
-    # it goes; with no margin it would stay
-    near = np.array([0.998, 0.9977], np.float32)
-    assert suppress_by_negatives(boxes[[0, 5]], near, np.array([0, 2]), 2, guards, margin=0.5).tolist() == [False] * 2
-    assert suppress_by_negatives(boxes[[0, 5]], near, np.array([0, 2]), 2, guards, margin=0.0).tolist() == [True, False]
-    # a negative well below the class (0.5 against 0.9: 2.2 in logits) leaves it at any margin below that
-    far = np.array([0.9, 0.5], np.float32)
-    assert suppress_by_negatives(boxes[[0, 5]], far, np.array([0, 2]), 2, guards, margin=2.0).tolist() == [True, False]
-    # a negative's offset (its shortfall where it was marked) is made up: 2.3 logits short, it still drops the class
-    assert suppress_by_negatives(boxes[[0, 5]], far, np.array([0, 2]), 2, guards, margin=0.0, max_offset=3.0,
-                                 offsets=np.array([2.3, 0.0, 0.0])).tolist() == [False, False]
-    # up to the cap: offsets make up saturation, not a poor match
-    assert suppress_by_negatives(boxes[[0, 5]], far, np.array([0, 2]), 2, guards, margin=0.0, max_offset=0.25,
-                                 offsets=np.array([2.3, 0.0, 0.0])).tolist() == [True, False]
-    assert suppress_by_negatives(boxes[[0, 5]], far, np.array([0, 2]), 2, guards, margin=0.0,
-                                 offsets=np.array([0.0, 2.3, 2.3])).tolist() == [True, False]  # another's offset
-    # offsets read from elsewhere are held to the most registration ever sets
-    assert suppress_by_negatives(boxes[[0, 5]], far, np.array([0, 2]), 2, guards, margin=0.0,
-                                 offsets=np.array([2.3, 0.0, 0.0])).tolist() == [True, False]
+def test_the_rule_drops_a_detection_its_negative_scores_at_least_as_high_on_its_own_box():
+    protos = ClassPrototypes({"res4": np.zeros((2, 4), np.float32)}, np.zeros((2, 3, 2, 2), np.float32))
+    negs = ClassPrototypes({"res4": np.zeros((3, 4), np.float32)}, np.arange(36, dtype=np.float32).reshape(3, 3, 2, 2))
+    dset = DetectionSet(["a", "b"], protos, negs, np.array([0, 1, -1]), np.zeros(2), np.array([0.5, 9.0, 0.0]))
+    inputs = negative_inputs(dset, margin=0.05)
+    assert np.array_equal(inputs.roi, negs.roi) and inputs.guards.tolist() == [0, 1, -1]
+    # slack: the margin plus each offset, an offset read from elsewhere held to the most registration ever sets
+    assert inputs.slack.tolist() == pytest.approx([0.55, 0.05 + NEGATIVE_MAX_OFFSET, 0.05])
+    assert negative_inputs(DetectionSet(["a"], protos, None, np.zeros(0, np.int64), np.zeros(1))) is None
+    # a tie goes: near 1 both saturate, and a look-alike that ties the class there is one
+    assert negatives_win(np.array([2.0, 1.0, -np.inf]), np.array([2.0, 1.5, -3.0])).tolist() == [True, False, False]
 
 
-def test_a_negative_makes_up_its_shortfall_in_full_only_where_it_saturates_on_its_own_region():
+def test_a_negative_makes_up_its_shortfall_on_its_own_box_in_full_up_to_the_cap():
     # both near 1: 0.9927 against 0.9966 is 0.77 logits, made up in full
     assert negative_offset(0.9966, 0.9927) == pytest.approx(0.768, abs=1e-3)
-    # a poor match of its own region (0.5 against 0.9: 2.2 logits): only the small cap
-    assert negative_offset(0.9, 0.5) == NEGATIVE_MAX_OFFSET
-    # saturated, but far short of the class: the larger cap, not the whole gap
-    assert negative_offset(0.999999, 0.995) == NEGATIVE_MAX_SATURATED_OFFSET
+    # a one-shot negative well below the 3-shot class on its own box (0.42 against 0.65): in full as well
+    assert negative_offset(0.65, 0.42) == pytest.approx(np.log(0.65 / 0.35) - np.log(0.42 / 0.58))
     assert negative_offset(0.9, 0.95) == 0.0  # it beats the class there already
-    assert negative_offset(0.9, 0.88) == pytest.approx(np.log(9) - np.log(0.88 / 0.12))  # under the cap: in full
+    # a last guard: never more than NEGATIVE_MAX_OFFSET logits
+    assert negative_offset(0.9999, 0.001) == NEGATIVE_MAX_OFFSET == 4.0
 
 
 @pytest.fixture(scope="module")
@@ -98,11 +75,10 @@ def test_a_detection_marked_wrong_is_gone_and_the_rest_stay(demo, tmp_path):
                for b, n in zip(before.boxes_xyxy[1:], before.names[1:]))
     assert kept >= len(before) - 3  # the other detections stay (the marked class may lose a look-alike too)
     assert det.negative_counts()[before.names[wrong]] == 1
-    # a one-shot negative may score its own region a hair below the 3-shot class (both saturated near 1): its
-    # offset, that shortfall in logits as detection runs them (0 where it scores the region at least as high),
-    # makes it up, so the marked box goes however the two round
+    # a one-shot negative may score its own region below the 3-shot class: its offset, that shortfall in logits on
+    # the class's own box (0 where it scores the region at least as high), makes it up, so the marked box goes
     mark = next(e for e in det.class_entries() if e.name == before.names[wrong]).negatives
-    assert mark.gaps().shape == (1,) and 0 <= mark.gaps()[0] <= NEGATIVE_MAX_SATURATED_OFFSET
+    assert mark.gaps().shape == (1,) and 0 <= mark.gaps()[0] <= NEGATIVE_MAX_OFFSET
     # the bank keeps it: format 2, loaded back into another detector, the same detections
     det.save_classes(tmp_path / "b.classes")
     assert read_header(tmp_path / "b.classes")["negatives"] == [
@@ -113,6 +89,23 @@ def test_a_detection_marked_wrong_is_gone_and_the_rest_stay(demo, tmp_path):
     assert same.names == after.names and np.allclose(same.scores, after.scores, atol=1e-4)
     loaded = next(e for e in again.class_entries() if e.name == before.names[wrong]).negatives
     assert np.allclose(loaded.gaps(), mark.gaps(), atol=1e-6)
+
+
+def test_a_small_marked_box_goes_and_the_negatives_ride_in_the_classes_engine_call(demo, monkeypatch):
+    det = fresh(demo[0])
+    # the smallest detection of the demo scenes (a negative run as a class of its own had no proposal there)
+    found = [(float(np.sqrt(np.prod(b[2:] - b[:2]))), q, b, n) for q in QUERIES[:12]
+             for d in [det.detect(q, 0.3)] for b, n in zip(d.boxes_xyxy, d.names)]
+    side, q, box, name = min(found, key=lambda f: f[0])
+    assert side < 32
+    det.add_negatives(name, [q], [box.tolist()])
+    calls = []
+    run_at = det._run_at
+    monkeypatch.setattr(det, "_run_at", lambda *a, **k: calls.append(a[4] if len(a) > 4 else k.get("negatives"))
+                        or run_at(*a, **k))
+    after = det.detect(q, 0.3)
+    assert not any(n == name and _iou(b, box) >= 0.5 for b, n in zip(after.boxes_xyxy, after.names))
+    assert len(calls) == 1 and calls[0] is not None  # one engine call per scale, the negatives scored in it
 
 
 def _iou(a, b) -> float:
@@ -196,11 +189,11 @@ def test_a_bank_from_before_the_saturation_rule_detects_as_it_did(demo, tmp_path
     raw = (tmp_path / "new.classes").read_bytes()
     n = int.from_bytes(raw[:8], "little")
     header = json.loads(raw[8: 8 + n])
-    assert header["__metadata__"].pop("negative_offsets") == "saturation"
+    assert header["__metadata__"].pop("negative_offsets") == "same-box"
     header["__metadata__"].pop("header_sha256")  # a bank written then had neither field
     blob = json.dumps(header).encode()
     (tmp_path / "old.classes").write_bytes(len(blob).to_bytes(8, "little") + blob + raw[8 + n:])
-    for path, want in [("new.classes", 0.6), ("old.classes", NEGATIVE_MAX_OFFSET)]:
+    for path, want in [("new.classes", 0.6), ("old.classes", NEGATIVE_UNTAGGED_OFFSET)]:
         other = Detector(det.model, det.config)
         other.load_classes(tmp_path / path)
         loaded = next(e for e in other.class_entries() if e.name == name).negatives

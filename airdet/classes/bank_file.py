@@ -19,7 +19,7 @@ from safetensors import SafetensorError, safe_open
 from safetensors.numpy import load as load_safetensors
 from safetensors.numpy import save as save_safetensors
 
-from ..defaults import NEGATIVE_MAX_OFFSET
+from ..defaults import NEGATIVE_UNTAGGED_OFFSET
 from ..images import atomic_write_bytes
 from ..structures import ClassPrototypes, check_class_name
 from .entries import BankEntry, Negatives, SupportCrops, as_array
@@ -27,10 +27,12 @@ from .entries import BankEntry, Negatives, SupportCrops, as_array
 
 FORMAT = "airdet-classes/2"  # 2: negatives; files of format 1 (no negatives) load as they are
 READABLE_FORMATS = ("airdet-classes/1", FORMAT)
-# How a bank's negative offsets were set: as ClassRegistry.negative_offset rules (the made-up part stored). Banks
-# without the tag stored the raw shortfall, which detection capped at NEGATIVE_MAX_OFFSET: they are capped on load,
-# so they detect as they did.
-OFFSETS_RULE = "saturation"
+# How a bank's negative offsets were set: as ClassRegistry.negative_offset rules (the made-up part stored),
+# measured on the class's detection box itself ("same-box", since negatives are scored on the detections). Banks
+# of "saturation" measured them on the negative's own boxes, with the same rules: loaded as they are. Banks without
+# the tag stored the raw shortfall, which detection capped at NEGATIVE_UNTAGGED_OFFSET: they are capped on load.
+OFFSETS_RULE = "same-box"
+OFFSETS_RULES = (OFFSETS_RULE, "saturation")
 SHARED = "shared"  # the tensor-name key of the negatives that guard every class
 # What a bank's header may declare, checked before anything is read or allocated from it: a crafted header must not
 # hang or kill the process that loads it (the console loads a bank at start, the ROS node too).
@@ -165,7 +167,7 @@ def read_header(path: str | Path) -> dict[str, Any]:
         raise ClassBankError(f"{path}: need one finite calibration within {MAX_CALIBRATION_SHIFT:g} logits (or "
                              f"null) per class, got {str(calibration)[:200]}")
     rule = meta.get("negative_offsets")
-    if rule not in (None, OFFSETS_RULE):  # absent: a bank from before the tag (its offsets capped on load)
+    if rule is not None and rule not in OFFSETS_RULES:  # absent: a bank from before the tag (capped on load)
         raise ClassBankError(f"{path}: negative offsets set by an unknown rule {str(rule)[:80]!r}; this version "
                              f"writes {OFFSETS_RULE!r}")
     model_name = meta.get("model_name", "")
@@ -275,8 +277,8 @@ def read_bank(path: str | Path, fingerprint: str, device: Any = None, model_name
         protos = ClassPrototypes({k.split(".", 1)[1]: v for k, v in rows.items() if k != "roi"}, rows["roi"])
         if offsets is not None:
             offsets = offsets.astype(np.float64)
-            if meta["negative_offsets"] != OFFSETS_RULE:  # the raw shortfall: what detection made of it then
-                offsets = np.minimum(offsets, NEGATIVE_MAX_OFFSET)
+            if meta["negative_offsets"] not in OFFSETS_RULES:  # the raw shortfall: what detection made of it then
+                offsets = np.minimum(offsets, NEGATIVE_UNTAGGED_OFFSET)
         negatives[key] = Negatives(protos.torch(device) if device is not None else protos,
                                    SupportCrops(crops, boxes), offsets)
         allowed |= {*names_of.values(), f"negative_boxes.{key}", f"negative_offsets.{key}",

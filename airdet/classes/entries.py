@@ -33,8 +33,8 @@ class Negatives:
         prototypes: M one-shot encodings (ClassPrototypes with M rows).
         crops: the M crops and boxes they were encoded from.
         offsets: [M] float64 >= 0, how far (in logits) each negative fell short of its class on the region it was
-            marked on, as much as is made up (``negative_offset``; ``suppress_by_negatives`` adds it, so a negative
-            beats its class there); None: zeros.
+            marked on, as much as is made up (``negative_offset``; ``negative_inputs`` adds it to the negative's
+            logit, so the negative beats its class there); None: zeros.
     """
 
     prototypes: ClassPrototypes
@@ -77,13 +77,13 @@ class BankEntry:
 
 @dataclass
 class DetectionSet:
-    """What a detection run feeds the engine: the classes' prototypes, and every negative as a pseudo-class run
-    apart (so that the negatives never take the classes' proposals or their places among an image's detections).
+    """What a detection run feeds the engine: the classes' prototypes, and every negative, scored on the detections
+    of the classes it guards (``airdet.classes.negatives``: it takes none of their proposals or places).
 
     Attributes:
         names: the N class names (labels 0..N-1).
         prototypes: the N classes.
-        negatives: the M negatives (None: none), labelled N..N+M-1 once their run is merged.
+        negatives: the M negatives (None: none); the engine reads their ROI prototypes.
         guards: [M] int64, the class each negative guards (-1: every class).
         calibration: [N] float64, each class's logit shift (0 where not calibrated).
         offsets: [M] float64, each negative's offset (``Negatives.offsets``).

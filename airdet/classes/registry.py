@@ -19,11 +19,11 @@ import numpy as np
 from ..defaults import CALIBRATION_BACKGROUND_RATE, MAX_NEGATIVES, MAX_SHOTS, PROFILES, SCORE_THRESHOLD
 from ..images import ImageLike, load_image
 from ..query_scales import QueryScales, merge_scales, runtime_scales
-from ..structures import ClassPrototypes, Detections, check_score_threshold
+from ..structures import ClassPrototypes, Detections, NegativeInputs, check_score_threshold
 from . import calibration as calib
 from .bank_file import read_bank, save_bank
 from .entries import BankEntry, DetectionSet, Negatives, StoreState, SupportCrops, as_array
-from .negatives import refuse_own_shots, shortfalls, suppress_by_negatives
+from .negatives import negative_inputs, negatives_win, refuse_own_shots, shortfalls
 from .shots import one_or_many, shots_to_keep, support_shots
 from .store import ClassStore
 
@@ -62,10 +62,11 @@ class ClassRegistry:
         return image
 
     def _run_at(self, images: list, prototypes: ClassPrototypes, score_threshold: float,
-                size: tuple[int, int] | None) -> RawRun:
+                size: tuple[int, int] | None, negatives: NegativeInputs | None = None) -> list[tuple]:
         """The engine on ``_prepare``d images (or [H, W, 3] uint8 ones) and the given prototypes, the query resized
         to ``size`` (short side, long-side cap; None: the model's own): per image (boxes [D, 4] in its pixels,
-        scores [D], labels [D] indexing the prototypes), by score; no negatives, no calibration."""
+        scores [D], labels [D] indexing the prototypes), by score, and with ``negatives`` (negative_logits [D],
+        class_logits [D]) after them (``AirDet.score_negatives``); nothing dropped, no calibration."""
         raise NotImplementedError
 
     # -- raw runs: the seam benchmarks measure at --------------------------------------------------------------
@@ -75,14 +76,27 @@ class ClassRegistry:
         negatives, no calibration, no other scale."""
         return self._run_at(images, prototypes, score_threshold, size)
 
-    def run(self, images: list, prototypes: ClassPrototypes, score_threshold: float) -> RawRun:
+    def _scale_run(self, images: list, prototypes: ClassPrototypes, score_threshold: float,
+                   size: tuple[int, int] | None, negatives: NegativeInputs | None) -> RawRun:
+        out = self._run_at(images, prototypes, score_threshold, size, negatives)
+        if negatives is None:
+            return out
+        kept = []
+        for b, s, lb, neg, own in out:
+            keep = ~negatives_win(neg, own)
+            kept.append((b[keep], s[keep], lb[keep]))
+        return kept
+
+    def run(self, images: list, prototypes: ClassPrototypes, score_threshold: float,
+            negatives: NegativeInputs | None = None) -> RawRun:
         """The engine at the model's scale and, with ``query_scales``' extra sizes, at each of them, merged per
-        class (``airdet.query_scales.merge_scales``); raw: no negatives, no calibration."""
-        base = self._run_at(images, prototypes, score_threshold, None)
+        class (``airdet.query_scales.merge_scales``); with ``negatives`` the detections they win dropped at each
+        scale (``airdet.classes.negatives``); no calibration."""
+        base = self._scale_run(images, prototypes, score_threshold, None, negatives)
         qs = self.query_scales
         if qs is None or not qs.extra:
             return base
-        extra = [self._run_at(images, prototypes, score_threshold, size) for size in qs.sizes()]
+        extra = [self._scale_run(images, prototypes, score_threshold, size, negatives) for size in qs.sizes()]
         out = []
         for i, im in enumerate(images):
             h, w = (im.shape[:2] if isinstance(im, np.ndarray) else tuple(im.shape[-2:]))
@@ -218,10 +232,11 @@ class ClassRegistry:
                       boxes: Sequence[Sequence[float]], max_negatives: int = MAX_NEGATIVES) -> int:
         """Mark regions that look like class ``name`` but are not ("this is not a helmet"); ``name`` None marks
         background that guards every class, those registered later included. Each region is encoded alone, as a
-        one-shot prototype, run as a pseudo-class beside the classes; a detection goes where a negative that guards
-        its class scores an overlapping box about as high (the rule, the offsets and why:
+        one-shot prototype, and scored on the detections of the classes it guards, on their own boxes; a detection
+        goes where a negative scores its box about as high as its class does (the rule, the offsets and why:
         ``airdet.classes.negatives``). A region that is one of the class's own shots is refused. A class keeps at
-        most ``max_negatives``, the newest. A negative costs what a class costs at detection.
+        most ``max_negatives``, the newest. A negative costs one relation-head row per detection it guards, not a
+        pass of its own.
 
         Returns:
             The class's (or the shared set's) negative count afterwards.
@@ -254,7 +269,7 @@ class ClassRegistry:
                 kept = min(len(new), len(merged))  # the newest: the last of the class's negatives
                 offsets = merged.gaps().copy()
                 offsets[len(merged) - kept:] = shortfalls(
-                    self.run, self.detection_set(), name, list(images)[len(new) - kept:],
+                    self._run_at, self.detection_set(), name, list(images)[len(new) - kept:],
                     np.asarray(boxes, np.float32)[len(new) - kept:], what)
                 self._bank.set_negatives(name, Negatives(merged.prototypes, merged.crops, offsets))
             for e in guarded:
@@ -383,27 +398,15 @@ class ClassRegistry:
         return [self._detections(dset, b, s, lb, score_threshold) for b, s, lb in self._run_set(images, dset, t)]
 
     def _run_set(self, images: list, dset: DetectionSet, t: float) -> RawRun:
-        """The classes on ``images`` at the raw engine threshold ``t`` and, in a run of their own, the negatives
-        (labels N.. after the classes'): apart, the negatives take none of the classes' shared proposals nor their
-        places among an image's ``detections_per_image``, so without a negative in play the classes' detections are
-        what they would be with no negatives at all."""
-        out = self.run(images, dset.prototypes, t)
-        if dset.negatives is None:
-            return out
-        neg = self.run(images, dset.negatives, t)
-        n = len(dset.names)
-        return [(np.concatenate([b, nb]), np.concatenate([s, ns]), np.concatenate([lb, nl + n]))
-                for (b, s, lb), (nb, ns, nl) in zip(out, neg)]
+        """The classes on ``images`` at the raw engine threshold ``t``, each detection a negative wins dropped: the
+        negatives are scored on the classes' own detections, so they take none of the classes' proposals nor their
+        places among an image's ``detections_per_image``."""
+        return self.run(images, dset.prototypes, t, negative_inputs(dset))
 
     def _as_detected(self, images: list, _prototypes: Any, t: float) -> RawRun:
         """The registered classes on ``images`` as detection runs them, the negatives applied, raw scores down to
         ``t``: what calibration measures (a ``run`` callable of ``airdet.classes.calibration``)."""
-        dset = self.detection_set()
-        out = []
-        for b, s, lb in self._run_set(images, dset, t):
-            keep = suppress_by_negatives(b, s, lb, len(dset.names), dset.guards, offsets=dset.offsets)
-            out.append((b[keep], s[keep], lb[keep]))
-        return out
+        return self._run_set(images, self.detection_set(), t)
 
     def shots_below(self, names: list[str] | None = None, score_threshold: float = SCORE_THRESHOLD
                     ) -> dict[str, tuple[int, int]]:
@@ -414,10 +417,9 @@ class ClassRegistry:
 
     def _detections(self, dset: DetectionSet, boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray,
                     score_threshold: float) -> Detections:
-        """An engine's output over ``dset`` -> the user's Detections: the negatives applied and taken out, and with
+        """An engine's output over ``dset`` (the negatives applied) -> the user's Detections: with
         ``calibrated_scores`` the scores calibrated, thresholded and sorted again."""
-        keep = suppress_by_negatives(boxes, scores, labels, len(dset.names), dset.guards, offsets=dset.offsets)
-        boxes, scores, labels = boxes[keep], scores[keep].astype(np.float32), labels[keep].astype(np.int64)
+        scores, labels = scores.astype(np.float32), labels.astype(np.int64)
         if not self.calibrated_scores:
             return Detections(boxes.astype(np.float32), scores, labels, list(dset.names))
         order, cal = calib.calibrated(scores, labels, dset.calibration, score_threshold)

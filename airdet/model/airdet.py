@@ -15,6 +15,8 @@ the compiled backbone and the ONNX graphs in ``airdet.runtime``)::
     pool_query       sources x ROIs -> ROI features (+ the classifier's query terms), each ROI from its level
     roi_heads.score  ROI features x prototypes -> logits [R, 2], deltas [R, 4]
     roi_heads.postprocess  -> boxes, scores, branch, image (threshold, per-class NMS, per-image cap)
+    score_negatives  detections x their classes' negatives -> each one's best negative logit and its class's, on its
+                     own box (no proposals of their own: a negative costs a few relation-head rows)
 
 ``proposals="shared"`` puts one more stage between the RPN and pooling (``shared_proposals``): a frame-wide pool of
 boxes pooled once, each scored against the classes a cheap filter picks. ``proposals="agnostic"`` builds that pool
@@ -30,7 +32,7 @@ from torch import Tensor, nn
 from torch.profiler import record_function
 
 from ..config import SharedProposalsConfig
-from ..structures import ClassPrototypes
+from ..structures import ClassPrototypes, NegativeInputs
 from .agnostic_proposals import AgnosticProposer
 from .backbones.base import STRIDES, Backbone
 from .glr import MeanAggregator, ShotsAggregator
@@ -327,20 +329,67 @@ class AirDet(nn.Module):
         return [pooled[q] for q in images]
 
     def infer(self, feats: dict[str, Tensor], image_sizes: Tensor, box_scales: Tensor, prototypes: ClassPrototypes,
-              query_index: Tensor, labels: Tensor, score_threshold: float | None = None) -> list[dict[str, Tensor]]:
+              query_index: Tensor, labels: Tensor, score_threshold: float | None = None,
+              negatives: NegativeInputs | None = None) -> list[dict[str, Tensor]]:
         """Inference from backbone features (``query_features``), ``branch_chunk`` branches through fusion and RPN and
         ``roi_chunk`` ROIs through pooling and head at a time (the detections do not depend on the chunks).
 
-        Args as ``forward_features``; returns per image "boxes" [D, 4] (input pixels), "scores" [D], "labels" [D].
+        Args as ``forward_features``, and ``negatives`` (labels index ``prototypes``' classes as ``labels`` does).
+        Returns per image "boxes" [D, 4] (input pixels), "scores" [D], "labels" [D]; with negatives also
+        "negative_logits" and "class_logits" [D] (``score_negatives``).
         """
         with record_function("airdet.pooling"):
             sources = self.query_sources(feats["res4"])
         threshold = self.roi_heads.score_threshold if score_threshold is None else score_threshold
         flat = self.infer_flat(feats, sources, image_sizes, prototypes, query_index, threshold, chunked=True)
         detections = split_by_image(*flat, labels, len(image_sizes))
+        if negatives is not None:
+            boxes, _, branch, image = flat
+            with record_function("airdet.negatives"):
+                neg, own = self.score_negatives(sources, boxes, image, labels[branch],
+                                                self.class_rois(prototypes, labels), negatives)
+            for b, det in enumerate(detections):
+                k = (image == b).nonzero().squeeze(1)
+                det["negative_logits"], det["class_logits"] = neg[k], own[k]
         for det, scale in zip(detections, box_scales):
             det["boxes"] = det["boxes"] / scale
         return detections
+
+    @staticmethod
+    def class_rois(prototypes: ClassPrototypes, labels: Tensor) -> Tensor:
+        """The ROI prototype of each class label [L] from the branches' prototypes (one per branch, branch i of
+        label ``labels[i]``): [max label + 1, C5, a, a], the class's row at its label."""
+        out = prototypes.roi.new_zeros((int(labels.max()) + 1 if len(labels) else 0, *prototypes.roi.shape[1:]))
+        out[labels] = prototypes.roi
+        return out
+
+    def score_negatives(self, sources: tuple[Tensor, ...], boxes: Tensor, image: Tensor, labels: Tensor,
+                        class_rois: Tensor, negatives: NegativeInputs) -> tuple[Tensor, Tensor]:
+        """The negatives on the detections themselves: each detection's box [D, 4] (resized pixels, of image [D])
+        pooled once and scored by the relation head against its class's ROI prototype (``class_rois`` [N, C5, a, a]
+        at ``labels`` [D]) and against every negative that guards that class (``negatives.guards`` == its label or
+        -1). No proposal, quota or detection place goes to a negative: it costs one head row per detection it guards,
+        and it meets the class on the very box the class was found on, small boxes included.
+
+        Returns:
+            negative_logits [D]: the best guarding negative's logit plus its ``slack`` (-inf where none guards);
+            class_logits [D]: the class's own logit on the same box. A detection is the negatives' where the first
+            is at least the second. Tensor operations only: the ONNX negatives graph traces this method.
+        """
+        d, m, n = boxes.shape[0], negatives.roi.shape[0], class_rois.shape[0]
+        applies = (negatives.guards[None, :] == labels[:, None]) | (negatives.guards[None, :] == -1)  # [D, M]
+        pair = applies.nonzero()
+        pd, pm = pair[:, 0], pair[:, 1]
+        rows = torch.cat([torch.arange(d, device=boxes.device), pd])  # the class's row of each box, then the pairs
+        rois = torch.cat([image[rows, None].to(boxes.dtype), boxes[rows]], dim=1)
+        protos = torch.cat([class_rois, negatives.roi])
+        branch = torch.cat([labels, pm + n])
+        feats, terms = self.pool_query(sources, rois)
+        logits = self.roi_heads.classifier(feats, protos, branch, terms)
+        fg = logits[:, 1] - logits[:, 0]  # the foreground logit: softmax over (background, class) is its sigmoid
+        best = torch.full((d, m + 1), float("-inf"), dtype=fg.dtype, device=fg.device)  # the extra column: M = 0
+        best = best.index_put((pd, pm), fg[d:] + negatives.slack[pm].to(fg.dtype))
+        return best.max(dim=1).values, fg[:d]
 
     def infer_flat(self, maps: dict[str, Tensor], sources: tuple[Tensor, ...], image_sizes: Tensor,
                    prototypes: ClassPrototypes, query_index: Tensor, score_threshold: float | Tensor,
@@ -506,12 +555,14 @@ class AirDet(nn.Module):
     def detect(self, images: list[Tensor], prototypes: ClassPrototypes, batched: bool = True,
                score_threshold: float | None = None,
                backbone: Callable[[Tensor], dict[str, Tensor]] | None = None,
-               size: tuple[int, int] | None = None) -> list[dict]:
+               size: tuple[int, int] | None = None, negatives: NegativeInputs | None = None) -> list[dict]:
         """Detect all N classes of ``prototypes`` in every image (labels are indices into prototypes).
 
         Detections score at least ``score_threshold`` (default: the head's configured ``score_threshold``).
         ``backbone`` replaces this model's backbone for the query images (an engine's compiled run of it);
-        ``size`` (short side, long-side cap) replaces the configured test scale.
+        ``size`` (short side, long-side cap) replaces the configured test scale. ``negatives`` (guards indexing
+        the N classes) adds "negative_logits" and "class_logits" [D] to each image's detections
+        (``score_negatives``).
 
         ``batched=False`` runs one class at a time and merges, the reference path that tests compare against.
         """
@@ -522,7 +573,9 @@ class AirDet(nn.Module):
             query_index = torch.arange(b, device=dev).repeat_interleave(n)
             labels = torch.arange(n, device=dev).repeat(b)
             return self.infer(feats, image_sizes, box_scales, prototypes.index(labels), query_index, labels,
-                              score_threshold)
+                              score_threshold, negatives)
+        if negatives is not None:
+            raise ValueError("negatives are scored on the batched path only")
         per_class = [self.infer(feats, image_sizes, box_scales, prototypes.index([c]), torch.arange(b, device=dev),
                                 torch.full((b,), c, device=dev), score_threshold) for c in range(n)]
         merged = []

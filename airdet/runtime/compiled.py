@@ -12,7 +12,7 @@ import torch
 from torch import Tensor
 
 from ..model.airdet import AirDet
-from ..structures import ClassPrototypes
+from ..structures import ClassPrototypes, NegativeInputs
 
 
 class CompiledTorchEngine:
@@ -31,7 +31,7 @@ class CompiledTorchEngine:
         self.backbone = torch.compile(model.backbone, mode=mode, dynamic=False)
 
     def detect(self, images: list[Tensor], prototypes: ClassPrototypes, score_threshold: float | None = None,
-               size: tuple[int, int] | None = None) -> list[dict]:
+               size: tuple[int, int] | None = None, negatives: NegativeInputs | None = None) -> list[dict]:
         """Detect all N classes of ``prototypes`` in every image ([3, H, W] RGB in [0, 1]); labels index them."""
         return self.model.detect(images, prototypes, score_threshold=score_threshold, backbone=self.backbone,
-                                 size=size)
+                                 size=size, negatives=negatives)

@@ -15,7 +15,7 @@ from torch import Tensor
 from ..checkpoint import model_fingerprint
 from ..defaults import ENGINES, SUPPORT_CONTEXT, SUPPORT_SIZE
 from ..model.airdet import AirDet
-from ..structures import ClassPrototypes
+from ..structures import ClassPrototypes, NegativeInputs
 
 
 
@@ -33,10 +33,12 @@ class Engine(Protocol):
     support_backbone: Callable[[Tensor], dict[str, Tensor]] | None
 
     def detect(self, images: list[Tensor], prototypes: ClassPrototypes, score_threshold: float | None = None,
-               size: tuple[int, int] | None = None) -> list[dict[str, Tensor]]:
+               size: tuple[int, int] | None = None, negatives: NegativeInputs | None = None
+               ) -> list[dict[str, Tensor]]:
         """Detect all N classes of ``prototypes`` in every image ([3, H, W] RGB in [0, 1]): per image "boxes"
         [D, 4] XYXY in input pixels, "scores" [D], "labels" [D] (indices into the prototypes), by score. ``size``:
-        the query's (short side, long-side cap) instead of the model's test scale."""
+        the query's (short side, long-side cap) instead of the model's test scale; ``negatives``: also
+        "negative_logits" and "class_logits" [D] (``AirDet.score_negatives``)."""
         ...
 
 
@@ -50,8 +52,9 @@ class TorchEngine:
         self.model = model.eval()
 
     def detect(self, images: list[Tensor], prototypes: ClassPrototypes, score_threshold: float | None = None,
-               size: tuple[int, int] | None = None) -> list[dict[str, Tensor]]:
-        return self.model.detect(images, prototypes, score_threshold=score_threshold, size=size)
+               size: tuple[int, int] | None = None, negatives: NegativeInputs | None = None
+               ) -> list[dict[str, Tensor]]:
+        return self.model.detect(images, prototypes, score_threshold=score_threshold, size=size, negatives=negatives)
 
 
 def default_onnx_dir(model: AirDet, fingerprint: str | None = None) -> Path:

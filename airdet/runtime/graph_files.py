@@ -3,8 +3,9 @@
 Torch-free: the PyTorch-backed ``OnnxRuntimeEngine`` and the torch-free ``OnnxDetector`` both open their graphs here.
 
 A folder holds ``query.onnx`` (the query image's class-independent maps), ``classes.onnx`` (those maps and the class
-bank's prototypes -> detections), ``supports.onnx`` (a class's support crops -> its prototype; since format 2) and
-``manifest.json`` (format, the model's fingerprint, the graphs' inputs and outputs, their SHA-256, and what the
+bank's prototypes -> detections), ``supports.onnx`` (a class's support crops -> its prototype; since format 2),
+``negatives.onnx`` (the negatives scored on a frame's detections; since 2026-12-22, optional: a folder without it
+detects with no negative) and ``manifest.json`` (format, the model's fingerprint, the graphs' inputs and outputs, their SHA-256, and what the
 torch-free runtime needs to prepare inputs: the query resizing, normalisation and support cropping).
 """
 from __future__ import annotations
@@ -19,6 +20,7 @@ from ..images import file_sha256
 FORMAT = "airdet-onnx/2"
 READABLE_FORMATS = ("airdet-onnx/1", FORMAT)  # format 1: no supports.onnx and no preprocessing record
 QUERY_FILE, CLASSES_FILE, SUPPORTS_FILE, MANIFEST_FILE = "query.onnx", "classes.onnx", "supports.onnx", "manifest.json"
+NEGATIVES_FILE = "negatives.onnx"
 OPTIMIZATION_LEVELS = ("disable", "basic", "extended", "all")
 # A graph file's largest size (protobuf's own limit) and the protobuf bytes of an external-data reference (the
 # "location" key of a TensorProto's external_data): an export is self-contained, and a crafted graph must not make
@@ -176,23 +178,43 @@ def run_class_graph(session: Any, maps: dict[str, Any], image_size: tuple[int, i
     return [boxes[top], scores[top], labels[top]]
 
 
-def run_frames(sessions: tuple[Any, Any], manifest: dict, frames: list[Any], prepare: Any, kernels: dict[str, Any],
-               prototypes: Any, score_threshold: float, class_chunk: int = 0) -> list[tuple[Any, Any, Any]]:
+def negatives_session(onnx_dir: str | Path, manifest: dict, threads: int | None, optimization: str) -> Any:
+    """The ``negatives.onnx`` session of an export that has one (``verify_files`` checked it with the rest), else
+    None: such a folder detects, and refuses negatives with ``no_negatives_graph``."""
+    if NEGATIVES_FILE not in (manifest.get("files") or {}):
+        return None
+    return open_sessions(onnx_dir, manifest, (NEGATIVES_FILE,), threads, optimization)[0]
+
+
+def no_negatives_graph(onnx_dir: str | Path) -> OnnxEngineError:
+    return OnnxEngineError(f"{onnx_dir} has no {NEGATIVES_FILE} (exported before negatives were scored on the "
+                           "detections): re-export it to detect with negatives (airdet export-onnx --checkpoint MODEL "
+                           f"--out {onnx_dir})")
+
+
+def run_frames(sessions: tuple[Any, ...], manifest: dict, frames: list[Any], prepare: Any, kernels: dict[str, Any],
+               prototypes: Any, score_threshold: float, class_chunk: int = 0, negatives: Any = None
+               ) -> list[tuple[Any, ...]]:
     """The ONNX frame loop, the same for the PyTorch-side engine and the torch-free detector: each frame through
-    ``prepare``, the query graph and the class graph (``run_class_graph``).
+    ``prepare``, the query graph and the class graph (``run_class_graph``), and with ``negatives`` the negatives
+    graph on its detections.
 
     Args:
-        sessions: the (query, classes) sessions.
+        sessions: the (query, classes) sessions, and the negatives session where ``negatives`` is given.
         manifest: the export's manifest (its query outputs, stride and detection cap).
         frames: the images, in whatever ``prepare`` takes.
         prepare: frame -> (the query graph's [1, 3, H', W'] float32 input, the resized (h, w) before padding, what
             the resized boxes are divided by to come back to the frame's pixels: a scalar or [4] XYXY factors).
         kernels, prototypes, score_threshold, class_chunk: as ``run_class_graph``.
+        negatives: a ``NegativeInputs`` of numpy arrays (guards indexing the prototypes' classes), or None.
 
     Returns:
-        Per frame (boxes [D, 4] XYXY in its pixels, scores [D], labels [D] int64), by score.
+        Per frame (boxes [D, 4] XYXY in its pixels, scores [D], labels [D] int64), by score; with negatives also
+        (negative_logits [D], class_logits [D]) (``AirDet.score_negatives``).
     """
-    query, classes = sessions
+    import numpy as np
+
+    query, classes = sessions[:2]
     outputs = manifest["query"]["outputs"]
     out = []
     for frame in frames:
@@ -201,5 +223,18 @@ def run_frames(sessions: tuple[Any, Any], manifest: dict, frames: list[Any], pre
         maps = dict(zip(outputs, query.run(None, {"image": batch})))
         boxes, scores, labels = run_class_graph(classes, maps, (h, w), kernels, prototypes, float(score_threshold),
                                                 manifest["detections_per_image"], class_chunk)
-        out.append((boxes / divisor, scores, labels))
+        if negatives is None:
+            out.append((boxes / divisor, scores, labels))
+            continue
+        if not len(boxes):  # nothing to score (and no empty axis to feed the graph)
+            out.append((boxes / divisor, scores, labels, np.zeros(0, np.float32), np.zeros(0, np.float32)))
+            continue
+        graph = sessions[2]
+        feeds = {name: maps[name] for name in outputs if name.startswith("roi_")}
+        feeds.update(boxes=np.asarray(boxes, np.float32), labels=np.asarray(labels, np.int64),
+                     prototypes=np.asarray(prototypes, np.float32), negatives=np.asarray(negatives.roi, np.float32),
+                     negative_guards=np.asarray(negatives.guards, np.int64),
+                     negative_slack=np.asarray(negatives.slack, np.float32))
+        neg, own = graph.run(None, feeds)
+        out.append((boxes / divisor, scores, labels, neg, own))
     return out

@@ -3,7 +3,8 @@
 
 ``QueryGraph`` runs once per frame whatever the classes; ``ClassGraph`` takes the class bank's prototype tensors as
 inputs, with a dynamic class axis, so adding or removing a class never re-exports anything; ``SupportGraph``
-encodes one class's shots (K dynamic), so that registering a class needs no torch. All compose the
+encodes one class's shots (K dynamic), so that registering a class needs no torch; ``NegativesGraph`` scores the
+negatives on a frame's detections (``AirDet.score_negatives``), run only where a negative is registered. All compose the
 model's own inference stages (``AirDet.query_features`` .. ``RelationROIHeads.postprocess``, written with tensor
 operations alone so that a trace keeps them); nothing of the pipeline is restated here, so the exported engine
 gives the PyTorch engine's detections.
@@ -14,7 +15,7 @@ import torch
 from torch import Tensor, nn
 
 from ..model.airdet import AirDet
-from ..structures import ClassPrototypes
+from ..structures import ClassPrototypes, NegativeInputs
 
 
 def roi_source_names(model: AirDet) -> list[str]:
@@ -98,3 +99,28 @@ class SupportGraph(nn.Module):
     def forward(self, crops: Tensor, boxes: Tensor) -> tuple[Tensor, ...]:
         p, shots = self.model.encode_shots(crops[None], boxes[None])
         return (*[p.rpn_kernels[lv] for lv in self.model.fusion.levels], p.roi, shots[0])
+
+
+NEGATIVES_INPUTS = ["boxes", "labels", "prototypes", "negatives", "negative_guards", "negative_slack"]
+NEGATIVES_OUTPUTS = ["negative_logits", "class_logits"]
+
+
+class NegativesGraph(nn.Module):
+    """The negatives on one image's detections (``AirDet.score_negatives``; D, N and M dynamic).
+
+    Inputs: the ``QueryGraph``'s ROI sources (``roi_source_names``), then ``boxes`` [D, 4] XYXY in resized pixels,
+    ``labels`` [D] int64 (indices into ``prototypes``), ``prototypes`` [N, C5, a, a], ``negatives`` [M, C5, a, a],
+    ``negative_guards`` [M] int64 (a class index or -1), ``negative_slack`` [M] float32. Outputs:
+    ``negative_logits`` [D] and ``class_logits`` [D].
+    """
+
+    def __init__(self, model: AirDet) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, *inputs: Tensor) -> tuple[Tensor, Tensor]:
+        ns = len(roi_source_names(self.model))
+        sources, (boxes, labels, prototypes, negatives, guards, slack) = inputs[:ns], inputs[ns:]
+        image = torch.zeros_like(labels)
+        return self.model.score_negatives(tuple(sources), boxes, image, labels, prototypes,
+                                          NegativeInputs(negatives, guards, slack))

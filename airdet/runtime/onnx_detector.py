@@ -21,9 +21,9 @@ import numpy as np
 from ..query_scales import QueryScales
 from ..classes import ClassRegistry
 from ..defaults import ONNX_CLASS_CHUNK
-from ..structures import ClassPrototypes
-from .graph_files import (CLASSES_FILE, QUERY_FILE, SUPPORTS_FILE, OnnxEngineError, open_sessions, read_manifest,
-                          run_frames, verify_files)
+from ..structures import ClassPrototypes, NegativeInputs
+from .graph_files import (CLASSES_FILE, QUERY_FILE, SUPPORTS_FILE, OnnxEngineError, negatives_session,
+                          no_negatives_graph, open_sessions, read_manifest, run_frames, verify_files)
 from .preprocess import prepare_query, prepare_supports
 
 
@@ -59,6 +59,7 @@ class OnnxDetector(ClassRegistry):
             verify_files(self.onnx_dir, self.manifest, (QUERY_FILE, CLASSES_FILE, SUPPORTS_FILE))
         self.query, self.classes_graph, self.supports_graph = open_sessions(
             self.onnx_dir, self.manifest, (QUERY_FILE, CLASSES_FILE, SUPPORTS_FILE), threads, optimization)
+        self.negatives_graph = negatives_session(self.onnx_dir, self.manifest, threads, optimization)
         self.fingerprint = self.manifest["fingerprint"]
         self.model_name = f"airdet ONNX export {self.onnx_dir.name} (fingerprint {self.fingerprint})"
         pre = self.manifest["preprocess"]
@@ -99,7 +100,10 @@ class OnnxDetector(ClassRegistry):
         return proto, outs["shot_kernels"]
 
     def _run_at(self, images: list[np.ndarray], prototypes: ClassPrototypes, score_threshold: float,
-                size: tuple[int, int] | None = None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+                size: tuple[int, int] | None = None, negatives: NegativeInputs | None = None
+                ) -> list[tuple[np.ndarray, ...]]:
+        if negatives is not None and self.negatives_graph is None:
+            raise no_negatives_graph(self.onnx_dir)
         kernels = {lv: np.asarray(prototypes.rpn_kernels[lv], np.float32) for lv in self.levels}
         pre = self.preprocess if size is None else {**self.preprocess, "min_size_test": size[0], "max_size": size[1]}
 
@@ -107,5 +111,5 @@ class OnnxDetector(ClassRegistry):
             batch, hw, (sx, sy) = prepare_query(arr, pre)
             return batch, hw, np.asarray([sx, sy, sx, sy], np.float32)
 
-        return run_frames((self.query, self.classes_graph), self.manifest, images, prepare, kernels,
-                          np.asarray(prototypes.roi, np.float32), score_threshold, self.class_chunk)
+        return run_frames((self.query, self.classes_graph, self.negatives_graph), self.manifest, images, prepare,
+                          kernels, np.asarray(prototypes.roi, np.float32), score_threshold, self.class_chunk, negatives)

@@ -6,7 +6,8 @@
 
 ``query.onnx``: the normalised, padded query [1, 3, H, W] (H, W dynamic) -> the fusion's maps and the ROI source.
 ``classes.onnx``: those maps, the resized image size, the prototypes (N dynamic) and the score threshold -> boxes,
-scores, labels. ``supports.onnx``: one class's K support crops (K dynamic) -> its prototype, for the torch-free
+scores, labels. ``negatives.onnx``: the ROI maps, a frame's detections, the prototypes and the negatives (M
+dynamic) -> each detection's best negative logit and its class's (``AirDet.score_negatives``). ``supports.onnx``: one class's K support crops (K dynamic) -> its prototype, for the torch-free
 ``OnnxDetector``. Here the image resizing and normalisation stay in PyTorch (``ImageTransform``), so both engines
 see the same input tensors; the manifest records them for the torch-free runtime (``preprocess``).
 """
@@ -29,12 +30,12 @@ from ..defaults import ONNX_CLASS_CHUNK, SUPPORT_CONTEXT, SUPPORT_SIZE
 from ..images import atomic_write_bytes, file_sha256
 from ..model.airdet import AirDet
 from ..version import __version__
-from ..structures import ClassPrototypes
-from .graph_files import (CLASSES_FILE, FORMAT, MANIFEST_FILE, OPTIMIZATION_LEVELS, QUERY_FILE, SUPPORTS_FILE,
-                          OnnxEngineError,
-                          open_sessions, read_manifest, run_frames, verify_files)
-from .graphs import (ClassGraph, QueryGraph, SupportGraph, class_input_names, query_output_names,
-                     support_output_names)
+from ..structures import ClassPrototypes, NegativeInputs
+from .graph_files import (CLASSES_FILE, FORMAT, MANIFEST_FILE, NEGATIVES_FILE, OPTIMIZATION_LEVELS, QUERY_FILE,
+                          SUPPORTS_FILE, OnnxEngineError, negatives_session, no_negatives_graph, open_sessions,
+                          read_manifest, run_frames, verify_files)
+from .graphs import (NEGATIVES_INPUTS, NEGATIVES_OUTPUTS, ClassGraph, NegativesGraph, QueryGraph, SupportGraph,
+                     class_input_names, query_output_names, roi_source_names, support_output_names)
 
 OPSET = 17
 __all__ = ["CLASSES_FILE", "FORMAT", "MANIFEST_FILE", "QUERY_FILE", "SUPPORTS_FILE", "OnnxEngineError",
@@ -102,7 +103,7 @@ def _sample_prototypes(model: AirDet, n: int, feats: tuple[Tensor, ...]) -> list
 @torch.no_grad()
 def export_onnx(model: AirDet, out_dir: str | Path, sample_size: tuple[int, int] = (480, 640),
                 support_crop: tuple[int, int] = (SUPPORT_SIZE, SUPPORT_CONTEXT)) -> dict:
-    """Write ``query.onnx``, ``classes.onnx``, ``supports.onnx`` and ``manifest.json`` for ``model`` (fp32) into
+    """Write ``query.onnx``, ``classes.onnx``, ``supports.onnx``, ``negatives.onnx`` and ``manifest.json`` for ``model`` (fp32) into
     ``out_dir``.
 
     Args:
@@ -146,6 +147,17 @@ def export_onnx(model: AirDet, out_dir: str | Path, sample_size: tuple[int, int]
     shot_boxes = torch.tensor([[s * 0.2, s * 0.25, s * 0.8, s * 0.7], [s * 0.1, s * 0.1, s * 0.6, s * 0.9]])
     _export(SupportGraph(model).eval(), (crops, shot_boxes), out / SUPPORTS_FILE, ["crops", "boxes"], snames,
             {"crops": {0: "shots"}, "boxes": {0: "shots"}, "shot_kernels": {0: "shots"}})
+    rnames = roi_source_names(model)
+    sources = feats[len(qnames) - len(rnames):]
+    nargs = (*sources, torch.tensor([[8.0, 8.0, 200.0, 160.0], [40.0, 30.0, 120.0, 150.0], [0.0, 0.0, 60.0, 60.0]]),
+             torch.tensor([0, 1, 1]), protos[-1], torch.rand(2, *protos[-1].shape[1:], generator=torch.Generator()
+                                                            .manual_seed(1)),
+             torch.tensor([1, -1]), torch.tensor([0.05, 0.3]))
+    _export(NegativesGraph(model).eval(), nargs, out / NEGATIVES_FILE, [*rnames, *NEGATIVES_INPUTS], NEGATIVES_OUTPUTS,
+            {**{name: level_axes[name] for name in rnames}, "boxes": {0: "detections"}, "labels": {0: "detections"},
+             "prototypes": {0: "classes"}, "negatives": {0: "negatives"}, "negative_guards": {0: "negatives"},
+             "negative_slack": {0: "negatives"}, "negative_logits": {0: "detections"},
+             "class_logits": {0: "detections"}})
     t = model.transform
     manifest = {
         "format": FORMAT, "fingerprint": model_fingerprint(model), "opset": OPSET, "torch": torch.__version__,
@@ -153,6 +165,7 @@ def export_onnx(model: AirDet, out_dir: str | Path, sample_size: tuple[int, int]
         "query": {"file": QUERY_FILE, "inputs": ["image"], "outputs": qnames},
         "classes": {"file": CLASSES_FILE, "inputs": in_names, "outputs": ["boxes", "scores", "labels"]},
         "supports": {"file": SUPPORTS_FILE, "inputs": ["crops", "boxes"], "outputs": snames},
+        "negatives": {"file": NEGATIVES_FILE, "inputs": [*rnames, *NEGATIVES_INPUTS], "outputs": NEGATIVES_OUTPUTS},
         "pre_nms_top_n": model.rpn.pre_nms_top_n["test"], "num_anchors": int(model.rpn.base_anchors.shape[0]),
         "rpn_stride": model.rpn.stride, "detections_per_image": model.roi_heads.detections_per_image,
         # what the torch-free runtime restates in numpy (airdet.runtime.preprocess), and the bank files it reads
@@ -165,7 +178,7 @@ def export_onnx(model: AirDet, out_dir: str | Path, sample_size: tuple[int, int]
         "layout": {"roi": list(protos[-1].shape[1:]),
                    **{f"kernel.{lv}": [int(k.shape[1])] for lv, k in zip(model.fusion.levels, protos)}},
         "files": {f: {"bytes": (out / f).stat().st_size, "sha256": file_sha256(out / f)}
-                  for f in (QUERY_FILE, CLASSES_FILE, SUPPORTS_FILE)},
+                  for f in (QUERY_FILE, CLASSES_FILE, SUPPORTS_FILE, NEGATIVES_FILE)},
     }
     atomic_write_bytes(out / MANIFEST_FILE, (json.dumps(manifest, indent=2) + "\n").encode())
     return manifest
@@ -217,6 +230,8 @@ class OnnxRuntimeEngine:
         sessions = open_sessions(self.onnx_dir, self.manifest, (QUERY_FILE, CLASSES_FILE),
                                  threads if threads is not None else torch.get_num_threads(), optimization)
         self.query, self.classes = sessions
+        self.negatives = negatives_session(self.onnx_dir, self.manifest, threads if threads is not None else
+                                           torch.get_num_threads(), optimization)
         self.query_outputs = self.manifest["query"]["outputs"]
         self.levels = [name for name in self.query_outputs if not name.startswith("roi_")]
 
@@ -235,9 +250,12 @@ class OnnxRuntimeEngine:
 
     @torch.no_grad()
     def detect(self, images: list[Tensor], prototypes: ClassPrototypes, score_threshold: float | None = None,
-               size: tuple[int, int] | None = None) -> list[dict]:
+               size: tuple[int, int] | None = None, negatives: NegativeInputs | None = None) -> list[dict]:
         """Detect all N classes of ``prototypes`` in every image ([3, H, W] RGB in [0, 1]); labels index them.
-        ``size``: the query's (short side, long-side cap) instead of the model's test scale (the graphs take any)."""
+        ``size``: the query's (short side, long-side cap) instead of the model's test scale (the graphs take any);
+        ``negatives``: as ``AirDet.detect``'s."""
+        if negatives is not None and self.negatives is None:
+            raise no_negatives_graph(self.onnx_dir)
         threshold = self.model.roi_heads.score_threshold if score_threshold is None else float(score_threshold)
 
         def prepare(image: Tensor) -> tuple[np.ndarray, tuple[int, int], np.floating]:
@@ -245,7 +263,10 @@ class OnnxRuntimeEngine:
             return batch.numpy(), (int(sizes[0][0]), int(sizes[0][1])), scales[0].numpy()
 
         kernels = {lv: prototypes.rpn_kernels[lv].float().cpu().numpy() for lv in self.levels}
-        runs = run_frames((self.query, self.classes), {**self.manifest, "rpn_stride": self.model.rpn.stride}, images,
-                          prepare, kernels, prototypes.roi.float().cpu().numpy(), threshold, self.class_chunk)
-        return [{"boxes": torch.from_numpy(b), "scores": torch.from_numpy(s), "labels": torch.from_numpy(lb)}
-                for b, s, lb in runs]
+        numpy_negatives = None if negatives is None else NegativeInputs(
+            *(torch.as_tensor(x).cpu().numpy() for x in (negatives.roi, negatives.guards, negatives.slack)))
+        runs = run_frames((self.query, self.classes, self.negatives),
+                          {**self.manifest, "rpn_stride": self.model.rpn.stride}, images, prepare, kernels,
+                          prototypes.roi.float().cpu().numpy(), threshold, self.class_chunk, numpy_negatives)
+        keys = ("boxes", "scores", "labels", "negative_logits", "class_logits")
+        return [{k: torch.from_numpy(np.asarray(v)) for k, v in zip(keys, run)} for run in runs]

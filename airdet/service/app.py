@@ -259,7 +259,9 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
             raise KeyError(f"no class named {name!r}; registered: {console.detector.classes}")
         _, images, boxes = await shots_form(request, "POST /classes/NAME/negatives", "boxes (JSON), images (files)")
         count = await run(console.live.add_negatives, name, images, boxes)
-        return {"name": name, "negatives": count, "added": len(images)}
+        # the answer says whether the marked boxes went (at the console's threshold, on the frames they were marked on)
+        left = await run(console.live.still_detected, name, images, boxes, console.score_threshold)
+        return {"name": name, "negatives": count, "added": len(images), "still_detected": left}
 
     @app.delete("/classes/{name:path}", dependencies=[Depends(check_write)])
     async def remove_class(name: str) -> dict:

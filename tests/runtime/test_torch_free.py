@@ -106,6 +106,49 @@ def test_class_banks_move_between_the_runtime_and_torch(pair, tmp_path):
         assert np.array_equal(a.prototype.roi.numpy(), b.prototype.roi)
 
 
+def test_negatives_are_scored_alike_in_torch_and_the_torch_free_runtime(pair):
+    det, rt, out = pair
+    q = QUERIES[3]
+    d = det.detect(q, 0.3)
+    name, box = d.names[1], d.boxes_xyxy[1].tolist()
+    snapshot_det, snapshot_rt = det.class_entries(), rt.class_entries()
+    plain = rt.detect(q, 0.3)
+    try:
+        det.add_negatives(name, [q], [box])
+        rt.add_negatives(name, [q], [box])
+        a, b = det.detection_set(), rt.detection_set()
+        assert np.abs(a.offsets - b.offsets).max() < 1e-3  # measured the same way on the same box
+        from airdet.classes.negatives import negative_inputs
+        from airdet.images import load_image
+
+        image = load_image(q)
+        ref = det._run_at([image], a.prototypes, 0.05, None, negative_inputs(a))[0]
+        got = rt._run_at([image], b.prototypes, 0.05, None, negative_inputs(b))[0]
+        assert len(ref) == len(got) == 5 and len(ref[0]) == len(got[0]) > 5
+        guarded = np.isfinite(ref[3])  # the negative guards one class: -inf on the others' detections
+        assert np.array_equal(guarded, np.isfinite(got[3])) and guarded.any() and not guarded.all()
+        assert np.array_equal(guarded, ref[2] == det.classes.index(name))
+        assert np.abs(ref[3][guarded] - got[3][guarded]).max() < 1e-3
+        assert np.abs(ref[4] - got[4]).max() < 1e-3  # the classes' own logits on their boxes
+        assert [n for n in det.detect(q, 0.3).names] == [n for n in rt.detect(q, 0.3).names]
+        # an export from before negatives.onnx detects, and refuses negatives with what to do
+        old = out.parent / "no_negatives"
+        shutil.copytree(out, old)
+        manifest = json.loads((old / "manifest.json").read_text())
+        del manifest["files"]["negatives.onnx"]
+        (old / "negatives.onnx").unlink()
+        (old / "manifest.json").write_text(json.dumps(manifest))
+        old_rt = OnnxDetector(old, threads=1)
+        old_rt.replace_classes(snapshot_rt)
+        assert old_rt.detect(q, 0.3).names == plain.names
+        old_rt.replace_classes(rt.class_entries())
+        with pytest.raises(OnnxEngineError, match="no negatives.onnx .* re-export it"):
+            old_rt.detect(q, 0.3)
+    finally:
+        det.replace_classes(snapshot_det)
+        rt.replace_classes(snapshot_rt)
+
+
 def test_appending_shots_in_the_runtime_equals_registering_them_at_once(pair):
     _, rt, _ = pair
     name, images, boxes = demo_shots()[0]

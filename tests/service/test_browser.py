@@ -1,6 +1,7 @@
 """The console page in a real browser (Debian's Chromium driven by Playwright): box an object on a paused frame,
 name it, submit, see a detection of that class on a later frame, pause on it and mark the detection right (a
-second shot), mark a look-alike wrong, and calibrate on the boxed frames. Writes docs/img/console.png when asked (AIRDET_CONSOLE_SCREENSHOT=path): the paused frame with its
+second shot), mark a look-alike wrong, calibrate on the boxed frames, and add a box redrawn on a paused frame as a
+third shot of the class picked from the list. Writes docs/img/console.png when asked (AIRDET_CONSOLE_SCREENSHOT=path): the paused frame with its
 detections and their buttons."""
 from __future__ import annotations
 
@@ -131,10 +132,36 @@ def test_box_a_class_in_the_browser_and_see_it_detected(tmp_path):
             wait_for("document.getElementById('message').textContent.startsWith('calibrated on 2 "
                                    "frames')", timeout=120_000)
             assert page.is_checked("#calibrated")
+            # a miss added from the page: on a paused frame the antenna's detected box is taken up ("adjust"),
+            # redrawn tighter and added as a shot of the class picked from the list
+            page.click("#resume")
+            seen = httpx.get(base + "/stream/latest", timeout=10).json()["seq"]
+            post("00003.jpg")
+            deadline = time.time() + 120
+            while httpx.get(base + "/stream/latest", timeout=10).json()["seq"] == seen and time.time() < deadline:
+                time.sleep(0.2)
+            page.wait_for_timeout(1500)
+            page.click("#pause")
+            adjust = page.locator("#detections li", has_text="satellite antenna").locator("button.mark-adjust").first
+            adjust.wait_for(timeout=60_000)
+            adjust.click()
+            assert page.input_value("#shot-class") == "satellite antenna"
+            x1, y1, x2, y2 = page.evaluate("box")
+            dx, dy = 0.04 * (x2 - x1), 0.04 * (y2 - y1)
+            canvas = page.locator("#draw").bounding_box()
+            scale = canvas["width"] / 640
+            page.mouse.move(*to_page(x1 + dx, y1 + dy))
+            page.mouse.down()
+            page.mouse.move(*to_page(x2 - dx, y2 - dy), steps=5)
+            page.mouse.up()
+            tight = page.evaluate("box")
+            assert abs(tight[0] - (x1 + dx)) < 3 and abs(tight[2] - (x2 - dx)) < 3
+            page.click("#add-to-class")
+            wait_for("document.getElementById('message').textContent.includes('3 shots')", timeout=60_000)
             assert not blocked, blocked
             browser.close()
         assert httpx.get(base + "/classes", timeout=10).json()["classes"] == [{"name": "satellite antenna",
-                                                                               "shots": 2, "negatives": 1}]
+                                                                               "shots": 3, "negatives": 1}]
         assert httpx.get(base + "/settings", timeout=10).json()["calibrated_scores"] is True
         latest = httpx.get(base + "/stream/latest", timeout=10).json()  # (the stream's last frame, not the pause)
         assert any(d["name"] == "satellite antenna" for d in latest["detections"]), json.dumps(latest)

@@ -350,6 +350,29 @@ def test_a_decompression_bomb_upload_is_413(service):
     assert r.status_code == 413 and ("bomb" in r.json()["detail"] or "over the limit" in r.json()["detail"])
 
 
+def test_the_answer_to_wrong_says_whether_the_marked_box_went(service):
+    client, console, _ = service
+    assert add(client).status_code == 201
+    console.score_threshold = 0.0  # every detection of the tiny model counts
+    frame = scene_frames(1, seed=5)[0]
+    dets = client.post("/detect", files={"image": ("q.png", png(frame), "image/png")}, headers=AUTH).json()
+    box = dets["detections"][0]["box"] if dets["detections"] else [10, 10, 60, 60]
+    r = client.post("/classes/star/negatives", data={"boxes": json.dumps([box])},
+                    files=[("images", ("f.png", png(frame), "image/png"))], headers=AUTH)
+    assert r.status_code == 200, r.text
+    answer = r.json()
+    assert set(answer) == {"name", "negatives", "added", "still_detected"} and answer["negatives"] == 1
+    # what it reports is what a detection on that frame shows now
+    after = client.post("/detect", files={"image": ("q.png", png(frame), "image/png")}, headers=AUTH).json()
+    x1, y1, x2, y2 = box
+
+    def iou(b):
+        iw, ih = max(min(x2, b[2]) - max(x1, b[0]), 0), max(min(y2, b[3]) - max(y1, b[1]), 0)
+        return iw * ih / ((x2 - x1) * (y2 - y1) + (b[2] - b[0]) * (b[3] - b[1]) - iw * ih)
+    covered = any(d["name"] == "star" and iou(d["box"]) >= 0.5 for d in after["detections"])
+    assert answer["still_detected"] == int(covered)
+
+
 def test_a_detection_marked_right_becomes_a_shot_and_survives_a_restart(service, model):
     client, console, bank = service
     assert add(client).status_code == 201

@@ -44,6 +44,12 @@ async function refreshClasses() {
     list.appendChild(li);
   }
   $("download").href = q("bank");
+  // the classes a boxed miss can be added to, the current pick kept
+  const pick = $("shot-class"), keep = pick.value;
+  pick.innerHTML = "";
+  for (const c of classes) pick.add(new Option(c.name, c.name));
+  if (classes.some((c) => c.name === keep)) pick.value = keep;
+  redraw();
 }
 
 // On a paused frame each detection can be marked right (its box on that frame becomes one more shot of its class) or
@@ -71,10 +77,18 @@ function showDetections(dets, ms, frozen) {
     const li = document.createElement("li");
     li.textContent = `${d.name} ${d.score.toFixed(2)} [${d.box.map((v) => Math.round(v)).join(", ")}] `;
     if (frozen) {
+      // adjust: the detection's box onto the frame, to be redrawn tighter and added with "Add as a shot"
+      const adjust = document.createElement("button");
+      adjust.textContent = "adjust";
+      adjust.className = "mark-adjust";
+      adjust.onclick = () => { box = d.box.slice(); $("shot-class").value = d.name; redraw(); message(
+        `${d.name}: drag a tighter box if this one is loose, then Add as a shot of this class`); };
+      li.appendChild(adjust);
       li.appendChild(markButton(d, frozen, "right: add as a shot", "mark-right", "shots",
         (r) => `${d.name}: ${r.shots} shot${r.shots === 1 ? "" : "s"}`));
       li.appendChild(markButton(d, frozen, "wrong: add as a negative", "mark-wrong", "negatives",
-        (r) => `${d.name}: ${r.negatives} negative${r.negatives === 1 ? "" : "s"}`));
+        (r) => `${d.name}: ${r.negatives} negative${r.negatives === 1 ? "" : "s"}; ` +
+          (r.still_detected ? "the marked box is still detected" : "the marked box is gone")));
     }
     list.appendChild(li);
   }
@@ -123,6 +137,7 @@ function redraw() {
   g.clearRect(0, 0, c.width, c.height);
   if (box) { g.strokeStyle = "#00e000"; g.lineWidth = Math.max(2, c.width / 300); g.strokeRect(box[0], box[1], box[2] - box[0], box[3] - box[1]); }
   $("add-shot").disabled = !box || !$("class-name").value.trim();
+  $("add-to-class").disabled = !box || !frameBlob || !$("shot-class").value;
 }
 
 function toImage(e) {
@@ -163,6 +178,18 @@ $("add-shot").onclick = () => {
   shots.push({ blob: frameBlob, box: box.map((v) => Math.round(v * 10) / 10) });
   box = null; redraw(); updateShots(); message("shot added: box the object in another frame, or Add class");
 };
+
+// a miss boxed on the paused frame (or a detection's box adjusted) becomes one more shot of the picked class
+$("add-to-class").onclick = async () => {
+  const name = $("shot-class").value, form = new FormData();
+  form.append("boxes", JSON.stringify([box.map((v) => Math.round(v * 10) / 10)]));
+  form.append("images", frameBlob, "frame.jpg");
+  try {
+    const r = await call("POST", "classes/" + encodeURIComponent(name) + "/shots", form);
+    message(`${name}: ${r.shots} shot${r.shots === 1 ? "" : "s"}`); box = null; redraw(); refreshClasses();
+  } catch (e) { message(e.message); }
+};
+$("shot-class").onchange = redraw;
 
 $("submit").onclick = async () => {
   const form = new FormData();
