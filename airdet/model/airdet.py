@@ -380,12 +380,12 @@ class AirDet(nn.Module):
         applies = (negatives.guards[None, :] == labels[:, None]) | (negatives.guards[None, :] == -1)  # [D, M]
         pair = applies.nonzero()
         pd, pm = pair[:, 0], pair[:, 1]
-        rows = torch.cat([torch.arange(d, device=boxes.device), pd])  # the class's row of each box, then the pairs
-        rois = torch.cat([image[rows, None].to(boxes.dtype), boxes[rows]], dim=1)
+        feats, terms = self.pool_query(sources, torch.cat([image[:, None].to(boxes.dtype), boxes], dim=1))
+        rows = torch.cat([torch.arange(d, device=boxes.device), pd])  # each box against its class, then the pairs
         protos = torch.cat([class_rois, negatives.roi])
         branch = torch.cat([labels, pm + n])
-        feats, terms = self.pool_query(sources, rois)
-        logits = self.roi_heads.classifier(feats, protos, branch, terms)
+        logits = self.roi_heads.classifier(feats[rows], protos, branch,
+                                           None if terms is None else tuple(t[rows] for t in terms))
         fg = logits[:, 1] - logits[:, 0]  # the foreground logit: softmax over (background, class) is its sigmoid
         best = torch.full((d, m + 1), float("-inf"), dtype=fg.dtype, device=fg.device)  # the extra column: M = 0
         best = best.index_put((pd, pm), fg[d:] + negatives.slack[pm].to(fg.dtype))
