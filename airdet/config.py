@@ -29,7 +29,6 @@ def one_of(default: str, choices: tuple[str, ...]) -> Any:
     return field(default=default, metadata={"choices": choices})
 
 
-
 @dataclass
 class BackboneConfig:
     name: str = "efficientnet_lite0"  # resnet50_c4 | resnet101_c4 | efficientnet_lite0 | _lite1 | _lite2
@@ -154,13 +153,10 @@ class AgnosticConfig:
 
     pool_size: int = bounded(300, 1)  # proposals per frame at test time, pooled once
     train_pool: int = bounded(512, 1)  # per training query: what the branches' ROI samplers draw from besides their own
-    # classes the relation head scores per pooled box, by the cosine of its descriptor to each prototype's (a value
-    # at or over the class count: every class)
-    k: int = bounded(2, 1)
+    k: int = bounded(2, 1)  # classes scored per pooled box, by descriptor cosine (>= the class count: every class)
     loss_weight: float = bounded(1.0, 0)  # of its RPN losses in training (every object's box of the scene)
-    # A cascade: per frame, the classes this many whose prototype is most like one of the pooled boxes also propose
-    # through their support-guided fusion and RPN, their first guided_proposals joining the pool (0: off)
-    guided_classes: int = bounded(0, 0)
+    # A cascade: the classes most like a pooled box (this many per frame; 0: off) also propose through their own
+    guided_classes: int = bounded(0, 0)  # fusion and RPN, their first guided_proposals joining the pool
     guided_proposals: int = bounded(25, 1)
 
 
@@ -202,14 +198,12 @@ class ModelConfig:
 class DataConfig:
     synthetic: str = ""  # a built synthetic benchmark folder: train on its base classes, rendered on the fly
     synthetic_repeats: int = bounded(10, 1)  # records per synthetic base class (one pass of the sampler)
-    # Near objects in synthetic training scenes (live and cached): the share of objects drawn near the camera,
-    # their long side 0.5-1.3x the frame's short side and cut by its edges (synth.scenes.compose's near_prob; 0:
-    # every object whole, at most 0.7x, the scenes of the builds before), and the share of support shots drawn near
-    # (whole in the frame: an operator boxes what is in view), so queries meet supports from 0.1x to 10x their size.
+    # Near objects in synthetic training scenes (live and cached): the share of objects drawn near the camera, long
+    # side 0.5-1.3x the frame's short side, cut by its edges (synth.scenes.compose's near_prob; 0: all whole, at most
+    # 0.7x), and of support shots drawn near (whole), so queries meet supports from 0.1x to 10x their size.
     near_fraction: float = bounded(0.0, 0, 1)
     near_support_fraction: float = bounded(0.0, 0, 1)
-    # Heads-only training over cached backbone features (airdet/training/feature_cache.py): a folder under which the
-    # cache of these settings is built once and reused ("" = render and run the backbone at every step).
+    # Heads-only training over cached backbone features: where the cache is built once ("" = no cache)
     feature_cache: str = ""
     cache_scenes: int = bounded(1200, 1)  # query scenes in the cache
     cache_scene_shard: int = bounded(50, 1)
@@ -217,8 +211,7 @@ class DataConfig:
     cache_class_shard: int = bounded(50, 1)
     cache_shots: int = bounded(8, 1)  # shots cached per class (an episode draws data.shots of them)
     cache_seed: int = 0
-    # Object-free scenes in the cache besides cache_scenes (none of an episode's classes in them; every branch of
-    # their episodes is negative); pair with model.head.empty_query_rois so each gives the loss more than one ROI.
+    # Object-free scenes besides cache_scenes (every branch negative; pair with model.head.empty_query_rois)
     cache_empty_scenes: int = bounded(0, 0)
     cache_workers: int = bounded(2, 1, 64)  # processes building the cache
     train_json: str = ""  # COCO-format training annotations
@@ -244,16 +237,15 @@ class TrainConfig:
     output_dir: str = "outputs/train"
     device: str = "auto"  # auto = cuda if available
     seed: int = 0  # the modules' initial weights (and, unless data_seed is set, everything else random)
-    # The episode stream (sampler, episodes, ROI sampling) from its own seed; None = train.seed. Two runs that differ
-    # only here share initial weights, so a seed spread splits into its initialisation and data parts.
+    # The episode stream's own seed (None: train.seed): runs differing only here share initial weights, so a seed
+    # spread splits into its initialisation and data parts.
     data_seed: int | None = None
     batch_size: int = bounded(8, 1)  # queries per iteration, over all ranks
     max_iter: int = bounded(80000, 1)
     optimizer: str = one_of("sgd", ("sgd", "adamw"))  # sgd (as released) | adamw
     lr: float = bounded(0.004, 0)
     head_lr_mult: float = bounded(2.0, 0)  # the head group (train.head_modules), as released
-    # Top-level modules in the head group; the release puts only the relation head (+ PRE) there. Modules trained
-    # from scratch (fusion, rpn, aggregator) learn at the backbone's rate otherwise.
+    # Top-level modules in the head group (the release: the relation head and PRE; others learn at the backbone's rate)
     head_modules: tuple[str, ...] = ("roi_heads",)
     early_backbone_lr_mult: float = bounded(0.5, 0)  # res2 and res3, as released
     momentum: float = bounded(0.9, 0, 1)  # SGD momentum; AdamW's beta1
@@ -270,20 +262,16 @@ class TrainConfig:
     checkpoint_period: int = bounded(5000, 1)
     keep_last: int = bounded(3, 1)
     log_period: int = bounded(20, 1)  # losses are averaged over the period
-    # False: res5 runs on the support crops without its gradient (feature-cache training only; res5 still learns
-    # from the queries): most of a cached CPU step is the depth-wise convolutions' backward over the crops.
+    # False: res5 on the support crops without its gradient (feature caches; most of a cached CPU step otherwise)
     support_res5_grad: bool = True
-    # Parameter-name prefixes the initial weights (airdet train --init-weights) may lack: modules this config adds
-    # to the checkpoint's model (e.g. the small-object levels), which start from this run's seed instead. Every
-    # other parameter must be in the checkpoint with its shape.
+    # Parameter-name prefixes the initial weights (--init-weights) may lack: modules this config adds (e.g. the
+    # small-object levels), started from this run's seed; every other parameter must be there with its shape.
     init_new_modules: tuple[str, ...] = ()
-    # L2-SP: each step pulls the backbone's trained parameters towards their ImageNet weights by lr x this x
-    # (w - w_imagenet), in place of weight decay towards zero for them, so a stage trained on few base classes
-    # (res4 over a res3 feature cache) stays near the features it starts from. 0: off.
+    # L2-SP: each step pulls the trained backbone towards its ImageNet weights by lr x this x (w - w_imagenet), in
+    # place of weight decay, so a stage trained on few base classes stays near its start features. 0: off.
     backbone_anchor_decay: float = bounded(0.0, 0)
     health: bool = True  # log per-module health at each log period (gradient / weight ratios, GLR, SCS, PRE)
     eval_period: int = bounded(0, 0)  # 0 = no periodic evaluation
-
 
     @property
     def episode_seed(self) -> int:

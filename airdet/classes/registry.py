@@ -81,11 +81,7 @@ class ClassRegistry:
         out = self._run_at(images, prototypes, score_threshold, size, negatives)
         if negatives is None:
             return out
-        kept = []
-        for b, s, lb, neg, own in out:
-            keep = ~negatives_win(neg, own)
-            kept.append((b[keep], s[keep], lb[keep]))
-        return kept
+        return [(b[k], s[k], lb[k]) for b, s, lb, neg, own in out for k in [~negatives_win(neg, own)]]
 
     def run(self, images: list, prototypes: ClassPrototypes, score_threshold: float,
             negatives: NegativeInputs | None = None) -> RawRun:
