@@ -7,7 +7,7 @@ every camera in one engine call (``airdet.ros.cameras.CameraHub``). Measured her
 received per second, and latency, from a frame's stamp (its publish time) to its detections' arrival. Time it on an
 idle machine: the node's threads and this publisher share the cores.
 
-    python benchmarks/ros2_throughput.py --cameras 1 2 4 --threads 2 --engine onnxruntime --out docs/benchmarks
+    python benchmarks/ros2_throughput.py --cameras 1 2 4 --threads 2 --engine onnxruntime --one-at-a-time --out docs/benchmarks
 """
 from __future__ import annotations
 
@@ -49,7 +49,8 @@ def demo_bank(path: Path, shots: int) -> list[str]:
     return list(det.classes)
 
 
-def run(cameras: int, args: argparse.Namespace, bank: Path, frames: list[np.ndarray]) -> dict:
+def run(cameras: int, args: argparse.Namespace, bank: Path, frames: list[np.ndarray], one_at_a_time: bool = False
+        ) -> dict:
     import rclpy
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
@@ -59,7 +60,8 @@ def run(cameras: int, args: argparse.Namespace, bank: Path, frames: list[np.ndar
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
     node = subprocess.Popen([sys.executable, "-m", "airdet.ros2.node", "--ros-args",
                              "-p", f"image_topics:=[{', '.join(topics)}]", "-p", f"bank:={bank}",
-                             "-p", f"threads:={args.threads}", "-p", f"engine:={args.engine}"], env=env,
+                             "-p", f"threads:={args.threads}", "-p", f"engine:={args.engine}",
+                             "-p", f"batch_cameras:={'false' if one_at_a_time else 'true'}"], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     test = rclpy.create_node(f"airdet_throughput_{cameras}")
     arrivals: dict[str, list[tuple[float, float]]] = {t: [] for t in topics}  # (arrival, latency ms)
@@ -115,7 +117,8 @@ def run(cameras: int, args: argparse.Namespace, bank: Path, frames: list[np.ndar
                          "latency_ms_p90": float(np.percentile(inside, 90)) if inside else None}
     fps = [c["fps"] for c in per_camera.values()]
     lat = [c["latency_ms_median"] for c in per_camera.values() if c["latency_ms_median"] is not None]
-    return {"cameras": cameras, "published_hz_per_camera": args.rate, "seconds": end - start,
+    return {"cameras": cameras, "batched": not one_at_a_time, "published_hz_per_camera": args.rate,
+            "seconds": end - start,
             "fps_per_camera_mean": float(np.mean(fps)), "fps_total": float(np.sum(fps)),
             "latency_ms_median": float(np.median(lat)) if lat else None, "per_camera": per_camera}
 
@@ -128,6 +131,9 @@ def main() -> None:
     parser.add_argument("--rate", type=float, default=10.0, help="frames per second each camera publishes")
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--shots", type=int, default=3)
+    parser.add_argument("--one-at-a-time", action="store_true",
+                        help="also run each camera count with the node detecting one camera's frame per call "
+                             "(batch_cameras:=false), to compare with the batched default")
     parser.add_argument("--out", default="docs/benchmarks")
     args = parser.parse_args()
     import rclpy
@@ -144,25 +150,28 @@ def main() -> None:
         rclpy.init()
         try:
             for n in args.cameras:
-                rows.append(run(n, args, bank, frames))
-                print(json.dumps({k: v for k, v in rows[-1].items() if k != "per_camera"}), flush=True)
+                for single in ((False, True) if args.one_at_a_time and n > 1 else (False,)):
+                    rows.append(run(n, args, bank, frames, single))
+                    print(json.dumps({k: v for k, v in rows[-1].items() if k != "per_camera"}), flush=True)
         finally:
             rclpy.shutdown()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     command = (f"python benchmarks/ros2_throughput.py --cameras {' '.join(map(str, args.cameras))} --threads "
-               f"{args.threads} --engine {args.engine} --rate {args.rate:g} --seconds {args.seconds:g}")
+               f"{args.threads} --engine {args.engine} --rate {args.rate:g} --seconds {args.seconds:g}"
+               + (" --one-at-a-time" if args.one_at_a_time else ""))
     result = {"command": command, "date": time.strftime("%Y-%m-%d"), "classes": classes, "rows": rows}
     (out / "ros2_throughput.json").write_text(json.dumps(result, indent=2))
     lines = ["# ROS 2 node throughput", "", f"Measured with `{command}` on {time.strftime('%Y-%m-%d')}: the shipped "
              f"model, {len(classes)} demo classes ({args.shots} shots), 640x480 rgb8 frames published at "
              f"{args.rate:g} Hz per camera over Fast DDS; latency from a frame's stamp (its publish time) to its "
              "detections' arrival.", "",
-             "| cameras | detections per second, per camera | in all | latency, median | latency, p90 (worst camera) |",
-             "|---|---|---|---|---|"]
+             "| cameras | engine calls | detections per second, per camera | in all | latency, median | latency, p90 "
+             "(worst camera) |", "|---|---|---|---|---|---|"]
     for r in rows:
         p90 = max(c["latency_ms_p90"] or 0.0 for c in r["per_camera"].values())
-        lines.append(f"| {r['cameras']} | {r['fps_per_camera_mean']:.2f} | {r['fps_total']:.2f} | "
+        lines.append(f"| {r['cameras']} | {'batched' if r['batched'] else 'one camera each'} | "
+                     f"{r['fps_per_camera_mean']:.2f} | {r['fps_total']:.2f} | "
                      f"{r['latency_ms_median']:.0f} ms | {p90:.0f} ms |")
     (out / "ros2_throughput.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {out / 'ros2_throughput.md'}")

@@ -59,6 +59,8 @@ class CameraHub:
         score_threshold: reported detections score at least this.
         annotate: also draw each processed frame's detections.
         recent: frames kept per camera for commands that box a region of a recent frame (by stamp).
+        batch: detect the waiting frames of every camera in one engine call; False: one camera's frame per call,
+            the cameras in turn (what ``benchmarks/ros2_throughput.py --one-at-a-time`` compares against).
     """
 
     live: LiveDetector
@@ -66,6 +68,7 @@ class CameraHub:
     score_threshold: float = 0.3
     annotate: bool = False
     recent: int = 16
+    batch: bool = True
     stats: dict[str, CameraStats] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -96,13 +99,17 @@ class CameraHub:
             self._cond.notify()
 
     def step(self, timeout: float = 0.5) -> list[CameraFrame]:
-        """Detect the newest frame of every camera that has one, in one engine call (waiting up to ``timeout`` s
-        for a first frame). Empty when no frame came, no class is registered, or the batch failed (each camera's
+        """Detect the newest frame of every camera that has one, in one engine call (with ``batch`` off, of the one
+        camera whose frame waited longest), waiting up to ``timeout`` s for a first frame. Empty when no frame came, no class is registered, or the batch failed (each camera's
         frame then counts as failed, with the error; the node goes on)."""
         with self._cond:
             if not self._waiting and not self._closed:
                 self._cond.wait(timeout)
-            batch, self._waiting = self._waiting, {}
+            if self.batch or not self._waiting:
+                batch, self._waiting = self._waiting, {}
+            else:  # the camera whose frame has waited longest goes first (insertion order), the others wait on
+                first = next(iter(self._waiting))
+                batch = {first: self._waiting.pop(first)}
         if not batch or not self.live.classes:
             return []
         names = list(batch)

@@ -19,7 +19,8 @@ counters to ``~/diagnostics`` at 1 Hz. The bank is saved before each event, all 
 Parameters: ``image_topics`` (string array, default ``[/camera/image_raw]``; a topic ending in ``compressed`` is
 read as ``CompressedImage``), ``bank``, ``checkpoint`` (default: the shipped model), ``onnx_dir`` (exported graphs:
 the torch-free runtime), ``engine``, ``score_threshold`` (0.3), ``profile``, ``calibrated_scores``, ``annotated``,
-``image_root`` (the folder command ``images`` may name), ``threads``.
+``image_root`` (the folder command ``images`` may name), ``threads``, ``batch_cameras`` (true: every waiting
+camera in one engine call; false: one camera per call, the cameras in turn).
 """
 from __future__ import annotations
 
@@ -82,7 +83,7 @@ class AirDetNode(Node):
         for name, default in (("image_topics", ["/camera/image_raw"]), ("bank", ""), ("checkpoint", ""),
                               ("onnx_dir", ""), ("engine", ""), ("score_threshold", SCORE_THRESHOLD),
                               ("profile", ""), ("calibrated_scores", False), ("annotated", False),
-                              ("image_root", ""), ("threads", 0)):
+                              ("image_root", ""), ("threads", 0), ("batch_cameras", True)):
             self.declare_parameter(name, default)
         p = self.get_parameter
         if p("threads").value:
@@ -92,7 +93,8 @@ class AirDetNode(Node):
         topics = list(p("image_topics").value)
         self.image_root = Path(p("image_root").value) if p("image_root").value else None
         live = LiveDetector(open_model(self), p("bank").value or None, bool(p("calibrated_scores").value))
-        self.hub = CameraHub(live, topics, float(p("score_threshold").value), bool(p("annotated").value))
+        self.hub = CameraHub(live, topics, float(p("score_threshold").value), bool(p("annotated").value),
+                             batch=bool(p("batch_cameras").value))
         self.live = live
         self.out = {t: self.create_publisher(String, f"{t}/airdet/detections", 10) for t in topics}
         self.drawn = {t: self.create_publisher(Image, f"{t}/airdet/image", 2) for t in topics} \

@@ -62,3 +62,21 @@ def test_a_failing_batch_costs_its_frames_and_the_hub_goes_on(ckpt, monkeypatch)
     assert hub.stats["/a"].failed == 1 and "engine failed" in hub.stats["/a"].last_error
     hub.submit("/a", frames[1], (2, 0))
     assert [o.stamp for o in hub.step(timeout=0.01)] == [(2, 0)]
+
+
+def test_one_camera_per_call_takes_the_cameras_in_turn(ckpt, monkeypatch):
+    live = LiveDetector(Detector.from_checkpoint(ckpt))
+    hub = CameraHub(live, ["/a", "/b"], score_threshold=0.0, batch=False)
+    frames = scene_frames(3, seed=9)
+    hub.submit("/a", frames[0], (1, 0))
+    live.add_class("star", [hub.frame("/a")], [[10, 10, 60, 60]])
+    calls = []
+    real = live.detector.detect_batch
+    monkeypatch.setattr(live.detector, "detect_batch", lambda images, t: calls.append(len(images)) or real(images, t))
+    hub.submit("/b", frames[1], (2, 0))
+    # /a's frame waited longest: it goes first, /b's waits for the next call; a newer /a frame waits behind /b's
+    assert [o.camera for o in hub.step(timeout=0.01)] == ["/a"]
+    hub.submit("/a", frames[2], (3, 0))
+    assert [o.camera for o in hub.step(timeout=0.01)] == ["/b"]
+    assert [(o.camera, o.stamp) for o in hub.step(timeout=0.01)] == [("/a", (3, 0))]
+    assert calls == [1, 1, 1] and hub.step(timeout=0.01) == []
