@@ -194,7 +194,7 @@ class Detector(ClassRegistry):
         tensors = [to_unit_float(torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1), self.device)
                    if isinstance(im, np.ndarray) else im for im in images]
         if negatives is not None:
-            negatives = NegativeInputs(*(torch.as_tensor(np.asarray(x) if not torch.is_tensor(x) else x).to(self.device)
+            negatives = NegativeInputs(*(torch.as_tensor(x).to(self.device)
                                          for x in (negatives.roi, negatives.guards, negatives.slack)))
         out = self._engine.detect(tensors, prototypes.to(self.device), score_threshold=score_threshold, size=size,
                                   negatives=negatives)

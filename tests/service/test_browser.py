@@ -70,6 +70,15 @@ def test_box_a_class_in_the_browser_and_see_it_detected(tmp_path):
                     assert time.time() < end, f"timed out waiting for {expression}"
                     page.wait_for_timeout(100)
 
+            def resume_on(name: str) -> None:
+                """Back to the live view, a new frame posted, and its detections processed by the stream."""
+                page.click("#resume")
+                seen = httpx.get(base + "/stream/latest", timeout=10).json()["seq"]
+                post(name)
+                deadline = time.time() + 120
+                while httpx.get(base + "/stream/latest", timeout=10).json()["seq"] == seen and time.time() < deadline:
+                    time.sleep(0.2)
+
             page.goto(f"{base}/?token={token}")
             wait_for("document.getElementById('live').naturalWidth > 0", timeout=60_000)
             page.click("#pause")
@@ -107,12 +116,7 @@ def test_box_a_class_in_the_browser_and_see_it_detected(tmp_path):
                                    timeout=60_000)
             # a frame without an antenna where the model sees one (00001: the sticker on the cat's eye):
             # mark it wrong, and it becomes a negative of the class
-            page.click("#resume")
-            seen = httpx.get(base + "/stream/latest", timeout=10).json()["seq"]
-            post("00001.jpg")
-            deadline = time.time() + 120
-            while httpx.get(base + "/stream/latest", timeout=10).json()["seq"] == seen and time.time() < deadline:
-                time.sleep(0.2)
+            resume_on("00001.jpg")
             wait_for("document.getElementById('status').textContent.startsWith('live')"
                                    " && [...document.querySelectorAll('#detections li')]"
                                    ".some((li) => li.textContent.startsWith('satellite antenna'))", timeout=120_000)
@@ -134,12 +138,7 @@ def test_box_a_class_in_the_browser_and_see_it_detected(tmp_path):
             assert page.is_checked("#calibrated")
             # a miss added from the page: on a paused frame the antenna's detected box is taken up ("adjust"),
             # redrawn tighter and added as a shot of the class picked from the list
-            page.click("#resume")
-            seen = httpx.get(base + "/stream/latest", timeout=10).json()["seq"]
-            post("00003.jpg")
-            deadline = time.time() + 120
-            while httpx.get(base + "/stream/latest", timeout=10).json()["seq"] == seen and time.time() < deadline:
-                time.sleep(0.2)
+            resume_on("00003.jpg")
             page.wait_for_timeout(1500)
             page.click("#pause")
             adjust = page.locator("#detections li", has_text="satellite antenna").locator("button.mark-adjust").first
