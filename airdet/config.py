@@ -247,6 +247,9 @@ class TrainConfig:
     head_lr_mult: float = bounded(2.0, 0)  # the head group (train.head_modules), as released
     # Top-level modules in the head group (the release: the relation head and PRE; others learn at the backbone's rate)
     head_modules: tuple[str, ...] = ("roi_heads",)
+    # Top-level modules that train at all (empty: every module). E.g. [agnostic] adds the class-agnostic proposal
+    # network to a trained model and leaves everything else, and so the other proposal modes, exactly as it was.
+    trainable_modules: tuple[str, ...] = ()
     early_backbone_lr_mult: float = bounded(0.5, 0)  # res2 and res3, as released
     momentum: float = bounded(0.9, 0, 1)  # SGD momentum; AdamW's beta1
     adam_beta2: float = bounded(0.999, 0, 1)

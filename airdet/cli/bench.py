@@ -1,5 +1,5 @@
 """``airdet bench``: the synthetic few-shot benchmark (build, the demo set, the validation split, photographic base
-classes)."""
+classes, near splits) and the real-photo set."""
 from __future__ import annotations
 
 import argparse
@@ -11,7 +11,7 @@ from .options import add_progress, positive_float, positive_int, unit_float
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="the synthetic few-shot benchmark")
     bench = p.add_subparsers(dest="bench_command", required=True,
-                             metavar="{build,demo-set,demo-bag,validation,photo-base,near}")
+                             metavar="{build,demo-set,demo-bag,validation,photo-base,near,real}")
     b = bench.add_parser("build", help="render the benchmark's stored test sets and write its manifest")
     b.add_argument("--preset", default="default", choices=("tiny", "default"))
     b.add_argument("--out", default="data/synth")
@@ -49,6 +49,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--near-prob", type=unit_float, default=None, help="share of objects drawn near (default 0.6)")
     add_progress(b)
     b.set_defaults(func=near)
+    b = bench.add_parser("real", help="the real-photo set: real camera frames (a calibration board held close, walkers "
+                                      "in a street) boxed without the detector, from Debian's opencv-doc samples")
+    b.add_argument("--out", required=True, help="the folder to build it in")
+    b.add_argument("--samples", default=None,
+                   help="OpenCV's examples/data folder (default: /usr/share/doc/opencv-doc/examples/data)")
+    add_progress(b)
+    b.set_defaults(func=real)
 
 
 def build(args: argparse.Namespace) -> int:
@@ -97,6 +104,16 @@ def near(args: argparse.Namespace) -> int:
     r = build_near(args.bench, args.near_prob or NEAR_PROB, progress=not args.no_progress)
     print(f"{NEAR_FILE}: " + ", ".join(f"{s} ({r['stats']['splits'][s]['test']['boxes']} boxes)" for s in r["splits"])
           + f", {r['near_prob']:g} of the objects near; {r['build_seconds']} s")
+    return 0
+
+
+def real(args: argparse.Namespace) -> int:
+    from ..data.real_photos import OPENCV_SAMPLES, build_real
+
+    r = build_real(args.out, args.samples or OPENCV_SAMPLES, progress=not args.no_progress)
+    print(f"real-photo set in {args.out}: " + ", ".join(
+        f"{s} {st['images']} images ({st['chessboard']['queries']} of the board, {st['person']['boxes']} walkers)"
+        for s, st in r["stats"].items()) + f"; {r['build_seconds']} s (see stats.md and contact_sheet.jpg)")
     return 0
 
 

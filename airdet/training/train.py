@@ -120,6 +120,8 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
     init_note, new_params = "", []
     if init_weights is not None and not resume:  # (a resumed run restores its own weights)
         init_note, new_params = _load_initial_weights(model, init_weights, t_cfg.init_new_modules)
+    if t_cfg.trainable_modules:
+        train_only(model, t_cfg.trainable_modules)
     collate, to_inputs = collate_episodes, episode_inputs
     if episodes is None and cfg.data.feature_cache:
         episodes, prep_report = _cached_episodes(cfg, model, info, progress)
@@ -241,6 +243,17 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
         save_checkpoint(out / "model_final.safetensors", model, cfg, extra={"training": summary})
         (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def train_only(model: nn.Module, modules: tuple[str, ...]) -> None:
+    """Stop the gradients of every top-level module of ``model`` but ``modules`` (``train.trainable_modules``)."""
+    children = dict(model.named_children())
+    unknown = [m for m in modules if m not in children]
+    if unknown:
+        raise ValueError(f"train.trainable_modules: no module {unknown} in the model; it has {sorted(children)}")
+    for name, child in children.items():
+        if name not in modules:
+            child.requires_grad_(False)
 
 
 def _load_initial_weights(model: AirDet, path: str | Path, new_modules: tuple[str, ...] = ()

@@ -402,10 +402,11 @@ def test_the_agnostic_network_trains_over_a_cache_on_every_objects_box(res3_cach
     start = tmp_path / "start.safetensors"
     save_checkpoint(start, model, cfg)
     run = tmp_path / "run"
-    agn = load_config("airdet_lite0", TINY + CACHE + [
+    agn_args = TINY + CACHE + [
         "model.backbone.frozen_stages=3", f"data.synthetic={cfg.data.synthetic}",
         f"data.feature_cache={cfg.data.feature_cache}", "model.agnostic_rpn=true", "train.init_new_modules=[agnostic.]",
-        "train.max_iter=2", "train.batch_size=1", f"train.output_dir={run}", "train.checkpoint_period=2"])
+        "train.max_iter=2", "train.batch_size=1", f"train.output_dir={run}", "train.checkpoint_period=2"]
+    agn = load_config("airdet_lite0", agn_args)
     train(agn, progress=False, init_weights=start)
     note = (run / "data_preparation.txt").read_text()
     assert "new, from this run's seed: agnostic." in note and "the mean kernel of 3 classes' shots" in note
@@ -414,3 +415,15 @@ def test_the_agnostic_network_trains_over_a_cache_on_every_objects_box(res3_cach
     logged = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert all(np.isfinite(r["loss_agnostic_cls"]) for r in logged if "loss_agnostic_cls" in r)
     assert any("loss_agnostic_cls" in r for r in logged)
+    # trained alone (train.trainable_modules): every other parameter stays the start's, so do the other modes
+    alone = tmp_path / "alone"
+    agn_overrides = [o for o in agn_args if not o.startswith("train.output_dir")] + [
+        f"train.output_dir={alone}", "train.trainable_modules=[agnostic]", "train.head_modules=[agnostic]"]
+    train(load_config("airdet_lite0", agn_overrides), progress=False, init_weights=start)
+    after = dict(load_checkpoint(alone / "model_final.safetensors")[0].named_parameters())
+    before = dict(model.named_parameters())
+    assert all(torch.equal(after[k], before[k]) for k in before)
+    assert not torch.equal(after["agnostic.rpn.objectness.weight"], before["rpn.objectness.weight"])
+    with pytest.raises(ValueError, match=r"train.trainable_modules: no module \['nothing'\]"):
+        train(load_config("airdet_lite0", agn_overrides + ["train.trainable_modules=[nothing]"]), progress=False,
+              init_weights=start)
