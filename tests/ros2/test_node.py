@@ -88,6 +88,10 @@ def test_two_cameras_classes_taught_at_run_time_and_a_killed_node(tmp_path):
         add.publish(String(data=json.dumps(bad)))
         assert spin_until(lambda: len(events) >= 2, 30, send_from=0)
         assert not events[-1]["ok"] and "1 to 10 boxes" in events[-1]["error"]
+        wrong = test.create_publisher(String, "/airdet/add_negatives", 10)  # "wrong": the answer says what went
+        wrong.publish(String(data=json.dumps({"name": "star", "boxes": [[70, 70, 110, 110]], "camera": CAMERAS[0]})))
+        assert spin_until(lambda: any(e["command"] == "add_negatives" for e in events), 30, send_from=0)
+        assert events[-1]["ok"] and events[-1]["negatives"] == 1 and events[-1]["still_detected"] in (0, 1)
         before = len(got[CAMERAS[0]])
         assert spin_until(lambda: len(got[CAMERAS[0]]) > before, 30, send_from=0)  # still detecting
     finally:
