@@ -26,6 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_model_options(c)
     add_onnx_dir(c)
     c.add_argument("--replace", action="store_true", help="replace a class of the same name")
+    add_keep_frames(c)
     add_progress(c)
     c.set_defaults(func=add)
     c = cls.add_parser("add-shots", help="append (image, box) shots to a class of a bank and re-encode it over all "
@@ -36,6 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--box", action="append", required=True, help="its box X1,Y1,X2,Y2 in pixels (one per --image)")
     c.add_argument("--bank", required=True, help="the bank file")
     c.add_argument("--max-shots", type=positive_int, default=MAX_SHOTS, help="the most shots the class keeps")
+    add_keep_frames(c)
     add_model_options(c)
     add_onnx_dir(c)
     c.set_defaults(func=add_shots)
@@ -56,6 +58,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--from-coco", help="a COCO JSON of frames of the place (e.g. the shots' own): their annotated "
                                        "objects left out, the rest is background")
     c.add_argument("--images", help="image folder of --from-coco (default: the JSON's folder)")
+    c.add_argument("--shots-frames", action="store_true",
+                   help="the frames the shots were boxed on, kept beside the bank (--keep-frames), their boxes left out")
     c.add_argument("--frames", type=positive_int, default=CALIBRATION_FRAMES, help="use at most this many frames, spread evenly")
     c.add_argument("--rate", type=float, default=CALIBRATION_BACKGROUND_RATE,
                    help="false alarms per frame a class may raise at the default threshold (0.3)")
@@ -73,6 +77,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--bank", required=True)
     c.add_argument("--out", help="PNG path (default: the bank's path with .png)")
     c.set_defaults(func=show)
+
+
+def add_keep_frames(c: argparse.ArgumentParser) -> None:
+    c.add_argument("--keep-frames", action="store_true",
+                   help="keep the --image files beside the bank (BANK.frames/, at most 50 frames and 200 MB, the "
+                        "oldest dropped first) for `calibrate --shots-frames`")
+
+
+def _kept(args: argparse.Namespace, boxes: list[list[float]]) -> None:
+    """``--keep-frames``: the shots' images kept beside the bank, once the class change is saved."""
+    if not getattr(args, "keep_frames", False):
+        return
+    from ..classes.shot_frames import frames_dir, keep_frames
+
+    r = keep_frames(args.bank, args.name, args.image, boxes)
+    print(f"kept {len(args.image)} shot frame{'s' if len(args.image) != 1 else ''} in {frames_dir(args.bank)} "
+          f"({r['frames']} in all" + (f", the {r['dropped']} oldest dropped" if r["dropped"] else "") + ")")
 
 
 def _shots(k: int) -> str:
@@ -109,6 +130,9 @@ def add(args: argparse.Namespace) -> int:
     if args.from_coco:
         if args.name or args.image or args.box:
             raise ValueError("--from-coco registers every category of the file: give no NAME, --image or --box")
+        if args.keep_frames:
+            raise ValueError("--keep-frames keeps --image files; a --from-coco file boxes its frames already: "
+                             "calibrate with --from-coco FILE")
     else:
         if not args.name:
             raise ValueError("give a class NAME with --image F --box X1,Y1,X2,Y2 (repeat for more shots), or "
@@ -125,6 +149,11 @@ def add(args: argparse.Namespace) -> int:
     else:
         live.add_class(args.name, args.image, boxes, replace=args.replace)
         print(f"added {args.name!r} ({_shots(len(args.image))})")
+        if args.replace:  # the replaced class's frames are no frames of its shots any more
+            from ..classes.shot_frames import forget_class
+
+            forget_class(args.bank, args.name)
+        _kept(args, boxes)
     print(f"{args.bank}: {_classes(len(live.classes))} for model {live.detector.model_name}")
     return 0
 
@@ -147,6 +176,7 @@ def add_shots(args: argparse.Namespace) -> int:
     live, boxes = _banked(args)
     shots = live.add_shots(args.name, args.image, boxes, max_shots=args.max_shots)
     print(f"{args.name!r}: {_shots(shots)} (added {len(args.image)}); {args.bank}: {_classes(len(live.classes))}")
+    _kept(args, boxes)
     return 0
 
 
@@ -165,9 +195,9 @@ def calibrate(args: argparse.Namespace) -> int:
     from ..classes import check_bank_path
     from ..classes.coco import coco_frames, evenly
 
-    if bool(args.background) == bool(args.from_coco):
-        raise ValueError("give --background (frames holding none of the classes) or --from-coco (frames with "
-                         "their objects boxed), one of the two")
+    if bool(args.background) + bool(args.from_coco) + args.shots_frames != 1:
+        raise ValueError("give --background (frames holding none of the classes), --from-coco (frames with "
+                         "their objects boxed) or --shots-frames (the frames kept with --keep-frames), one of them")
     if args.images and not args.from_coco:
         raise ValueError("--images is the folder of --from-coco's images")
     from ..commands import check_rate
@@ -176,7 +206,11 @@ def calibrate(args: argparse.Namespace) -> int:
     check_bank_path(args.bank)
     if not Path(args.bank).is_file():
         raise ValueError(f"--bank {args.bank}: no such bank file (create it with `airdet classes add`)")
-    if args.from_coco:
+    if args.shots_frames:
+        from ..classes.shot_frames import shots_frames_coco
+
+        frames, ignore = coco_frames(shots_frames_coco(args.bank), None, args.frames)
+    elif args.from_coco:
         frames, ignore = coco_frames(args.from_coco, args.images, args.frames)
     else:
         from ..sources.files import ImageFiles
@@ -217,7 +251,10 @@ def list_(args: argparse.Namespace) -> int:
 def remove(args: argparse.Namespace) -> int:
     from ..classes.bank_file import remove_from_file
 
+    from ..classes.shot_frames import forget_class
+
     left = remove_from_file(args.bank, args.name)
+    forget_class(args.bank, args.name)
     print(f"removed {args.name!r}; {args.bank} has {_classes(len(left))}: {', '.join(left)}")
     return 0
 

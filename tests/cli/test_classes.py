@@ -216,8 +216,8 @@ def test_calibrate_a_bank_against_frames_of_the_place_and_detect_with_calibrated
                  "--no-progress"]) == 0
     before = bank.read_bytes()
     # one source of frames, not both or neither; a bad rate: refused, the bank untouched
-    for bad, why in ((["--background", str(coco.parent / "images"), *coco_args(coco)], "one of the two"),
-                     ([], "one of the two"),
+    for bad, why in ((["--background", str(coco.parent / "images"), *coco_args(coco)], "one of them"),
+                     ([], "one of them"),
                      (["--background", str(coco.parent / "images"), "--rate", "0"], "--rate: false alarms per frame"),
                      (["--background", str(coco.parent / "images"), "--rate", "inf"], "a number in (0, 100]")):
         assert main(["classes", "calibrate", "--bank", str(bank), "--checkpoint", str(a), *bad]) == 2
@@ -239,6 +239,50 @@ def test_calibrate_a_bank_against_frames_of_the_place_and_detect_with_calibrated
     assert main(["detect", "--bank", str(bank), "--source", str(coco.parent / "images"), "--checkpoint", str(a),
                  "--out", str(out_dir), "--calibrated-scores", "--draw", "none", "--no-progress"]) == 0
     assert (out_dir / "detections.jsonl").is_file()
+
+
+def test_shots_frames_kept_beside_the_bank_calibrate_it_and_follow_its_classes(ckpts, tmp_path, capsys, monkeypatch):
+    from airdet.classes import shot_frames
+
+    a, _, coco = ckpts
+    images = sorted((coco.parent / "images").glob("*"))
+    bank = tmp_path / "site.classes"
+    base = ["--bank", str(bank), "--checkpoint", str(a)]
+    assert main(["classes", "calibrate", *base[:2], "--shots-frames"] + base[2:]) == 2  # no bank yet
+    capsys.readouterr()
+    assert main(["classes", "add", "star", "--image", str(images[0]), "--box", "10,10,60,60", "--image",
+                 str(images[1]), "--box", "5,5,50,50", *base, "--keep-frames", "--no-progress"]) == 0
+    assert "kept 2 shot frames" in capsys.readouterr().out
+    folder = shot_frames.frames_dir(bank)
+    record = json.loads((folder / "frames.json").read_text())
+    assert len(record["images"]) == 2 and [c["name"] for c in record["categories"]] == ["star"]
+    assert all((folder / im["file_name"]).read_bytes() == images[k].read_bytes()
+               for k, im in enumerate(record["images"]))
+    # a second class on a frame already kept: stored once, both boxes on it
+    assert main(["classes", "add", "ring", "--image", str(images[0]), "--box", "70,70,110,110", *base,
+                 "--keep-frames", "--no-progress"]) == 0
+    record = json.loads((folder / "frames.json").read_text())
+    assert len(record["images"]) == 2 and len(record["annotations"]) == 3
+    assert main(["classes", "calibrate", *base, "--shots-frames", "--rate", "0.5"]) == 0
+    out = capsys.readouterr().out
+    assert "against 2 frames (their objects left out)" in out and "shift" in out
+    assert all(v >= 0 for v in read_header(bank)["calibration"])
+    # removing a class takes its boxes, and the frames only it was boxed on
+    assert main(["classes", "remove", "star", "--bank", str(bank)]) == 0
+    record = json.loads((folder / "frames.json").read_text())
+    assert [c["name"] for c in record["categories"]] == ["ring"] and len(record["images"]) == 1
+    assert sorted(p.name for p in folder.iterdir()) == sorted(["frames.json", record["images"][0]["file_name"]])
+    # bounded: past MAX_FRAMES the oldest go first
+    monkeypatch.setattr(shot_frames, "MAX_FRAMES", 2)
+    r = shot_frames.keep_frames(bank, "ring", images[2:4], [[0, 0, 20, 20]] * 2)
+    assert r == {"frames": 2, "dropped": 1}
+    kept = [im["source"] for im in json.loads((folder / "frames.json").read_text())["images"]]
+    assert kept == [str(images[2]), str(images[3])]
+    with pytest.raises(ValueError, match="not an image file"):
+        shot_frames.keep_frames(bank, "ring", [tmp_path / "nope.jpg"], [[0, 0, 5, 5]])
+    empty = tmp_path / "other.classes"
+    with pytest.raises(ValueError, match="no shots' frames are kept beside"):
+        shot_frames.shots_frames_coco(empty)
 
 
 def test_a_crafted_bank_header_is_refused_before_anything_is_allocated(ckpts, tmp_path):
