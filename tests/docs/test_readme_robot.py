@@ -22,7 +22,7 @@ def test_readme_robot_commands_run(tmp_path, monkeypatch, capsys):
     runnable = [line.replace("$D", demo) for line in lines
                 if line.startswith(("airdet classes", "airdet bench demo-bag"))
                 or (line.startswith("airdet detect") and ("$D" in line or "outputs/demo.bag" in line))]
-    assert len(runnable) == 8
+    assert len(runnable) == 9
     monkeypatch.chdir(tmp_path)
     for line in runnable:
         argv = shlex.split(line)[1:]
@@ -35,3 +35,4 @@ def test_readme_robot_commands_run(tmp_path, monkeypatch, capsys):
     out = capsys.readouterr().out
     assert "satellite antenna" in out
     assert "calibrating 5 classes against 25 frames (their objects left out)" in out
+    assert "kept 2 shot frames" in out and "calibrating 1 class against 2 frames (their objects left out)" in out
