@@ -137,6 +137,7 @@ class LiveDetector:
         self.bank = Path(bank) if bank else None
         self.shot_frames = ShotFrames()
         self.lock = threading.RLock()
+        self._last: tuple[str, Any] | None = None  # (what the last change did, the bank state before it)
         if self.bank is not None:
             check_bank_path(self.bank, create=True)
             if self.bank.exists():
@@ -157,7 +158,8 @@ class LiveDetector:
         """Register ``name`` from one box per image (``Detector.add_class``); returns the classes afterwards.
         ValueError beyond ``MAX_LIVE_CLASSES`` classes."""
         self._room_for([name], replace)
-        self._change(lambda: self.detector.add_class(name, images, boxes, replace=replace))
+        self._change(lambda: self.detector.add_class(name, images, boxes, replace=replace),
+                     f"{'replace' if replace and name in self.classes else 'add'} class {name!r}")
         self._record(images, boxes)
         return self.classes
 
@@ -174,11 +176,12 @@ class LiveDetector:
                 self.detector.add_class(name, images, boxes, replace=replace)
             return [(name, len(images)) for name, images, _ in plan]
 
-        return self._change(change)
+        return self._change(change, f"add {len(plan)} class{'es' if len(plan) != 1 else ''}")
 
     def add_shots(self, name: str, images: list, boxes: list, max_shots: int = MAX_SHOTS) -> int:
         """Append shots to class ``name`` (``Detector.add_shots``); returns its shot count afterwards."""
-        shots = self._change(lambda: self.detector.add_shots(name, images, boxes, max_shots=max_shots))
+        shots = self._change(lambda: self.detector.add_shots(name, images, boxes, max_shots=max_shots),
+                             f"add {len(images)} shot{'s' if len(images) != 1 else ''} to {name!r}")
         self._record(images, boxes)
         return shots
 
@@ -186,7 +189,9 @@ class LiveDetector:
         """Regions that look like class ``name`` but are not (None: every class; ``Detector.add_negatives``);
         returns the negative count afterwards."""
         self._calibrating()
-        return self._change(lambda: self.detector.add_negatives(name, images, boxes))
+        whose = repr(name) if name is not None else "every class"
+        return self._change(lambda: self.detector.add_negatives(name, images, boxes),
+                            f"add {len(images)} negative{'s' if len(images) != 1 else ''} to {whose}")
 
     def still_detected(self, name: str | None, images: list, boxes: list,
                        score_threshold: float = SCORE_THRESHOLD) -> int:
@@ -207,7 +212,7 @@ class LiveDetector:
 
     def remove_class(self, name: str) -> list[str]:
         """Unregister ``name`` (the other classes keep their calibrations); returns the classes left."""
-        self._change(lambda: self.detector.remove_class(name))
+        self._change(lambda: self.detector.remove_class(name), f"remove class {name!r}")
         return self.classes
 
     def calibrate(self, rate: float = CALIBRATION_SHOT_FRAMES_RATE, background: Sequence[ImageLike] = (),
@@ -240,7 +245,7 @@ class LiveDetector:
             self.detector.set_calibrated_scores(True)
             return shifts
 
-        shifts = self._change(change)
+        shifts = self._change(change, "calibrate")
         with self.lock:
             return CalibrationReport(shifts, len(frames), self.detector.shots_below())
 
@@ -250,15 +255,16 @@ class LiveDetector:
             if on:
                 self._calibrating()
             return
-        self._change(lambda: self.detector.set_calibrated_scores(on))
+        self._change(lambda: self.detector.set_calibrated_scores(on), None)  # a setting, not a change to undo
 
     @property
     def calibrated_scores(self) -> bool:
         return bool(getattr(self.detector, "calibrated_scores", False))
 
     # -- all or nothing --------------------------------------------------------------------------------------------
-    def _change(self, change: Callable[[], T]) -> T:
-        """``change()``, then the save; when either fails, everything the detector's bank holds is put back."""
+    def _change(self, change: Callable[[], T], what: str | None) -> T:
+        """``change()``, then the save; when either fails, everything the detector's bank holds is put back. On
+        success the state before it is kept for ``undo`` (one change deep)."""
         with self.lock:
             before = self.detector.bank_state()
             try:
@@ -267,7 +273,30 @@ class LiveDetector:
             except BaseException:
                 self.detector.restore_bank_state(before)
                 raise
+            if what is not None:
+                self._last = (what, before)
             return out
+
+    def undo(self) -> str:
+        """Put the classes back as they were before the last change (saved as any change is) and return what was
+        undone; a second undo redoes it. The operator's way back from a wrong "right", "wrong" or replace.
+
+        Raises:
+            ValueError: no change to undo in this run.
+        """
+        with self.lock:
+            if self._last is None:
+                raise ValueError("nothing to undo: no class was changed in this run")
+            what, before = self._last
+            now = self.detector.bank_state()
+            self.detector.restore_bank_state(before)
+            try:
+                self.persist()
+            except BaseException:
+                self.detector.restore_bank_state(now)
+                raise
+            self._last = (f"undo of: {what}", now)
+            return what
 
     def persist(self) -> None:
         """Save the classes to the bank file atomically (nowhere without one); with no class left, remove the file.

@@ -11,6 +11,7 @@ is needed), ``~image_annotated`` (sensor_msgs/Image rgb8), ``~diagnostics`` (std
   like the class but are not (null: background that guards every class); detections more like one of them than
   like their class are dropped from then on
 - ``~remove_class``: ``{"name": "helmet"}``
+- ``~undo``: any message: the classes as they were before the last change (again: redone)
 - ``~calibrate``: ``{"rate": 0.01, "images": [paths] (optional), "view": false}`` (every field optional): each
   class's scores calibrated against the frames its shots were boxed on in this run, their boxed objects left out,
   plus ``images`` and (``view``) the last received frame as frames holding none of the classes; calibrated scores
@@ -161,6 +162,16 @@ def main() -> None:
     rospy.Subscriber("~add_shots", String, command("add_shots"), queue_size=10)
     rospy.Subscriber("~add_negatives", String, command("add_negatives"), queue_size=10)
     rospy.Subscriber("~remove_class", String, command("remove_class"), queue_size=10)
+    def undo(msg: String) -> None:
+        try:
+            event = {"ok": True, "command": "undo", "undone": core.live.undo(), "classes": core.classes()}
+            pub_classes.publish(String(names()))
+        except (ValueError, OSError) as e:
+            event = {"ok": False, "command": "undo", "error": str(e)}
+            rospy.logwarn(f"airdet: undo refused: {event['error']}")
+        pub_events.publish(String(json.dumps(event)))
+
+    rospy.Subscriber("~undo", String, undo, queue_size=2)
     rospy.Subscriber("~calibrate", String, calibrate, queue_size=2)
     rospy.Timer(rospy.Duration(1.0), lambda _: pub_diag.publish(String(json.dumps(core.diagnostics()))))
     rospy.loginfo(f"airdet: {len(core.classes())} classes, listening on {topic}")

@@ -11,7 +11,8 @@ frame per camera), detects the frames waiting from every camera in one engine ca
 Classes are taught while it runs, through the live detector the console uses (``airdet.live``), on node-private
 ``std_msgs/String`` JSON topics, checked as the console checks its requests (``airdet.commands``):
 ``~/add_class``, ``~/add_shots``, ``~/add_negatives`` (``{"name", "boxes", "images"?, "camera"?, "stamp"?}``: the
-boxes lie on the camera's frame of that stamp, default its newest), ``~/remove_class``, ``~/calibrate``
+boxes lie on the camera's frame of that stamp, default its newest), ``~/remove_class``, ``~/undo`` (any message:
+the classes as they were before the last change; again, it redoes it), ``~/calibrate``
 (``{"rate"?, "images"?, "view"?}``), ``~/calibrated_scores`` (``{"on": bool}``). Each outcome goes to ``~/events``
 (``{"ok", "command", ...}``), the class list to ``~/classes`` (transient local: a late subscriber gets it), the
 counters to ``~/diagnostics`` at 1 Hz. The bank is saved before each event, all or nothing.
@@ -109,6 +110,7 @@ class AirDetNode(Node):
                                      qos_profile_sensor_data)
         for kind in COMMANDS:
             self.create_subscription(String, f"~/{kind}", self._on_command(kind), 10)
+        self.create_subscription(String, "~/undo", self._on_undo, 2)
         self.create_subscription(String, "~/calibrate", self._on_calibrate, 2)
         self.create_subscription(String, "~/calibrated_scores", self._on_calibrated_scores, 2)
         self.create_timer(1.0, lambda: self.diag.publish(String(data=json.dumps(self.hub.diagnostics()))))
@@ -166,6 +168,14 @@ class AirDetNode(Node):
                 event = {"ok": False, "command": kind, "error": str(e.args[0] if isinstance(e, KeyError) else e)}
             self._event(event)
         return handle
+
+    def _on_undo(self, msg: String) -> None:
+        try:
+            event = {"ok": True, "command": "undo", "undone": self.live.undo(), "classes": self.live.classes}
+            self._publish_classes()
+        except (ValueError, OSError) as e:
+            event = {"ok": False, "command": "undo", "error": str(e)}
+        self._event(event)
 
     def _on_calibrate(self, msg: String) -> None:
         try:

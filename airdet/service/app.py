@@ -263,6 +263,12 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
         left = await run(console.live.still_detected, name, images, boxes, console.score_threshold)
         return {"name": name, "negatives": count, "added": len(images), "still_detected": left}
 
+    @app.post("/undo", dependencies=[Depends(check_write)])
+    async def undo() -> dict:
+        """The classes put back as they were before the last change of this run (a second undo redoes it)."""
+        what = await run(console.live.undo)
+        return {"undone": what, "classes": console.detector.classes}
+
     @app.delete("/classes/{name:path}", dependencies=[Depends(check_write)])
     async def remove_class(name: str) -> dict:
         await run(console.live.remove_class, name)

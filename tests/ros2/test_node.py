@@ -92,6 +92,10 @@ def test_two_cameras_classes_taught_at_run_time_and_a_killed_node(tmp_path):
         wrong.publish(String(data=json.dumps({"name": "star", "boxes": [[70, 70, 110, 110]], "camera": CAMERAS[0]})))
         assert spin_until(lambda: any(e["command"] == "add_negatives" for e in events), 30, send_from=0)
         assert events[-1]["ok"] and events[-1]["negatives"] == 1 and events[-1]["still_detected"] in (0, 1)
+        undo = test.create_publisher(String, "/airdet/undo", 10)  # the negative taken back
+        undo.publish(String(data="{}"))
+        assert spin_until(lambda: events[-1]["command"] == "undo", 30, send_from=0)
+        assert events[-1]["ok"] and events[-1]["undone"] == "add 1 negative to 'star'"
         before = len(got[CAMERAS[0]])
         assert spin_until(lambda: len(got[CAMERAS[0]]) > before, 30, send_from=0)  # still detecting
     finally:

@@ -396,6 +396,47 @@ def test_a_detection_marked_right_becomes_a_shot_and_survives_a_restart(service,
     assert bank.read_bytes() == before
 
 
+def test_undo_puts_the_last_change_back_on_disk_and_a_second_undo_redoes_it(service, model):
+    client, console, bank = service
+    r = client.post("/undo", headers=AUTH)
+    assert r.status_code == 422 and "nothing to undo" in r.json()["detail"]
+    assert add(client).status_code == 201
+
+    def on_disk():  # what the bank file holds: each class's name, shots and support crops
+        d = Detector.from_checkpoint(model)
+        d.load_classes(bank)
+        return [(e.name, e.shots, e.supports.crops) for e in d.class_entries()]
+
+    def same(a, b):
+        return len(a) == len(b) and all(x[:2] == y[:2] and np.array_equal(x[2], y[2]) for x, y in zip(a, b))
+
+    two_shots = on_disk()
+    frame = scene_frames(1, seed=3)[0]
+    files = [("images", ("f.png", png(frame), "image/png"))]
+    assert client.post("/classes/star/shots", data={"boxes": json.dumps([[5, 5, 70, 70]])}, files=files,
+                       headers=AUTH).status_code == 200
+    assert client.post("/undo").status_code == 401  # a write needs the token
+    r = client.post("/undo", headers=AUTH)
+    assert r.status_code == 200 and r.json() == {"undone": "add 1 shot to 'star'", "classes": ["star"]}
+    assert client.get("/classes").json()["classes"][0]["shots"] == 2
+    again = Console(Detector.from_checkpoint(model), bank)  # saved as any change is
+    assert [e.shots for e in again.detector.class_entries()] == [2]
+    again.close()
+    assert client.post("/undo", headers=AUTH).json()["undone"] == "undo of: add 1 shot to 'star'"
+    assert client.get("/classes").json()["classes"][0]["shots"] == 3
+    # a class replaced from the page, then undone: the earlier class is back on disk
+    client.post("/undo", headers=AUTH)
+    assert same(on_disk(), two_shots)
+    r = add(client, frames=scene_frames(1, seed=4), boxes=[[30, 30, 80, 80]])
+    assert r.status_code == 422 and "replace" in r.json()["detail"]
+    files = [("images", ("0.png", png(scene_frames(1, seed=4)[0]), "image/png"))]
+    r = client.post("/classes", data={"name": "star", "boxes": json.dumps([[30, 30, 80, 80]]), "replace": "true"},
+                    files=files, headers=AUTH)
+    assert r.status_code == 201 and r.json()["shots"] == 1
+    assert client.post("/undo", headers=AUTH).json()["undone"] == "replace class 'star'"
+    assert same(on_disk(), two_shots)
+
+
 def test_calibrate_on_the_boxed_frames_and_switch_calibrated_scores(service, model):
     client, console, bank = service
     r = client.post("/calibrate", content=b"{}", headers=AUTH)

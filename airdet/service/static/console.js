@@ -196,11 +196,19 @@ $("submit").onclick = async () => {
   form.append("name", $("class-name").value.trim());
   form.append("boxes", JSON.stringify(shots.map((s) => s.box)));
   shots.forEach((s, i) => form.append("images", s.blob, `shot${i}.jpg`));
+  if ($("replace").checked) form.append("replace", "true");
   try {
     await call("POST", "classes", form);
+    $("replace").checked = false;
     message(""); shots = []; updateShots(); $("adding").hidden = true; $("draw").hidden = true; paused = false;
     refreshClasses();
   } catch (e) { message(e.message); }
+};
+
+// one change back (a wrong "right", "wrong", replace or removal); pressed again, it redoes it
+$("undo").onclick = async () => {
+  try { const r = await call("POST", "undo"); message(`undone: ${r.undone}`); refreshClasses(); }
+  catch (e) { message(e.message); }
 };
 
 $("threshold").oninput = (e) => { $("threshold-value").textContent = Number(e.target.value).toFixed(2); };
