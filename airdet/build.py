@@ -121,7 +121,8 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
     transform = ImageTransform(bb.pixel_mean or b.pixel_mean, bb.pixel_std or b.pixel_std, m.input.min_size_train,
                                m.input.min_size_test, m.input.max_size, channel_order=bb.pixel_order,
                                extra_test_sizes=m.input.extra_test_sizes,
-                               extra_test_max_box=m.input.extra_test_max_box)
+                               extra_test_max_box=m.input.extra_test_max_box,
+                               extra_test_min_box=m.input.extra_test_min_box)
     shared = dataclasses.replace(m.shared_proposals)  # the model's own copy: a later change of the config is not its
     pyramid = None
     if h.fine_pooling_below:
@@ -149,7 +150,8 @@ def query_scales_of(cfg: AirDetConfig) -> QueryScales:
     post-processing settings (``model.head``)."""
     i, h = cfg.model.input, cfg.model.head
     return QueryScales(i.min_size_test, i.max_size, tuple(int(s) for s in i.extra_test_sizes),
-                       float(i.extra_test_max_box), h.nms_thresh, h.part_suppression, h.detections_per_image)
+                       float(i.extra_test_max_box), h.nms_thresh, h.part_suppression, h.detections_per_image,
+                       float(i.extra_test_min_box))
 
 
 def _preset(name: str, overrides: list[str] | None) -> AirDet:

@@ -53,6 +53,9 @@ class InputConfig:
     # an extra scale's detection is kept only below this side sqrt(w * h), in pixels at min_size_test: the larger
     # scale is there for small objects and loses large ones (docs/results.md); 0: all of them
     extra_test_max_box: float = bounded(0.0, 0)
+    # ... and only at or above this side: a smaller scale is there for objects that fill the frame, and its small
+    # boxes are poorer than the model's own scale's (docs/results.md); 0: all of them
+    extra_test_min_box: float = bounded(0.0, 0)
 
 
 @dataclass

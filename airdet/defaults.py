@@ -60,9 +60,12 @@ CALIBRATION_OTHERS = 6
 # and time of each).
 ACCURATE_SHORT_SIDE = 720
 NEAR_SHORT_SIDE = 288
-PROFILES = {"fast": ("model.input.extra_test_sizes=[]", "model.input.extra_test_max_box=0"),
-            "accurate": (f"model.input.extra_test_sizes=[{ACCURATE_SHORT_SIDE}]", "model.input.extra_test_max_box=0"),
-            "near": (f"model.input.extra_test_sizes=[{NEAR_SHORT_SIDE}]", "model.input.extra_test_max_box=0")}
+PROFILES = {"fast": ("model.input.extra_test_sizes=[]", "model.input.extra_test_max_box=0",
+                     "model.input.extra_test_min_box=0"),
+            "accurate": (f"model.input.extra_test_sizes=[{ACCURATE_SHORT_SIDE}]", "model.input.extra_test_max_box=0",
+                         "model.input.extra_test_min_box=0"),
+            "near": (f"model.input.extra_test_sizes=[{NEAR_SHORT_SIDE}]", "model.input.extra_test_max_box=0",
+                     "model.input.extra_test_min_box=0")}
 
 # What runs detection (airdet.runtime.open_engine; the CLI's --engine): eager PyTorch, PyTorch with its query
 # backbone compiled by torch.compile, ONNX Runtime (CPU).

@@ -22,7 +22,7 @@ from .defaults import DETECTIONS_PER_IMAGE, HEAD_NMS_THRESH
 Run = tuple[np.ndarray, np.ndarray, np.ndarray]  # boxes [D, 4] XYXY in input pixels, scores [D], labels [D]
 # The config keys an opened detector takes at run time (``ClassRegistry.apply_overrides``, profiles, ``--set`` with
 # ``--onnx-dir``): the query scales, which no weight or graph bakes in.
-RUNTIME_KEYS = ("model.input.extra_test_sizes", "model.input.extra_test_max_box")
+RUNTIME_KEYS = ("model.input.extra_test_sizes", "model.input.extra_test_max_box", "model.input.extra_test_min_box")
 
 
 @dataclass(frozen=True)
@@ -37,6 +37,8 @@ class QueryScales:
         nms_thresh: IoU of the per-class NMS over all scales' detections.
         part_suppression: the model's part rule (``model.head.part_suppression``; 0: off) over the merged boxes.
         max_detections: detections kept per image after the merge.
+        min_box: an extra scale's detection is kept only if its side, so measured, is at least this (0: all are
+            kept): a scale below the model's is there for objects that fill the frame.
     """
 
     min_size: int
@@ -46,6 +48,7 @@ class QueryScales:
     nms_thresh: float = HEAD_NMS_THRESH
     part_suppression: float = 0.0
     max_detections: int = DETECTIONS_PER_IMAGE
+    min_box: float = 0.0
 
     def __post_init__(self) -> None:
         for s in self.extra:
@@ -53,6 +56,8 @@ class QueryScales:
                 raise ValueError(f"extra test sizes must be positive short sides in pixels, got {self.extra}")
         if self.max_box < 0:
             raise ValueError(f"max_box must be >= 0 (0: no limit), got {self.max_box}")
+        if self.min_box < 0:
+            raise ValueError(f"min_box must be >= 0 (0: no limit), got {self.min_box}")
 
     def sizes(self) -> list[tuple[int, int]]:
         """(short side, long-side cap) of each extra scale."""
@@ -105,12 +110,14 @@ def drop_parts(boxes: np.ndarray, labels: np.ndarray, part: float) -> np.ndarray
 def merge_scales(runs: list[Run], scales: QueryScales, height: int, width: int) -> Run:
     """One image's detections at the model's scale (``runs[0]``) and each extra scale (``runs[1:]``, in
     ``scales.extra`` order) -> the merged detections, by score."""
-    limit = scales.max_box / scales.base_factor(height, width) if scales.max_box else np.inf  # in input pixels
+    factor = scales.base_factor(height, width)
+    limit = scales.max_box / factor if scales.max_box else np.inf  # in input pixels
+    floor = scales.min_box / factor
     parts = [runs[0]]
     for b, s, lb in runs[1:]:
         side = np.sqrt(np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None))
-        small = side < limit
-        parts.append((b[small], s[small], lb[small]))
+        kept = (side < limit) & (side >= floor)
+        parts.append((b[kept], s[kept], lb[kept]))
     boxes = np.concatenate([p[0] for p in parts]).astype(np.float32).reshape(-1, 4)
     scores = np.concatenate([p[1] for p in parts]).astype(np.float32)
     labels = np.concatenate([p[2] for p in parts]).astype(np.int64)
@@ -121,8 +128,8 @@ def merge_scales(runs: list[Run], scales: QueryScales, height: int, width: int) 
     return boxes[keep], scores[keep], labels[keep]
 
 
-def runtime_scales(overrides: Sequence[str], scales: QueryScales | None) -> tuple[tuple[int, ...], float]:
-    """(extra test sizes, their max box) after dotted ``overrides`` of ``RUNTIME_KEYS`` on ``scales`` (None: the
+def runtime_scales(overrides: Sequence[str], scales: QueryScales | None) -> tuple[tuple[int, ...], float, float]:
+    """(extra test sizes, their max box, their min box) after dotted ``overrides`` of ``RUNTIME_KEYS`` on ``scales`` (None: the
     schema's defaults), each checked by the config schema as ``--set`` is.
 
     Raises:
@@ -139,8 +146,11 @@ def runtime_scales(overrides: Sequence[str], scales: QueryScales | None) -> tupl
                           f"are {', '.join(RUNTIME_KEYS)}")
     extra = scales.extra if scales is not None else ()
     max_box = scales.max_box if scales is not None else 0.0
+    min_box = scales.min_box if scales is not None else 0.0
     if RUNTIME_KEYS[0] in keys:
         extra = tuple(int(s) for s in cfg.model.input.extra_test_sizes)
     if RUNTIME_KEYS[1] in keys:
         max_box = float(cfg.model.input.extra_test_max_box)
-    return extra, max_box
+    if RUNTIME_KEYS[2] in keys:
+        min_box = float(cfg.model.input.extra_test_min_box)
+    return extra, max_box, min_box

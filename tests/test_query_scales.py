@@ -38,6 +38,27 @@ def test_an_extra_scale_adds_small_boxes_only_and_one_object_stays_one_detection
     assert s[0] == pytest.approx(0.9) and 0.6 not in s.tolist()
 
 
+def test_a_smaller_extra_scale_adds_large_boxes_only():
+    qs = QueryScales(480, 800, (288,), min_box=128.0)  # the near pass: only objects that fill much of the frame
+    base = run([[0, 0, 300, 200], [400, 300, 430, 330]], [0.5, 0.6], [0, 0])  # part of a large object, a small one
+    extra = run([[0, 0, 600, 470],      # the whole large object: over min_box, kept and it wins on score
+                 [401, 301, 431, 331],  # the small one again at the coarse scale: under min_box, dropped
+                 [100, 380, 150, 430]],  # a small box only the coarse scale found: dropped too
+                [0.9, 0.8, 0.7], [0, 0, 0])
+    b, s, _ = merge_scales([base, extra], qs, 480, 640)
+    assert s.tolist() == pytest.approx([0.9, 0.6, 0.5])
+    assert np.allclose(b[0], [0, 0, 600, 470]) and np.allclose(b[1], [400, 300, 430, 330])
+    # measured at the model's scale: a 200 px box is 200 px there in a 640 x 480 image and 100 px in one twice as
+    # large, under min_box
+    mid = run([[600, 600, 800, 800]], [0.9], [0])
+    _, s, _ = merge_scales([base, mid], qs, 480, 640)
+    assert s.tolist() == pytest.approx([0.9, 0.6, 0.5])
+    _, s, _ = merge_scales([base, mid], qs, 960, 1280)
+    assert s.tolist() == pytest.approx([0.6, 0.5])
+    with pytest.raises(ValueError, match="min_box"):
+        QueryScales(480, 800, (288,), min_box=-1)
+
+
 def test_merge_caps_and_sorts_and_parts_go():
     qs = QueryScales(480, 800, (720,), part_suppression=0.8, max_detections=2)
     base = run([[0, 0, 100, 100], [10, 10, 40, 40]], [0.7, 0.6], [0, 0])  # the second is a part of the first
@@ -87,10 +108,11 @@ def test_a_detector_at_two_scales_detects_the_merge_of_its_runs(two, engine):
 
 def test_the_config_sets_the_extra_scales():
     cfg = tiny_config(extra=["model.input.extra_test_sizes=[192]", "model.input.extra_test_max_box=48",
-                             "model.head.part_suppression=0.8"])
+                             "model.input.extra_test_min_box=4", "model.head.part_suppression=0.8"])
     det = Detector(build_tiny(extra=["model.input.extra_test_sizes=[192]"]).eval(), cfg)
     qs = det.query_scales
-    assert (qs.min_size, qs.max_size, qs.extra, qs.max_box, qs.part_suppression) == (128, 192, (192,), 48.0, 0.8)
+    assert (qs.min_size, qs.max_size, qs.extra, qs.max_box, qs.min_box, qs.part_suppression) == (
+        128, 192, (192,), 48.0, 4.0, 0.8)
     assert qs.sizes() == [(192, 288)]
     rng = np.random.default_rng(0)
     det.add_class("thing", [rng.integers(0, 255, (96, 96, 3), dtype=np.uint8)], [[20, 20, 70, 70]])

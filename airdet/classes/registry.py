@@ -108,15 +108,16 @@ class ClassRegistry:
         return dset
 
     # -- query scales ------------------------------------------------------------------------------------------
-    def set_query_scales(self, extra_sizes: Sequence[int] = (), max_box: float = 0.0) -> None:
+    def set_query_scales(self, extra_sizes: Sequence[int] = (), max_box: float = 0.0, min_box: float = 0.0) -> None:
         """Detect at the model's test scale and at each short side of ``extra_sizes`` too, merged per class; an
-        extra scale keeps only the detections under ``max_box`` px (sqrt(w * h) at the model's own scale; 0: all).
-        ``set_query_scales()`` goes back to one scale. The same as ``model.input.extra_test_sizes`` and
-        ``extra_test_max_box`` in the config; classes, negatives and calibration all run at these scales."""
+        extra scale keeps only the detections under ``max_box`` px and at least ``min_box`` px (sqrt(w * h) at the
+        model's own scale; 0: no bound). ``set_query_scales()`` goes back to one scale. The same as
+        ``model.input.extra_test_sizes``, ``extra_test_max_box`` and ``extra_test_min_box`` in the config; classes,
+        negatives and calibration all run at these scales."""
         if self.query_scales is None:
             raise RuntimeError("this detector has no test scale to add to")
         self.query_scales = dataclasses.replace(self.query_scales, extra=tuple(int(s) for s in extra_sizes),
-                                                max_box=float(max_box))
+                                                max_box=float(max_box), min_box=float(min_box))
 
     def set_profile(self, name: str) -> None:
         """A named setting (``airdet.defaults.PROFILES``, config overrides of the query scales): "fast" (one pass
@@ -134,8 +135,7 @@ class ClassRegistry:
         Raises:
             ConfigError: an unknown key, a bad value, or a key that is not a run-time one.
         """
-        extra, max_box = runtime_scales(overrides, self.query_scales)
-        self.set_query_scales(extra, max_box)
+        self.set_query_scales(*runtime_scales(overrides, self.query_scales))
 
     # -- classes -------------------------------------------------------------------------------------------------
     @property

@@ -25,13 +25,14 @@ class ImageTransform(nn.Module):
         size_divisible: padding multiple (32 keeps res2 exactly 4x res4).
         channel_order: "rgb", or "bgr" for backbones trained on BGR input (detectron2's MSRA ResNets): inputs stay
             RGB everywhere else and are flipped here, right before the normalisation.
-        extra_test_sizes, extra_test_max_box: further test scales and what they may contribute
+        extra_test_sizes, extra_test_max_box, extra_test_min_box: further test scales and what they may contribute
             (``airdet.query_scales``); kept here so that an export records them, used by the detectors' merge.
     """
 
     def __init__(self, pixel_mean: tuple[float, ...], pixel_std: tuple[float, ...], min_size_train: tuple[int, ...],
                  min_size_test: int, max_size: int, size_divisible: int = 32, channel_order: str = "rgb",
-                 extra_test_sizes: tuple[int, ...] = (), extra_test_max_box: float = 0.0) -> None:
+                 extra_test_sizes: tuple[int, ...] = (), extra_test_max_box: float = 0.0,
+                 extra_test_min_box: float = 0.0) -> None:
         super().__init__()
         if channel_order not in ("rgb", "bgr"):
             raise ValueError(f"channel_order must be 'rgb' or 'bgr', got {channel_order!r}")
@@ -44,6 +45,7 @@ class ImageTransform(nn.Module):
         self.size_divisible = size_divisible
         self.extra_test_sizes = tuple(int(v) for v in extra_test_sizes)
         self.extra_test_max_box = float(extra_test_max_box)
+        self.extra_test_min_box = float(extra_test_min_box)
 
     def normalize(self, images: Tensor) -> Tensor:
         """[..., 3, H, W] RGB in [0, 1] -> normalised, in the backbone's channel order."""

@@ -75,7 +75,8 @@ class OnnxDetector(ClassRegistry):
                                         tuple(int(v) for v in pre.get("extra_test_sizes", ())),
                                         float(pre.get("extra_test_max_box", 0.0)),
                                         float(st["nms_thresh"]), float(st.get("part_suppression", 0.0)),
-                                        int(self.manifest["detections_per_image"]))
+                                        int(self.manifest["detections_per_image"]),
+                                        float(pre.get("extra_test_min_box", 0.0)))
 
     @classmethod
     def from_onnx(cls, onnx_dir: str | Path, threads: int | None = None, verify: bool = True) -> OnnxDetector:
