@@ -112,3 +112,13 @@ def test_build_writes_both_splits_in_the_benchmarks_layout(tmp_path):
 def test_missing_samples_say_how_to_install_them(tmp_path):
     with pytest.raises(FileNotFoundError, match="apt-get install --no-install-recommends opencv-doc"):
         build_real(tmp_path / "out", tmp_path / "nowhere", progress=False)
+
+
+def test_the_cli_builds_it_and_names_a_missing_package(tmp_path, capsys):
+    from airdet.cli import main
+
+    samples = _samples(tmp_path)
+    assert main(["bench", "real", "--out", str(tmp_path / "r"), "--samples", str(samples)]) == 0
+    assert "real_val 9 images (4 of the board" in capsys.readouterr().out
+    assert main(["bench", "real", "--out", str(tmp_path / "s"), "--samples", str(tmp_path / "none")]) == 2
+    assert "apt-get install --no-install-recommends opencv-doc" in capsys.readouterr().err
