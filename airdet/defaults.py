@@ -60,12 +60,15 @@ CALIBRATION_OTHERS = 6
 # and time of each).
 ACCURATE_SHORT_SIDE = 720
 NEAR_SHORT_SIDE = 288
+# the near pass adds only boxes at least this side at the model's scale (0.4x its 480 short side): the objects
+# that fill the frame; its smaller boxes are poorer than the model's own pass's and raise false alarms
+NEAR_MIN_BOX = 192
 PROFILES = {"fast": ("model.input.extra_test_sizes=[]", "model.input.extra_test_max_box=0",
                      "model.input.extra_test_min_box=0"),
             "accurate": (f"model.input.extra_test_sizes=[{ACCURATE_SHORT_SIDE}]", "model.input.extra_test_max_box=0",
                          "model.input.extra_test_min_box=0"),
             "near": (f"model.input.extra_test_sizes=[{NEAR_SHORT_SIDE}]", "model.input.extra_test_max_box=0",
-                     "model.input.extra_test_min_box=0")}
+                     f"model.input.extra_test_min_box={NEAR_MIN_BOX}")}
 
 # What runs detection (airdet.runtime.open_engine; the CLI's --engine): eager PyTorch, PyTorch with its query
 # backbone compiled by torch.compile, ONNX Runtime (CPU).

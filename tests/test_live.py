@@ -95,10 +95,10 @@ def test_a_profile_is_config_overrides_and_composes_with_set(ckpt):
     assert det.query_scales.extra == (720,)
     det = airdet.load(ckpt, profile="accurate", overrides=["model.input.extra_test_sizes=[600]"])
     assert det.query_scales.extra == (600,)  # the given override after the profile's: it wins
-    det.set_profile("near")
-    assert det.query_scales.extra == (288,)  # a frame-filling object brought to the size the model trained on
+    det.set_profile("near")  # a frame-filling object brought to the size the model trained on, and only such
+    assert (det.query_scales.extra, det.query_scales.min_box) == ((288,), 192.0)
     det.set_profile("fast")
-    assert det.query_scales.extra == ()
+    assert (det.query_scales.extra, det.query_scales.min_box) == ((), 0.0)
     det.apply_overrides(["model.input.extra_test_sizes=[640]", "model.input.extra_test_max_box=48"])
     assert det.query_scales.extra == (640,) and det.query_scales.max_box == 48.0
     with pytest.raises(ConfigError, match="cannot change on an opened detector"):
