@@ -170,7 +170,7 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
         from tqdm import tqdm
 
         bar = tqdm(total=t_cfg.max_iter, initial=start_iter, desc="train", dynamic_ncols=True)
-    wrapper.train()
+    train_mode(wrapper, model, t_cfg.trainable_modules)
     t_start, last_ckpt_s, iteration = time.perf_counter(), [], start_iter
     peak_rss = 0
     health = ModuleHealth(model) if t_cfg.health and info.is_main else None
@@ -228,7 +228,7 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
             barrier(info)
         if t_cfg.eval_period and iteration % t_cfg.eval_period == 0 and info.is_main:
             log.write(iteration, periodic_eval(model, cfg))
-            wrapper.train()
+            train_mode(wrapper, model, t_cfg.trainable_modules)
         peak_rss = max(peak_rss, _rss_mb())
     wall = time.perf_counter() - t_start
     if health is not None:
@@ -243,6 +243,16 @@ def _train(cfg: AirDetConfig, resume: bool, progress: bool, device: str, info: D
         save_checkpoint(out / "model_final.safetensors", model, cfg, extra={"training": summary})
         (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def train_mode(wrapper: nn.Module, model: nn.Module, trainable: tuple[str, ...]) -> None:
+    """Training mode, except for the modules ``train.trainable_modules`` leaves out: their BatchNorm statistics stay
+    as they were too (in training mode every forward would move them, and with them the modes they serve)."""
+    wrapper.train()
+    if trainable:
+        for name, child in model.named_children():
+            if name not in trainable:
+                child.eval()
 
 
 def train_only(model: nn.Module, modules: tuple[str, ...]) -> None:

@@ -420,9 +420,9 @@ def test_the_agnostic_network_trains_over_a_cache_on_every_objects_box(res3_cach
     agn_overrides = [o for o in agn_args if not o.startswith("train.output_dir")] + [
         f"train.output_dir={alone}", "train.trainable_modules=[agnostic]", "train.head_modules=[agnostic]"]
     train(load_config("airdet_lite0", agn_overrides), progress=False, init_weights=start)
-    after = dict(load_checkpoint(alone / "model_final.safetensors")[0].named_parameters())
-    before = dict(model.named_parameters())
-    assert all(torch.equal(after[k], before[k]) for k in before)
+    after = load_checkpoint(alone / "model_final.safetensors")[0].state_dict()
+    before = model.state_dict()
+    assert all(torch.equal(after[k], before[k]) for k in before)  # the BatchNorm statistics too
     assert not torch.equal(after["agnostic.rpn.objectness.weight"], before["rpn.objectness.weight"])
     with pytest.raises(ValueError, match=r"train.trainable_modules: no module \['nothing'\]"):
         train(load_config("airdet_lite0", agn_overrides + ["train.trainable_modules=[nothing]"]), progress=False,
