@@ -54,10 +54,10 @@ CALIBRATION_OTHERS = 6
 
 # Named settings (ClassRegistry.set_profile, the CLI's --profile, the ROS node's ~profile): config overrides applied
 # through the same path as --set (a --set given with a profile is applied after it), of the query-scale keys only,
-# which exported graphs take too (airdet.query_scales.RUNTIME_KEYS). "fast" is one pass at the model's own scale
-# (what the shipped config does); "accurate" adds a pass at a 720 px short side (small objects); "near" a pass at a
-# 288 px short side, where an object that fills the frame is the size the model was trained on (docs/results.md: AP
-# and time of each).
+# which exported graphs take too (airdet.query_scales.RUNTIME_KEYS). "fast" is one pass at the model's own scale;
+# "accurate" adds a pass at a 720 px short side (small objects); "near" a pass at a 288 px short side, where an
+# object that fills the frame is the size the model was trained on (what the shipped config does since 2026-12-22:
+# chosen on real camera frames; docs/results.md: AP and time of each).
 ACCURATE_SHORT_SIDE = 720
 NEAR_SHORT_SIDE = 288
 # the near pass adds only boxes at least this side at the model's scale (0.4x its 480 short side): the objects

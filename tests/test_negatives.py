@@ -105,7 +105,8 @@ def test_a_small_marked_box_goes_and_the_negatives_ride_in_the_classes_engine_ca
                         or run_at(*a, **k))
     after = det.detect(q, 0.3)
     assert not any(n == name and _iou(b, box) >= 0.5 for b, n in zip(after.boxes_xyxy, after.names))
-    assert len(calls) == 1 and calls[0] is not None  # one engine call per scale, the negatives scored in it
+    # one engine call per scale (the shipped default runs the near pass too), the negatives scored in each
+    assert len(calls) == 1 + len(det.query_scales.extra) and all(c is not None for c in calls)
 
 
 def _iou(a, b) -> float:

@@ -99,7 +99,7 @@ def add_engine_options(p: argparse.ArgumentParser, what: str = "detection") -> N
     add_onnx_dir(p)
     p.add_argument("--profile", choices=sorted(PROFILES), default=None,
                    help="query scales: 'fast' one pass at the model's own scale, 'near' a second pass at a 288 px short "
-                        "side (objects that fill the frame), 'accurate' a second pass at a 720 px "
+                        "side (objects that fill the frame; the shipped model's own), 'accurate' a second pass at a 720 px "
                         "short side merged with it (2-2.5x the time, more small objects; docs/results.md) "
                         "(default: the model's config)")
 

@@ -9,10 +9,10 @@ from PIL import Image
 
 from airdet.cli import main
 
-# What `airdet demo` measures on the shipped demo set with the shipped model in its default (shared-proposal) mode
-# (docs/results.md): 3 shots, 5 classes, 20 queries, CPU. The margin absorbs BLAS / platform
-# differences in the scores' last digits.
-RELEASE_AP50 = 46.8
+# What `airdet demo` measures on the shipped demo set with the shipped model in its default settings (shared
+# proposals, the near pass; docs/results.md): 3 shots, 5 classes, 20 queries, CPU. The margin absorbs BLAS /
+# platform differences in the scores' last digits.
+RELEASE_AP50 = 47.6
 MARGIN = 3.0
 
 
