@@ -256,8 +256,10 @@ def test_the_runtime_merges_query_scales_as_torch_does_and_an_export_records_the
     # the scales are an export's setting too: a model whose config has them writes them, the runtime reads them
     from tests.conftest import build_tiny
 
-    tiny = build_tiny(extra=["model.input.extra_test_sizes=[192]", "model.input.extra_test_max_box=40"]).eval()
+    tiny = build_tiny(extra=["model.input.extra_test_sizes=[192]", "model.input.extra_test_max_box=40",
+                             "model.input.extra_test_min_box=8"]).eval()
     export_onnx(tiny, tmp_path / "tiny", sample_size=(128, 160), support_crop=(64, 16))
     qs = OnnxDetector(tmp_path / "tiny", threads=1).query_scales
-    assert (qs.min_size, qs.max_size, qs.extra, qs.max_box) == (128, 192, (192,), 40.0)
-    assert json.loads((out / "manifest.json").read_text())["preprocess"]["extra_test_sizes"] == []
+    assert (qs.min_size, qs.max_size, qs.extra, qs.max_box, qs.min_box) == (128, 192, (192,), 40.0, 8.0)
+    pre = json.loads((out / "manifest.json").read_text())["preprocess"]  # the shipped model's: its near pass
+    assert (pre["extra_test_sizes"], pre["extra_test_min_box"]) == ([288], 192.0)
