@@ -91,6 +91,7 @@ def test_a_detection_marked_wrong_is_gone_and_the_rest_stay(demo, tmp_path):
     assert np.allclose(loaded.gaps(), mark.gaps(), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_a_small_marked_box_goes_and_the_negatives_ride_in_the_classes_engine_call(demo, monkeypatch):
     det = fresh(demo[0])
     # the smallest detection of the demo scenes (a negative run as a class of its own had no proposal there)

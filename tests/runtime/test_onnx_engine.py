@@ -132,6 +132,7 @@ def test_image_size_is_dynamic(shipped):
         assert_same_detections(ref, engine.detect([crop], protos, score_threshold=0.05)[0], unpaired_below=0.15)
 
 
+@pytest.mark.slow
 def test_engine_switch_through_the_api_and_banks_shared_by_both(shipped, tmp_path):
     det, onnx_dir, _ = shipped
     bank = tmp_path / "bank.safetensors"

@@ -106,6 +106,7 @@ def test_class_banks_move_between_the_runtime_and_torch(pair, tmp_path):
         assert np.array_equal(a.prototype.roi.numpy(), b.prototype.roi)
 
 
+@pytest.mark.slow
 def test_negatives_are_scored_alike_in_torch_and_the_torch_free_runtime(pair):
     det, rt, out = pair
     q = QUERIES[3]

@@ -133,6 +133,7 @@ def test_cached_episodes_are_deterministic_and_contrastive(cache):
         CachedEpisodes(folder, shots=spec.shots_per_class + 1)
 
 
+@pytest.mark.slow
 def test_object_free_scenes_grow_in_place_and_give_all_negative_episodes(cache, tiny_bench):
     import dataclasses
 
