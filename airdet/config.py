@@ -50,11 +50,9 @@ class InputConfig:
     # Further query scales at test time (airdet.query_scales): each short side runs the query again (its long-side
     # cap max_size scaled alike) and the scales' detections are merged per class. Empty: the one test scale.
     extra_test_sizes: tuple[int, ...] = bounded((), 1)
-    # an extra scale's detection is kept only below this side sqrt(w * h), in pixels at min_size_test: the larger
-    # scale is there for small objects and loses large ones (docs/results.md); 0: all of them
+    # an extra scale's detection is kept only below max_box and at or above min_box (its side sqrt(w * h) in pixels
+    # at min_size_test; 0: no bound): a larger scale is for small objects, a smaller one for those filling the frame
     extra_test_max_box: float = bounded(0.0, 0)
-    # ... and only at or above this side: a smaller scale is there for objects that fill the frame, and its small
-    # boxes are poorer than the model's own scale's (docs/results.md); 0: all of them
     extra_test_min_box: float = bounded(0.0, 0)
 
 
@@ -129,16 +127,14 @@ class SharedProposalsConfig:
     box scored against the few classes a cheap filter picks (docs/design.md, "Proposals shared by all classes")."""
 
     quota: int = bounded(25, 0)  # each class's best proposals, which enter the frame's pool first
-    # each class's proposals considered for the pool at all (by objectness): all of them, so that with few classes
-    # the pool holds what the per-class path would score
+    # each class's proposals considered for the pool (by objectness): all, so a few classes' pool is the per-class one
     candidates: int = bounded(100, 1)
     pool_size: int = bounded(300, 1)  # boxes kept per frame after class-agnostic NMS, pooled once
     # class-agnostic NMS of the pool; a class whose proposal overlaps a kept box this much is one of the classes
     # that proposed it
     nms_thresh: float = bounded(0.7, 0, 1)
-    # classes the relation head scores per box beyond the ones that proposed it (0: none; a value at or over the
-    # class count: every class). 2 with proposer_rank 0 was the most accurate and cheapest measured
-    # (docs/experiments.md, 2026-12-18)
+    # classes the relation head scores per box beyond its proposers (0: none; >= the class count: all); 2 with
+    # proposer_rank 0 was the most accurate and cheapest measured (docs/experiments.md, 2026-12-18)
     filter_k: int = bounded(2, 0)
     # classes run through fusion and RPN per frame, ranked by a cheap similarity to the frame, plus one
     # class-agnostic branch (0: every class)
@@ -240,8 +236,7 @@ class TrainConfig:
     output_dir: str = "outputs/train"
     device: str = "auto"  # auto = cuda if available
     seed: int = 0  # the modules' initial weights (and, unless data_seed is set, everything else random)
-    # The episode stream's own seed (None: train.seed): runs differing only here share initial weights, so a seed
-    # spread splits into its initialisation and data parts.
+    # The episode stream's own seed (None: train.seed): runs differing only here share initial weights
     data_seed: int | None = None
     batch_size: int = bounded(8, 1)  # queries per iteration, over all ranks
     max_iter: int = bounded(80000, 1)
@@ -250,8 +245,7 @@ class TrainConfig:
     head_lr_mult: float = bounded(2.0, 0)  # the head group (train.head_modules), as released
     # Top-level modules in the head group (the release: the relation head and PRE; others learn at the backbone's rate)
     head_modules: tuple[str, ...] = ("roi_heads",)
-    # Top-level modules that train at all (empty: every module). E.g. [agnostic] adds the class-agnostic proposal
-    # network to a trained model and leaves everything else, and so the other proposal modes, exactly as it was.
+    # Top-level modules that train at all (empty: all); the others stay as they were, BatchNorm statistics too
     trainable_modules: tuple[str, ...] = ()
     early_backbone_lr_mult: float = bounded(0.5, 0)  # res2 and res3, as released
     momentum: float = bounded(0.9, 0, 1)  # SGD momentum; AdamW's beta1

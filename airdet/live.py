@@ -193,6 +193,14 @@ class LiveDetector:
         return self._change(lambda: self.detector.add_negatives(name, images, boxes),
                             f"add {len(images)} negative{'s' if len(images) != 1 else ''} to {whose}")
 
+    def mark_wrong(self, name: str | None, images: list, boxes: list,
+                   score_threshold: float = SCORE_THRESHOLD) -> dict[str, int]:
+        """The operator's "wrong" on every transport: ``add_negatives``, then ``still_detected`` at the transport's
+        threshold. Returns ``{"negatives": count afterwards, "still_detected": marked boxes still covered}``."""
+        with self.lock:
+            count = self.add_negatives(name, images, boxes)
+            return {"negatives": count, "still_detected": self.still_detected(name, images, boxes, score_threshold)}
+
     def still_detected(self, name: str | None, images: list, boxes: list,
                        score_threshold: float = SCORE_THRESHOLD) -> int:
         """How many of the regions just marked wrong (one box per image) a detection of ``name`` (None: of any

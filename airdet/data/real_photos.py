@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from ..images import atomic_write_bytes
+from ..images import atomic_write_bytes, file_sha256
 
 OPENCV_SAMPLES = Path("/usr/share/doc/opencv-doc/examples/data")
 SOURCE_PACKAGE = "opencv-doc"
@@ -269,7 +269,7 @@ def build_real(out: str | Path, samples: str | Path = OPENCV_SAMPLES, progress: 
     buf = io.BytesIO()
     contact_sheet(sheet_views).save(buf, format="JPEG", quality=85)
     atomic_write_bytes(out / "contact_sheet.jpg", buf.getvalue())
-    sources = {p.name: hashlib.sha256(p.read_bytes()).hexdigest()
+    sources = {p.name: file_sha256(p)
                for p in sorted([samples / "vtest.avi", *samples.glob("left[0-9][0-9].jpg"),
                                 *samples.glob("right[0-9][0-9].jpg")])}
     record = {"format": 1, "package": SOURCE_PACKAGE, "licence": LICENCE, "splits": list(SPLITS),

@@ -141,15 +141,14 @@ def main() -> None:
                     elif kind == "add_shots":
                         core.live.add_shots(cmd.name, images, cmd.boxes)
                     else:
-                        count = core.live.add_negatives(cmd.name, images, cmd.boxes)
-                        # the console's answer to "wrong": how many marked boxes a detection still covers
-                        left = core.live.still_detected(cmd.name, images, cmd.boxes, core.score_threshold)
+                        marked = core.live.mark_wrong(cmd.name, images, cmd.boxes, core.score_threshold)
                 classes = core.classes()
                 event = {"ok": True, "command": kind, "name": cmd.name, "classes": classes}
                 if kind == "add_negatives":
-                    event.update(negatives=count, still_detected=left)
-                    if left:
-                        rospy.logwarn(f"airdet: add_negatives: {left} of the {len(cmd.boxes)} marked boxes still detected")
+                    event.update(marked)
+                    if marked["still_detected"]:
+                        rospy.logwarn(f"airdet: add_negatives: {marked['still_detected']} of the {len(cmd.boxes)} "
+                                      "marked boxes still detected")
                 pub_classes.publish(String(names()))
             except (ValueError, KeyError, TypeError, OSError) as e:
                 event = {"ok": False, "command": kind, "error": str(e.args[0] if isinstance(e, KeyError) else e)}

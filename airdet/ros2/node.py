@@ -153,16 +153,13 @@ class AirDetNode(Node):
                 elif kind == "add_shots":
                     self.live.add_shots(cmd.name, self._images(cmd), cmd.boxes)
                 else:
-                    images = self._images(cmd)
-                    count = self.live.add_negatives(cmd.name, images, cmd.boxes)
-                    # the console's answer to "wrong": how many marked boxes a detection still covers
-                    left = self.live.still_detected(cmd.name, images, cmd.boxes, self.hub.score_threshold)
+                    marked = self.live.mark_wrong(cmd.name, self._images(cmd), cmd.boxes, self.hub.score_threshold)
                 event = {"ok": True, "command": kind, "name": cmd.name, "classes": self.live.classes}
                 if kind == "add_negatives":
-                    event.update(negatives=count, still_detected=left)
-                    if left:
-                        self.get_logger().warning(
-                            f"airdet: add_negatives: {left} of the {len(cmd.boxes)} marked boxes still detected")
+                    event.update(marked)
+                    if marked["still_detected"]:
+                        self.get_logger().warning(f"airdet: add_negatives: {marked['still_detected']} of the "
+                                                  f"{len(cmd.boxes)} marked boxes still detected")
                 self._publish_classes()
             except (ValueError, KeyError, TypeError, OSError) as e:
                 event = {"ok": False, "command": kind, "error": str(e.args[0] if isinstance(e, KeyError) else e)}

@@ -258,10 +258,10 @@ def create_app(console: Console, cfg: ServiceConfig) -> FastAPI:
         if name not in console.detector.classes:
             raise KeyError(f"no class named {name!r}; registered: {console.detector.classes}")
         _, images, boxes = await shots_form(request, "POST /classes/NAME/negatives", "boxes (JSON), images (files)")
-        count = await run(console.live.add_negatives, name, images, boxes)
         # the answer says whether the marked boxes went (at the console's threshold, on the frames they were marked on)
-        left = await run(console.live.still_detected, name, images, boxes, console.score_threshold)
-        return {"name": name, "negatives": count, "added": len(images), "still_detected": left}
+        marked = await run(console.live.mark_wrong, name, images, boxes, console.score_threshold)
+        return {"name": name, "negatives": marked["negatives"], "added": len(images),
+                "still_detected": marked["still_detected"]}
 
     @app.post("/undo", dependencies=[Depends(check_write)])
     async def undo() -> dict:
