@@ -21,6 +21,7 @@ import numpy as np
 from PIL import Image
 
 from .classes.bank_file import check_bank_path
+from .classes.bank_undo import bank_bytes, keep_for_undo
 from .defaults import (ACCURATE_SHORT_SIDE, CALIBRATION_FRAMES, CALIBRATION_SHOT_FRAMES_RATE, MAX_SHOTS,
                        NEGATIVE_IOU, SCORE_THRESHOLD)
 from .images import ImageLike
@@ -275,8 +276,11 @@ class LiveDetector:
         success the state before it is kept for ``undo`` (one change deep)."""
         with self.lock:
             before = self.detector.bank_state()
+            on_disk = bank_bytes(self.bank) if self.bank is not None and what is not None else None
             try:
                 out = change()
+                if self.bank is not None and what is not None:
+                    self._keep_for_undo(on_disk)
                 self.persist()
             except BaseException:
                 self.detector.restore_bank_state(before)
@@ -297,8 +301,11 @@ class LiveDetector:
                 raise ValueError("nothing to undo: no class was changed in this run")
             what, before = self._last
             now = self.detector.bank_state()
+            on_disk = bank_bytes(self.bank) if self.bank is not None else None
             self.detector.restore_bank_state(before)
             try:
+                if self.bank is not None:
+                    self._keep_for_undo(on_disk)  # `airdet classes undo` redoes it, as a second undo here would
                 self.persist()
             except BaseException:
                 self.detector.restore_bank_state(now)
@@ -322,6 +329,15 @@ class LiveDetector:
         except OSError as e:
             raise BankSaveError(f"could not save the class bank {self.bank}: {e.strerror or e}; nothing was "
                                 "changed") from e
+
+    def _keep_for_undo(self, on_disk: bytes | None) -> None:
+        """The bank file as it was before this change, for ``airdet classes undo`` (written before the change is
+        saved: when either write fails nothing is changed, and the undo then puts back what is on disk)."""
+        try:
+            keep_for_undo(self.bank, on_disk)
+        except OSError as e:
+            raise BankSaveError(f"could not save the class bank's undo file beside {self.bank}: {e.strerror or e}; "
+                                "nothing was changed") from e
 
     def _room_for(self, names: list[str], replace: bool) -> None:
         new = [n for n in names if not (replace and n in self.classes)]

@@ -314,9 +314,10 @@ def bank_entries(bank: str | Path) -> tuple[dict[str, Any], list[BankEntry]]:
     return meta, read_bank(bank, meta["model_fingerprint"], None, meta["model_name"])[0]
 
 
-def remove_from_file(bank: str | Path, name: str) -> list[str]:
+def remove_from_file(bank: str | Path, name: str, on_change: Any = None) -> list[str]:
     """Remove one class from a bank file in place (atomically), the other classes, their negatives and
-    calibrations and the shared negatives kept as they are. Returns the classes left."""
+    calibrations and the shared negatives kept as they are; ``on_change()``, when given, runs just before the file
+    is written (the undo record). Returns the classes left."""
     meta = read_header(bank)
     entries, shared = read_bank(bank, meta["model_fingerprint"], None, meta["model_name"])
     if name not in meta["names"]:
@@ -324,6 +325,8 @@ def remove_from_file(bank: str | Path, name: str) -> list[str]:
     rest = [e for e in entries if e.name != name]
     if not rest:
         raise ValueError(f"{name!r} is the last class of {bank}; delete the file to remove them all")
+    if on_change is not None:
+        on_change()
     save_bank(bank, rest, shared, meta["model_fingerprint"], meta["model_name"])
     return [e.name for e in rest]
 

@@ -14,7 +14,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("classes", help="class banks: add classes from a few boxes or a COCO file, list, remove, "
                                        "show their support crops")
     cls = p.add_subparsers(dest="classes_command", required=True,
-                           metavar="{add,add-shots,add-negatives,calibrate,list,remove,show}")
+                           metavar="{add,add-shots,add-negatives,calibrate,list,remove,undo,show}")
     c = cls.add_parser("add", help="add a class from K (image, box) shots, or every category of a COCO file")
     c.add_argument("name", nargs="?", help="the class name (not with --from-coco)")
     c.add_argument("--image", action="append", help="a support image (repeat for more shots)")
@@ -73,6 +73,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("name")
     c.add_argument("--bank", required=True)
     c.set_defaults(func=remove)
+    c = cls.add_parser("undo", help="put a bank back as it was before its last change (by this shell, the console or "
+                                    "a ROS node); a second undo redoes it")
+    c.add_argument("--bank", required=True)
+    c.set_defaults(func=undo)
     c = cls.add_parser("show", help="a contact sheet PNG of every class's support crops (what the model was given)")
     c.add_argument("--bank", required=True)
     c.add_argument("--out", help="PNG path (default: the bank's path with .png)")
@@ -253,9 +257,25 @@ def remove(args: argparse.Namespace) -> int:
 
     from ..classes.shot_frames import forget_class
 
-    left = remove_from_file(args.bank, args.name)
+    from ..classes.bank_undo import bank_bytes, keep_for_undo
+
+    before = bank_bytes(args.bank)
+    left = remove_from_file(args.bank, args.name, on_change=lambda: keep_for_undo(args.bank, before))
     forget_class(args.bank, args.name)
     print(f"removed {args.name!r}; {args.bank} has {_classes(len(left))}: {', '.join(left)}")
+    return 0
+
+
+def undo(args: argparse.Namespace) -> int:
+    from ..classes.bank_undo import undo_bank_file
+
+    before, after = undo_bank_file(args.bank)
+    changes = [f"{', '.join(map(repr, names))} {verb}" for names, verb in
+               (([n for n in before if n not in after], "removed"), ([n for n in after if n not in before], "back"))
+               if names] or ["the same classes; their shots, negatives or calibration as before"]
+    now = f"has {_classes(len(after))}: {', '.join(after)}" if after else "is gone (there was none before)"
+    print(f"undid the last change to {args.bank} ({'; '.join(changes)}); it {now}. `airdet classes undo` again "
+          "redoes it.")
     return 0
 
 

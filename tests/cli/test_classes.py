@@ -62,6 +62,44 @@ def test_add_list_remove_show(ckpts, tmp_path, capsys):
     assert "already registered" in capsys.readouterr().err and bank.read_bytes() == before
 
 
+def test_undo_puts_the_bank_back_as_before_its_last_change_and_again_redoes_it(ckpts, tmp_path, capsys):
+    a, _, coco = ckpts
+    data = json.loads(coco.read_text())
+    x = data["annotations"][0]
+    image = coco.parent / "images" / next(i["file_name"] for i in data["images"] if i["id"] == x["image_id"])
+    bx, by, bw, bh = x["bbox"]
+    shot = ["--image", str(image), "--box", f"{bx},{by},{bx + bw},{by + bh}", "--checkpoint", str(a)]
+    elsewhere = ["--image", str(image), "--box", f"0,0,{bw},{bh}", "--checkpoint", str(a)]
+    bank = tmp_path / "site.classes"
+    assert main(["classes", "undo", "--bank", str(bank)]) == 2
+    assert "nothing to undo" in capsys.readouterr().err and not bank.exists()
+    assert main(["classes", "add", "helmet", *shot, "--bank", str(bank)]) == 0
+    one = bank.read_bytes()
+    assert main(["classes", "add", "vest", *shot, "--bank", str(bank)]) == 0
+    two = bank.read_bytes()
+    capsys.readouterr()
+    assert main(["classes", "undo", "--bank", str(bank)]) == 0
+    assert "'vest' removed" in capsys.readouterr().out and bank.read_bytes() == one
+    assert main(["classes", "undo", "--bank", str(bank)]) == 0  # redo
+    assert "'vest' back" in capsys.readouterr().out and bank.read_bytes() == two
+    assert main(["classes", "remove", "helmet", "--bank", str(bank)]) == 0
+    assert main(["classes", "undo", "--bank", str(bank)]) == 0 and bank.read_bytes() == two
+    assert main(["classes", "add-negatives", "vest", *elsewhere, "--bank", str(bank)]) == 0
+    assert main(["classes", "undo", "--bank", str(bank)]) == 0
+    assert "the same classes" in capsys.readouterr().out and bank.read_bytes() == two
+    # a refused change records nothing: undo still undoes the last change made
+    assert main(["classes", "add", "vest", *shot, "--bank", str(bank)]) == 2
+    assert main(["classes", "undo", "--bank", str(bank)]) == 0 and read_header(bank)["names"] == ["helmet", "vest"]
+    assert main(["classes", "undo", "--bank", str(bank)]) == 0 and bank.read_bytes() == two
+    # the first change made the bank: undone, there is none; a damaged record is refused and nothing changes
+    fresh = tmp_path / "fresh.classes"
+    assert main(["classes", "add", "helmet", *shot, "--bank", str(fresh)]) == 0
+    assert main(["classes", "undo", "--bank", str(fresh)]) == 0 and not fresh.exists()
+    assert "is gone" in capsys.readouterr().out
+    (tmp_path / "site.classes.undo").write_bytes(b"not a bank")
+    assert main(["classes", "undo", "--bank", str(bank)]) == 2 and bank.read_bytes() == two
+
+
 def test_a_bank_from_another_model_is_refused_naming_both(ckpts, tmp_path, capsys):
     a, b, coco = ckpts
     bank = tmp_path / "site.classes"

@@ -15,6 +15,7 @@ pytest.importorskip("fastapi")
 from fastapi.testclient import TestClient  # noqa: E402
 
 from airdet.api import Detector  # noqa: E402
+from airdet.cli import main  # noqa: E402
 from airdet.service import ServiceConfig, create_app  # noqa: E402
 from airdet.service.state import Console  # noqa: E402
 from tests.fixtures import scene_frames, tiny_detector  # noqa: E402
@@ -435,6 +436,9 @@ def test_undo_puts_the_last_change_back_on_disk_and_a_second_undo_redoes_it(serv
     assert r.status_code == 201 and r.json()["shots"] == 1
     assert client.post("/undo", headers=AUTH).json()["undone"] == "replace class 'star'"
     assert same(on_disk(), two_shots)
+    # the shell's undo (`airdet classes undo`) takes back the console's last change too: here it redoes the replace
+    assert main(["classes", "undo", "--bank", str(bank)]) == 0
+    assert [x[:2] for x in on_disk()] == [("star", 1)]
 
 
 def test_calibrate_on_the_boxed_frames_and_switch_calibrated_scores(service, model):
