@@ -77,12 +77,15 @@ def tiny_bench(tmp_path_factory):
 @pytest.fixture(scope="session")
 def two():
     """The shipped model with the demo set's first two classes (3 shots each). Shared by the modules that use it:
-    a test makes its own ``Detector(two.model, two.config)`` and copies the classes in, never changing this one."""
+    a test makes its own ``Detector(two.model, two.config)`` and copies the classes in, never changing this one.
+    At the model's own scale alone (the fast profile): these tests are about classes, negatives and calibration,
+    which run alike at every scale, and the near pass would double their time; the shipped default's scales have
+    tests of their own (tests/test_query_scales.py, the demo's AP50, the engines' equality)."""
     from airdet import Detector
     from airdet.classes.coco import coco_shots
     from airdet.pretrained import DEMO_SET
 
-    det = Detector.from_pretrained()
+    det = Detector.from_pretrained(overrides=["model.input.extra_test_sizes=[]"])
     for name, images, boxes in coco_shots(DEMO_SET / "supports" / "instances.json", DEMO_SET / "supports", 3)[:2]:
         det.add_class(name, images, boxes)
     return det

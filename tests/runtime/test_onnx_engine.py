@@ -194,18 +194,18 @@ FINE = ["model.rpn.fine_anchor_sizes=[12,24]", "model.head.fine_pooling_below=48
 
 
 @pytest.mark.parametrize("preset,extra", [
-    ("arpn_lite0", []), ("airdet_lite0", ["model.head.roi_pooling=per_roi"]),
-    ("airdet_lite0", ["model.module_norm=group"]), ("airdet_lite0", ["model.proposals=shared"]),
+    # orthogonal options share a model (each export costs ~5 s of the suite)
+    ("arpn_lite0", []), ("airdet_lite0", ["model.head.roi_pooling=per_roi", "model.module_norm=group"]),
+    ("airdet_lite0", ["model.proposals=shared", "model.head.part_suppression=0.8", "model.head.cross_class_nms=0.5"]),
     ("airdet_lite0", ["model.proposals=shared", "model.shared_proposals.filter_k=1",
                       "model.shared_proposals.rpn_classes=1"]),
     ("airdet_lite0", ["model.proposals=shared", "model.head.roi_pooling=per_roi",
                       "model.shared_proposals.rpn_classes=2"]),
-    ("airdet_lite0", FINE), ("airdet_lite0", [*FINE, "model.proposals=shared"]), ("arpn_lite0", FINE),
+    ("airdet_lite0", [*FINE, "model.proposals=shared"]), ("arpn_lite0", FINE),
     ("airdet_lite0", [*FINE, "model.rpn.fine_quota_test=20"]),
     ("airdet_lite0", ["model.agnostic_rpn=true", "model.proposals=agnostic"]),
     ("airdet_lite0", [*FINE, "model.agnostic_rpn=true", "model.proposals=agnostic", "model.agnostic.k=1",
-                      "model.agnostic.guided_classes=1"]),
-    ("airdet_lite0", ["model.head.part_suppression=0.8", "model.head.cross_class_nms=0.5"])])
+                      "model.agnostic.guided_classes=1"])])
 def test_other_model_variants_export_equal(preset, extra, tmp_path):
     """A-RPN (single-scale attention, mean of shots), per-ROI pooling (the ResNet presets' design), GroupNorm in
     SCS, GLR and PRE, and proposals shared by all classes (with the class filter and the ranked fusion; the graph

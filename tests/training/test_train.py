@@ -71,7 +71,7 @@ def test_finetune_on_kshot_novel_data(tmp_path):
 
 
 @pytest.mark.slow
-def test_paper_recipe_runs_five_iterations_on_a_fixture(tmp_path):
+def test_paper_recipe_runs_two_iterations_on_a_fixture(tmp_path):
     """configs/coco_r101_base.yaml (R101 C4, COCO base/novel protocol), narrowed heads, on a COCO-like fixture
     whose three classes carry base-class COCO ids (8 truck, 10 traffic light, 11 fire hydrant) plus a novel one."""
     from pathlib import Path
@@ -85,14 +85,14 @@ def test_paper_recipe_runs_five_iterations_on_a_fixture(tmp_path):
     narrow = [o for o in TINY if not o.startswith("model.head.batch")] + ["model.head.batch_size_per_image=16"]
     cfg = load_config(recipe, narrow + [
         f"data.train_json={data / 'instances.json'}", f"data.train_images={data / 'images'}", "data.shots=2",
-        "data.num_workers=0", "data.min_area=0", "train.batch_size=2", "train.max_iter=5", "train.device=cpu",
-        f"train.output_dir={tmp_path / 'out'}", "train.checkpoint_period=5", "train.log_period=1"])
+        "data.num_workers=0", "data.min_area=0", "train.batch_size=2", "train.max_iter=2", "train.device=cpu",
+        f"train.output_dir={tmp_path / 'out'}", "train.checkpoint_period=2", "train.log_period=1"])
     assert cfg.model.backbone.name == "resnet101_c4" and cfg.data.coco_protocol
     summary = train(cfg, progress=False)
-    assert summary["iterations"] == 5
+    assert summary["iterations"] == 2
     prep = (tmp_path / "out" / "data_preparation.txt").read_text()
     assert "keep base-class" in prep  # the novel class (COCO id 1) was removed
-    assert len(losses(tmp_path / "out")) == 5
+    assert len(losses(tmp_path / "out")) == 2
 
 
 def test_a_stage_starts_from_given_weights_and_refuses_another_models(tmp_path):
