@@ -113,6 +113,7 @@ def build_model(cfg: AirDetConfig | ModelConfig | str, seed: int | None = None) 
         classifier, box_branch,
         h.fg_iou, h.batch_size_per_image, h.positive_fraction, h.bbox_reg_weights, h.score_threshold, h.nms_thresh,
         h.detections_per_image, h.max_background, h.part_suppression, h.cross_class_nms, h.empty_query_rois,
+        h.rival_factor, h.rival_iou,
     )
     bb = m.backbone
     for key, value in (("pixel_mean", bb.pixel_mean), ("pixel_std", bb.pixel_std)):
@@ -151,7 +152,7 @@ def query_scales_of(cfg: AirDetConfig) -> QueryScales:
     i, h = cfg.model.input, cfg.model.head
     return QueryScales(i.min_size_test, i.max_size, tuple(int(s) for s in i.extra_test_sizes),
                        float(i.extra_test_max_box), h.nms_thresh, h.part_suppression, h.detections_per_image,
-                       float(i.extra_test_min_box))
+                       float(i.extra_test_min_box), float(h.rival_factor), float(h.rival_iou))
 
 
 def _preset(name: str, overrides: list[str] | None) -> AirDet:

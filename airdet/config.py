@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
 import yaml
-from .defaults import DETECTIONS_PER_IMAGE, EVAL_SCORE_THRESHOLD, HEAD_NMS_THRESH, SUPPORT_CONTEXT, SUPPORT_SIZE
+from .defaults import (DETECTIONS_PER_IMAGE, EVAL_SCORE_THRESHOLD, HEAD_NMS_THRESH, RIVAL_FACTOR, RIVAL_IOU,
+                       SUPPORT_CONTEXT, SUPPORT_SIZE)
 
 PRESET_DIR = Path(__file__).parent / "presets"
 
@@ -94,21 +95,21 @@ class HeadConfig:
     batch_size_per_image: int = bounded(128, 1)
     positive_fraction: float = bounded(0.5, 0, 1)
     max_background: int = bounded(64, 0)
-    # ROIs an object-free training query (no episode class in it: data.cache_empty_scenes) gives to the
-    # classification loss, its top-scoring ones; 1 treats it as a query with one foreground ROI.
+    # ROIs an object-free training query (data.cache_empty_scenes) gives the classification loss (its top-scoring)
     empty_query_rois: int = bounded(1, 1)
     bbox_reg_weights: tuple[float, ...] = bounded((10.0, 10.0, 5.0, 5.0), 1e-06)
     # AirDet.detect's; Detector.detect passes SCORE_THRESHOLD
     score_threshold: float = bounded(EVAL_SCORE_THRESHOLD, 0, 1)
     nms_thresh: float = bounded(HEAD_NMS_THRESH, 0, 1)
-    # After the per-class NMS (RelationROIHeads): drop a box with at least this share of its area inside a
-    # higher-scoring box of its class (parts of an object), and one at IoU >= cross_class_nms with a higher-scoring
-    # box of another class (one region, several classes claiming it); 0: off (the paper's post-processing).
+    # After the per-class NMS: drop a box this share inside a higher-scoring box of its class (a part), and one at
+    # IoU >= cross_class_nms with a higher-scoring box of another class; 0: off (the paper's post-processing).
     part_suppression: float = 0.0
     cross_class_nms: float = 0.0
+    # Run time (airdet.classes.rivals): a box at IoU >= rival_iou under another class's keeps rival_factor; 1: off
+    rival_factor: float = bounded(RIVAL_FACTOR, 0, 1)
+    rival_iou: float = bounded(RIVAL_IOU, 0, 1)
     detections_per_image: int = bounded(DETECTIONS_PER_IMAGE, 1)
-    # Inference works through the classes and ROIs in chunks of these sizes (0: all at once). The same numbers
-    # (every step is per branch or per ROI); peak memory then stops growing with the class count.
+    # Inference in chunks of classes and ROIs (0: all at once): the same numbers, a peak memory flat in classes
     branch_chunk: int = 8
     roi_chunk: int = 1024
     global_hidden: int = bounded(2048, 1)
@@ -183,8 +184,7 @@ class ModelConfig:
     # SharedProposalsConfig) or "agnostic" (one class-agnostic RPN per frame, see AgnosticConfig).
     proposals: str = one_of("per_class", ("per_class", "shared", "agnostic"))
     shared_proposals: SharedProposalsConfig = field(default_factory=SharedProposalsConfig)
-    # The class-agnostic proposal network's modules exist (and train) when this is on, whatever ``proposals`` says:
-    # a model trained with them runs in any of the three modes.
+    # The class-agnostic proposal network exists (and trains) when on; a model with it runs in all three modes
     agnostic_rpn: bool = False
     agnostic: AgnosticConfig = field(default_factory=AgnosticConfig)
     backbone: BackboneConfig = field(default_factory=BackboneConfig)

@@ -11,6 +11,10 @@ SCORE_THRESHOLD = 0.3
 EVAL_SCORE_THRESHOLD = 0.05
 # The detection head's per-class NMS and its cap per image (model.head; the query-scale merge applies the same).
 HEAD_NMS_THRESH = 0.5
+# Rival classes (airdet.classes.rivals): a detection at IoU >= RIVAL_IOU with a higher-scoring detection of another
+# class keeps RIVAL_FACTOR of its score (measured on the same-kind splits and the instance sets: docs/experiments.md)
+RIVAL_FACTOR = 0.9
+RIVAL_IOU = 0.5
 DETECTIONS_PER_IMAGE = 100
 
 # The most shots a class keeps when shots are appended to it (Detector.add_shots): GLR weighs every shot, and a

@@ -12,6 +12,7 @@ negatives' offsets all see the same merged detections.
 """
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -22,7 +23,8 @@ from .defaults import DETECTIONS_PER_IMAGE, HEAD_NMS_THRESH
 Run = tuple[np.ndarray, np.ndarray, np.ndarray]  # boxes [D, 4] XYXY in input pixels, scores [D], labels [D]
 # The config keys an opened detector takes at run time (``ClassRegistry.apply_overrides``, profiles, ``--set`` with
 # ``--onnx-dir``): the query scales, which no weight or graph bakes in.
-RUNTIME_KEYS = ("model.input.extra_test_sizes", "model.input.extra_test_max_box", "model.input.extra_test_min_box")
+RUNTIME_KEYS = ("model.input.extra_test_sizes", "model.input.extra_test_max_box", "model.input.extra_test_min_box",
+                "model.head.rival_factor", "model.head.rival_iou")
 
 
 @dataclass(frozen=True)
@@ -39,6 +41,8 @@ class QueryScales:
         max_detections: detections kept per image after the merge.
         min_box: an extra scale's detection is kept only if its side, so measured, is at least this (0: all are
             kept): a scale below the model's is there for objects that fill the frame.
+        rival_factor, rival_iou: the rival-classes rule over the merged detections (``airdet.classes.rivals``, the
+            class registry applies it; factor 1: off).
     """
 
     min_size: int
@@ -49,6 +53,8 @@ class QueryScales:
     part_suppression: float = 0.0
     max_detections: int = DETECTIONS_PER_IMAGE
     min_box: float = 0.0
+    rival_factor: float = 1.0
+    rival_iou: float = 0.5
 
     def __post_init__(self) -> None:
         for s in self.extra:
@@ -58,6 +64,8 @@ class QueryScales:
             raise ValueError(f"max_box must be >= 0 (0: no limit), got {self.max_box}")
         if self.min_box < 0:
             raise ValueError(f"min_box must be >= 0 (0: no limit), got {self.min_box}")
+        if not (0 <= self.rival_factor <= 1 and 0 <= self.rival_iou <= 1):
+            raise ValueError(f"rival_factor and rival_iou must be in [0, 1], got {self.rival_factor}, {self.rival_iou}")
 
     def sizes(self) -> list[tuple[int, int]]:
         """(short side, long-side cap) of each extra scale."""
@@ -128,9 +136,8 @@ def merge_scales(runs: list[Run], scales: QueryScales, height: int, width: int) 
     return boxes[keep], scores[keep], labels[keep]
 
 
-def runtime_scales(overrides: Sequence[str], scales: QueryScales | None) -> tuple[tuple[int, ...], float, float]:
-    """(extra test sizes, their max box, their min box) after dotted ``overrides`` of ``RUNTIME_KEYS`` on ``scales`` (None: the
-    schema's defaults), each checked by the config schema as ``--set`` is.
+def runtime_scales(overrides: Sequence[str], scales: QueryScales) -> QueryScales:
+    """``scales`` after dotted ``overrides`` of ``RUNTIME_KEYS``, each checked by the config schema as ``--set`` is.
 
     Raises:
         ConfigError: an unknown key (with the nearest valid one), a bad value, or a key outside ``RUNTIME_KEYS``.
@@ -144,13 +151,9 @@ def runtime_scales(overrides: Sequence[str], scales: QueryScales | None) -> tupl
         raise ConfigError(f"{', '.join(baked)} cannot change on an opened detector: it is part of the model or its "
                           f"exported graphs (give it when the model is built, or export again with it); run-time keys "
                           f"are {', '.join(RUNTIME_KEYS)}")
-    extra = scales.extra if scales is not None else ()
-    max_box = scales.max_box if scales is not None else 0.0
-    min_box = scales.min_box if scales is not None else 0.0
-    if RUNTIME_KEYS[0] in keys:
-        extra = tuple(int(s) for s in cfg.model.input.extra_test_sizes)
-    if RUNTIME_KEYS[1] in keys:
-        max_box = float(cfg.model.input.extra_test_max_box)
-    if RUNTIME_KEYS[2] in keys:
-        min_box = float(cfg.model.input.extra_test_min_box)
-    return extra, max_box, min_box
+    i, h = cfg.model.input, cfg.model.head
+    values = {"extra": tuple(int(s) for s in i.extra_test_sizes), "max_box": float(i.extra_test_max_box),
+              "min_box": float(i.extra_test_min_box), "rival_factor": float(h.rival_factor),
+              "rival_iou": float(h.rival_iou)}
+    return dataclasses.replace(scales, **{field: values[field] for key, field in zip(RUNTIME_KEYS, values)
+                                          if key in keys})

@@ -24,6 +24,7 @@ from . import calibration as calib
 from .bank_file import read_bank, save_bank
 from .entries import BankEntry, DetectionSet, Negatives, StoreState, SupportCrops, as_array
 from .negatives import negative_inputs, negatives_win, refuse_own_shots, shortfalls
+from .rivals import rival_scores
 from .shots import one_or_many, shots_to_keep, support_shots
 from .store import ClassStore
 
@@ -135,7 +136,9 @@ class ClassRegistry:
         Raises:
             ConfigError: an unknown key, a bad value, or a key that is not a run-time one.
         """
-        self.set_query_scales(*runtime_scales(overrides, self.query_scales))
+        if self.query_scales is None:
+            raise RuntimeError("this detector has no test scale to change")
+        self.query_scales = runtime_scales(overrides, self.query_scales)
 
     # -- classes -------------------------------------------------------------------------------------------------
     @property
@@ -415,12 +418,19 @@ class ClassRegistry:
                     score_threshold: float) -> Detections:
         """An engine's output over ``dset`` (the negatives applied) -> the user's Detections: with
         ``calibrated_scores`` the scores calibrated, thresholded and sorted again."""
-        scores, labels = scores.astype(np.float32), labels.astype(np.int64)
-        if not self.calibrated_scores:
-            return Detections(boxes.astype(np.float32), scores, labels, list(dset.names))
-        order, cal = calib.calibrated(scores, labels, dset.calibration, score_threshold)
-        return Detections(boxes[order].astype(np.float32), cal[order], labels[order], list(dset.names),
-                          raw_scores=scores[order])
+        scores, labels, boxes = scores.astype(np.float32), labels.astype(np.int64), boxes.astype(np.float32)
+        raw = scores
+        if self.calibrated_scores:
+            order, cal = calib.calibrated(scores, labels, dset.calibration, score_threshold)
+            boxes, scores, labels, raw = boxes[order], cal[order], labels[order], raw[order]
+        qs = self.query_scales
+        if qs is not None and qs.rival_factor < 1.0 and len(scores) > 1:
+            scores = rival_scores(boxes, scores, labels, qs.rival_factor, qs.rival_iou)
+            order = np.nonzero(scores >= score_threshold)[0]
+            order = order[np.argsort(-scores[order], kind="stable")]
+            boxes, scores, labels, raw = boxes[order], scores[order], labels[order], raw[order]
+        return Detections(boxes, scores, labels, list(dset.names),
+                          raw_scores=raw if self.calibrated_scores else None)
 
     # -- bank files ------------------------------------------------------------------------------------------------
     def save_classes(self, path: str | Path) -> None:

@@ -11,7 +11,7 @@ from .options import add_progress, positive_float, positive_int, unit_float
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="the synthetic few-shot benchmark")
     bench = p.add_subparsers(dest="bench_command", required=True,
-                             metavar="{build,demo-set,demo-bag,validation,photo-base,near,real}")
+                             metavar="{build,demo-set,demo-bag,validation,photo-base,near,same-kind,real}")
     b = bench.add_parser("build", help="render the benchmark's stored test sets and write its manifest")
     b.add_argument("--preset", default="default", choices=("tiny", "default"))
     b.add_argument("--out", default="data/synth")
@@ -49,6 +49,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--near-prob", type=unit_float, default=None, help="share of objects drawn near (default 0.6)")
     add_progress(b)
     b.set_defaults(func=near)
+    b = bench.add_parser("same-kind", help="same-kind test splits: instance classes four to a category (four fish, "
+                                           "each its own class), rivals of one kind competing for boxes")
+    b.add_argument("--bench", required=True)
+    add_progress(b)
+    b.set_defaults(func=same_kind)
     b = bench.add_parser("real", help="the real-photo set: real camera frames (a calibration board held close, walkers "
                                       "in a street) boxed without the detector, from Debian's opencv-doc samples")
     b.add_argument("--out", required=True, help="the folder to build it in")
@@ -104,6 +109,16 @@ def near(args: argparse.Namespace) -> int:
     r = build_near(args.bench, args.near_prob or NEAR_PROB, progress=not args.no_progress)
     print(f"{NEAR_FILE}: " + ", ".join(f"{s} ({r['stats']['splits'][s]['test']['boxes']} boxes)" for s in r["splits"])
           + f", {r['near_prob']:g} of the objects near; {r['build_seconds']} s")
+    return 0
+
+
+def same_kind(args: argparse.Namespace) -> int:
+    from ..synth.same_kind import SAME_KIND_FILE, build_same_kind
+
+    r = build_same_kind(args.bench, progress=not args.no_progress)
+    print(f"{SAME_KIND_FILE}: " + ", ".join(
+        f"{s} ({len(r['kinds'][s])} classes of {len(set(r['kinds'][s].values()))} kinds, "
+        f"{r['stats']['splits'][s]['test']['boxes']} boxes)" for s in r["splits"]) + f"; {r['build_seconds']} s")
     return 0
 
 

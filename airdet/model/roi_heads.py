@@ -30,12 +30,15 @@ class RelationROIHeads(nn.Module):
             that has at least this fraction of its area inside a higher-scoring box of its class (a part of the
             object, which IoU-based NMS keeps), and a box whose IoU with a higher-scoring box of another class
             reaches this (one region claimed by several classes keeps the best); 0 turns each off.
+        rival_factor, rival_iou: the rival-classes rule (``airdet.classes.rivals``), which the class registry
+            applies after the engine; kept here so that an export records it for the torch-free runtime.
     """
 
     def __init__(self, classifier: MultiRelationClassifier, box_branch: BoxBranch, fg_iou: float,
                  batch_size_per_image: int, positive_fraction: float, bbox_reg_weights: tuple[float, ...],
                  score_threshold: float, nms_thresh: float, detections_per_image: int, max_background: int,
-                 part_suppression: float = 0.0, cross_class_nms: float = 0.0, empty_query_rois: int = 1) -> None:
+                 part_suppression: float = 0.0, cross_class_nms: float = 0.0, empty_query_rois: int = 1,
+                 rival_factor: float = 1.0, rival_iou: float = 0.5) -> None:
         super().__init__()
         self.classifier = classifier
         self.box_branch = box_branch
@@ -52,6 +55,7 @@ class RelationROIHeads(nn.Module):
                 raise ValueError(f"{name} must be in [0, 1] (0: off), got {value}")
         self.part_suppression = part_suppression
         self.cross_class_nms = cross_class_nms
+        self.rival_factor, self.rival_iou = float(rival_factor), float(rival_iou)
 
     def sample(self, proposals: list[Tensor], gt_boxes: list[Tensor]) -> tuple[list[Tensor], Tensor, Tensor]:
         """Training ROIs per branch: proposals plus gt boxes, matched at fg_iou, sampled to a fixed budget.

@@ -76,7 +76,9 @@ class OnnxDetector(ClassRegistry):
                                         float(pre.get("extra_test_max_box", 0.0)),
                                         float(st["nms_thresh"]), float(st.get("part_suppression", 0.0)),
                                         int(self.manifest["detections_per_image"]),
-                                        float(pre.get("extra_test_min_box", 0.0)))
+                                        float(pre.get("extra_test_min_box", 0.0)),
+                                        # an export from before the rule: off, as it detected then
+                                        float(pre.get("rival_factor", 1.0)), float(pre.get("rival_iou", 0.5)))
 
     @classmethod
     def from_onnx(cls, onnx_dir: str | Path, threads: int | None = None, verify: bool = True) -> OnnxDetector:

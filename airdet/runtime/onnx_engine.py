@@ -175,7 +175,8 @@ def export_onnx(model: AirDet, out_dir: str | Path, sample_size: tuple[int, int]
                        "support_size": s, "support_context": context,
                        # merged after the graphs (airdet.query_scales), by the runtime's own code
                        "extra_test_sizes": list(t.extra_test_sizes), "extra_test_max_box": t.extra_test_max_box,
-                       "extra_test_min_box": t.extra_test_min_box},
+                       "extra_test_min_box": t.extra_test_min_box,
+                       "rival_factor": model.roi_heads.rival_factor, "rival_iou": model.roi_heads.rival_iou},
         "layout": {"roi": list(protos[-1].shape[1:]),
                    **{f"kernel.{lv}": [int(k.shape[1])] for lv, k in zip(model.fusion.levels, protos)}},
         "files": {f: {"bytes": (out / f).stat().st_size, "sha256": file_sha256(out / f)}

@@ -10,9 +10,9 @@ from PIL import Image
 from airdet.cli import main
 
 # What `airdet demo` measures on the shipped demo set with the shipped model in its default settings (shared
-# proposals, the near pass; docs/results.md): 3 shots, 5 classes, 20 queries, CPU. The margin absorbs BLAS /
+# proposals, the near pass, rival classes; docs/results.md): 3 shots, 5 classes, 20 queries, CPU. The margin absorbs BLAS /
 # platform differences in the scores' last digits.
-RELEASE_AP50 = 47.6
+RELEASE_AP50 = 49.9
 MARGIN = 3.0
 
 

@@ -224,3 +224,35 @@ def test_near_splits_hold_frame_filling_and_cut_objects_leave_everything_else_an
     for split in NEAR_OF:
         rel = f"near_{split}/test/instances.json"
         assert (again / rel).read_bytes() == (out / rel).read_bytes()
+
+
+def test_same_kind_splits_give_every_class_rivals_of_its_kind_and_leave_everything_else(tiny, tmp_path):
+    import hashlib
+    import shutil
+    from collections import Counter
+
+    from airdet.cli import main
+    from airdet.synth.same_kind import OF, SAME_KIND_FILE, build_same_kind
+    from airdet.training.feature_cache import bench_sha256
+
+    src, manifest = tiny
+    out = tmp_path / "bench"
+    shutil.copytree(src, out)
+    key = bench_sha256(out)
+    assert main(["bench", "same-kind", "--bench", str(out), "--no-progress"]) == 0
+    for rel, sha in manifest["files"].items():  # every stored file is byte-identical
+        assert hashlib.sha256((out / rel).read_bytes()).hexdigest() == sha, rel
+    assert bench_sha256(out) == key  # training and its caches do not see these splits
+    record = json.loads((out / SAME_KIND_FILE).read_text())
+    splits = json.loads((out / "splits.json").read_text())
+    for split, of in OF.items():
+        kinds = record["kinds"][split]
+        members = {n: c["name"] for c in splits["novel"][of] for n in c["query_assets"]}
+        assert all(members[name].endswith(kind) for name, kind in kinds.items())  # a class's kind: its category
+        assert min(Counter(kinds.values()).values()) >= 2  # every class has a rival of its kind
+        test = load_coco(out / split / "test" / "instances.json")
+        supports = load_coco(out / split / "supports" / "instances.json")
+        assert sorted(test.categories.values()) == sorted(kinds) == sorted(supports.categories.values())
+        assert len(test.images) == 16 and {a.category_id for a in test.annotations} <= set(test.categories)
+    with pytest.raises(FileExistsError):
+        build_same_kind(out, progress=False)
