@@ -136,7 +136,7 @@ def merge_scales(runs: list[Run], scales: QueryScales, height: int, width: int) 
     return boxes[keep], scores[keep], labels[keep]
 
 
-def runtime_scales(overrides: Sequence[str], scales: QueryScales) -> QueryScales:
+def runtime_scales(overrides: Sequence[str], scales: QueryScales | None) -> QueryScales:
     """``scales`` after dotted ``overrides`` of ``RUNTIME_KEYS``, each checked by the config schema as ``--set`` is.
 
     Raises:
@@ -144,6 +144,8 @@ def runtime_scales(overrides: Sequence[str], scales: QueryScales) -> QueryScales
     """
     from .config import ConfigError, load_config
 
+    if scales is None:
+        raise RuntimeError("this detector has no test scale to change")
     keys = [o.split("=", 1)[0].strip() for o in overrides]
     cfg = load_config(None, list(overrides))  # the schema's own checks: unknown keys, types, ranges
     baked = [k for k in keys if k not in RUNTIME_KEYS]

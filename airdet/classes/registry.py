@@ -24,7 +24,7 @@ from . import calibration as calib
 from .bank_file import read_bank, save_bank
 from .entries import BankEntry, DetectionSet, Negatives, StoreState, SupportCrops, as_array
 from .negatives import negative_inputs, negatives_win, refuse_own_shots, shortfalls
-from .rivals import rival_scores
+from .rivals import ranked_with_rivals
 from .shots import one_or_many, shots_to_keep, support_shots
 from .store import ClassStore
 
@@ -80,9 +80,8 @@ class ClassRegistry:
     def _scale_run(self, images: list, prototypes: ClassPrototypes, score_threshold: float,
                    size: tuple[int, int] | None, negatives: NegativeInputs | None) -> RawRun:
         out = self._run_at(images, prototypes, score_threshold, size, negatives)
-        if negatives is None:
-            return out
-        return [(b[k], s[k], lb[k]) for b, s, lb, neg, own in out for k in [~negatives_win(neg, own)]]
+        return out if negatives is None else [(b[k], s[k], lb[k]) for b, s, lb, neg, own in out
+                                              for k in [~negatives_win(neg, own)]]
 
     def run(self, images: list, prototypes: ClassPrototypes, score_threshold: float,
             negatives: NegativeInputs | None = None) -> RawRun:
@@ -101,8 +100,7 @@ class ClassRegistry:
         return out
 
     def detection_set(self) -> DetectionSet:
-        """The classes and negatives one detection runs (stacked, cached); RuntimeError when no class is
-        registered."""
+        """The classes and negatives one detection runs (stacked, cached); RuntimeError without a class."""
         dset = self._bank.detection_set()
         if dset is None:
             raise RuntimeError("no class registered: call add_class(name, images, boxes) or load_classes(path) first")
@@ -112,9 +110,8 @@ class ClassRegistry:
     def set_query_scales(self, extra_sizes: Sequence[int] = (), max_box: float = 0.0, min_box: float = 0.0) -> None:
         """Detect at the model's test scale and at each short side of ``extra_sizes`` too, merged per class; an
         extra scale keeps only the detections under ``max_box`` px and at least ``min_box`` px (sqrt(w * h) at the
-        model's own scale; 0: no bound). ``set_query_scales()`` goes back to one scale. The same as
-        ``model.input.extra_test_sizes``, ``extra_test_max_box`` and ``extra_test_min_box`` in the config; classes,
-        negatives and calibration all run at these scales."""
+        model's own scale; 0: no bound). ``set_query_scales()`` goes back to one scale. The config's
+        ``model.input.extra_test_*``; classes, negatives and calibration all run at these scales."""
         if self.query_scales is None:
             raise RuntimeError("this detector has no test scale to add to")
         self.query_scales = dataclasses.replace(self.query_scales, extra=tuple(int(s) for s in extra_sizes),
@@ -130,14 +127,12 @@ class ClassRegistry:
 
     def apply_overrides(self, overrides: Sequence[str]) -> None:
         """Dotted ``key=value`` config overrides on an opened detector, checked as ``--set`` checks them: the keys
-        detection reads at run time (``airdet.query_scales.RUNTIME_KEYS``, the query scales), which exported graphs
-        take too; the others are baked into the model or its graphs (give them when it is built or exported).
+        detection reads at run time (``airdet.query_scales.RUNTIME_KEYS``: the query scales, the rival classes'
+        rule), which exported graphs take too; the others are baked into the model or its graphs (give them when it is built or exported).
 
         Raises:
             ConfigError: an unknown key, a bad value, or a key that is not a run-time one.
         """
-        if self.query_scales is None:
-            raise RuntimeError("this detector has no test scale to change")
         self.query_scales = runtime_scales(overrides, self.query_scales)
 
     # -- classes -------------------------------------------------------------------------------------------------
@@ -148,8 +143,7 @@ class ClassRegistry:
 
     @contextmanager
     def _all_or_nothing(self) -> Iterator[None]:
-        """Everything the bank holds is put back as it was when the block raises (a re-calibration after a change
-        included)."""
+        """Everything the bank holds is put back as it was when the block raises (a re-calibration included)."""
         before = self._bank.state()
         try:
             yield
@@ -309,12 +303,11 @@ class ClassRegistry:
         self._bank.calibration.on = bool(on)
 
     @property
-    def calibration_background(self) -> list[np.ndarray] | None:
-        return self._bank.calibration.background  # the frames calibrate(background=...) kept (None: none)
+    def calibration_background(self) -> list[np.ndarray] | None:  # the frames calibrate(background=...) kept
+        return self._bank.calibration.background
 
     def set_calibrated_scores(self, on: bool = True) -> None:
-        """Report calibrated scores from now on (calibrating each class that has no calibration), or raw ones; all
-        or nothing."""
+        """Report calibrated scores from now on (calibrating each class without one), or raw ones; all or nothing."""
         with self._all_or_nothing():
             if on:
                 self.calibrate([e.name for e in self._bank.entries() if e.calibration is None])
@@ -324,8 +317,8 @@ class ClassRegistry:
                   rate: float = CALIBRATION_BACKGROUND_RATE,
                   ignore: Sequence[Sequence[Sequence[float]]] | None = None) -> dict[str, float | None]:
         """Per-class score calibration, so that one threshold means more nearly the same for every class: a
-        per-class logit shift (a calibrated score is ``sigmoid(logit(raw) - shift)``, monotone within a class, so
-        rankings and COCO AP never change), deterministic and stored in the bank. Two ways
+        per-class logit shift (a calibrated score is ``sigmoid(logit(raw) - shift)``, monotone within a class: its
+        ranking stays, only the rival classes' rule compares classes), deterministic and stored in the bank. Two ways
         (``airdet.classes.calibration``):
 
         - with ``background``, frames of the place that hold none of the classes (what the robot sees with nothing
@@ -417,18 +410,16 @@ class ClassRegistry:
     def _detections(self, dset: DetectionSet, boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray,
                     score_threshold: float) -> Detections:
         """An engine's output over ``dset`` (the negatives applied) -> the user's Detections: with
-        ``calibrated_scores`` the scores calibrated, thresholded and sorted again."""
+        ``calibrated_scores`` the scores calibrated, then the rival classes' rule on the scores so reported
+        (``airdet.classes.rivals``; ``query_scales.rival_factor``), thresholded and sorted again."""
         scores, labels, boxes = scores.astype(np.float32), labels.astype(np.int64), boxes.astype(np.float32)
         raw = scores
         if self.calibrated_scores:
             order, cal = calib.calibrated(scores, labels, dset.calibration, score_threshold)
             boxes, scores, labels, raw = boxes[order], cal[order], labels[order], raw[order]
-        qs = self.query_scales
-        if qs is not None and qs.rival_factor < 1.0 and len(scores) > 1:
-            scores = rival_scores(boxes, scores, labels, qs.rival_factor, qs.rival_iou)
-            order = np.nonzero(scores >= score_threshold)[0]
-            order = order[np.argsort(-scores[order], kind="stable")]
-            boxes, scores, labels, raw = boxes[order], scores[order], labels[order], raw[order]
+        if self.query_scales is not None:
+            boxes, scores, labels, raw = ranked_with_rivals(boxes, scores, labels, raw, self.query_scales.rival_factor,
+                                                            self.query_scales.rival_iou, score_threshold)
         return Detections(boxes, scores, labels, list(dset.names),
                           raw_scores=raw if self.calibrated_scores else None)
 

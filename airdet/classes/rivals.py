@@ -32,3 +32,15 @@ def rival_scores(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, fact
     if factor >= 1.0 or len(scores) < 2:
         return scores
     return np.where(contested(boxes, scores, labels, iou), scores * np.float32(factor), scores).astype(scores.dtype)
+
+
+def ranked_with_rivals(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, raw: np.ndarray, factor: float,
+                       iou: float, score_threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Detections (boxes [D, 4], scores [D], labels [D], their raw scores [D]) after ``rival_scores``, those still at
+    or above ``score_threshold`` by decreasing score (unchanged when ``factor`` is 1)."""
+    if factor >= 1.0 or len(scores) < 2:
+        return boxes, scores, labels, raw
+    scores = rival_scores(boxes, scores, labels, factor, iou)
+    order = np.nonzero(scores >= score_threshold)[0]
+    order = order[np.argsort(-scores[order], kind="stable")]
+    return boxes[order], scores[order], labels[order], raw[order]

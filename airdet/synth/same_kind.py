@@ -1,6 +1,6 @@
 """Same-kind test splits: instance classes several to a category (four fish, four birds, four plants ... each fish
 its own class), as an operator registers two people or two helmets apart. The stored instance splits draw their
-classes one per folder at most, so two classes of one kind compete for a box there rarely; here every class has
+20 classes from 15-17 folders, so two classes of one kind compete for a box there rarely; here every class has
 same-kind rivals, and the boxes a class takes from its rivals are false positives the metrics see.
 
 ``build_same_kind`` takes the category splits' members (novel objects never trained on; the category splits'
