@@ -34,6 +34,7 @@ def test_calibration_is_deterministic_stored_and_monotone_within_a_class(two, tm
     other.load_classes(tmp_path / "c.classes")
     assert [e.calibration for e in other.class_entries()] == [shifts[n] for n in det.classes]
     other.calibrated_scores = True
+    other.apply_overrides(["model.head.rival_factor=1"])  # calibration alone (the rival rule moves contested scores)
     cal = other.detect(QUERIES[8], 0.05)
     assert cal.raw_scores is not None and raw.raw_scores is None
     for c in range(len(det.classes)):
