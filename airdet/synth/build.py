@@ -130,6 +130,31 @@ def write_record(path: Path, record: dict) -> dict:
     return {**record, "sha256": hashlib.sha256(blob).hexdigest()}
 
 
+def built_splits(bench: Path, record: str, done: str) -> dict:
+    """``splits.json`` of the benchmark built at ``bench``, for an addition recorded in ``bench / record``.
+
+    Raises:
+        FileNotFoundError: no ``splits.json`` (not a built benchmark).
+        FileExistsError: ``record`` exists (``done`` says what is there, e.g. "the near splits are built").
+    """
+    if not (bench / "splits.json").is_file():
+        raise FileNotFoundError(f"{bench} is not a built benchmark (no splits.json)")
+    if (bench / record).exists():
+        raise FileExistsError(f"{bench / record} exists; {done}")
+    return json.loads((bench / "splits.json").read_text())
+
+
+def installed_assets(meta: dict, wanted: set[str], whose: str) -> dict[str, ObjectAsset]:
+    """The benchmark's base assets and the ``wanted`` novel ones (names in ``splits.json``), as the installed
+    sources hold them. FileNotFoundError naming the first missing one (``whose`` objects, e.g. "the classes'")."""
+    found = {a.name: a for a in discover_objects(meta["preset"], SourceReport()) if a.name in wanted}
+    missing = sorted(wanted - set(found))
+    if missing:
+        raise FileNotFoundError(f"{len(missing)} of {whose} objects are not in the installed sources (first: "
+                                f"{missing[0]}): build on the machine's packages the benchmark was built on")
+    return {**{n: ObjectAsset(**a) for n, a in meta["base_assets"].items()}, **found}
+
+
 def _jpeg(img: np.ndarray) -> bytes:
     buf = io.BytesIO()
     Image.fromarray(img).save(buf, format="JPEG", quality=90, optimize=False)

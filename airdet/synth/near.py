@@ -11,14 +11,12 @@ training and the feature caches are keyed on) does not change: training never re
 """
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from collections import Counter
 from pathlib import Path
 
-from .build import PRESETS, SPLITS, BenchClass, render_split, write_record
-from .sources import ObjectAsset, SourceReport, discover_objects
+from .build import PRESETS, SPLITS, BenchClass, built_splits, installed_assets, render_split, write_record
 
 NEAR_FILE = "near_splits.json"
 NEAR_OF = ("indomain_instance", "crossdomain_instance")
@@ -34,23 +32,14 @@ def build_near(bench_dir: str | Path, near_prob: float = NEAR_PROB, progress: bo
         ValueError: ``near_prob`` outside (0, 1].
     """
     bench = Path(bench_dir)
-    if not (bench / "splits.json").is_file():
-        raise FileNotFoundError(f"{bench} is not a built benchmark (no splits.json)")
-    if (bench / NEAR_FILE).exists():
-        raise FileExistsError(f"{bench / NEAR_FILE} exists; the near splits are built")
+    meta = built_splits(bench, NEAR_FILE, "the near splits are built")
     if not 0 < near_prob <= 1:
         raise ValueError(f"near_prob must be in (0, 1], got {near_prob}")
     t0 = time.perf_counter()
-    meta = json.loads((bench / "splits.json").read_text())
     p = PRESETS[meta["preset"]]
     # the novel classes' assets as the build found them (splits.json names them; the installed sources hold them)
     wanted = {n for split in NEAR_OF for c in meta["novel"][split] for n in c["query_assets"]}
-    found = {a.name: a for a in discover_objects(meta["preset"], SourceReport()) if a.name in wanted}
-    missing = sorted(wanted - set(found))
-    if missing:
-        raise FileNotFoundError(f"{len(missing)} of the test classes' objects are not in the installed sources "
-                                f"(first: {missing[0]}): build on the machine's packages the benchmark was built on")
-    assets = {**{n: ObjectAsset(**a) for n, a in meta["base_assets"].items()}, **found}
+    assets = installed_assets(meta, wanted, "the test classes'")
     backgrounds = [tuple(b) for b in meta["backgrounds"]]
     stats: dict = {"splits": {}, "size_histogram": Counter(), "objects_per_scene": Counter()}
     files: dict[str, str] = {}

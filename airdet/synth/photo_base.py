@@ -51,15 +51,11 @@ def build_photo_base(bench_dir: str | Path, progress: bool = True) -> dict:
         FileExistsError: ``photo_base.json`` is already there.
         ValueError: the benchmark has no photographs to add.
     """
-    from .build import filter_assets
+    from .build import built_splits, filter_assets
 
     bench = Path(bench_dir)
-    if not (bench / "splits.json").is_file():
-        raise FileNotFoundError(f"{bench} is not a built benchmark (no splits.json)")
-    if (bench / PHOTO_BASE_FILE).exists():
-        raise FileExistsError(f"{bench / PHOTO_BASE_FILE} exists; the photographic base classes are added")
+    meta = built_splits(bench, PHOTO_BASE_FILE, "the photographic base classes are added")
     t0 = time.perf_counter()
-    meta = json.loads((bench / "splits.json").read_text())
     report = SourceReport()
     photos = [a for a in discover_objects(meta["preset"], report) if a.domain == "photo"]
     report.kept["photo"] = len(photos)  # the drawings' counts are not checked here

@@ -12,13 +12,11 @@ rewritten and the benchmark's hash does not change: training never reads these s
 """
 from __future__ import annotations
 
-import json
 import time
 from collections import Counter
 from pathlib import Path
 
-from .build import PRESETS, BenchClass, render_split, write_record
-from .sources import ObjectAsset, SourceReport, discover_objects
+from .build import PRESETS, BenchClass, built_splits, installed_assets, render_split, write_record
 
 SAME_KIND_FILE = "same_kind_splits.json"
 OF = {"samekind_indomain_instance": "indomain_category", "samekind_crossdomain_instance": "crossdomain_category"}
@@ -52,12 +50,8 @@ def build_same_kind(bench_dir: str | Path, progress: bool = True) -> dict:
         ValueError: a category split gives fewer than two classes.
     """
     bench = Path(bench_dir)
-    if not (bench / "splits.json").is_file():
-        raise FileNotFoundError(f"{bench} is not a built benchmark (no splits.json)")
-    if (bench / SAME_KIND_FILE).exists():
-        raise FileExistsError(f"{bench / SAME_KIND_FILE} exists; the same-kind splits are built")
+    meta = built_splits(bench, SAME_KIND_FILE, "the same-kind splits are built")
     t0 = time.perf_counter()
-    meta = json.loads((bench / "splits.json").read_text())
     p = PRESETS[meta["preset"]]
     plans = {split: same_kind_classes(meta["novel"][of]) for split, of in OF.items()}
     for split, classes in plans.items():
@@ -65,12 +59,7 @@ def build_same_kind(bench_dir: str | Path, progress: bool = True) -> dict:
             raise ValueError(f"{split}: {len(classes)} classes from {OF[split]}; the benchmark's categories are "
                              "too small")
     wanted = {n for classes in plans.values() for c in classes for n in c.query_assets}
-    found = {a.name: a for a in discover_objects(meta["preset"], SourceReport()) if a.name in wanted}
-    missing = sorted(wanted - set(found))
-    if missing:
-        raise FileNotFoundError(f"{len(missing)} of the classes' objects are not in the installed sources (first: "
-                                f"{missing[0]}): build on the machine's packages the benchmark was built on")
-    assets = {**{n: ObjectAsset(**a) for n, a in meta["base_assets"].items()}, **found}
+    assets = installed_assets(meta, wanted, "the classes'")
     backgrounds = [tuple(b) for b in meta["backgrounds"]]
     stats: dict = {"splits": {}, "size_histogram": Counter(), "objects_per_scene": Counter()}
     files: dict[str, str] = {}
@@ -78,7 +67,7 @@ def build_same_kind(bench_dir: str | Path, progress: bool = True) -> dict:
     for i, (split, classes) in enumerate(plans.items()):
         render_split(bench, split, classes, assets, meta["base"], backgrounds, p, meta["seed"], stats, progress,
                      files, split_index=300 + i)
-        kinds[split] = {c.name: found[c.name].group for c in classes}
+        kinds[split] = {c.name: assets[c.name].group for c in classes}
     record = {"splits": list(plans), "per_kind": PER_KIND, "kinds": kinds, "stats": stats, "files": files,
               "build_seconds": round(time.perf_counter() - t0, 1)}
     return write_record(bench / SAME_KIND_FILE, record)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .build import PRESETS, BenchClass, render_split, write_record
+from .build import PRESETS, BenchClass, built_splits, render_split, write_record
 from .sources import ObjectAsset
 
 VAL_SPLITS = ("val_indomain_instance", "val_indomain_category")
@@ -42,12 +42,8 @@ def build_validation(bench_dir: str | Path, seed: int = 0, group_fraction: float
             rebuild it).
     """
     bench = Path(bench_dir)
-    if not (bench / "splits.json").is_file():
-        raise FileNotFoundError(f"{bench} is not a built benchmark (no splits.json)")
-    if (bench / VAL_FILE).exists():
-        raise FileExistsError(f"{bench / VAL_FILE} exists; the validation split is built")
+    meta = built_splits(bench, VAL_FILE, "the validation split is built")
     t0 = time.perf_counter()
-    meta = json.loads((bench / "splits.json").read_text())
     p = PRESETS[meta["preset"]]
     assets = {n: ObjectAsset(**meta["base_assets"][n]) for n in meta["base"]}
     groups: dict[str, list[str]] = defaultdict(list)

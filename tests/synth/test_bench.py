@@ -191,22 +191,33 @@ def test_photo_base_adds_unused_photographs_outside_the_test_folders_and_the_cac
         build_photo_base(out, progress=False)
 
 
-def test_near_splits_hold_frame_filling_and_cut_objects_leave_everything_else_and_are_deterministic(tiny, tmp_path):
+def added_beside(tiny, tmp_path, command: str):
+    """A copy of the tiny benchmark after `airdet bench COMMAND --bench COPY`: every stored file byte-identical and
+    the benchmark's hash (what training and its caches key on) unchanged."""
     import hashlib
     import shutil
 
     from airdet.cli import main
-    from airdet.synth.near import NEAR_OF, build_near
     from airdet.training.feature_cache import bench_sha256
 
     src, manifest = tiny
     out = tmp_path / "bench"
     shutil.copytree(src, out)
     key = bench_sha256(out)
-    assert main(["bench", "near", "--bench", str(out), "--no-progress"]) == 0
-    for rel, sha in manifest["files"].items():  # every stored file is byte-identical
+    assert main(["bench", command, "--bench", str(out), "--no-progress"]) == 0
+    for rel, sha in manifest["files"].items():
         assert hashlib.sha256((out / rel).read_bytes()).hexdigest() == sha, rel
-    assert bench_sha256(out) == key  # training and its caches do not see the near splits
+    assert bench_sha256(out) == key
+    return out
+
+
+def test_near_splits_hold_frame_filling_and_cut_objects_leave_everything_else_and_are_deterministic(tiny, tmp_path):
+    import shutil
+
+    from airdet.synth.near import NEAR_OF, build_near
+
+    src, _ = tiny
+    out = added_beside(tiny, tmp_path, "near")
     for split in NEAR_OF:
         test = load_coco(out / f"near_{split}" / "test" / "instances.json")
         ours = json.loads((out / f"near_{split}" / "supports" / "instances.json").read_text())
@@ -227,22 +238,11 @@ def test_near_splits_hold_frame_filling_and_cut_objects_leave_everything_else_an
 
 
 def test_same_kind_splits_give_every_class_rivals_of_its_kind_and_leave_everything_else(tiny, tmp_path):
-    import hashlib
-    import shutil
     from collections import Counter
 
-    from airdet.cli import main
     from airdet.synth.same_kind import OF, SAME_KIND_FILE, build_same_kind
-    from airdet.training.feature_cache import bench_sha256
 
-    src, manifest = tiny
-    out = tmp_path / "bench"
-    shutil.copytree(src, out)
-    key = bench_sha256(out)
-    assert main(["bench", "same-kind", "--bench", str(out), "--no-progress"]) == 0
-    for rel, sha in manifest["files"].items():  # every stored file is byte-identical
-        assert hashlib.sha256((out / rel).read_bytes()).hexdigest() == sha, rel
-    assert bench_sha256(out) == key  # training and its caches do not see these splits
+    out = added_beside(tiny, tmp_path, "same-kind")
     record = json.loads((out / SAME_KIND_FILE).read_text())
     splits = json.loads((out / "splits.json").read_text())
     for split, of in OF.items():
